@@ -1,0 +1,31 @@
+# Two commands for users: `make demo` and `make test`. Both set everything up on a fresh clone.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.dapuzzo-installed
+export MPLBACKEND ?= Agg
+export VTK_DEFAULT_OPENGL_WINDOW ?= vtkOSOpenGLRenderWindow
+export PYVISTA_OFF_SCREEN ?= true
+
+.PHONY: demo test lint bench setup clean
+
+setup: $(STAMP)
+
+$(STAMP): environment/requirements-lock.txt pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r environment/requirements-lock.txt
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m dapuzzo_nb.batch.demo demo_output
+
+test: $(STAMP)
+	$(PY) -m ruff check dapuzzo_nb tests bench
+	$(PY) -m pytest -n 2 --dist loadfile tests notebooks --nbmake
+
+bench: $(STAMP)
+	$(PY) bench/lsm.py --json bench/out/lsm.json
+
+clean:
+	rm -rf demo_output bench/out .pytest_cache

@@ -1,0 +1,287 @@
+"""Numba kernels of the collinearity camera model (thesis ch. 3; anchors.md §2).
+
+Every kernel takes the camera packed into one float64 vector (see :data:`P_*` indices and
+:meth:`dapuzzo_nb.camera.Camera.packed`) so that it can be called from other numba kernels
+(matching, intersection, bundle adjustment) without Python objects.
+
+Conventions
+-----------
+- Object space: millimetres, right-handed.
+- Camera frame: x right, y up, z backwards (the camera looks along -z); ``rotation`` R maps camera
+  axes to object axes (columns are the camera axes in object space); R = Rx(ω) Ry(φ) Rz(κ).
+- Image metric coordinates [mm] on the sensor: origin at the sensor centre, x right, y up.
+- Pixels: OpenCV convention, column u right, row v down, *integers are pixel centres*; the sensor
+  centre is at ((w - 1) / 2, (h - 1) / 2).
+- Distortion (Brown 1971 as in Beyer 1992 / OpenPTV ``ap_52``) is a function of the ideal image
+  coordinates relative to the principal point: x_d = x̄ + Δx(x̄, ȳ), then affinity sc and shear sh:
+  x' = sc·x_d − sin(sh)·y_d, y' = cos(sh)·y_d.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+# indices into the packed camera vector
+P_C, P_XH, P_YH, P_PX, P_PY, P_W, P_H = 0, 1, 2, 3, 4, 5, 6
+P_K1, P_K2, P_K3, P_P1, P_P2, P_SC, P_SH = 7, 8, 9, 10, 11, 12, 13
+P_X0 = 14  # X0, Y0, Z0 at 14, 15, 16
+P_R = 17  # r11 r12 r13 r21 ... r33 (row-major) at 17..25
+N_PACKED = 26
+
+
+@njit(cache=True, nogil=True)
+def distort_metric(cam, xb, yb):
+    """Ideal (x̄, ȳ) relative to the principal point [mm] → distorted, affine-sheared [mm]."""
+    r2 = xb * xb + yb * yb
+    radial = cam[P_K1] * r2 + cam[P_K2] * r2 * r2 + cam[P_K3] * r2 * r2 * r2
+    p1 = cam[P_P1]
+    p2 = cam[P_P2]
+    xd = xb + xb * radial + p1 * (r2 + 2.0 * xb * xb) + 2.0 * p2 * xb * yb
+    yd = yb + yb * radial + 2.0 * p1 * xb * yb + p2 * (r2 + 2.0 * yb * yb)
+    sh = cam[P_SH]
+    return cam[P_SC] * xd - np.sin(sh) * yd, np.cos(sh) * yd
+
+
+@njit(cache=True, nogil=True)
+def distort_metric_jac(cam, xb, yb):
+    """Jacobian d(x', y') / d(x̄, ȳ) of :func:`distort_metric` (2×2, row-major tuple)."""
+    r2 = xb * xb + yb * yb
+    k1 = cam[P_K1]
+    k2 = cam[P_K2]
+    k3 = cam[P_K3]
+    p1 = cam[P_P1]
+    p2 = cam[P_P2]
+    radial = k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    drad = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r2 * r2  # d radial / d r2
+    # d r2/dx = 2x
+    dxd_dx = 1.0 + radial + xb * drad * 2.0 * xb + p1 * 6.0 * xb + 2.0 * p2 * yb
+    dxd_dy = xb * drad * 2.0 * yb + p1 * 2.0 * yb + 2.0 * p2 * xb
+    dyd_dx = yb * drad * 2.0 * xb + 2.0 * p1 * yb + p2 * 2.0 * xb
+    dyd_dy = 1.0 + radial + yb * drad * 2.0 * yb + 2.0 * p1 * xb + p2 * 6.0 * yb
+    sc = cam[P_SC]
+    s = np.sin(cam[P_SH])
+    c = np.cos(cam[P_SH])
+    return (
+        sc * dxd_dx - s * dyd_dx,
+        sc * dxd_dy - s * dyd_dy,
+        c * dyd_dx,
+        c * dyd_dy,
+    )
+
+
+@njit(cache=True, nogil=True)
+def metric_to_pixel(cam, x, y):
+    """Sensor metric coordinates [mm] (centre origin, y up) → pixel (u, v)."""
+    u = (cam[P_W] - 1.0) * 0.5 + x / cam[P_PX]
+    v = (cam[P_H] - 1.0) * 0.5 - y / cam[P_PY]
+    return u, v
+
+
+@njit(cache=True, nogil=True)
+def pixel_to_metric(cam, u, v):
+    """Pixel (u, v) → sensor metric coordinates [mm] (centre origin, y up)."""
+    x = (u - (cam[P_W] - 1.0) * 0.5) * cam[P_PX]
+    y = -(v - (cam[P_H] - 1.0) * 0.5) * cam[P_PY]
+    return x, y
+
+
+@njit(cache=True, nogil=True)
+def camera_frame(cam, X, Y, Z):
+    """Object point [mm] → camera-frame coordinates R^T (X − X0) [mm]."""
+    dx = X - cam[P_X0]
+    dy = Y - cam[P_X0 + 1]
+    dz = Z - cam[P_X0 + 2]
+    r = P_R
+    xc = cam[r + 0] * dx + cam[r + 3] * dy + cam[r + 6] * dz
+    yc = cam[r + 1] * dx + cam[r + 4] * dy + cam[r + 7] * dz
+    zc = cam[r + 2] * dx + cam[r + 5] * dy + cam[r + 8] * dz
+    return xc, yc, zc
+
+
+@njit(cache=True, nogil=True)
+def project_point(cam, X, Y, Z):
+    """Collinearity: object point [mm] → pixel (u, v); (nan, nan) behind the camera."""
+    xc, yc, zc = camera_frame(cam, X, Y, Z)
+    if zc >= 0.0:
+        return np.nan, np.nan
+    c = cam[P_C]
+    xb = -c * xc / zc
+    yb = -c * yc / zc
+    xd, yd = distort_metric(cam, xb, yb)
+    return metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
+
+
+@njit(cache=True, nogil=True)
+def project_point_jac(cam, X, Y, Z):
+    """Pixel (u, v) and Jacobian d(u, v)/d(X, Y, Z) [px/mm] as (u, v, j00, j01, j02, j10, j11, j12)."""
+    xc, yc, zc = camera_frame(cam, X, Y, Z)
+    if zc >= 0.0:
+        n = np.nan
+        return n, n, n, n, n, n, n, n
+    c = cam[P_C]
+    xb = -c * xc / zc
+    yb = -c * yc / zc
+    xd, yd = distort_metric(cam, xb, yb)
+    u, v = metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
+    a00, a01, a10, a11 = distort_metric_jac(cam, xb, yb)
+    r = P_R
+    # d xb / d(camera frame) = -c/zc * (1, 0, -xc/zc)
+    f = -c / zc
+    out = np.empty(6)
+    for k in range(3):
+        # column k of R^T wrt object coordinate k: d(xc,yc,zc)/dX_k = (R[k,0], R[k,1], R[k,2])
+        dxc = cam[r + 3 * k + 0]
+        dyc = cam[r + 3 * k + 1]
+        dzc = cam[r + 3 * k + 2]
+        dxb = f * (dxc - xc / zc * dzc)
+        dyb = f * (dyc - yc / zc * dzc)
+        dxm = a00 * dxb + a01 * dyb
+        dym = a10 * dxb + a11 * dyb
+        out[k] = dxm / cam[P_PX]
+        out[3 + k] = -dym / cam[P_PY]
+    return u, v, out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+@njit(cache=True, nogil=True)
+def undistort_metric(cam, xd, yd, tol_mm, max_iter):
+    """Distorted (x', y') relative to the principal point [mm] → ideal (x̄, ȳ) by Newton iteration."""
+    # invert affinity/shear exactly, then Newton on the full model
+    xb = xd
+    yb = yd
+    for _ in range(max_iter):
+        fx, fy = distort_metric(cam, xb, yb)
+        ex = fx - xd
+        ey = fy - yd
+        if abs(ex) < tol_mm and abs(ey) < tol_mm:
+            break
+        a00, a01, a10, a11 = distort_metric_jac(cam, xb, yb)
+        det = a00 * a11 - a01 * a10
+        if det == 0.0:
+            break
+        xb -= (a11 * ex - a01 * ey) / det
+        yb -= (-a10 * ex + a00 * ey) / det
+    return xb, yb
+
+
+@njit(cache=True, nogil=True)
+def pixel_to_ray_point(cam, u, v, tol_px):
+    """Pixel → unit ray direction in object space (projection centre is the origin of the ray)."""
+    x, y = pixel_to_metric(cam, u, v)
+    tol_mm = tol_px * min(cam[P_PX], cam[P_PY])
+    xb, yb = undistort_metric(cam, x - cam[P_XH], y - cam[P_YH], tol_mm, 50)
+    # camera-frame direction (xb, yb, -c)
+    dc0 = xb
+    dc1 = yb
+    dc2 = -cam[P_C]
+    r = P_R
+    d0 = cam[r + 0] * dc0 + cam[r + 1] * dc1 + cam[r + 2] * dc2
+    d1 = cam[r + 3] * dc0 + cam[r + 4] * dc1 + cam[r + 5] * dc2
+    d2 = cam[r + 6] * dc0 + cam[r + 7] * dc1 + cam[r + 8] * dc2
+    n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / n, d1 / n, d2 / n
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def project_many(cam, pts):
+    n = pts.shape[0]
+    out = np.empty((n, 2))
+    for i in prange(n):
+        u, v = project_point(cam, pts[i, 0], pts[i, 1], pts[i, 2])
+        out[i, 0] = u
+        out[i, 1] = v
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def project_jac_many(cam, pts):
+    n = pts.shape[0]
+    uv = np.empty((n, 2))
+    jac = np.empty((n, 2, 3))
+    for i in prange(n):
+        res = project_point_jac(cam, pts[i, 0], pts[i, 1], pts[i, 2])
+        uv[i, 0] = res[0]
+        uv[i, 1] = res[1]
+        for k in range(3):
+            jac[i, 0, k] = res[2 + k]
+            jac[i, 1, k] = res[5 + k]
+    return uv, jac
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def rays_many(cam, uv, tol_px):
+    n = uv.shape[0]
+    out = np.empty((n, 3))
+    for i in prange(n):
+        d0, d1, d2 = pixel_to_ray_point(cam, uv[i, 0], uv[i, 1], tol_px)
+        out[i, 0] = d0
+        out[i, 1] = d1
+        out[i, 2] = d2
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def distort_pixels_many(cam, uv_ideal):
+    """Ideal (distortion-free) pixels → distorted pixels of the same camera."""
+    n = uv_ideal.shape[0]
+    out = np.empty((n, 2))
+    for i in prange(n):
+        x, y = pixel_to_metric(cam, uv_ideal[i, 0], uv_ideal[i, 1])
+        xd, yd = distort_metric(cam, x - cam[P_XH], y - cam[P_YH])
+        u, v = metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
+        out[i, 0] = u
+        out[i, 1] = v
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def undistort_pixels_many(cam, uv, tol_px):
+    """Distorted (measured) pixels → ideal (distortion-free) pixels of the same camera."""
+    n = uv.shape[0]
+    out = np.empty((n, 2))
+    tol_mm = tol_px * min(cam[P_PX], cam[P_PY])
+    for i in prange(n):
+        x, y = pixel_to_metric(cam, uv[i, 0], uv[i, 1])
+        xb, yb = undistort_metric(cam, x - cam[P_XH], y - cam[P_YH], tol_mm, 50)
+        u, v = metric_to_pixel(cam, xb + cam[P_XH], yb + cam[P_YH])
+        out[i, 0] = u
+        out[i, 1] = v
+    return out
+
+
+@njit(cache=True, nogil=True)
+def bilinear(img, u, v):
+    """Bilinear grey value at pixel (u, v) (integers are pixel centres); nan outside."""
+    h, w = img.shape
+    if u < 0.0 or v < 0.0 or u > w - 1.0 or v > h - 1.0:
+        return np.nan
+    i0 = int(np.floor(v))
+    j0 = int(np.floor(u))
+    if i0 >= h - 1:
+        i0 = h - 2
+    if j0 >= w - 1:
+        j0 = w - 2
+    fy = v - i0
+    fx = u - j0
+    return (
+        img[i0, j0] * (1 - fx) * (1 - fy)
+        + img[i0, j0 + 1] * fx * (1 - fy)
+        + img[i0 + 1, j0] * (1 - fx) * fy
+        + img[i0 + 1, j0 + 1] * fx * fy
+    )
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def undistort_image_kernel(cam, img):
+    """Appendix A.2.2 / fig. A.8: for each pixel of the new image, add the distortion and resample."""
+    h, w = img.shape
+    out = np.zeros((h, w))
+    for i in prange(h):
+        for j in range(w):
+            x, y = pixel_to_metric(cam, float(j), float(i))
+            xd, yd = distort_metric(cam, x - cam[P_XH], y - cam[P_YH])
+            u, v = metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
+            g = bilinear(img, u, v)
+            if not np.isnan(g):
+                out[i, j] = g
+    return out

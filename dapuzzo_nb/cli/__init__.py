@@ -1,0 +1,1 @@
+"""Command-line interface: ``dapuzzo`` (see :mod:`dapuzzo_nb.cli.main`)."""
