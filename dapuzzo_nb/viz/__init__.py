@@ -1,1 +1,1 @@
-"""viz step."""
+"""Visualisation helpers: PyVista scenes, matplotlib figures, progress."""
