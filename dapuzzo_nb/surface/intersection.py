@@ -1,0 +1,335 @@
+"""Forward ray intersection with covariance (thesis section 5.1.1, eq. 5.6; Helmert point error eq. 6.1).
+
+For every object point the rays of all cameras that see it are intersected by least squares on the
+collinearity equations (distortion included): observations are the measured pixels (u, v), unknowns
+the object point (X, Y, Z) [mm], weights P = diag(1 / σ_uv²) from the image precision of the
+matched positions (σ from least squares matching) [px].
+
+1. initial value: the midpoint of the rays, min Σ ‖(I − d dᵀ)(X − X0)‖² (undistorted rays);
+2. Gauss–Newton on v = A δX − l with A = ∂(u, v)/∂(X, Y, Z) from
+   :func:`dapuzzo_nb.camera.kernels.project_point_jac`, l = observed − projected;
+3. cofactor matrix Qxx = (AᵀPA)⁻¹ [mm² per unit weight], redundancy r = 2·n_rays − 3,
+   σ̂0² = vᵀPv / r.
+
+Covariance (``variance=``):
+
+- ``"a-posteriori"`` (the thesis, eq. 5.6): C = σ̂0² Qxx. With ``sigma_px=1`` σ̂0 is the image
+  residual level in px; with LSM precisions as weights σ̂0 is the ratio actual / predicted.
+- ``"a-priori"``: C = Qxx, i.e. the image precisions are taken as true (σ0 = 1); use it when the
+  σ of the matched positions are trusted or when there are only two rays (r = 1).
+
+σX, σY, σZ = √diag(C); Helmert σ = √tr(C) (eq. 6.1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numba import njit, prange
+
+from dapuzzo_nb.camera import kernels as K
+from dapuzzo_nb.errors import InputError
+
+__all__ = ["Intersection", "IntersectionStatus", "STATUS_NAMES", "forward_intersection", "pack_cameras"]
+
+
+class IntersectionStatus(IntEnum):
+    """Per-point status codes of :func:`forward_intersection`."""
+
+    OK = 0
+    TOO_FEW_RAYS = 1
+    ILL_CONDITIONED = 2  # near-parallel rays (intersection angle below ``min_angle_deg``)
+    BEHIND_CAMERA = 3
+    BLUNDER = 4  # σ above ``blunder_mm`` (table 6.1) or a residual above ``max_residual_px``
+
+
+STATUS_NAMES = ("ok", "too few rays", "ill-conditioned", "behind camera", "blunder")
+
+
+@dataclass(frozen=True, eq=False)
+class Intersection:
+    """Result of :func:`forward_intersection` for n points seen by k cameras.
+
+    xyz (n, 3) [mm]; cov (n, 3, 3) [mm²]; sigma_xyz (n, 3) [mm]; sigma (n,) Helmert point error [mm];
+    sigma0 (n,) a-posteriori σ̂0 (unit weight; px when sigma_px = 1; NaN where redundancy is 0);
+    residuals_px (n, k, 2) observed − projected [px] (NaN where a camera does not see the point);
+    n_rays (n,); redundancy (n,) = 2·n_rays − 3; status (n,) int8, see :class:`IntersectionStatus`;
+    camera_names (k,); variance: "a-posteriori" or "a-priori".
+    xyz and cov are NaN only where status is "too few rays" (or the normal matrix is singular).
+    """
+
+    xyz: np.ndarray
+    cov: np.ndarray
+    sigma_xyz: np.ndarray
+    sigma: np.ndarray
+    sigma0: np.ndarray
+    residuals_px: np.ndarray
+    n_rays: np.ndarray
+    redundancy: np.ndarray
+    status: np.ndarray
+    camera_names: tuple[str, ...]
+    variance: str
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of points with status "ok"."""
+        return self.status == IntersectionStatus.OK
+
+    def status_names(self) -> np.ndarray:
+        """Status of each point as its name (object array of str)."""
+        return np.array(STATUS_NAMES, dtype=object)[self.status]
+
+    def counts(self) -> dict[str, int]:
+        """Number of points per status name."""
+        return {name: int(np.sum(self.status == code)) for code, name in enumerate(STATUS_NAMES)}
+
+
+def pack_cameras(cameras) -> np.ndarray:
+    """Cameras → (k, N_PACKED) float64 array of :meth:`Camera.packed` rows."""
+    cams = list(cameras)
+    if not cams:
+        raise InputError("forward_intersection: 'cameras' is empty")
+    return np.ascontiguousarray(np.stack([np.asarray(c.packed(), dtype=np.float64) for c in cams]))
+
+
+@njit(cache=True, nogil=True)
+def _inv3_sym(a):
+    """Inverse of a symmetric 3×3 matrix by cofactors; returns (inverse, determinant)."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
+    inv = np.empty((3, 3))
+    if det == 0.0 or not np.isfinite(det):
+        inv[:, :] = np.nan
+        return inv, det
+    inv[0, 0] = c00 / det
+    inv[1, 0] = c01 / det
+    inv[2, 0] = c02 / det
+    inv[0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) / det
+    inv[1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) / det
+    inv[2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) / det
+    inv[0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) / det
+    inv[1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) / det
+    inv[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) / det
+    return inv, det
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, blunder_mm, max_res_px):
+    """Kernel of :func:`forward_intersection`; sig (n, k, 2) σ [px]; cos_max = cos(min angle)."""
+    n = uv.shape[0]
+    k = uv.shape[1]
+    xyz = np.full((n, 3), np.nan)
+    cov = np.full((n, 3, 3), np.nan)
+    res = np.full((n, k, 2), np.nan)
+    s0 = np.full(n, np.nan)
+    nr = np.zeros(n, dtype=np.int64)
+    status = np.zeros(n, dtype=np.int8)
+    for i in prange(n):
+        dirs = np.empty((k, 3))
+        seen = np.zeros(k, dtype=np.bool_)
+        m = 0
+        for j in range(k):
+            if np.isfinite(uv[i, j, 0]) and np.isfinite(uv[i, j, 1]):
+                d0, d1, d2 = K.pixel_to_ray_point(cams[j], uv[i, j, 0], uv[i, j, 1], 1e-7)
+                dirs[j, 0] = d0
+                dirs[j, 1] = d1
+                dirs[j, 2] = d2
+                seen[j] = True
+                m += 1
+        nr[i] = m
+        if m < 2:
+            status[i] = 1
+            continue
+        # intersection angle: the widest pair of rays
+        cmin = 1.0
+        for a in range(k):
+            if not seen[a]:
+                continue
+            for b in range(a + 1, k):
+                if not seen[b]:
+                    continue
+                cab = abs(dirs[a, 0] * dirs[b, 0] + dirs[a, 1] * dirs[b, 1] + dirs[a, 2] * dirs[b, 2])
+                if cab < cmin:
+                    cmin = cab
+        ill = cmin > cos_max
+        # midpoint of the rays: Σ (I − d dᵀ) X = Σ (I − d dᵀ) X0
+        A = np.zeros((3, 3))
+        bvec = np.zeros(3)
+        for j in range(k):
+            if not seen[j]:
+                continue
+            for r in range(3):
+                for c in range(3):
+                    e = (1.0 if r == c else 0.0) - dirs[j, r] * dirs[j, c]
+                    A[r, c] += e
+                    bvec[r] += e * cams[j, K.P_X0 + c]
+        Ainv, det = _inv3_sym(A)
+        if not np.isfinite(det) or det <= 1e-14 * (A[0, 0] + A[1, 1] + A[2, 2]) ** 3:
+            status[i] = 2
+            continue
+        X = np.empty(3)
+        for r in range(3):
+            X[r] = Ainv[r, 0] * bvec[0] + Ainv[r, 1] * bvec[1] + Ainv[r, 2] * bvec[2]
+        # Gauss–Newton on the collinearity equations
+        behind = False
+        N = np.zeros((3, 3))
+        Ninv = np.zeros((3, 3))
+        for _it in range(max_iter):
+            N[:, :] = 0.0
+            g = np.zeros(3)
+            for j in range(k):
+                if not seen[j]:
+                    continue
+                p = K.project_point_jac(cams[j], X[0], X[1], X[2])
+                if not np.isfinite(p[0]):
+                    behind = True
+                    break
+                for q in range(2):
+                    w = 1.0 / (sig[i, j, q] * sig[i, j, q])
+                    lq = uv[i, j, q] - p[q]
+                    for r in range(3):
+                        jr = p[2 + 3 * q + r]
+                        g[r] += w * jr * lq
+                        for c in range(3):
+                            N[r, c] += w * jr * p[2 + 3 * q + c]
+            if behind:
+                break
+            Ninv, det = _inv3_sym(N)
+            if not np.isfinite(det) or det <= 0.0:
+                break
+            step = 0.0
+            for r in range(3):
+                dx = Ninv[r, 0] * g[0] + Ninv[r, 1] * g[1] + Ninv[r, 2] * g[2]
+                X[r] += dx
+                step += dx * dx
+            if np.sqrt(step) < tol_mm:
+                break
+        if behind:
+            status[i] = 3
+            xyz[i, 0] = X[0]
+            xyz[i, 1] = X[1]
+            xyz[i, 2] = X[2]
+            continue
+        # final residuals with the converged point, vᵀPv
+        vpv = 0.0
+        maxres = 0.0
+        for j in range(k):
+            if not seen[j]:
+                continue
+            u, v = K.project_point(cams[j], X[0], X[1], X[2])
+            if not np.isfinite(u):
+                behind = True
+                continue
+            ru = uv[i, j, 0] - u
+            rv = uv[i, j, 1] - v
+            res[i, j, 0] = ru
+            res[i, j, 1] = rv
+            vpv += ru * ru / (sig[i, j, 0] * sig[i, j, 0]) + rv * rv / (sig[i, j, 1] * sig[i, j, 1])
+            maxres = max(maxres, abs(ru), abs(rv))
+        xyz[i, 0] = X[0]
+        xyz[i, 1] = X[1]
+        xyz[i, 2] = X[2]
+        red = 2 * m - 3
+        s0[i] = np.sqrt(vpv / red)
+        f = s0[i] * s0[i] if a_posteriori else 1.0
+        for r in range(3):
+            for c in range(3):
+                cov[i, r, c] = f * Ninv[r, c]
+        if behind:
+            status[i] = 3
+        elif ill or not np.isfinite(cov[i, 0, 0]):
+            status[i] = 2
+        else:
+            tr = cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]
+            if np.sqrt(tr) > blunder_mm or maxres > max_res_px:
+                status[i] = 4
+    return xyz, cov, res, s0, nr, status
+
+
+def _sigma_array(sigma_px, n: int, k: int) -> np.ndarray:
+    s = np.asarray(sigma_px, dtype=np.float64)
+    if s.ndim == 0:
+        s = np.full((n, k, 2), float(s))
+    elif s.shape == (n, k):
+        s = np.repeat(s[:, :, None], 2, axis=2)
+    elif s.shape != (n, k, 2):
+        raise InputError(f"forward_intersection: 'sigma_px' must be a scalar, ({n}, {k}) or ({n}, {k}, 2); got {s.shape}")
+    return np.ascontiguousarray(s)
+
+
+def forward_intersection(
+    cameras,
+    image_points_px,
+    sigma_px=1.0,
+    *,
+    variance: str = "a-posteriori",
+    blunder_mm: float | None = 1.5,
+    max_residual_px: float | None = None,
+    min_angle_deg: float = 1.0,
+    max_iter: int = 20,
+    tol_mm: float = 1e-9,
+) -> Intersection:
+    """Least-squares forward intersection of the rays of ≥ 2 cameras (section 5.1.1, eq. 5.6, eq. 6.1).
+
+    cameras: k :class:`~dapuzzo_nb.camera.Camera`; image_points_px: (n, k, 2) measured (distorted)
+    pixels, NaN where a camera does not see the point ((k, 2) for one point); sigma_px: image
+    precision [px], scalar, (n, k) or (n, k, 2) (σ of the LSM matched positions);
+    variance: "a-posteriori" (C = σ̂0² Qxx, the thesis) or "a-priori" (C = Qxx).
+    blunder_mm: Helmert σ above it → status "blunder" (1.5 mm in table 6.1; None: off);
+    max_residual_px: any |residual| above it → "blunder" (None: off);
+    min_angle_deg: widest pair of rays below this intersection angle → "ill-conditioned".
+    """
+    cams = list(cameras)
+    packed = pack_cameras(cams)
+    k = packed.shape[0]
+    uv = np.asarray(image_points_px, dtype=np.float64)
+    if uv.ndim == 2 and uv.shape == (k, 2):
+        uv = uv[None]
+    if uv.ndim != 3 or uv.shape[1:] != (k, 2):
+        raise InputError(f"forward_intersection: 'image_points_px' must have shape (n, {k}, 2) for {k} cameras; got {uv.shape}")
+    uv = np.ascontiguousarray(uv)
+    n = uv.shape[0]
+    if np.isinf(uv).any():
+        raise InputError("forward_intersection: 'image_points_px' holds infinite values (use NaN for unseen)")
+    sig = _sigma_array(sigma_px, n, k)
+    seen = np.isfinite(uv).all(axis=2)
+    if seen.shape[0] and not (np.isfinite(sig[seen]) & (sig[seen] > 0)).all():
+        raise InputError("forward_intersection: 'sigma_px' must be finite and > 0 for every observed image point")
+    if variance not in ("a-posteriori", "a-priori"):
+        raise InputError(f"forward_intersection: 'variance' must be 'a-posteriori' or 'a-priori', not {variance!r}")
+    if not (0.0 <= min_angle_deg < 90.0):
+        raise InputError("forward_intersection: 'min_angle_deg' must lie in [0, 90)")
+    if max_iter < 1 or not tol_mm > 0:
+        raise InputError("forward_intersection: 'max_iter' must be ≥ 1 and 'tol_mm' > 0")
+    bl = np.inf if blunder_mm is None else float(blunder_mm)
+    mr = np.inf if max_residual_px is None else float(max_residual_px)
+    if not bl > 0 or not mr > 0:
+        raise InputError("forward_intersection: 'blunder_mm' and 'max_residual_px' must be > 0 (or None)")
+    xyz, cov, res, s0, nr, status = _intersect_kernel(
+        packed, uv, sig, float(np.cos(np.radians(min_angle_deg))), int(max_iter), float(tol_mm),
+        variance == "a-posteriori", bl, mr,
+    )
+    diag = np.diagonal(cov, axis1=1, axis2=2)
+    with np.errstate(invalid="ignore"):
+        sigma_xyz = np.sqrt(diag)
+        sigma = np.sqrt(diag.sum(axis=1))
+    return Intersection(
+        xyz=xyz,
+        cov=cov,
+        sigma_xyz=sigma_xyz,
+        sigma=sigma,
+        sigma0=s0,
+        residuals_px=res,
+        n_rays=nr,
+        redundancy=np.maximum(2 * nr - 3, 0),
+        status=status,
+        camera_names=tuple(c.name for c in cams),
+        variance=variance,
+    )
