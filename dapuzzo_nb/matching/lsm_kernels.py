@@ -1,0 +1,609 @@
+"""Numba kernels of adaptive least squares matching (Gruen 1985; thesis 4.2.3, 7.5.2; anchors.md §3).
+
+The numba-callable interface (stable; documented in docs/lsm.md) is :func:`lsm_point`::
+
+    status = lsm_point(template, search, tu, tv, init, cfg, epi, out)
+
+- ``template``, ``search``: 2-D float64 images indexed [v, u] (integers are pixel centres), both in the
+  representation named by ``cfg[CFG_INTERP]`` (raw grey values for bilinear / bicubic, cubic B-spline
+  coefficients for ``INTERP_BSPLINE3``; see :func:`dapuzzo_nb.matching.lsm.prepare_image`).
+- ``tu``, ``tv``: template point [px]. ``init`` float64[8]: a0 a1 a2 b0 b1 b2 rs rt, the start of the
+  affine map u = a0 + a1 x + a2 y, v = b0 + b1 x + b2 y (x, y: template pixel offsets from (tu, tv)) and
+  of the radiometric model f = rs + rt g (identity: a1 = b2 = rt = 1, others 0; a0, b0 the approximation).
+- ``cfg`` float64[N_CFG] (indices ``CFG_*``), ``epi`` float64[4]: (u_e, v_e, du, dv) point on the
+  epipolar line and unit direction in the search image [px] (ignored when cfg[CFG_EPI_WEIGHT] == 0).
+- ``out`` float64[N_OUT] (indices ``OUT_*``) is filled; the status code (:class:`LSMStatus`) is also
+  returned.
+
+Two formulations share the helpers: inverse compositional Gauss-Newton (IC-GN, template gradients,
+constant Hessian; Baker & Matthews 2004, Pan 2010 for DIC) and the forward Gruen formulation
+(search-image gradients re-computed every iteration, additive update).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+# ---- configuration vector ------------------------------------------------------------------
+CFG_HALF_X = 0  # half patch width [px]: patch width = 2 * half + 1
+CFG_HALF_Y = 1  # half patch height [px]
+CFG_USE_SHIFT = 2  # 1/0: estimate a0, b0
+CFG_USE_AFFINE = 3  # 1/0: estimate a1 a2 b1 b2
+CFG_USE_RAD_SHIFT = 4  # 1/0: estimate rs (radiometric shift)
+CFG_USE_RAD_SCALE = 5  # 1/0: estimate rt (radiometric scale)
+CFG_MAX_ITER = 6  # maximum iterations
+CFG_CONV_SHIFT = 7  # convergence: |change of a0, b0| < this [px]
+CFG_CONV_AFFINE = 8  # convergence: |change of a1 a2 b1 b2| < this [1]
+CFG_MAX_SIGMA0 = 9  # quality: sigma0 <= this [grey levels of the template]
+CFG_MAX_SIGMA_XY = 10  # quality: sigma_u, sigma_v <= this [px]
+CFG_MAX_SHIFT_XY = 11  # quality: |displacement from the start| <= this in u and v [px]
+CFG_EPI_WEIGHT = 12  # epipolar pseudo-observation weight as a multiple of n patch pixels (0 = off)
+CFG_MAX_EPI = 13  # quality: |distance to the epipolar line| <= this [px] (inf = no check)
+CFG_INTERP = 14  # INTERP_BILINEAR, INTERP_BICUBIC or INTERP_BSPLINE3
+CFG_MIN_ZNCC = 15  # quality: ZNCC >= this (-1 = no check)
+CFG_DET_TOL = 16  # determinability: suppress a parameter whose Cholesky pivot < tol * diagonal
+CFG_FORMULATION = 17  # FORM_INVERSE_COMPOSITIONAL or FORM_FORWARD
+CFG_RESERVED_18 = 18
+CFG_RESERVED_19 = 19
+N_CFG = 20
+
+INTERP_BILINEAR = 0
+INTERP_BICUBIC = 1  # Keys cubic convolution, a = -0.5, on raw grey values
+INTERP_BSPLINE3 = 2  # cubic B-spline on prefiltered coefficients (scipy.ndimage.spline_filter)
+
+FORM_INVERSE_COMPOSITIONAL = 0
+FORM_FORWARD = 1
+
+# ---- output vector -------------------------------------------------------------------------
+OUT_U = 0  # matched position u [px] (= a0)
+OUT_V = 1  # matched position v [px] (= b0)
+OUT_SIGMA0 = 2  # a-posteriori sigma0 [grey levels of the template]
+OUT_SIGMA_U = 3  # standard deviation of u [px]
+OUT_SIGMA_V = 4  # standard deviation of v [px]
+OUT_ZNCC = 5  # ZNCC between template patch and final resampled search patch
+OUT_ITER = 6  # iterations done
+OUT_A0 = 7  # a0 a1 a2 b0 b1 b2 at 7..12
+OUT_RS = 13  # radiometric shift rs (f = rs + rt g) [grey levels]
+OUT_RT = 14  # radiometric scale rt [1]
+OUT_EPI_DIST = 15  # signed distance to the epipolar line [px] (0 when no epipolar constraint)
+OUT_STATUS = 16  # status code (LSMStatus) as float
+OUT_SHIFT_U = 17  # displacement from the start approximation u [px]
+OUT_SHIFT_V = 18  # displacement from the start approximation v [px]
+OUT_N_PARAMS = 19  # parameters estimated in the last iteration (after suppression)
+N_OUT = 20
+
+# status codes (mirror of status.LSMStatus; numba cannot use IntEnum members cheaply)
+ST_ACCEPTED = 0
+ST_NOT_CONVERGED = 1
+ST_SINGULAR = 2
+ST_LEFT_IMAGE = 3
+ST_TEMPLATE_BORDER = 4
+ST_SIGMA0 = 5
+ST_SIGMA_XY = 6
+ST_SHIFT = 7
+ST_EPIPOLAR = 8
+ST_ZNCC = 9
+ST_DIVERGED = 10
+ST_INVALID = 11
+
+
+# ---- interpolation ------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def interp_margin(mode):
+    """(low, high) margins [px] of the valid sample region: u in [low, w - 1 - high]."""
+    if mode == INTERP_BILINEAR:
+        return 0.0, 0.0
+    return 1.0, 2.0
+
+
+@njit(cache=True, nogil=True)
+def sample(img, u, v, mode):
+    """Grey value at (u, v) [px] by ``mode``; the caller guarantees (u, v) is inside the valid region."""
+    h, w = img.shape
+    j0 = int(np.floor(u))
+    i0 = int(np.floor(v))
+    fx = u - j0
+    fy = v - i0
+    if mode == INTERP_BILINEAR:
+        if j0 >= w - 1:
+            j0 = w - 2
+            fx = u - j0
+        if i0 >= h - 1:
+            i0 = h - 2
+            fy = v - i0
+        r0 = img[i0, j0] + fx * (img[i0, j0 + 1] - img[i0, j0])
+        r1 = img[i0 + 1, j0] + fx * (img[i0 + 1, j0 + 1] - img[i0 + 1, j0])
+        return r0 + fy * (r1 - r0)
+    if j0 >= w - 2:
+        j0 = w - 3
+        fx = u - j0
+    if i0 >= h - 2:
+        i0 = h - 3
+        fy = v - i0
+    if mode == INTERP_BICUBIC:
+        wx0, wx1, wx2, wx3 = _keys_weights(fx)
+        wy0, wy1, wy2, wy3 = _keys_weights(fy)
+    else:
+        wx0, wx1, wx2, wx3 = _bspline_weights(fx)
+        wy0, wy1, wy2, wy3 = _bspline_weights(fy)
+    acc = 0.0
+    for k in range(4):
+        i = i0 - 1 + k
+        row = wx0 * img[i, j0 - 1] + wx1 * img[i, j0] + wx2 * img[i, j0 + 1] + wx3 * img[i, j0 + 2]
+        if k == 0:
+            acc += wy0 * row
+        elif k == 1:
+            acc += wy1 * row
+        elif k == 2:
+            acc += wy2 * row
+        else:
+            acc += wy3 * row
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _keys_weights(t):
+    a = -0.5
+    t1 = 1.0 + t
+    t2 = 1.0 - t
+    t3 = 2.0 - t
+    w0 = ((a * t1 - 5.0 * a) * t1 + 8.0 * a) * t1 - 4.0 * a
+    w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0
+    w2 = ((a + 2.0) * t2 - (a + 3.0)) * t2 * t2 + 1.0
+    w3 = ((a * t3 - 5.0 * a) * t3 + 8.0 * a) * t3 - 4.0 * a
+    return w0, w1, w2, w3
+
+
+@njit(cache=True, nogil=True)
+def _bspline_weights(t):
+    s = 1.0 - t
+    t2 = t * t
+    return s * s * s / 6.0, (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t2 * t / 6.0
+
+
+@njit(cache=True, nogil=True)
+def _patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
+    """True if the four corners of the warped (2hx+1)x(2hy+1) patch lie in the valid sample region."""
+    h, w = img.shape
+    umax = w - 1.0 - hi
+    vmax = h - 1.0 - hi
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            x = sx * hx
+            y = sy * hy
+            u = a0 + a1 * x + a2 * y
+            v = b0 + b1 * x + b2 * y
+            if not (u >= lo and u <= umax and v >= lo and v <= vmax):
+                return False
+    return True
+
+
+# ---- normal equations with suppression of non-determinable parameters ----------------------
+@njit(cache=True, nogil=True)
+def _solve_adaptive(N, b, active, det_tol, L, x):
+    """Cholesky of the active part of N (8x8) with suppression (Gruen's adaptive LSM).
+
+    A parameter whose pivot falls below det_tol * N_ii (multiple correlation with the earlier ones
+    > sqrt(1 - det_tol)) is suppressed (its update fixed at 0). Parameter order: a0 b0 first, so they
+    are judged on their own. Returns the number of estimated parameters, or -1 if a0 or b0 that should
+    be estimated is not determinable.
+    """
+    m = 8
+    for i in range(m):
+        for j in range(m):
+            L[i, j] = 0.0
+    n_used = 0
+    for i in range(m):
+        if not active[i]:
+            continue
+        d = N[i, i]
+        for k in range(i):
+            d -= L[i, k] * L[i, k]
+        if not (N[i, i] > 1e-12 and d > det_tol * N[i, i]):
+            if i < 2:
+                return -1
+            active[i] = False
+            continue
+        lii = np.sqrt(d)
+        L[i, i] = lii
+        n_used += 1
+        for j in range(i + 1, m):
+            if active[j]:
+                s = N[j, i]
+                for k in range(i):
+                    s -= L[j, k] * L[i, k]
+                L[j, i] = s / lii
+    # forward substitution L y = b, back substitution L^T x = y
+    for i in range(m):
+        if active[i]:
+            s = b[i]
+            for k in range(i):
+                s -= L[i, k] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
+    for i in range(m - 1, -1, -1):
+        if active[i]:
+            s = x[i]
+            for k in range(i + 1, m):
+                s -= L[k, i] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
+    return n_used
+
+
+@njit(cache=True, nogil=True)
+def _shift_cofactors(L, active):
+    """Q = N^-1 restricted to (a0, b0): (q00, q01, q11) from the Cholesky factor of the active set."""
+    m = 8
+    q = np.zeros((2, 2))
+    y = np.zeros(m)
+    for c in range(2):
+        # solve L L^T z = e_c
+        for i in range(m):
+            if active[i]:
+                s = 1.0 if i == c else 0.0
+                for k in range(i):
+                    s -= L[i, k] * y[k]
+                y[i] = s / L[i, i]
+            else:
+                y[i] = 0.0
+        for i in range(m - 1, -1, -1):
+            if active[i]:
+                s = y[i]
+                for k in range(i + 1, m):
+                    s -= L[k, i] * y[k]
+                y[i] = s / L[i, i]
+            else:
+                y[i] = 0.0
+        q[0, c] = y[0]
+        q[1, c] = y[1]
+    return q[0, 0], 0.5 * (q[0, 1] + q[1, 0]), q[1, 1]
+
+
+# ---- the single-point matcher -------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def lsm_point(template, search, tu, tv, init, cfg, epi, out):
+    """Adaptive LSM of one point; fills ``out`` (layout ``OUT_*``) and returns the status code."""
+    for k in range(N_OUT):
+        out[k] = np.nan
+    out[OUT_ITER] = 0.0
+    out[OUT_EPI_DIST] = 0.0
+    out[OUT_N_PARAMS] = 0.0
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    mode = int(cfg[CFG_INTERP])
+    forward = int(cfg[CFG_FORMULATION]) == FORM_FORWARD
+    max_iter = int(cfg[CFG_MAX_ITER])
+    det_tol = cfg[CFG_DET_TOL]
+    a0, a1, a2, b0, b1, b2, rs, rt = init[0], init[1], init[2], init[3], init[4], init[5], init[6], init[7]
+    ok = np.isfinite(tu) and np.isfinite(tv)
+    for k in range(8):
+        ok = ok and np.isfinite(init[k])
+    if not ok or rt == 0.0 or hx < 1 or hy < 1:
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    u_start = a0
+    v_start = b0
+    lo, hi = interp_margin(mode)
+    # template patch with a one-pixel frame for the central-difference gradients
+    if not _patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
+        out[OUT_STATUS] = ST_TEMPLATE_BORDER
+        return ST_TEMPLATE_BORDER
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
+    fr = np.empty((ny + 2, nx + 2))
+    for i in range(ny + 2):
+        for j in range(nx + 2):
+            fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
+    F = np.empty(n)
+    GX = np.empty(n)
+    GY = np.empty(n)
+    sf = 0.0
+    sff = 0.0
+    p = 0
+    for i in range(ny):
+        for j in range(nx):
+            F[p] = fr[i + 1, j + 1]
+            GX[p] = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
+            GY[p] = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
+            sf += F[p]
+            sff += F[p] * F[p]
+            p += 1
+    use = np.zeros(8, dtype=np.bool_)
+    use[0] = use[1] = cfg[CFG_USE_SHIFT] != 0.0
+    use[2] = use[3] = use[4] = use[5] = cfg[CFG_USE_AFFINE] != 0.0
+    use[6] = cfg[CFG_USE_RAD_SCALE] != 0.0
+    use[7] = cfg[CFG_USE_RAD_SHIFT] != 0.0
+    # internal parameter order: a0 b0 a1 a2 b1 b2 scale shift
+    H0 = np.zeros((8, 8))
+    if not forward:
+        J = np.empty(8)
+        p = 0
+        for i in range(ny):
+            y = float(i - hy)
+            for j in range(nx):
+                x = float(j - hx)
+                J[0] = GX[p]
+                J[1] = GY[p]
+                J[2] = GX[p] * x
+                J[3] = GX[p] * y
+                J[4] = GY[p] * x
+                J[5] = GY[p] * y
+                J[6] = F[p]
+                J[7] = 1.0
+                for r in range(8):
+                    jr = J[r]
+                    for c in range(r, 8):
+                        H0[r, c] += jr * J[c]
+                p += 1
+        for r in range(8):
+            for c in range(r):
+                H0[r, c] = H0[c, r]
+    # IC radiometry is g = alpha f + beta (applied to the template); Gruen's f = rs + rt g
+    alpha = 1.0 / rt
+    beta = -rs / rt
+    epi_w = cfg[CFG_EPI_WEIGHT] * n
+    use_epi = epi_w > 0.0
+    nu_e = -epi[3]
+    nv_e = epi[2]
+    N = np.zeros((8, 8))
+    b = np.zeros(8)
+    L = np.zeros((8, 8))
+    dx = np.zeros(8)
+    active = np.zeros(8, dtype=np.bool_)
+    acc = np.zeros(8)
+    status = ST_NOT_CONVERGED
+    ltl = 0.0
+    sg = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    n_used = 0
+    it = 0
+    gw = np.empty((ny + 2, nx + 2)) if forward else np.empty((1, 1))
+    big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
+    while it < max_iter:
+        it += 1
+        if forward:
+            inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi)
+        else:
+            inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi)
+        if not inside:
+            status = ST_LEFT_IMAGE
+            break
+        for r in range(8):
+            acc[r] = 0.0
+            b[r] = 0.0
+            active[r] = use[r]
+        ltl = 0.0
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        if not forward:
+            p = 0
+            for i in range(ny):
+                y = float(i - hy)
+                u_row = a0 + a2 * y
+                v_row = b0 + b2 * y
+                for j in range(nx):
+                    x = float(j - hx)
+                    g = sample(search, u_row + a1 * x, v_row + b1 * x, mode)
+                    fp = F[p]
+                    l = g - alpha * fp - beta
+                    tx = GX[p] * l
+                    ty = GY[p] * l
+                    acc[0] += tx
+                    acc[1] += ty
+                    acc[2] += tx * x
+                    acc[3] += tx * y
+                    acc[4] += ty * x
+                    acc[5] += ty * y
+                    acc[6] += fp * l
+                    acc[7] += l
+                    ltl += l * l
+                    sg += g
+                    sgg += g * g
+                    sfg += fp * g
+                    p += 1
+            for r in range(8):
+                sr = alpha if r < 6 else 1.0
+                b[r] = sr * acc[r]
+                for c in range(8):
+                    sc = alpha if c < 6 else 1.0
+                    N[r, c] = sr * sc * H0[r, c]
+            if use_epi:
+                # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
+                d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+                c0 = nu_e * a1 + nv_e * b1
+                c1 = nu_e * a2 + nv_e * b2
+                N[0, 0] += epi_w * c0 * c0
+                N[0, 1] += epi_w * c0 * c1
+                N[1, 0] += epi_w * c0 * c1
+                N[1, 1] += epi_w * c1 * c1
+                b[0] += epi_w * c0 * d
+                b[1] += epi_w * c1 * d
+                ltl += epi_w * d * d
+        else:
+            # Gruen: resample the search patch (with a frame) and take its gradients
+            for i in range(ny + 2):
+                y = float(i - hy - 1)
+                for j in range(nx + 2):
+                    x = float(j - hx - 1)
+                    gw[i, j] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+            det = a1 * b2 - a2 * b1
+            # d/du = A^-T d/dx
+            i11 = b2 / det
+            i12 = -b1 / det
+            i21 = -a2 / det
+            i22 = a1 / det
+            for r in range(8):
+                for c in range(8):
+                    N[r, c] = 0.0
+            J = np.empty(8)
+            for i in range(ny):
+                y = float(i - hy)
+                for j in range(nx):
+                    x = float(j - hx)
+                    g = gw[i + 1, j + 1]
+                    gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
+                    gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
+                    gu = rt * (i11 * gxx + i12 * gyy)
+                    gv = rt * (i21 * gxx + i22 * gyy)
+                    fp = F[i * nx + j]
+                    l = fp - rs - rt * g
+                    J[0] = gu
+                    J[1] = gv
+                    J[2] = gu * x
+                    J[3] = gu * y
+                    J[4] = gv * x
+                    J[5] = gv * y
+                    J[6] = g
+                    J[7] = 1.0
+                    for r in range(8):
+                        jr = J[r]
+                        b[r] += jr * l
+                        for c in range(r, 8):
+                            N[r, c] += jr * J[c]
+                    ltl += l * l
+                    sg += g
+                    sgg += g * g
+                    sfg += fp * g
+            for r in range(8):
+                for c in range(r):
+                    N[r, c] = N[c, r]
+            if use_epi:
+                d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+                N[0, 0] += epi_w * nu_e * nu_e
+                N[0, 1] += epi_w * nu_e * nv_e
+                N[1, 0] += epi_w * nu_e * nv_e
+                N[1, 1] += epi_w * nv_e * nv_e
+                b[0] -= epi_w * nu_e * d
+                b[1] -= epi_w * nv_e * d
+                ltl += epi_w * d * d
+        n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
+        if n_used < 0:
+            status = ST_SINGULAR
+            break
+        # update
+        if not forward:
+            m11 = 1.0 + dx[2]
+            m12 = dx[3]
+            m21 = dx[4]
+            m22 = 1.0 + dx[5]
+            mdet = m11 * m22 - m12 * m21
+            if not (mdet > 0.0625):
+                status = ST_DIVERGED
+                break
+            w11 = m22 / mdet
+            w12 = -m12 / mdet
+            w21 = -m21 / mdet
+            w22 = m11 / mdet
+            na1 = a1 * w11 + a2 * w21
+            na2 = a1 * w12 + a2 * w22
+            nb1 = b1 * w11 + b2 * w21
+            nb2 = b1 * w12 + b2 * w22
+            du = na1 * dx[0] + na2 * dx[1]
+            dv = nb1 * dx[0] + nb2 * dx[1]
+            da = max(abs(na1 - a1), abs(na2 - a2), abs(nb1 - b1), abs(nb2 - b2))
+            a0 -= du
+            b0 -= dv
+            a1, a2, b1, b2 = na1, na2, nb1, nb2
+            alpha += dx[6]
+            beta += dx[7]
+            if not (alpha > 1e-3):
+                status = ST_DIVERGED
+                break
+        else:
+            du = dx[0]
+            dv = dx[1]
+            da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
+            a0 += dx[0]
+            b0 += dx[1]
+            a1 += dx[2]
+            a2 += dx[3]
+            b1 += dx[4]
+            b2 += dx[5]
+            rt += dx[6]
+            rs += dx[7]
+            if not (rt > 1e-3):
+                status = ST_DIVERGED
+                break
+        det = a1 * b2 - a2 * b1
+        if not (det > 0.0625 and det < 16.0 and np.isfinite(a0) and np.isfinite(b0)):
+            status = ST_DIVERGED
+            break
+        if abs(a0 - u_start) > big_shift or abs(b0 - v_start) > big_shift:
+            status = ST_SHIFT
+            break
+        if abs(du) < cfg[CFG_CONV_SHIFT] and abs(dv) < cfg[CFG_CONV_SHIFT] and da < cfg[CFG_CONV_AFFINE]:
+            status = ST_ACCEPTED
+            break
+    if not forward:
+        rt = 1.0 / alpha
+        rs = -beta / alpha
+    out[OUT_ITER] = it
+    out[OUT_U] = a0
+    out[OUT_V] = b0
+    out[OUT_A0] = a0
+    out[OUT_A0 + 1] = a1
+    out[OUT_A0 + 2] = a2
+    out[OUT_A0 + 3] = b0
+    out[OUT_A0 + 4] = b1
+    out[OUT_A0 + 5] = b2
+    out[OUT_RS] = rs
+    out[OUT_RT] = rt
+    out[OUT_SHIFT_U] = a0 - u_start
+    out[OUT_SHIFT_V] = b0 - v_start
+    if use_epi:
+        out[OUT_EPI_DIST] = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+    if status == ST_ACCEPTED or status == ST_NOT_CONVERGED or status == ST_SHIFT:
+        out[OUT_N_PARAMS] = n_used
+        # a-posteriori sigma0 from v'Pv = l'Pl - x'A'Pl (last iteration)
+        vtv = ltl
+        for r in range(8):
+            vtv -= dx[r] * b[r]
+        redundancy = n + (1 if use_epi else 0) - n_used
+        if vtv < 0.0:
+            vtv = 0.0
+        s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
+        q00, q01, q11 = _shift_cofactors(L, active)
+        if forward:
+            cuu = q00
+            cvv = q11
+            out[OUT_SIGMA0] = s0
+        else:
+            # position covariance in the search image: A Q A^T (IC shifts live in template coords)
+            cuu = a1 * a1 * q00 + 2.0 * a1 * a2 * q01 + a2 * a2 * q11
+            cvv = b1 * b1 * q00 + 2.0 * b1 * b2 * q01 + b2 * b2 * q11
+            out[OUT_SIGMA0] = s0 / alpha
+        out[OUT_SIGMA_U] = s0 * np.sqrt(max(cuu, 0.0))
+        out[OUT_SIGMA_V] = s0 * np.sqrt(max(cvv, 0.0))
+        dfn = sff - sf * sf / n
+        dgn = sgg - sg * sg / n
+        if dfn > 0.0 and dgn > 0.0:
+            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
+        else:
+            out[OUT_ZNCC] = 0.0
+        if status == ST_ACCEPTED:
+            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
+                status = ST_SHIFT
+            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
+                status = ST_SIGMA0
+            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
+                status = ST_SIGMA_XY
+            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
+                status = ST_EPIPOLAR
+            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
+                status = ST_ZNCC
+    out[OUT_STATUS] = status
+    return status
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def lsm_many(template, search, tpts, init, cfg, epi, out):
+    """:func:`lsm_point` for every row: tpts (n, 2) [px], init (n, 8), epi (n, 4), out (n, N_OUT)."""
+    for k in prange(tpts.shape[0]):
+        lsm_point(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k])

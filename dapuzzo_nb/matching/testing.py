@@ -1,0 +1,94 @@
+"""Exact synthetic image pairs for proving the matcher (ground truth not from interpolation).
+
+The pattern is a sum of isotropic Gaussian blobs (σ_blob ≥ 1.5 px, hence band-limited to better than
+1e-5 at the Nyquist frequency) evaluated *analytically* at every pixel centre, in the template frame
+and at affinely warped coordinates in the search frame, then optional Gaussian noise is added.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from dapuzzo_nb.errors import InputError
+
+
+@njit(cache=True, nogil=True)
+def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
+    """img[v, u] = base + Σ amp_k exp(-|M (u, v) + t - c_k|² / 2σ²): pattern coordinates X = M u + t."""
+    img = np.full((h, w), base)
+    # inverse map pattern -> image to find each blob's footprint
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    i00 = m[1, 1] / det
+    i01 = -m[0, 1] / det
+    i10 = -m[1, 0] / det
+    i11 = m[0, 0] / det
+    smax = np.sqrt(max(i00 * i00 + i10 * i10, i01 * i01 + i11 * i11))
+    rad = 6.0 * sigma * smax * 1.5 + 2.0
+    inv2s2 = 0.5 / (sigma * sigma)
+    for k in range(cx.shape[0]):
+        px = cx[k] - t[0]
+        py = cy[k] - t[1]
+        uc = i00 * px + i01 * py
+        vc = i10 * px + i11 * py
+        u0 = max(0, int(np.floor(uc - rad)))
+        u1 = min(w - 1, int(np.ceil(uc + rad)))
+        v0 = max(0, int(np.floor(vc - rad)))
+        v1 = min(h - 1, int(np.ceil(vc + rad)))
+        for v in range(v0, v1 + 1):
+            for u in range(u0, u1 + 1):
+                X = m[0, 0] * u + m[0, 1] * v + t[0] - cx[k]
+                Y = m[1, 0] * u + m[1, 1] * v + t[1] - cy[k]
+                r2 = (X * X + Y * Y) * inv2s2
+                if r2 < 18.0:
+                    img[v, u] += amp[k] * np.exp(-r2)
+    return img
+
+
+@dataclass(frozen=True)
+class SpecklePattern:
+    """Random Gaussian-blob pattern on a plane [pattern px]: centres (k, 2), amplitudes (k,), σ [px]."""
+
+    centres: np.ndarray
+    amplitudes: np.ndarray
+    sigma_px: float
+    base: float
+
+    def render(self, shape, affine=None) -> np.ndarray:
+        """Image (h, w) whose pixel (u, v) shows the pattern at X = M (u, v) + t.
+
+        ``affine`` = (M (2, 2), t (2,)) maps image pixels to pattern coordinates (None = identity).
+        """
+        h, w = shape
+        if affine is None:
+            m, t = np.eye(2), np.zeros(2)
+        else:
+            m = np.asarray(affine[0], float).reshape(2, 2)
+            t = np.asarray(affine[1], float).reshape(2)
+        return _render_blobs(
+            int(h), int(w), self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, m, t, self.base
+        )
+
+
+def speckle_pattern(extent_px, *, density=0.12, sigma_px=1.6, contrast=40.0, base=128.0, seed=0) -> SpecklePattern:
+    """Random pattern covering [-20, extent+20]² pattern pixels; ``density`` blobs per px²."""
+    if sigma_px < 1.0:
+        raise InputError(f"speckle_pattern: sigma_px={sigma_px} < 1 px would alias")
+    rng = np.random.default_rng(seed)
+    lo, hi = -20.0, float(extent_px) + 20.0
+    k = int(density * (hi - lo) ** 2)
+    centres = rng.uniform(lo, hi, size=(k, 2))
+    # zero-mean amplitudes; image std ≈ contrast
+    amp = rng.normal(0.0, 1.0, size=k)
+    var_per_blob = density * np.pi * sigma_px**2  # ∫ exp(-r²/σ²) = π σ²
+    amp *= contrast / np.sqrt(var_per_blob)
+    return SpecklePattern(centres, amp, float(sigma_px), float(base))
+
+
+def warp_from_search(A, t):
+    """Search-image affine u_s = A X + t (X template px) → the image-to-pattern map (A^-1, -A^-1 t)."""
+    A = np.asarray(A, float)
+    Ai = np.linalg.inv(A)
+    return Ai, -Ai @ np.asarray(t, float)
