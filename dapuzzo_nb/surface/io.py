@@ -1,0 +1,412 @@
+"""Point-cloud files: PLY (binary little-endian written, ASCII/binary read) and CSV, incremental CSV writer.
+
+PLY vertex properties written (all per point): ``x y z`` (double, mm), ``sigma`` (double, Helmert
+point error, mm), ``cov_xx cov_xy cov_xz cov_yy cov_yz cov_zz`` (double, mm²), ``red green blue``
+(uchar; a grey cloud writes grey three times), ``u_<j> v_<j>`` (double, px, camera j) and every
+diagnostic (double, int or uchar). A ``comment dapuzzo_nb {json}`` header line keeps the camera
+names, the original diagnostic names and whether the colour is grey, so that a round trip returns
+the same :class:`PointCloud`. PLY files of other tools need only ``x y z``; unknown properties
+become diagnostics.
+
+CSV header: ``x_mm,y_mm,z_mm,sigma_mm,cov_xx,…,grey|red,green,blue,u_<camera>,v_<camera>,…,<diagnostics>``
+(:meth:`PointCloud.to_dataframe`); reading also accepts plain ``x,y,z`` (any case) or headerless
+numeric files (first three columns), comma, semicolon or whitespace separated.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dapuzzo_nb.errors import InputError
+
+from .cloud import COV_NAMES, PointCloud, cov_from_columns, cov_to_columns
+
+__all__ = ["write_point_cloud", "read_point_cloud", "write_ply", "read_ply", "write_csv", "read_csv", "PointCloudWriter"]
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_META_TAG = "dapuzzo_nb"
+
+
+def _suffix(path: Path) -> str:
+    s = path.suffix.lower()
+    if s not in (".ply", ".csv", ".txt", ".xyz"):
+        raise InputError(f"{path}: unknown point-cloud format {s!r} (use .ply or .csv)")
+    return s
+
+
+def write_point_cloud(path, cloud: PointCloud, *, binary: bool = True) -> Path:
+    """Write ``cloud`` as PLY (``.ply``; binary little-endian unless ``binary=False``) or CSV (``.csv``)."""
+    path = Path(path)
+    if _suffix(path) == ".ply":
+        return write_ply(path, cloud, binary=binary)
+    return write_csv(path, cloud)
+
+
+def read_point_cloud(path) -> PointCloud:
+    """Read a PLY (ASCII or binary) or CSV point cloud (ours or another tool's plain x, y, z)."""
+    path = Path(path)
+    if _suffix(path) == ".ply":
+        return read_ply(path)
+    return read_csv(path)
+
+
+# --- PLY ---------------------------------------------------------------------------------------
+def _prop_name(name: str) -> str:
+    clean = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    return clean if clean and not clean[0].isdigit() else "d_" + clean
+
+
+def _diag_dtype(a: np.ndarray) -> tuple[str, str]:
+    if a.dtype == bool:
+        return "uchar", "u1"
+    if np.issubdtype(a.dtype, np.integer) and (a.size == 0 or (a.min() >= -(2**31) and a.max() < 2**31)):
+        return "int", "i4"
+    if np.issubdtype(a.dtype, np.number):
+        return "double", "f8"
+    raise InputError(f"diagnostic of dtype {a.dtype} cannot be written to PLY (numeric arrays only)")
+
+
+def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
+    """PLY writer (numpy structured array, no extra dependency); see the module docstring for the properties."""
+    path = Path(path)
+    n = len(cloud)
+    fields: list[tuple[str, str, str, np.ndarray]] = []  # (ply name, ply type, numpy type, data)
+    for k, name in enumerate("xyz"):
+        fields.append((name, "double", "f8", cloud.xyz[:, k]))
+    if cloud.sigma is not None:
+        fields.append(("sigma", "double", "f8", cloud.sigma))
+    if cloud.cov is not None:
+        for name, col in zip(COV_NAMES, cov_to_columns(cloud.cov).T):
+            fields.append((name, "double", "f8", col))
+    meta: dict = {"cameras": list(cloud.camera_names), "diagnostics": {}, "grey": False}
+    if cloud.colour is not None:
+        rgb = np.repeat(cloud.colour[:, None], 3, axis=1) if cloud.colour.ndim == 1 else cloud.colour
+        meta["grey"] = cloud.colour.ndim == 1
+        for k, name in enumerate(("red", "green", "blue")):
+            fields.append((name, "uchar", "u1", rgb[:, k]))
+    if cloud.image_points is not None:
+        for j in range(len(cloud.camera_names)):
+            fields.append((f"u_{j}", "double", "f8", cloud.image_points[:, j, 0]))
+            fields.append((f"v_{j}", "double", "f8", cloud.image_points[:, j, 1]))
+    taken = {f[0] for f in fields}
+    for key, val in cloud.diagnostics.items():
+        pname = _prop_name(key)
+        while pname in taken:
+            pname += "_"
+        taken.add(pname)
+        ptype, ntype = _diag_dtype(val)
+        meta["diagnostics"][pname] = {"name": key, "bool": bool(val.dtype == bool)}
+        fields.append((pname, ptype, ntype, val))
+    fmt = "binary_little_endian" if binary else "ascii"
+    header = ["ply", f"format {fmt} 1.0", f"comment {_META_TAG} {json.dumps(meta, ensure_ascii=True)}",
+              f"element vertex {n}"]
+    header += [f"property {t} {name}" for name, t, _, _ in fields]
+    header.append("end_header")
+    arr = np.empty(n, dtype=[(name, "<" + nt) for name, _, nt, _ in fields])
+    for name, _, _, data in fields:
+        arr[name] = data
+    with open(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        if binary:
+            f.write(arr.tobytes())
+        else:
+            fmts = ["%d" if nt[0] in "iu" else "%.17g" for _, _, nt, _ in fields]
+            np.savetxt(f, arr, fmt=fmts, delimiter=" ")
+    return path
+
+
+def _parse_ply_header(path: Path, raw: bytes):
+    end = raw.find(b"end_header")
+    if not raw.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
+    nl = raw.find(b"\n", end)
+    body_start = nl + 1 if nl >= 0 else len(raw)
+    lines = raw[:end].decode("ascii", errors="replace").splitlines()
+    fmt, meta, elements = None, {}, []
+    for line in lines[1:]:
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "format":
+            fmt = tok[1]
+        elif tok[0] == "comment" and len(tok) > 2 and tok[1] == _META_TAG:
+            try:
+                meta = json.loads(line.split(_META_TAG, 1)[1])
+            except json.JSONDecodeError as e:
+                raise InputError(f"{path}: corrupt dapuzzo_nb header comment: {e}") from None
+        elif tok[0] == "element":
+            elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
+        elif tok[0] == "property":
+            if not elements:
+                raise InputError(f"{path}: property before any element")
+            if tok[1] == "list":
+                elements[-1]["props"].append((tok[4], "list", tok[2], tok[3]))
+            else:
+                if tok[1] not in _PLY_TYPES:
+                    raise InputError(f"{path}: unknown PLY property type {tok[1]!r}")
+                elements[-1]["props"].append((tok[2], tok[1]))
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise InputError(f"{path}: unsupported PLY format {fmt!r}")
+    return fmt, meta, elements, body_start
+
+
+def read_ply(path) -> PointCloud:
+    """Read the vertex element of a PLY file (ASCII, binary little- or big-endian) as a :class:`PointCloud`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: point-cloud file not found")
+    raw = path.read_bytes()
+    fmt, meta, elements, pos = _parse_ply_header(path, raw)
+    names = [e["name"] for e in elements]
+    if "vertex" not in names:
+        raise InputError(f"{path}: PLY file has no vertex element")
+    vi = names.index("vertex")
+    vert = elements[vi]
+    if any(len(p) != 2 for p in vert["props"]):
+        raise InputError(f"{path}: list properties in the vertex element are not supported")
+    n = vert["count"]
+    if fmt == "ascii":
+        lines = raw[pos:].decode("ascii", errors="replace").splitlines()
+        skip = sum(e["count"] for e in elements[:vi])
+        rows = lines[skip : skip + n]
+        if len(rows) < n:
+            raise InputError(f"{path}: truncated PLY file ({len(rows)} of {n} vertices)")
+        width = len(vert["props"])
+        try:
+            table = np.array([r.split()[:width] for r in rows], dtype=np.float64).reshape(n, width)
+        except ValueError:
+            raise InputError(f"{path}: corrupt ASCII PLY vertex data") from None
+        data = {p[0]: table[:, k].astype(_PLY_TYPES[p[1]]) for k, p in enumerate(vert["props"])}
+    else:
+        end = "<" if fmt == "binary_little_endian" else ">"
+        for e in elements[:vi]:
+            if any(len(p) != 2 for p in e["props"]):
+                raise InputError(f"{path}: element {e['name']!r} with list properties precedes the vertices")
+            pos += e["count"] * int(np.dtype([(p[0], end + _PLY_TYPES[p[1]]) for p in e["props"]]).itemsize)
+        dt = np.dtype([(p[0], end + _PLY_TYPES[p[1]]) for p in vert["props"]])
+        if len(raw) < pos + n * dt.itemsize:
+            raise InputError(f"{path}: truncated PLY file (vertex data shorter than {n} vertices)")
+        arr = np.frombuffer(raw, dtype=dt, count=n, offset=pos)
+        data = {name: arr[name].astype(arr[name].dtype.newbyteorder("=")) for name in dt.names}
+    return _cloud_from_columns(path, data, meta)
+
+
+def _cloud_from_columns(path: Path, data: dict, meta: dict) -> PointCloud:
+    data = dict(data)
+    lower = {k.lower(): k for k in data}
+
+    def pop(*cands):
+        for c in cands:
+            if c in data:
+                return data.pop(c)
+            if c.lower() in lower and lower[c.lower()] in data:
+                return data.pop(lower[c.lower()])
+        return None
+
+    x, y, z = pop("x_mm", "x"), pop("y_mm", "y"), pop("z_mm", "z")
+    if x is None or y is None or z is None:
+        raise InputError(f"{path}: no x, y, z coordinates found (columns: {', '.join(map(str, data)) or 'none'})")
+    xyz = np.column_stack([x, y, z]).astype(np.float64)
+    sigma = pop("sigma_mm", "sigma")
+    cov = None
+    if all(c in data for c in COV_NAMES):
+        cov = cov_from_columns(np.column_stack([data.pop(c) for c in COV_NAMES]))
+    colour = None
+    grey = pop("grey", "gray")
+    if grey is not None:
+        colour = grey
+    else:
+        rgb = [pop(c, "diffuse_" + c) for c in ("red", "green", "blue")]
+        if all(c is not None for c in rgb):
+            colour = np.column_stack(rgb)
+            if meta.get("grey"):
+                colour = colour[:, 0]
+    image_points, cams = None, ()
+    meta_cams = meta.get("cameras", [])
+    if meta_cams and all(f"u_{j}" in data and f"v_{j}" in data for j in range(len(meta_cams))):
+        cams = tuple(meta_cams)
+        image_points = np.stack([np.column_stack([data.pop(f"u_{j}"), data.pop(f"v_{j}")]) for j in range(len(cams))], 1)
+    else:
+        found = [k[2:] for k in data if k.startswith("u_") and "v_" + k[2:] in data]
+        if found:
+            cams = tuple(found)
+            image_points = np.stack([np.column_stack([data.pop("u_" + c), data.pop("v_" + c)]) for c in cams], 1)
+    diag_meta = meta.get("diagnostics", {})
+    diagnostics = {}
+    for key, val in data.items():
+        info = diag_meta.get(key)
+        if info is not None:
+            diagnostics[info["name"]] = val.astype(bool) if info.get("bool") else val
+        else:
+            diagnostics[str(key)] = np.asarray(val)
+    if colour is not None:
+        colour = np.asarray(colour)
+        if np.issubdtype(colour.dtype, np.floating) and colour.size and np.nanmax(colour) <= 1.0:
+            colour = colour * 255.0  # some tools write colours as floats in [0, 1]
+    try:
+        return PointCloud(xyz=xyz, sigma=sigma, cov=cov, colour=colour, image_points=image_points,
+                          camera_names=cams, diagnostics=diagnostics)
+    except InputError as e:
+        raise InputError(f"{path}: {e}") from None
+
+
+# --- CSV ---------------------------------------------------------------------------------------
+def write_csv(path, cloud: PointCloud) -> Path:
+    """CSV with the columns of :meth:`PointCloud.to_dataframe` (floats written round-trip exact)."""
+    path = Path(path)
+    cloud.to_dataframe().to_csv(path, index=False)
+    return path
+
+
+def _sniff_sep(first_line: str) -> str:
+    if "," in first_line:
+        return ","
+    if ";" in first_line:
+        return ";"
+    return r"\s+"
+
+
+def read_csv(path) -> PointCloud:
+    """CSV point cloud: our columns, plain ``x,y,z`` of other tools, or headerless numeric columns."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: point-cloud file not found")
+    with open(path, encoding="utf-8", errors="replace") as f:
+        first = f.readline()
+        while first.startswith("#"):
+            first = f.readline()
+    if not first.strip():
+        raise InputError(f"{path}: empty point-cloud file")
+    sep = _sniff_sep(first)
+    tokens = [t for t in re.split(sep, first.strip()) if t]
+    try:
+        [float(t) for t in tokens]
+        headerless = True
+    except ValueError:
+        headerless = False
+    try:
+        df = pd.read_csv(path, sep=sep, comment="#", header=None if headerless else 0, engine="c" if sep != r"\s+" else "python")
+    except (pd.errors.ParserError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: corrupt CSV point cloud: {e}") from None
+    if headerless:
+        if df.shape[1] < 3:
+            raise InputError(f"{path}: headerless point file needs at least 3 columns (x y z)")
+        df.columns = ["x", "y", "z"] + [f"col{j}" for j in range(3, df.shape[1])]
+    data = {str(c).strip(): df[c].to_numpy() for c in df.columns}
+    for key in ("x_mm", "y_mm", "z_mm", "x", "y", "z", "X", "Y", "Z"):
+        if key in data and not np.issubdtype(data[key].dtype, np.number):
+            raise InputError(f"{path}: column {key!r} is not numeric")
+    return _cloud_from_columns(path, data, {})
+
+
+class PointCloudWriter:
+    """Append point-cloud chunks to a CSV for long runs; resumable after a crash.
+
+    Each :meth:`append` writes the rows (with a ``chunk`` column) and, once they are on disk, records
+    ``{"chunk": id, "rows": n}`` in ``<path>.chunks``. Reopening with ``resume=True`` keeps exactly
+    the recorded chunks (a half-written chunk is cut off) and :attr:`chunks_done` says what to skip.
+    ``resume=False`` starts a new file.
+    """
+
+    def __init__(self, path, *, resume: bool = True):
+        self.path = Path(path)
+        self.index_path = self.path.with_name(self.path.name + ".chunks")
+        self._header: list[str] | None = None
+        self._done: list[int] = []
+        self._rows = 0
+        if resume and self.path.exists():
+            self._resume()
+        else:
+            for p in (self.path, self.index_path):
+                if p.exists():
+                    p.unlink()
+
+    def _resume(self):
+        entries = []
+        if self.index_path.exists():
+            for line in self.index_path.read_text(encoding="utf-8").splitlines():
+                try:
+                    e = json.loads(line)
+                    entries.append((int(e["chunk"]), int(e["rows"])))
+                except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                    break  # a torn last index line: that chunk is not complete
+        raw = self.path.read_bytes()
+        nl = raw.find(b"\n")
+        if not entries or nl < 0:
+            self.path.unlink()
+            if self.index_path.exists():
+                self.index_path.unlink()
+            return
+        self._header = raw[:nl].decode("utf-8").split(",")
+        total = sum(r for _, r in entries)
+        cut, count = nl + 1, 0
+        while count < total:
+            nxt = raw.find(b"\n", cut)
+            if nxt < 0:
+                raise InputError(f"{self.path}: holds fewer rows than its chunk index {self.index_path} records")
+            cut, count = nxt + 1, count + 1
+        with open(self.path, "r+b") as f:
+            f.truncate(cut)
+        self.index_path.write_text("".join(json.dumps({"chunk": c, "rows": r}) + "\n" for c, r in entries), encoding="utf-8")
+        self._done = [c for c, _ in entries]
+        self._rows = total
+
+    @property
+    def chunks_done(self) -> frozenset[int]:
+        """Ids of the chunks already written (skip them when resuming)."""
+        return frozenset(self._done)
+
+    @property
+    def n_points(self) -> int:
+        return self._rows
+
+    def append(self, cloud: PointCloud, chunk: int | None = None) -> int:
+        """Write one chunk; returns its id (default: one more than the largest so far)."""
+        cid = (max(self._done) + 1 if self._done else 0) if chunk is None else int(chunk)
+        if cid in self._done:
+            raise InputError(f"{self.path}: chunk {cid} was already written")
+        df = cloud.to_dataframe()
+        df["chunk"] = np.full(len(df), cid, dtype=np.int64)
+        cols = [str(c) for c in df.columns]
+        new = self._header is None
+        if not new and cols != self._header:
+            raise InputError(f"{self.path}: chunk {cid} has columns {cols}, the file has {self._header}")
+        with open(self.path, "a", encoding="utf-8", newline="") as f:
+            df.to_csv(f, header=new, index=False, lineterminator="\n")
+            f.flush()
+            os.fsync(f.fileno())
+        with open(self.index_path, "a", encoding="utf-8") as f:
+            f.write(json.dumps({"chunk": cid, "rows": len(df)}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self._header = cols
+        self._done.append(cid)
+        self._rows += len(df)
+        return cid
+
+    def read(self) -> PointCloud:
+        """Everything written so far as one cloud (``chunk`` is a diagnostic)."""
+        if self._header is None:
+            raise InputError(f"{self.path}: nothing written yet")
+        return read_csv(self.path)
+
+    def close(self):
+        """Nothing is buffered between appends; kept for the context-manager protocol."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
