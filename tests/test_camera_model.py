@@ -338,19 +338,11 @@ def test_invalid_parameters_raise(change):
         Camera(**kw)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Camera.__post_init__ raises plain ValueError; the project rule is InputError (a ValueError subclass)",
-)
 def test_invalid_camera_raises_input_error():
     with pytest.raises(InputError):
         Camera("bad", (W, H), 16.0, (PX, PX), np.zeros(3), np.diag([1.0, 1.0, -1.0]))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Camera accepts NaN/inf parameters (c_mm <= 0 is False for NaN) and then projects NaN silently",
-)
 @pytest.mark.parametrize("change", [{"c_mm": float("nan")}, {"k1": float("nan")}, {"projection_centre_mm": [0, 0, np.inf]}])
 def test_non_finite_parameters_raise(change):
     kw = dict(name="bad", size=(W, H), c_mm=16.0, pixel_mm=(PX, PX), projection_centre_mm=np.zeros(3), rotation=np.eye(3))

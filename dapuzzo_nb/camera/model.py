@@ -10,6 +10,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from dapuzzo_nb.errors import InputError
+
 from . import kernels as K
 
 DISTORTION_NAMES = ("k1", "k2", "k3", "p1", "p2", "sc", "sh")
@@ -88,15 +90,19 @@ class Camera:
 
     def __post_init__(self):
         R = np.asarray(self.rotation, dtype=float).reshape(3, 3)
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise ValueError(f"camera {self.name!r}: rotation is not a proper rotation matrix")
+        if not np.isfinite(R).all() or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise InputError(f"camera {self.name!r}: rotation is not a proper rotation matrix")
+        scalars = {k: getattr(self, k) for k in ("c_mm", "xh_mm", "yh_mm", *DISTORTION_NAMES)}
+        bad = [k for k, v in scalars.items() if not np.isfinite(float(v))]
+        if bad or not np.isfinite(np.asarray(self.projection_centre_mm, float)).all():
+            raise InputError(f"camera {self.name!r}: non-finite parameter(s) {bad or ['projection_centre_mm']}")
         object.__setattr__(self, "rotation", R)
         X0 = np.asarray(self.projection_centre_mm, dtype=float).reshape(3)
         object.__setattr__(self, "projection_centre_mm", X0)
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
         object.__setattr__(self, "pixel_mm", (float(self.pixel_mm[0]), float(self.pixel_mm[1])))
         if self.c_mm <= 0 or min(self.pixel_mm) <= 0 or min(self.size) <= 1:
-            raise ValueError(f"camera {self.name!r}: camera constant, pixel size and image size must be positive")
+            raise InputError(f"camera {self.name!r}: camera constant, pixel size and image size must be positive")
         object.__setattr__(self, "_packed", self._pack())
 
     # --- construction helpers -------------------------------------------------------------
