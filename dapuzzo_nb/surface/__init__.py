@@ -3,17 +3,24 @@
 from .cloud import COV_NAMES, PointCloud, cloud_from_intersection
 from .intersection import STATUS_NAMES, Intersection, IntersectionStatus, forward_intersection, pack_cameras
 from .io import PointCloudWriter, read_point_cloud, write_point_cloud
+from .mesh import Mesh, edge_lengths_mm, mesh_from_cloud, mesh_to_polydata, write_obj, write_vrml
 
 __all__ = [
     "COV_NAMES",
     "STATUS_NAMES",
     "Intersection",
     "IntersectionStatus",
+    "Mesh",
     "PointCloud",
     "PointCloudWriter",
     "cloud_from_intersection",
+    "edge_lengths_mm",
     "forward_intersection",
+    "mesh_from_cloud",
+    "mesh_to_polydata",
     "pack_cameras",
     "read_point_cloud",
+    "write_obj",
     "write_point_cloud",
+    "write_vrml",
 ]
