@@ -1,1 +1,21 @@
-"""synth step."""
+"""synth step: the synthetic lab (dummy head, rendering with exact ground truth, CMM reference, sessions).
+
+Public API: :class:`DummyHead`, :class:`RenderSettings`, :func:`render_views`, :func:`cmm_profiles`,
+:func:`write_dummy_head_session`, and the thesis rigs :func:`rig`, :func:`projector`, :data:`RIG_NAMES`.
+"""
+
+from .head import DummyHead, Feature
+from .render import RenderSettings, render_views, slide_pattern, visible_from
+from .rigs import RIG_NAMES, projector, rig
+
+__all__ = [
+    "RIG_NAMES",
+    "DummyHead",
+    "Feature",
+    "RenderSettings",
+    "projector",
+    "render_views",
+    "rig",
+    "slide_pattern",
+    "visible_from",
+]
