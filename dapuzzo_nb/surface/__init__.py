@@ -4,6 +4,7 @@ from .cloud import COV_NAMES, PointCloud, cloud_from_intersection
 from .intersection import STATUS_NAMES, Intersection, IntersectionStatus, forward_intersection, pack_cameras
 from .io import PointCloudWriter, read_point_cloud, write_point_cloud
 from .mesh import Mesh, edge_lengths_mm, mesh_from_cloud, mesh_to_polydata, write_obj, write_vrml
+from .stats import precision_row, precision_table
 
 __all__ = [
     "COV_NAMES",
@@ -19,6 +20,8 @@ __all__ = [
     "mesh_from_cloud",
     "mesh_to_polydata",
     "pack_cameras",
+    "precision_row",
+    "precision_table",
     "read_point_cloud",
     "write_obj",
     "write_point_cloud",

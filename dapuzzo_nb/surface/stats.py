@@ -1,0 +1,73 @@
+"""Theoretical-precision statistics of point clouds as in thesis table 6.1 (section 6.2, eq. 6.1).
+
+For each cloud: number of points, mean / standard deviation / maximum of the Helmert point error σ
+[mm], the same over the points with σ ≤ ``blunder_mm`` (1.5 mm in table 6.1, 4.0 mm in table 7.2),
+and the number of blunders σ > ``blunder_mm``. Standard deviations are population values (ddof = 0).
+Where a cloud has no blunders the thesis prints "-"; here the numbers are given (equal to the
+all-points ones) and the blunder count is 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dapuzzo_nb.errors import InputError
+
+from .cloud import PointCloud
+
+__all__ = ["precision_table", "precision_row"]
+
+
+def _names(blunder_mm: float, columns: str) -> list[str]:
+    b = f"{blunder_mm:g}"
+    if columns == "thesis":
+        return ["points", "σ̄", "std.dev.", "max σ", f"σ̄<{b}", f"std.dev.<{b}", f"max σ<{b}", "- pt"]
+    if columns == "data":  # as data/thesis/table_6.1.csv (dapuzzo_nb.thesis_tables)
+        return ["points", "sigma_mean_mm", "sigma_std_mm", "sigma_max_mm", f"sigma_mean_lt{b}_mm",
+                f"sigma_std_lt{b}_mm", f"sigma_max_lt{b}_mm", "blunders"]
+    raise InputError(f"precision_table: 'columns' must be 'thesis' or 'data', not {columns!r}")
+
+
+def precision_row(sigma_mm, blunder_mm: float = 1.5) -> tuple:
+    """(points, mean, std, max, mean≤b, std≤b, max≤b, blunders) of Helmert σ values [mm]."""
+    s = np.asarray(sigma_mm, dtype=np.float64).reshape(-1)
+    if s.size == 0:
+        raise InputError("precision_table: a cloud has no points")
+    if not np.isfinite(s).all() or (s < 0).any():
+        raise InputError("precision_table: σ values must be finite and ≥ 0 (keep only intersected points)")
+    good = s[s <= blunder_mm]
+    if good.size == 0:
+        raise InputError(f"precision_table: every point has σ > {blunder_mm} mm")
+    return (int(s.size), float(s.mean()), float(s.std()), float(s.max()),
+            float(good.mean()), float(good.std()), float(good.max()), int(s.size - good.size))
+
+
+def precision_table(clouds_by_label: dict, blunder_mm: float = 1.5, *, columns: str = "thesis",
+                    decimals: int | None = None) -> pd.DataFrame:
+    """Table 6.1 for clouds by label (e.g. {"1 pixel": cloud, "2 pixels": sigma_array}), one row each.
+
+    Values are :class:`PointCloud` (its ``sigma``) or arrays of σ [mm]. ``columns="thesis"`` gives the
+    thesis headings (points, σ̄, std.dev., max σ, σ̄<1.5, std.dev.<1.5, max σ<1.5, - pt);
+    ``"data"`` the names of ``data/thesis/table_6.1.csv``. ``decimals`` rounds the σ columns.
+    """
+    if not clouds_by_label:
+        raise InputError("precision_table: no clouds given")
+    if not blunder_mm > 0:
+        raise InputError("precision_table: 'blunder_mm' must be > 0")
+    names = _names(blunder_mm, columns)
+    rows = []
+    for label, c in clouds_by_label.items():
+        if isinstance(c, PointCloud):
+            if c.sigma is None:
+                raise InputError(f"precision_table: cloud {label!r} carries no σ")
+            c = c.sigma
+        try:
+            rows.append(precision_row(c, blunder_mm))
+        except InputError as e:
+            raise InputError(f"{e} (cloud {label!r})") from None
+    df = pd.DataFrame(rows, columns=names, index=pd.Index([str(k) for k in clouds_by_label], name="surface"))
+    if decimals is not None:
+        sig = [n for n in names if n not in (names[0], names[-1])]
+        df[sig] = df[sig].round(decimals)
+    return df
