@@ -93,8 +93,8 @@ ST_INVALID = 11
 def interp_margin(mode):
     """(low, high) margins [px] of the valid sample region: u in [low, w - 1 - high]."""
     if mode == INTERP_BILINEAR:
-        return 0.0, 0.0
-    return 1.0, 2.0
+        return 0.0, 1e-9
+    return 1.0, 2.0 + 1e-9
 
 
 @njit(cache=True, nogil=True)
@@ -264,7 +264,11 @@ def _shift_cofactors(L, active):
 
 
 # ---- the single-point matcher -------------------------------------------------------------
-@njit(cache=True, nogil=True)
+# reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
+_FAST = {"reassoc", "contract", "nsz"}
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     """Adaptive LSM of one point; fills ``out`` (layout ``OUT_*``) and returns the status code."""
     for k in range(N_OUT):
@@ -296,53 +300,57 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     ny = 2 * hy + 1
     n = nx * ny
     fr = np.empty((ny + 2, nx + 2))
-    for i in range(ny + 2):
-        for j in range(nx + 2):
-            fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
-    F = np.empty(n)
-    GX = np.empty(n)
-    GY = np.empty(n)
+    integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
+    if integer_point:
+        iu = int(tu) - hx - 1
+        iv = int(tv) - hy - 1
+        for i in range(ny + 2):
+            for j in range(nx + 2):
+                fr[i, j] = template[iv + i, iu + j]
+    else:
+        for i in range(ny + 2):
+            for j in range(nx + 2):
+                fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
+    # Jm[r, p]: Jacobian row r (a0 b0 a1 a2 b1 b2 scale shift) of pixel p for IC-GN (alpha = 1)
+    Jm = np.empty((8, n))
+    F = Jm[6]
     sf = 0.0
     sff = 0.0
     p = 0
     for i in range(ny):
+        y = float(i - hy)
         for j in range(nx):
-            F[p] = fr[i + 1, j + 1]
-            GX[p] = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            GY[p] = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            sf += F[p]
-            sff += F[p] * F[p]
+            x = float(j - hx)
+            fp = fr[i + 1, j + 1]
+            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
+            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
+            Jm[0, p] = gx
+            Jm[1, p] = gy
+            Jm[2, p] = gx * x
+            Jm[3, p] = gx * y
+            Jm[4, p] = gy * x
+            Jm[5, p] = gy * y
+            Jm[6, p] = fp
+            Jm[7, p] = 1.0
+            sf += fp
+            sff += fp * fp
             p += 1
     use = np.zeros(8, dtype=np.bool_)
     use[0] = use[1] = cfg[CFG_USE_SHIFT] != 0.0
     use[2] = use[3] = use[4] = use[5] = cfg[CFG_USE_AFFINE] != 0.0
     use[6] = cfg[CFG_USE_RAD_SCALE] != 0.0
     use[7] = cfg[CFG_USE_RAD_SHIFT] != 0.0
-    # internal parameter order: a0 b0 a1 a2 b1 b2 scale shift
     H0 = np.zeros((8, 8))
     if not forward:
-        J = np.empty(8)
-        p = 0
-        for i in range(ny):
-            y = float(i - hy)
-            for j in range(nx):
-                x = float(j - hx)
-                J[0] = GX[p]
-                J[1] = GY[p]
-                J[2] = GX[p] * x
-                J[3] = GX[p] * y
-                J[4] = GY[p] * x
-                J[5] = GY[p] * y
-                J[6] = F[p]
-                J[7] = 1.0
-                for r in range(8):
-                    jr = J[r]
-                    for c in range(r, 8):
-                        H0[r, c] += jr * J[c]
-                p += 1
         for r in range(8):
-            for c in range(r):
-                H0[r, c] = H0[c, r]
+            jr = Jm[r]
+            for c in range(r, 8):
+                jc = Jm[c]
+                acc0 = 0.0
+                for q in range(n):
+                    acc0 += jr[q] * jc[q]
+                H0[r, c] = acc0
+                H0[c, r] = acc0
     # IC radiometry is g = alpha f + beta (applied to the template); Gruen's f = rs + rt g
     alpha = 1.0 / rt
     beta = -rs / rt
@@ -364,6 +372,8 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     n_used = 0
     it = 0
     gw = np.empty((ny + 2, nx + 2)) if forward else np.empty((1, 1))
+    gv = np.empty(n)
+    lv = np.empty(n)
     big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
     while it < max_iter:
         it += 1
@@ -383,31 +393,47 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
         sgg = 0.0
         sfg = 0.0
         if not forward:
-            p = 0
-            for i in range(ny):
-                y = float(i - hy)
-                u_row = a0 + a2 * y
-                v_row = b0 + b2 * y
-                for j in range(nx):
-                    x = float(j - hx)
-                    g = sample(search, u_row + a1 * x, v_row + b1 * x, mode)
-                    fp = F[p]
-                    l = g - alpha * fp - beta
-                    tx = GX[p] * l
-                    ty = GY[p] * l
-                    acc[0] += tx
-                    acc[1] += ty
-                    acc[2] += tx * x
-                    acc[3] += tx * y
-                    acc[4] += ty * x
-                    acc[5] += ty * y
-                    acc[6] += fp * l
-                    acc[7] += l
-                    ltl += l * l
-                    sg += g
-                    sgg += g * g
-                    sfg += fp * g
-                    p += 1
+            if mode == INTERP_BILINEAR:
+                p = 0
+                for i in range(ny):
+                    y = float(i - hy)
+                    u_row = a0 + a2 * y - a1 * hx
+                    v_row = b0 + b2 * y - b1 * hx
+                    for j in range(nx):
+                        u = u_row + a1 * j
+                        v = v_row + b1 * j
+                        j0 = int(u)
+                        i0 = int(v)
+                        fx = u - j0
+                        fy = v - i0
+                        g00 = search[i0, j0]
+                        g01 = search[i0, j0 + 1]
+                        g10 = search[i0 + 1, j0]
+                        g11 = search[i0 + 1, j0 + 1]
+                        r0 = g00 + fx * (g01 - g00)
+                        r1 = g10 + fx * (g11 - g10)
+                        gv[p] = r0 + fy * (r1 - r0)
+                        p += 1
+            else:
+                p = 0
+                for i in range(ny):
+                    y = float(i - hy)
+                    for j in range(nx):
+                        x = float(j - hx)
+                        gv[p] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                        p += 1
+            for q in range(n):
+                lv[q] = gv[q] - alpha * F[q] - beta
+            for r in range(8):
+                jr = Jm[r]
+                acc0 = 0.0
+                for q in range(n):
+                    acc0 += jr[q] * lv[q]
+                acc[r] = acc0
+            acc0 = 0.0
+            for q in range(n):
+                acc0 += lv[q] * lv[q]
+            ltl = acc0
             for r in range(8):
                 sr = alpha if r < 6 else 1.0
                 b[r] = sr * acc[r]
@@ -450,16 +476,16 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
                     g = gw[i + 1, j + 1]
                     gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
                     gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
-                    gu = rt * (i11 * gxx + i12 * gyy)
-                    gv = rt * (i21 * gxx + i22 * gyy)
+                    gdu = rt * (i11 * gxx + i12 * gyy)
+                    gdv = rt * (i21 * gxx + i22 * gyy)
                     fp = F[i * nx + j]
                     l = fp - rs - rt * g
-                    J[0] = gu
-                    J[1] = gv
-                    J[2] = gu * x
-                    J[3] = gu * y
-                    J[4] = gv * x
-                    J[5] = gv * y
+                    J[0] = gdu
+                    J[1] = gdv
+                    J[2] = gdu * x
+                    J[3] = gdu * y
+                    J[4] = gdv * x
+                    J[5] = gdv * y
                     J[6] = g
                     J[7] = 1.0
                     for r in range(8):
@@ -581,6 +607,14 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
             out[OUT_SIGMA0] = s0 / alpha
         out[OUT_SIGMA_U] = s0 * np.sqrt(max(cuu, 0.0))
         out[OUT_SIGMA_V] = s0 * np.sqrt(max(cvv, 0.0))
+        if not forward:
+            sg = 0.0
+            sgg = 0.0
+            sfg = 0.0
+            for q in range(n):
+                sg += gv[q]
+                sgg += gv[q] * gv[q]
+                sfg += F[q] * gv[q]
         dfn = sff - sf * sf / n
         dgn = sgg - sg * sg / n
         if dfn > 0.0 and dgn > 0.0:

@@ -17,8 +17,13 @@ from dapuzzo_nb.errors import InputError
 
 @njit(cache=True, nogil=True)
 def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
-    """img[v, u] = base + Σ amp_k exp(-|M (u, v) + t - c_k|² / 2σ²): pattern coordinates X = M u + t."""
+    """img[v, u] = base + Σ amp_k exp(-|M (u, v) + t - c_k|² / 2σ²): pattern coordinates X = M u + t.
+
+    Returns (img, d img / du, d img / dv), all analytic.
+    """
     img = np.full((h, w), base)
+    gu = np.zeros((h, w))
+    gv = np.zeros((h, w))
     # inverse map pattern -> image to find each blob's footprint
     det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
     i00 = m[1, 1] / det
@@ -43,8 +48,12 @@ def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
                 Y = m[1, 0] * u + m[1, 1] * v + t[1] - cy[k]
                 r2 = (X * X + Y * Y) * inv2s2
                 if r2 < 18.0:
-                    img[v, u] += amp[k] * np.exp(-r2)
-    return img
+                    e = amp[k] * np.exp(-r2)
+                    img[v, u] += e
+                    # d/du of exp(-(X² + Y²)/2σ²) with dX/du = m00, dY/du = m10
+                    gu[v, u] -= e * 2.0 * inv2s2 * (X * m[0, 0] + Y * m[1, 0])
+                    gv[v, u] -= e * 2.0 * inv2s2 * (X * m[0, 1] + Y * m[1, 1])
+    return img, gu, gv
 
 
 @dataclass(frozen=True)
@@ -56,10 +65,11 @@ class SpecklePattern:
     sigma_px: float
     base: float
 
-    def render(self, shape, affine=None) -> np.ndarray:
+    def render(self, shape, affine=None, gradients=False):
         """Image (h, w) whose pixel (u, v) shows the pattern at X = M (u, v) + t.
 
         ``affine`` = (M (2, 2), t (2,)) maps image pixels to pattern coordinates (None = identity).
+        ``gradients=True`` returns (image, d/du, d/dv), the exact derivatives [grey levels / px].
         """
         h, w = shape
         if affine is None:
@@ -67,9 +77,10 @@ class SpecklePattern:
         else:
             m = np.asarray(affine[0], float).reshape(2, 2)
             t = np.asarray(affine[1], float).reshape(2)
-        return _render_blobs(
+        img, gu, gv = _render_blobs(
             int(h), int(w), self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, m, t, self.base
         )
+        return (img, gu, gv) if gradients else img
 
 
 def speckle_pattern(extent_px, *, density=0.12, sigma_px=1.6, contrast=40.0, base=128.0, seed=0) -> SpecklePattern:
@@ -92,3 +103,16 @@ def warp_from_search(A, t):
     A = np.asarray(A, float)
     Ai = np.linalg.inv(A)
     return Ai, -Ai @ np.asarray(t, float)
+
+
+def shift_bound_px(grad, points, half: int, noise: float) -> np.ndarray:
+    """Cramér-Rao bound of a shift, noise σ in both images (anchors.md §3; Wang et al. 2009).
+
+    grad: exact gradient image along the shift direction [grey/px]; points (n, 2) integer template
+    pixels; half: half patch size [px]. Returns (n,) σ = √2 σ / √Σ g² [px].
+    """
+    out = np.empty(len(points))
+    for k, (u, v) in enumerate(np.asarray(points, int)):
+        g = grad[v - half : v + half + 1, u - half : u + half + 1]
+        out[k] = np.sqrt(2.0) * noise / np.sqrt((g * g).sum())
+    return out
