@@ -153,7 +153,7 @@ def icp_point_to_plane(
     cloud_normals=None,
     trim: float = 0.9,
     tukey_c: float = 4.685,
-    max_iterations: int = 50,
+    max_iterations: int = 100,
     tol_rotation_deg: float = 1e-4,
     tol_translation_mm: float = 1e-4,
     max_pair_distance_mm: float | None = None,
