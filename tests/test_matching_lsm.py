@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import LSMParams, LSMStatus, match_points
+from dapuzzo_nb.matching import LSMParams, LSMStatus, epipolar_lines, match_points
 from dapuzzo_nb.matching import lsm_kernels as K
 from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
 
@@ -79,3 +79,64 @@ def test_bad_input_raises(pattern):
         match_points(T, S, np.zeros((1, 2)), np.zeros((1, 2)), interpolation="nearest")
     r = match_points(T, S, [[60.0, 60.0]], [[np.nan, 60.0]])
     assert r.status[0] == LSMStatus.INVALID_INPUT
+
+
+def _stripes(t_u, seed=4):
+    """Texture along u only (exact): f(u, v) = 128 + Σ a_k exp(-(u - t_u - c_k)² / 2σ²)."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-10, SIZE + 10, 60)
+    a = rng.normal(0, 40, 60)
+    u = np.arange(SIZE, dtype=float)
+    row = 128 + (a[None, :] * np.exp(-((u[:, None] - t_u - c[None, :]) ** 2) / (2 * 1.8**2))).sum(axis=1)
+    return np.tile(row, (SIZE, 1))
+
+
+def test_epipolar_constraint_makes_one_dimensional_texture_determinable():
+    T = _stripes(0.0)
+    S = _stripes(0.8)
+    tp = _grid(step=15)
+    truth = tp + (0.8, 0.0)
+    approx = truth + (0.4, -0.7)
+    r = match_points(T, S, tp, approx)
+    assert (r.status == LSMStatus.SINGULAR).all()
+    ang = np.deg2rad(35.0)
+    epi = np.column_stack([truth + 3.0 * np.array([np.cos(ang), np.sin(ang)]), np.full(len(tp), np.cos(ang)), np.full(len(tp), np.sin(ang))])
+    r = match_points(T, S, tp, approx, epipolar=epi, params=LSMParams(max_sigma_xy=0.5), interpolation="bspline3")
+    assert r.accepted.all(), r.status_names
+    assert np.abs(r.points - truth).max() < 0.02
+    assert np.abs(r.epipolar_distance).max() < 1e-3
+    assert (r.n_params == 6).all()  # b1, b2 suppressed (no texture along v)
+
+
+def test_epipolar_distance_check(pattern):
+    t = np.array([0.4, 0.2])
+    T, S = _pair(pattern, t=t)
+    tp = _grid()
+    truth = tp + t
+    # a line 3 px off the truth: the texture wins and the point is rejected by max_epipolar_px
+    epi = np.column_stack([truth + (0.0, 3.0), np.ones(len(tp)), np.zeros(len(tp))])
+    r = match_points(T, S, tp, truth + 0.5, epipolar=epi, params=LSMParams(epi_weight=1.0, max_epipolar_px=1.0))
+    assert (r.status == LSMStatus.EPIPOLAR_EXCEEDED).all(), r.status_names
+    assert np.allclose(np.abs(r.epipolar_distance), 3.0, atol=0.2)
+    # the weighted pseudo-observation pulls the point towards the line, more with more weight
+    pulls = []
+    for w in (1.0, 4.0):
+        r = match_points(T, S, tp, truth + 0.5, epipolar=epi, params=LSMParams(epi_weight=w, max_epipolar_px=10.0))
+        pulls.append(np.mean(r.points[:, 1] - truth[:, 1]))
+    assert 0.0 < pulls[0] < pulls[1] < 3.0
+
+
+def test_epipolar_lines_from_camera_model_with_distortion():
+    from dapuzzo_nb.synth.rigs import rig
+
+    left, centre, _ = rig("validation-triplet")
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-80, 80, (20, 3)) + np.array([0.0, 0.0, 10.0])
+    tp = left.project(X)
+    sp = centre.project(X)
+    e = epipolar_lines(left, centre, tp, (900.0, 1300.0), near_points=sp + 0.5)
+    n = np.column_stack([-e[:, 3], e[:, 2]])
+    d = ((sp - e[:, :2]) * n).sum(axis=1)
+    assert np.abs(d).max() < 0.01, np.abs(d).max()
+    with pytest.raises(InputError, match="depth_range_mm"):
+        epipolar_lines(left, centre, tp, (1300.0, 900.0))
