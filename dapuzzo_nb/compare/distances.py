@@ -44,7 +44,7 @@ class PointDistances:
     oriented unit normal there, lateral offset from the local support [mm], status code."""
 
     method: str
-    distance_mm: np.ndarray  # (n,) signed; NaN where status != OK
+    distance_mm: np.ndarray  # (n,) signed; NaN where degenerate, kept (for inspection) where outside
     foot_mm: np.ndarray  # (n, 3)
     normal: np.ndarray  # (n, 3)
     lateral_mm: np.ndarray  # (n,)

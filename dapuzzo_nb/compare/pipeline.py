@@ -198,7 +198,7 @@ def compare_cloud_to_reference(
         facet_error_mm=e,
         reference_unit=reference_unit,
         bands=bands,
-        distances_mm=pd_.distance_mm,
+        distances_mm=np.where(ok, pd_.distance_mm, np.nan),
         status=pd_.status,
         reference_aligned_mm=ref_al,
         foot_mm=pd_.foot_mm,
