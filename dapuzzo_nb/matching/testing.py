@@ -56,6 +56,38 @@ def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
     return img, gu, gv
 
 
+@njit(cache=True, nogil=True)
+def _render_at(X, Y, cx, cy, amp, sigma, base, cell, order, starts, ncol, nrow, x0, y0):
+    """Blob sum at arbitrary pattern coordinates (X, Y) (same shape), blobs bucketed in square cells."""
+    h, w = X.shape
+    img = np.full((h, w), base)
+    inv2s2 = 0.5 / (sigma * sigma)
+    for i in range(h):
+        for j in range(w):
+            x = X[i, j]
+            y = Y[i, j]
+            if not (np.isfinite(x) and np.isfinite(y)):
+                img[i, j] = np.nan
+                continue
+            ci = int(np.floor((x - x0) / cell))
+            cj = int(np.floor((y - y0) / cell))
+            acc = 0.0
+            for a in range(ci - 1, ci + 2):
+                for b in range(cj - 1, cj + 2):
+                    if a < 0 or b < 0 or a >= ncol or b >= nrow:
+                        continue
+                    c = b * ncol + a
+                    for q in range(starts[c], starts[c + 1]):
+                        k = order[q]
+                        dx = x - cx[k]
+                        dy = y - cy[k]
+                        r2 = (dx * dx + dy * dy) * inv2s2
+                        if r2 < 18.0:
+                            acc += amp[k] * np.exp(-r2)
+            img[i, j] += acc
+    return img
+
+
 @dataclass(frozen=True)
 class SpecklePattern:
     """Random Gaussian-blob pattern on a plane [pattern px]: centres (k, 2), amplitudes (k,), σ [px]."""
@@ -81,6 +113,26 @@ class SpecklePattern:
             int(h), int(w), self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, m, t, self.base
         )
         return (img, gu, gv) if gradients else img
+
+    def render_at(self, X, Y) -> np.ndarray:
+        """Pattern at arbitrary pattern coordinates X, Y (arrays of one shape) [pattern px]; NaN stays NaN."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        Y = np.ascontiguousarray(Y, dtype=np.float64)
+        if X.shape != Y.shape or X.ndim != 2:
+            raise InputError(f"render_at: X and Y must be 2-D arrays of one shape, got {X.shape}, {Y.shape}")
+        cell = 6.0 * self.sigma_px
+        x0, y0 = self.centres.min(axis=0) - 1e-9
+        ncol = int((self.centres[:, 0].max() - x0) // cell) + 1
+        nrow = int((self.centres[:, 1].max() - y0) // cell) + 1
+        ci = ((self.centres[:, 0] - x0) // cell).astype(np.int64)
+        cj = ((self.centres[:, 1] - y0) // cell).astype(np.int64)
+        key = cj * ncol + ci
+        order = np.argsort(key, kind="stable")
+        starts = np.searchsorted(key[order], np.arange(ncol * nrow + 1))
+        return _render_at(
+            X, Y, self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, self.base,
+            cell, order, starts, ncol, nrow, x0, y0,
+        )
 
 
 def speckle_pattern(extent_px, *, density=0.12, sigma_px=1.6, contrast=40.0, base=128.0, seed=0) -> SpecklePattern:
@@ -116,3 +168,27 @@ def shift_bound_px(grad, points, half: int, noise: float) -> np.ndarray:
         g = grad[v - half : v + half + 1, u - half : u + half + 1]
         out[k] = np.sqrt(2.0) * noise / np.sqrt((g * g).sum())
     return out
+
+
+def render_plane_view(pattern: SpecklePattern, camera, plane_point_mm, plane_u_mm, plane_v_mm, px_per_mm: float) -> np.ndarray:
+    """Exact image of a speckle-textured plane seen by ``camera`` (distortion included via its rays).
+
+    The plane is X = P + s·eu + t·ev [mm] (eu, ev orthonormal); the pattern coordinate of (s, t) is
+    (s, t) · px_per_mm. Pixels whose ray misses the plane (or hits it behind the camera) are NaN.
+    """
+    w, h = camera.size
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    rays = camera.rays(np.column_stack([uu.ravel(), vv.ravel()]))
+    P = np.asarray(plane_point_mm, float)
+    eu = np.asarray(plane_u_mm, float)
+    ev = np.asarray(plane_v_mm, float)
+    nrm = np.cross(eu, ev)
+    C = camera.projection_centre_mm
+    den = rays @ nrm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = ((P - C) @ nrm) / den
+    lam[~(lam > 0)] = np.nan
+    X = C[None, :] + lam[:, None] * rays - P[None, :]
+    s = (X @ eu) * px_per_mm
+    t = (X @ ev) * px_per_mm
+    return pattern.render_at(s.reshape(h, w), t.reshape(h, w))

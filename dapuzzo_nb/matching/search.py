@@ -1,0 +1,294 @@
+"""Approximations for LSM by normalized cross-correlation (thesis 7.1.1 step 2, 7.5.3, 4.2.3).
+
+- :func:`ncc_search_box`: ZNCC in a search box around a centre, evaluated every ``step`` pixels
+  ("search size x,y", "search step x,y" of section 7.5.3), refined at unit step around the best
+  candidate and to sub-pixel by a parabola through the peak.
+- :func:`ncc_search_epipolar`: ZNCC along the epipolar curve of each template point for a depth range
+  (camera model with distortion), sampled about every pixel, sub-pixel by a parabola along the path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching.lsm import _points
+from dapuzzo_nb.matching.lsm_kernels import ST_ACCEPTED, ST_INVALID, ST_TEMPLATE_BORDER, sample
+from dapuzzo_nb.matching.status import LSMStatus
+
+ST_SEARCH_FAILED = int(LSMStatus.SEARCH_FAILED)
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Best correlation per point: points (n, 2) [px], zncc (n,), status (n,) (0 = found)."""
+
+    points: np.ndarray
+    zncc: np.ndarray
+    status: np.ndarray
+
+    @property
+    def found(self) -> np.ndarray:
+        return self.status == ST_ACCEPTED
+
+
+@njit(cache=True, nogil=True)
+def _template_patch(tmpl, tu, tv, hx, hy, patch):
+    """Zero-mean template patch into ``patch`` (bilinear if sub-pixel); returns its norm (0: outside)."""
+    h, w = tmpl.shape
+    if not (tu - hx >= 0 and tv - hy >= 0 and tu + hx <= w - 1 - 1e-9 and tv + hy <= h - 1 - 1e-9):
+        return -1.0
+    s = 0.0
+    for i in range(2 * hy + 1):
+        for j in range(2 * hx + 1):
+            val = sample(tmpl, tu + j - hx, tv + i - hy, 0)
+            patch[i, j] = val
+            s += val
+    m = s / patch.size
+    ss = 0.0
+    for i in range(2 * hy + 1):
+        for j in range(2 * hx + 1):
+            patch[i, j] -= m
+            ss += patch[i, j] * patch[i, j]
+    return np.sqrt(ss)
+
+
+@njit(cache=True, nogil=True)
+def _zncc_at(srch, u, v, patch, pnorm, hx, hy):
+    """ZNCC of the zero-mean template patch with the search patch centred at (u, v); -2 if outside."""
+    h, w = srch.shape
+    if not (u - hx >= 0 and v - hy >= 0 and u + hx <= w - 1 - 1e-9 and v + hy <= h - 1 - 1e-9):
+        return -2.0
+    sg = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    integer = u == np.floor(u) and v == np.floor(v)
+    iu = int(u) - hx
+    iv = int(v) - hy
+    for i in range(2 * hy + 1):
+        for j in range(2 * hx + 1):
+            if integer:
+                g = srch[iv + i, iu + j]
+            else:
+                g = sample(srch, u + j - hx, v + i - hy, 0)
+            sg += g
+            sgg += g * g
+            sfg += patch[i, j] * g
+    n = patch.size
+    var = sgg - sg * sg / n
+    if var <= 1e-12 or pnorm <= 1e-12:
+        return 0.0
+    return sfg / (pnorm * np.sqrt(var))
+
+
+@njit(cache=True, nogil=True)
+def _parabola(cm, c0, cp):
+    """Vertex offset in (-0.5, 0.5) of the parabola through (-1, cm), (0, c0), (1, cp)."""
+    den = cm - 2.0 * c0 + cp
+    if den >= 0.0 or cm < -1.5 or cp < -1.5:
+        return 0.0
+    d = 0.5 * (cm - cp) / den
+    return min(0.5, max(-0.5, d))
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _box_kernel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st):
+    for k in prange(tpts.shape[0]):
+        out_pts[k, 0] = np.nan
+        out_pts[k, 1] = np.nan
+        out_z[k] = np.nan
+        tu = tpts[k, 0]
+        tv = tpts[k, 1]
+        cu = np.round(centres[k, 0])
+        cv = np.round(centres[k, 1])
+        if not (np.isfinite(tu) and np.isfinite(tv) and np.isfinite(cu) and np.isfinite(cv)):
+            out_st[k] = ST_INVALID
+            continue
+        patch = np.empty((2 * hy + 1, 2 * hx + 1))
+        pnorm = _template_patch(tmpl, tu, tv, hx, hy, patch)
+        if pnorm < 0.0:
+            out_st[k] = ST_TEMPLATE_BORDER
+            continue
+        best = -3.0
+        bu = 0
+        bv = 0
+        for dv in range(-sy, sy + 1, sty):
+            for du in range(-sx, sx + 1, stx):
+                z = _zncc_at(srch, cu + du, cv + dv, patch, pnorm, hx, hy)
+                if z > best:
+                    best = z
+                    bu = du
+                    bv = dv
+        # refine at unit step around the coarse best
+        if stx > 1 or sty > 1:
+            cbu = bu
+            cbv = bv
+            for dv in range(cbv - sty + 1, cbv + sty):
+                for du in range(cbu - stx + 1, cbu + stx):
+                    if abs(du) <= sx and abs(dv) <= sy:
+                        z = _zncc_at(srch, cu + du, cv + dv, patch, pnorm, hx, hy)
+                        if z > best:
+                            best = z
+                            bu = du
+                            bv = dv
+        if best < min_zncc or best <= -2.0:
+            out_st[k] = ST_SEARCH_FAILED
+            out_z[k] = best if best > -2.0 else np.nan
+            continue
+        u = cu + bu
+        v = cv + bv
+        zl = _zncc_at(srch, u - 1, v, patch, pnorm, hx, hy)
+        zr = _zncc_at(srch, u + 1, v, patch, pnorm, hx, hy)
+        zu = _zncc_at(srch, u, v - 1, patch, pnorm, hx, hy)
+        zd = _zncc_at(srch, u, v + 1, patch, pnorm, hx, hy)
+        out_pts[k, 0] = u + _parabola(zl, best, zr)
+        out_pts[k, 1] = v + _parabola(zu, best, zd)
+        out_z[k] = best
+        out_st[k] = ST_ACCEPTED
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _path_kernel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st):
+    m = paths.shape[1]
+    for k in prange(tpts.shape[0]):
+        out_pts[k, 0] = np.nan
+        out_pts[k, 1] = np.nan
+        out_z[k] = np.nan
+        patch = np.empty((2 * hy + 1, 2 * hx + 1))
+        pnorm = _template_patch(tmpl, tpts[k, 0], tpts[k, 1], hx, hy, patch)
+        if pnorm < 0.0:
+            out_st[k] = ST_TEMPLATE_BORDER
+            continue
+        zs = np.full(m, -2.0)
+        best = -3.0
+        bi = -1
+        for i in range(m):
+            u = paths[k, i, 0]
+            v = paths[k, i, 1]
+            if np.isfinite(u) and np.isfinite(v):
+                zs[i] = _zncc_at(srch, u, v, patch, pnorm, hx, hy)
+                if zs[i] > best:
+                    best = zs[i]
+                    bi = i
+        if bi < 0 or best < min_zncc or best <= -2.0:
+            out_st[k] = ST_SEARCH_FAILED
+            if best > -2.0:
+                out_z[k] = best
+            continue
+        u = paths[k, bi, 0]
+        v = paths[k, bi, 1]
+        if 0 < bi < m - 1:
+            d = _parabola(zs[bi - 1], best, zs[bi + 1])
+            j = bi + 1 if d > 0 else bi - 1
+            if np.isfinite(paths[k, j, 0]) and np.isfinite(paths[k, j, 1]):
+                u += abs(d) * (paths[k, j, 0] - u)
+                v += abs(d) * (paths[k, j, 1] - v)
+        out_pts[k, 0] = u
+        out_pts[k, 1] = v
+        out_z[k] = best
+        out_st[k] = ST_ACCEPTED
+
+
+def _image(img, name):
+    a = np.asarray(img)
+    if a.ndim != 2:
+        raise InputError(f"{name}: expected a 2-D grey image, got shape {a.shape}")
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise InputError(f"{name}: contains NaN or inf grey values")
+    return a
+
+
+def _xy(v, name) -> tuple[int, int]:
+    x, y = (v, v) if np.isscalar(v) else tuple(v)
+    return int(x), int(y)
+
+
+def ncc_search_box(
+    template_image, search_image, template_points, centres, *, patch=13, search_size=21, step=1, min_zncc=0.5
+) -> SearchResult:
+    """ZNCC search in a box around ``centres`` (n, 2) [px] (thesis 7.5.3).
+
+    patch: correlation patch size (odd, or (x, y)); search_size: box size x, y [px] (odd);
+    step: search step x, y [px] (coarse grid, then a unit-step refinement around the best);
+    min_zncc: minimum peak ZNCC, else status SEARCH_FAILED.
+    """
+    tmpl = _image(template_image, "template_image")
+    srch = _image(search_image, "search_image")
+    tp = _points(template_points, "template_points")
+    c = _points(centres, "centres", len(tp))
+    px, py = _xy(patch, "patch")
+    sx, sy = _xy(search_size, "search_size")
+    stx, sty = _xy(step, "step")
+    for name, v in (("patch", px), ("patch", py), ("search_size", sx), ("search_size", sy)):
+        if v < 1 or v % 2 == 0:
+            raise InputError(f"ncc_search_box: {name} = {v} must be odd and >= 1")
+    if px < 3 or py < 3:
+        raise InputError(f"ncc_search_box: patch = {patch} must be >= 3")
+    if stx < 1 or sty < 1:
+        raise InputError(f"ncc_search_box: step = {step} must be >= 1")
+    n = len(tp)
+    pts = np.empty((n, 2))
+    z = np.empty(n)
+    st = np.empty(n, dtype=np.int32)
+    if n:
+        _box_kernel(tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), pts, z, st)
+    return SearchResult(pts, z, st)
+
+
+def epipolar_paths(template_camera, search_camera, template_points, depth_range_mm, spacing_px=1.0, max_samples=2000):
+    """Epipolar curves (n, m, 2) of the template points for the depth range, ~``spacing_px`` apart.
+
+    Depths along the template viewing direction [mm]; NaN where behind the search camera. m is chosen
+    from the longest curve so that neighbouring samples are at most about ``spacing_px`` apart.
+    """
+    tp = _points(template_points, "template_points")
+    near, far = map(float, depth_range_mm)
+    if not (0 < near < far):
+        raise InputError(f"depth_range_mm = {depth_range_mm}: must satisfy 0 < near < far")
+    rays = template_camera.rays(tp)
+    cos_axis = rays @ template_camera.viewing_direction
+
+    def curves(m):
+        # uniform in inverse depth: image spacing along the curve is then nearly uniform
+        inv = np.linspace(1.0 / near, 1.0 / far, m)
+        pts = template_camera.projection_centre_mm[None, None, :] + ((1.0 / inv)[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+        return search_camera.project(pts.reshape(-1, 3)).reshape(len(tp), m, 2)
+
+    c = curves(16)
+    seg = np.linalg.norm(np.diff(c, axis=1), axis=2)
+    longest = np.nanmax(np.nansum(seg, axis=1)) if len(tp) else 0.0
+    m = int(min(max_samples, max(2, np.ceil(1.3 * longest / spacing_px) + 1)))
+    return curves(m)
+
+
+def ncc_search_epipolar(
+    template_image,
+    search_image,
+    template_points,
+    template_camera,
+    search_camera,
+    depth_range_mm,
+    *,
+    patch=13,
+    min_zncc=0.5,
+    spacing_px=1.0,
+) -> SearchResult:
+    """ZNCC along each template point's epipolar curve for ``depth_range_mm`` (thesis 4.2.3)."""
+    tmpl = _image(template_image, "template_image")
+    srch = _image(search_image, "search_image")
+    tp = _points(template_points, "template_points")
+    px, py = _xy(patch, "patch")
+    if px < 3 or py < 3 or px % 2 == 0 or py % 2 == 0:
+        raise InputError(f"ncc_search_epipolar: patch = {patch} must be odd and >= 3")
+    paths = np.ascontiguousarray(epipolar_paths(template_camera, search_camera, tp, depth_range_mm, spacing_px))
+    n = len(tp)
+    pts = np.empty((n, 2))
+    z = np.empty(n)
+    st = np.empty(n, dtype=np.int32)
+    if n:
+        _path_kernel(tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, st)
+    return SearchResult(pts, z, st)

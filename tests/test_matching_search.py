@@ -1,0 +1,92 @@
+"""NCC approximation searches (box with step, epipolar segment) on exact analytic images."""
+
+import numpy as np
+import pytest
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching import LSMParams, LSMStatus, epipolar_lines, match_points
+from dapuzzo_nb.matching.search import ncc_search_box, ncc_search_epipolar
+from dapuzzo_nb.matching.testing import render_plane_view, speckle_pattern, warp_from_search
+
+SIZE = 160
+
+
+@pytest.fixture(scope="module")
+def pair():
+    pat = speckle_pattern(SIZE, seed=21)
+    t = np.array([7.3, -4.6])
+    T = pat.render((SIZE, SIZE))
+    S = pat.render((SIZE, SIZE), warp_from_search(np.eye(2), t))
+    return T, S, t
+
+
+def _grid(step=16, margin=30):
+    g = np.arange(margin, SIZE - margin + 1, step, dtype=float)
+    uu, vv = np.meshgrid(g, g)
+    return np.column_stack([uu.ravel(), vv.ravel()])
+
+
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_box_search_finds_the_shift(pair, step):
+    T, S, t = pair
+    tp = _grid()
+    r = ncc_search_box(T, S, tp, tp, patch=13, search_size=21, step=step, min_zncc=0.7)
+    assert r.found.all()
+    err = r.points - (tp + t)
+    assert np.abs(err).max() < 0.3, np.abs(err).max()
+    assert (r.zncc > 0.9).all()
+    # the approximation is within LSM's pull-in range
+    m = match_points(T, S, tp, r.points)
+    assert m.accepted.all() and np.abs(m.points - (tp + t)).max() < 0.15
+
+
+def test_box_search_failures(pair):
+    T, S, t = pair
+    tp = _grid()
+    # truth outside the box (half size 3 < shift 7.3): the peak is low, status SEARCH_FAILED
+    r = ncc_search_box(T, S, tp, tp, search_size=7, min_zncc=0.7)
+    assert (r.status == LSMStatus.SEARCH_FAILED).mean() > 0.9  # speckle can hold a chance peak
+    assert np.isnan(r.points[~r.found]).all() and np.isfinite(r.zncc).all()
+    r = ncc_search_box(T, S, [[3.0, 50.0]], [[50.0, 50.0]])
+    assert r.status[0] == LSMStatus.TEMPLATE_BORDER and np.isnan(r.points).all()
+    with pytest.raises(InputError, match="search_size"):
+        ncc_search_box(T, S, tp, tp, search_size=20)
+    with pytest.raises(InputError, match="centres"):
+        ncc_search_box(T, S, tp, tp[:2])
+
+
+@pytest.fixture(scope="module")
+def stereo():
+    from dapuzzo_nb.synth.rigs import rig
+
+    left, centre, _ = rig("validation-triplet")
+    pat = speckle_pattern(600, seed=0, density=0.1)
+    plane = ((-150.0, 0.0, -140.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), 2.0)
+    return left, centre, render_plane_view(pat, left, *plane), render_plane_view(pat, centre, *plane)
+
+
+def _truth(left, centre, tp):
+    rays = left.rays(tp)
+    C = left.projection_centre_mm
+    lam = -C[1] / rays[:, 1]  # plane Y = 0
+    return centre.project(C + lam[:, None] * rays)
+
+
+def test_epipolar_search_and_constrained_lsm_on_a_distorted_stereo_pair(stereo):
+    left, centre, TL, SC = stereo
+    g = np.arange(200.0, 441.0, 40.0)
+    uu, vv = np.meshgrid(g, np.arange(160.0, 321.0, 40.0))
+    tp = np.column_stack([uu.ravel(), vv.ravel()])
+    truth = _truth(left, centre, tp)
+    r = ncc_search_epipolar(TL, SC, tp, left, centre, (900.0, 1300.0), min_zncc=0.6)
+    assert r.found.all(), r.status
+    assert np.abs(r.points - truth).max() < 1.0, np.abs(r.points - truth).max()
+    epi = epipolar_lines(left, centre, tp, (900.0, 1300.0), near_points=r.points)
+    m = match_points(TL, SC, tp, r.points, epipolar=epi, params=LSMParams(max_epipolar_px=0.2), interpolation="bspline3")
+    assert m.accepted.all(), m.status_names
+    # perspective of a tilted view: the affine model absorbs it; distortion included in the lines
+    assert np.abs(m.points - truth).max() < 0.02, np.abs(m.points - truth).max()
+    assert np.abs(m.epipolar_distance).max() < 0.02
+    # a depth range that excludes the surface: no correlation peak
+    r = ncc_search_epipolar(TL, SC, tp, left, centre, (400.0, 600.0), min_zncc=0.8)
+    assert (r.status == LSMStatus.SEARCH_FAILED).all()
