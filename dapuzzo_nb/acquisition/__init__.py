@@ -1,5 +1,6 @@
-"""acquisition step: session folders (docs/formats.md), images, ROI and seed files."""
+"""acquisition step: session folders (docs/formats.md), images, ROI and seed files, fields, video."""
 
+from .fields import field_camera, merge_fields, split_fields
 from .session import (
     IMAGE_EXTENSIONS,
     SEED_MODES,
@@ -13,6 +14,7 @@ from .session import (
     save_seeds,
     write_image,
 )
+from .video import video_info, video_to_session
 
 __all__ = [
     "IMAGE_EXTENSIONS",
@@ -26,4 +28,9 @@ __all__ = [
     "save_roi",
     "save_seeds",
     "write_image",
+    "field_camera",
+    "merge_fields",
+    "split_fields",
+    "video_info",
+    "video_to_session",
 ]
