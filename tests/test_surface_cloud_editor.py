@@ -96,3 +96,16 @@ def test_buttons_and_files(editor, tmp_path):
     back = read_point_cloud(tmp_path / "edited.csv")
     np.testing.assert_array_equal(back.xyz, editor.cloud.xyz)
     assert 0 < len(back) < 300
+
+
+def test_click_shows_point_info(editor):
+    editor.fig.canvas.draw()
+    uv = V.back_project(editor.original, editor.camera)
+    i = 17
+    _send(editor, "button_press_event", uv[i, 0] + 0.3, uv[i, 1] - 0.2)
+    _send(editor, "button_release_event", uv[i, 0] + 0.3, uv[i, 1] - 0.2)
+    d = np.hypot(uv[:, 0] - uv[i, 0] - 0.3, uv[:, 1] - uv[i, 1] + 0.2)
+    expect = int(np.argmin(d))
+    assert editor.messages[-1].startswith(f"index {expect}, x_mm {editor.original.xyz[expect, 0]:.3f}")
+    assert not editor.selected.any()
+    assert editor.pick(-100, -100) is None

@@ -10,6 +10,7 @@ from dapuzzo_nb.surface import (
     PointCloud,
     PointCloudWriter,
     cloud_from_intersection,
+    colour_from_image,
     forward_intersection,
     read_point_cloud,
     write_point_cloud,
@@ -183,3 +184,14 @@ def test_cloud_from_intersection():
     np.testing.assert_allclose(cloud.xyz, X[[0, 2]], atol=1e-6)
     assert cloud.colour.tolist() == [10, 30] and cloud.diagnostics["zncc"].tolist() == [0.9, 0.7]
     np.testing.assert_array_equal(cloud.sigma, inter.sigma[[0, 2]])
+
+
+
+def test_colour_from_image():
+    img = np.arange(12, dtype=np.uint8).reshape(3, 4) * 10  # grey value 10·(4v + u): bilinear is exact
+    g = colour_from_image(img, [[0, 0], [3, 2], [1.5, 0.5], [2.2, 1]])
+    assert g.dtype == np.uint8 and g.tolist() == [0, 110, 35, 62]
+    rgb = colour_from_image(np.stack([img, img // 2, 255 - img], axis=2), [[1.5, 0.5]])
+    assert rgb.tolist() == [[35, 18, 220]]  # 17.5 → 18 (rounded half to even), 255 − 35
+    with pytest.raises(InputError, match="inside"):
+        colour_from_image(img, [[4, 0]])

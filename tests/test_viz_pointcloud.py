@@ -149,3 +149,18 @@ def test_textured_mesh_view():
     is_green = lambda a: ((a[:, 1] > 200) & (a[:, 0] < 60)).sum()  # noqa: E731
     assert is_red(top) > 1000 and is_green(bottom) > 1000
     assert is_green(top) < 50 and is_red(bottom) < 50
+
+
+def test_pick_point(cloud):
+    cam = V.initial_view(cloud, (320, 240))
+    uv = V.back_project(cloud, cam)
+    q = uv[42] + [0.5, 0.5]
+    assert V.pick_point(cloud, cam, q, max_px=1.0) == int(np.argmin(np.hypot(*(uv - q).T)))
+    assert V.pick_point(cloud, cam, q, max_px=0.1) is None  # nearest is ≈ 0.7 px away
+    assert V.pick_point(cloud, cam, (-50, -50)) is None
+    # two points on one ray: the one nearer to the camera wins
+    c = V.cloud_centre(cloud)
+    pts = np.array([c, c + (cam.projection_centre_mm - c) * 0.5])
+    assert V.pick_point(pts, cam, cam.project(c[None])[0]) == 1
+    info = V.point_info(cloud, 3)
+    assert info["index"] == 3 and info["z_mm"] == cloud.xyz[3, 2] and info["colour"] == cloud.colour[3].tolist()

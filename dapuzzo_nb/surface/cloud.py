@@ -15,7 +15,7 @@ from dapuzzo_nb.errors import InputError
 
 from .intersection import Intersection, IntersectionStatus
 
-__all__ = ["PointCloud", "COV_NAMES", "cloud_from_intersection"]
+__all__ = ["PointCloud", "COV_NAMES", "cloud_from_intersection", "colour_from_image"]
 
 COV_NAMES = ("cov_xx", "cov_xy", "cov_xz", "cov_yy", "cov_yz", "cov_zz")
 _COV_IDX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -183,6 +183,31 @@ class PointCloud:
                 raise InputError(f"PointCloud: diagnostic name {k!r} clashes with a standard column")
             cols[k] = v
         return pd.DataFrame(cols)
+
+
+def colour_from_image(image, pixels_px) -> np.ndarray:
+    """Colour of the points from the template image: bilinear at the pixels (n, 2) (OpenCV convention).
+
+    image (h, w) grey or (h, w, 3) RGB → uint8 (n,) or (n, 3); pixels outside the image or NaN raise.
+    """
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise InputError(f"colour_from_image: image must be (h, w) or (h, w, 3), got {img.shape}")
+    uv = np.asarray(pixels_px, dtype=np.float64).reshape(-1, 2)
+    h, w = img.shape[:2]
+    if not np.isfinite(uv).all() or (uv < 0).any() or (uv[:, 0] > w - 1).any() or (uv[:, 1] > h - 1).any():
+        raise InputError("colour_from_image: pixels must be finite and inside the image")
+    j0 = np.clip(np.floor(uv[:, 0]).astype(int), 0, max(w - 2, 0))
+    i0 = np.clip(np.floor(uv[:, 1]).astype(int), 0, max(h - 2, 0))
+    fx = uv[:, 0] - j0
+    fy = uv[:, 1] - i0
+    j1 = np.minimum(j0 + 1, w - 1)
+    i1 = np.minimum(i0 + 1, h - 1)
+    f = img.astype(np.float64)
+    if f.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+    val = (f[i0, j0] * (1 - fx) * (1 - fy) + f[i0, j1] * fx * (1 - fy) + f[i1, j0] * (1 - fx) * fy + f[i1, j1] * fx * fy)
+    return np.clip(np.rint(val), 0, 255).astype(np.uint8)
 
 
 def cloud_from_intersection(

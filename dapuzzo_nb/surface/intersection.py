@@ -94,6 +94,9 @@ def pack_cameras(cameras) -> np.ndarray:
     cams = list(cameras)
     if not cams:
         raise InputError("forward_intersection: 'cameras' is empty")
+    bad = [i for i, c in enumerate(cams) if not hasattr(c, "packed")]
+    if bad:
+        raise InputError(f"forward_intersection: 'cameras' item(s) {bad} are not Camera objects")
     return np.ascontiguousarray(np.stack([np.asarray(c.packed(), dtype=np.float64) for c in cams]))
 
 

@@ -41,6 +41,8 @@ __all__ = [
     "initial_view",
     "keep_selected",
     "pan",
+    "pick_point",
+    "point_info",
     "plot_cloud",
     "plot_clouds",
     "plot_mesh",
@@ -228,6 +230,32 @@ def polygon_mask(polygon_px, size) -> np.ndarray:
     uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     inside = MplPath(_polygon(polygon_px)).contains_points(np.column_stack([uu.ravel(), vv.ravel()]))
     return inside.reshape(h, w)
+
+
+def pick_point(points, cam: Camera, pixel_px, max_px: float = 5.0) -> int | None:
+    """A.2.5 single-point selection: index of the point back-projected nearest to ``pixel_px``
+    (within ``max_px``; of equally near ones the closest to the camera), or None."""
+    xyz = _xyz(points)
+    uv = cam.project(xyz)
+    d = np.hypot(uv[:, 0] - float(pixel_px[0]), uv[:, 1] - float(pixel_px[1]))
+    d = np.where(np.isfinite(d), d, np.inf)
+    if not np.isfinite(d).any() or d.min() > max_px:
+        return None
+    near = np.flatnonzero(d <= d.min() + 1e-9)
+    return int(near[np.argmin(cam.depth(xyz[near]))])
+
+
+def point_info(cloud: PointCloud, index: int) -> dict:
+    """Point number, 3-D coordinates [mm], σ [mm] and colour of one point (A.2.5 point information)."""
+    i = int(index)
+    if not 0 <= i < len(cloud):
+        raise InputError(f"point_info: index {i} outside 0..{len(cloud) - 1}")
+    info = {"index": i, "x_mm": float(cloud.xyz[i, 0]), "y_mm": float(cloud.xyz[i, 1]), "z_mm": float(cloud.xyz[i, 2])}
+    if cloud.sigma is not None:
+        info["sigma_mm"] = float(cloud.sigma[i])
+    if cloud.colour is not None:
+        info["colour"] = cloud.colour[i].tolist()
+    return info
 
 
 def delete_selected(cloud: PointCloud, mask) -> PointCloud:

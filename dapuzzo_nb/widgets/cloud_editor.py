@@ -5,7 +5,8 @@ polygon selection); this class only keeps the state (camera, deleted and selecte
 matplotlib events and buttons to those functions.
 
 - mode "select": lasso (``matplotlib.widgets.LassoSelector``) selects the points whose
-  back-projection lies inside the drawn region (fig. A.20); selected points are drawn grey;
+  back-projection lies inside the drawn region (fig. A.20); selected points are drawn grey; a click
+  shows the number, coordinates, σ and colour of the nearest point;
 - mode "rotate": dragging turns the camera about the cloud centre (α1 = −π Δu / w, α2 = π Δv / h);
 - mode "pan": dragging moves the camera in its image plane so that the cloud follows the mouse;
 - buttons: home (fig. A.16), zoom in/out (eq. A.1, ±``zoom_fraction`` of the distance), rotate
@@ -152,6 +153,17 @@ class CloudEditor:
         self.redraw()
         return int(self.selected.sum())
 
+    def pick(self, u: float, v: float, max_px: float = 5.0) -> dict | None:
+        """Information on the (not deleted) point nearest to pixel (u, v) of the view, or None."""
+        idx = np.flatnonzero(self.kept)
+        j = V.pick_point(self.original.xyz[idx], self.camera, (u, v), max_px) if idx.size else None
+        if j is None:
+            self._say("no point there")
+            return None
+        info = V.point_info(self.original, idx[j])
+        self._say(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()))
+        return info
+
     def clear_selection(self):
         self.selected[:] = False
         self.redraw()
@@ -221,9 +233,11 @@ class CloudEditor:
     # --- matplotlib events ---------------------------------------------------------------------
     def _on_lasso(self, verts):
         try:
-            if len(verts) >= 3:
+            if len(verts) >= 3 and np.ptp(np.asarray(verts), axis=0).max() > 1.0:
                 n = self.select_polygon(verts)
                 self._say(f"{n} points selected")
+            elif len(verts):
+                self.pick(*verts[0])  # a click without drawing: point information
         except Exception as e:  # widget callbacks swallow exceptions: report them
             self._say(f"selection failed: {e}")
 
