@@ -201,13 +201,16 @@ def test_bad_files_name_the_file(tmp_path):
     cases = {
         "short.ori": " ".join(good.split()[:18]),
         "text.ori": good.replace(good.split()[4], "abc", 1),
-        "rot.ori": good.replace(good.split()[6], repr(float(good.split()[6]) + 0.01), 1),
         "cneg.ori": " ".join(good.split()[:17] + ["-12.0"] + good.split()[18:]),
     }
     for fname, text in cases.items():
         (tmp_path / fname).write_text(text)
         with pytest.raises(InputError, match=fname):
             read_openptv(tmp_path / fname, tmp_path / "ok.addpar", cam.size, cam.pixel_mm, "c")
+    (tmp_path / "rot.ori").write_text(good.replace(good.split()[6], repr(float(good.split()[6]) + 0.01), 1))
+    with pytest.warns(ConversionWarning, match=r"rot.ori: the rotation matrix disagrees with ω φ κ by 0.01; the angles are used"):
+        rot = read_openptv(tmp_path / "rot.ori", tmp_path / "ok.addpar", cam.size, cam.pixel_mm, "c")
+    assert np.abs(rot.rotation - cam.rotation).max() < 1e-14
     (tmp_path / "six.addpar").write_text("0 0 0 0 0 1")
     with pytest.raises(InputError, match="six.addpar"):
         read_openptv(tmp_path / "ok.ori", tmp_path / "six.addpar", cam.size, cam.pixel_mm, "c")
@@ -233,3 +236,37 @@ def test_no_warning_when_exact(tmp_path):
         warnings.simplefilter("error")
         write_openptv(camera(), tmp_path / "e.ori", tmp_path / "e.addpar")
         read_openptv(tmp_path / "e.ori", tmp_path / "e.addpar", (W, H), (PX, PX * 1.01), "e")
+
+
+def test_values_of_liboptv_unit_tests():
+    """Expected values published in liboptv's own tests (check_trafo.c, check_imgcoord.c)."""
+    # metric_to_pixel: 1024 x 1008, 10 um pixels: metric (0, 0) -> (512, 504), (1, 0) -> (612, 504), (0, -1) -> (512, 604)
+    cam = Camera("t", (1024, 1008), 10.0, (0.010, 0.010), (0.0, 0.0, 1000.0), np.eye(3))
+    calib, rep = camera_to_openptv(cam)
+    pts = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, -100.0, 0.0]])  # metric (0,0), (1,0), (0,-1) at c/Z = 1/100
+    expected_ptv = np.array([[512.0, 504.0], [612.0, 504.0], [512.0, 604.0]])
+    assert openptv_project(calib, cam.size, cam.pixel_mm, pts) == pytest.approx(expected_ptv, abs=1e-9)
+    assert cam.project(pts) == pytest.approx(expected_ptv - 0.5, abs=1e-9)
+    # flat_image_coord: camera at (0, 0, 40), c = 10, point (10, 5, -20) -> metric (10/6, 5/6)
+    px = 0.001
+    sensor = (2001, 2001)  # odd size: metric (0, 0) is our pixel (1000, 1000)
+    centred = OpenPTVCalibration(np.array([0.0, 0.0, 40.0]), 0.0, 0.0, 0.0, 0.0, 0.0, 10.0, (0.0, 0.0, 20.0))
+    c1, _ = openptv_to_camera(centred, "a", sensor, px)
+    uv = c1.project([[10.0, 5.0, -20.0]])[0]
+    assert (uv - 1000.0) * [px, -px] == pytest.approx([10 / 6, 5 / 6], abs=1e-12)
+    # camera at (-20, 0, 40) with phi = -atan(0.5) looks at (10, 0, -20): the image centre
+    tilted = OpenPTVCalibration(np.array([-20.0, 0.0, 40.0]), 0.0, -np.arctan(0.5), 0.0, 0.0, 0.0, 10.0)
+    c2, _ = openptv_to_camera(tilted, "b", sensor, px)
+    assert c2.project([[10.0, 0.0, -20.0]])[0] == pytest.approx([1000.0, 1000.0], abs=1e-9)
+    # img_coord with barrel distortion k1 = -0.01: x = 10/6 (1 - 0.01 r^2), x = 2 y
+    barrel = OpenPTVCalibration(np.array([0.0, 0.0, 40.0]), 0.0, 0.0, 0.0, 0.0, 0.0, 10.0, k1=-0.01)
+    c3, rep3 = openptv_to_camera(barrel, "c", sensor, px)
+    assert rep3.exact
+    x, y = (c3.project([[10.0, 5.0, -20.0]])[0] - 1000.0) * [px, -px]
+    r2 = (10 / 6) ** 2 + (5 / 6) ** 2
+    assert x == pytest.approx(10 / 6 * (1 - 0.01 * r2), abs=1e-12) and x == pytest.approx(2 * y, abs=1e-12)
+    # distort_brown_affin(1, 1) with scx = 1, she = 1 -> (0.158529, 0.540302)
+    sheared = OpenPTVCalibration(np.array([0.0, 0.0, 10.0]), 0.0, 0.0, 0.0, 0.0, 0.0, 10.0, scx=1.0, she=1.0)
+    c4, _ = openptv_to_camera(sheared, "d", sensor, px)
+    x, y = (c4.project([[1.0, 1.0, 0.0]])[0] - 1000.0) * [px, -px]
+    assert (x, y) == pytest.approx((0.158529, 0.540302), abs=1e-6)

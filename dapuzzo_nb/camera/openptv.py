@@ -294,8 +294,9 @@ def read_openptv_files(ori_path, addpar_path=None) -> OpenPTVCalibration:
     """Parse ``.ori`` (X0 Y0 Z0 / ω φ κ / 3×3 R / xh yh / c / glass vector) and ``.addpar``
     (k1 k2 k3 p1 p2 scx she). Without ``addpar_path`` the liboptv defaults (no distortion) are used.
 
-    Like liboptv, the rotation is recomputed from ω φ κ; a 3×3 matrix in the file that disagrees with
-    the angles by more than 1e-6 is an error.
+    Like liboptv (``read_calibration`` → ``rotation_matrix``), the rotation is recomputed from ω φ κ;
+    a 3×3 matrix in the file that disagrees with the angles by more than 1e-6 gives a
+    :class:`ConversionWarning` with the difference.
     """
     ori_path = Path(ori_path)
     v = _numbers(ori_path, ".ori")
@@ -306,9 +307,11 @@ def read_openptv_files(ori_path, addpar_path=None) -> OpenPTVCalibration:
     dm = np.array(v[6:15]).reshape(3, 3)
     R = rotation_from_angles(omega, phi, kappa)
     if np.abs(dm - R).max() > ROTATION_FILE_TOL:
-        raise InputError(
-            f"OpenPTV .ori file {ori_path}: the rotation matrix disagrees with ω φ κ by {np.abs(dm - R).max():.3g} "
-            "(liboptv uses the angles)"
+        warnings.warn(
+            f"OpenPTV .ori file {ori_path}: the rotation matrix disagrees with ω φ κ by {np.abs(dm - R).max():.3g}; "
+            "the angles are used, as liboptv does",
+            ConversionWarning,
+            stacklevel=2,
         )
     xh, yh, c = v[15:18]
     if c <= 0:
