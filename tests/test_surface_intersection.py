@@ -33,6 +33,11 @@ def test_exact_points_recovered(cams):
     assert np.nanmax(np.abs(r.residuals_px)) < 1e-6
     assert (r.n_rays == 3).all() and (r.redundancy == 3).all()
     assert r.camera_names == ("left", "centre", "right")
+    d = np.stack([X - c.projection_centre_mm for c in cams], 1)
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    widest = np.degrees(np.arccos(np.abs(np.einsum("ij,ij->i", d[:, 0], d[:, 2]))))  # left-right pair
+    np.testing.assert_allclose(r.angle_deg, widest, atol=1e-6)
+    assert 40 < widest.mean() < 50
     # the same with a camera missing per point (two rays)
     uv2 = uv.copy()
     uv2[::3, 0] = np.nan
@@ -121,6 +126,8 @@ def test_near_parallel_rays_ill_conditioned(cams):
     uv = _project([c, twin], X)
     r = forward_intersection([c, twin], uv, 0.1, variance="a-priori")
     assert (r.status == S.ILL_CONDITIONED).all()
+    # baseline 1 mm at ≈ 1.1 m: ≈ 0.05°
+    np.testing.assert_allclose(r.angle_deg, np.degrees(1.0 / np.linalg.norm(X - c.projection_centre_mm, axis=1)), rtol=0.05)
     assert np.isfinite(r.xyz).all() and np.isfinite(r.sigma).all()
     assert np.abs(r.xyz - X).max() < 1e-3  # exact data: still the point, but σ is large
     good = forward_intersection(cams, _project(cams, X), 0.1, variance="a-priori")

@@ -222,8 +222,8 @@ def cloud_from_intersection(
 
     keep: "ok" (status ok only; the thesis's cloud of table 6.1 before the blunder cut is
     ``"ok+blunder"``) or "finite" (every point with finite coordinates). colour and diagnostics
-    are per input point (n,) and are subset the same way; ``diagnostics`` also gets ``status`` and
-    ``sigma0`` of the intersection and ``n_rays``.
+    are per input point (n,) and are subset the same way; ``diagnostics`` also gets ``status``,
+    ``sigma0``, ``n_rays`` and ``angle_deg`` of the intersection.
     """
     ip = np.asarray(image_points_px, dtype=np.float64)
     n = len(inter)
@@ -238,7 +238,7 @@ def cloud_from_intersection(
     else:
         raise InputError(f"cloud_from_intersection: 'keep' must be 'ok', 'ok+blunder' or 'finite', not {keep!r}")
     mask &= np.isfinite(inter.xyz).all(axis=1)
-    diag = {"status": inter.status, "sigma0": inter.sigma0, "n_rays": inter.n_rays}
+    diag = {"status": inter.status, "sigma0": inter.sigma0, "n_rays": inter.n_rays, "angle_deg": inter.angle_deg}
     for key, val in (diagnostics or {}).items():
         a = np.asarray(val)
         if a.shape != (n,):

@@ -56,6 +56,7 @@ class Intersection:
     sigma0 (n,) a-posteriori σ̂0 (unit weight; px when sigma_px = 1; NaN where redundancy is 0);
     residuals_px (n, k, 2) observed − projected [px] (NaN where a camera does not see the point);
     n_rays (n,); redundancy (n,) = 2·n_rays − 3; status (n,) int8, see :class:`IntersectionStatus`;
+    angle_deg (n,) intersection angle of the widest pair of rays (lines) [deg], in [0, 90];
     camera_names (k,); variance: "a-posteriori" or "a-priori".
     xyz and cov are NaN only where status is "too few rays" (or the normal matrix is singular).
     """
@@ -69,6 +70,7 @@ class Intersection:
     n_rays: np.ndarray
     redundancy: np.ndarray
     status: np.ndarray
+    angle_deg: np.ndarray
     camera_names: tuple[str, ...]
     variance: str
 
@@ -134,6 +136,7 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
     s0 = np.full(n, np.nan)
     nr = np.zeros(n, dtype=np.int64)
     status = np.zeros(n, dtype=np.int8)
+    ang = np.full(n, np.nan)
     for i in prange(n):
         dirs = np.empty((k, 3))
         seen = np.zeros(k, dtype=np.bool_)
@@ -162,6 +165,7 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
                 if cab < cmin:
                     cmin = cab
         ill = cmin > cos_max
+        ang[i] = np.degrees(np.arccos(min(cmin, 1.0)))
         # midpoint of the rays: Σ (I − d dᵀ) X = Σ (I − d dᵀ) X0
         A = np.zeros((3, 3))
         bvec = np.zeros(3)
@@ -253,7 +257,7 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
             tr = cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]
             if np.sqrt(tr) > blunder_mm or maxres > max_res_px:
                 status[i] = 4
-    return xyz, cov, res, s0, nr, status
+    return xyz, cov, res, s0, nr, status, ang
 
 
 def _sigma_array(sigma_px, n: int, k: int) -> np.ndarray:
@@ -315,7 +319,7 @@ def forward_intersection(
     mr = np.inf if max_residual_px is None else float(max_residual_px)
     if not bl > 0 or not mr > 0:
         raise InputError("forward_intersection: 'blunder_mm' and 'max_residual_px' must be > 0 (or None)")
-    xyz, cov, res, s0, nr, status = _intersect_kernel(
+    xyz, cov, res, s0, nr, status, ang = _intersect_kernel(
         packed, uv, sig, float(np.cos(np.radians(min_angle_deg))), int(max_iter), float(tol_mm),
         variance == "a-posteriori", bl, mr,
     )
@@ -333,6 +337,7 @@ def forward_intersection(
         n_rays=nr,
         redundancy=np.maximum(2 * nr - 3, 0),
         status=status,
+        angle_deg=ang,
         camera_names=tuple(c.name for c in cams),
         variance=variance,
     )

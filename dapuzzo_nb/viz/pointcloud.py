@@ -350,8 +350,8 @@ def plot_clouds(clouds_by_label: dict, scalars: str | None = "sigma", *, shape=N
     if rows * cols < n:
         raise InputError(f"plot_clouds: shape {shape} has fewer than {n} panels")
     if clim is None and scalars not in (None, "colour", "color", "rgb"):
-        vals = [cloud_to_polydata(c).point_data[scalars] for c in clouds_by_label.values()
-                if scalars in cloud_to_polydata(c).point_data]
+        polys = [cloud_to_polydata(c) for c in clouds_by_label.values()]
+        vals = [p.point_data[scalars] for p in polys if scalars in p.point_data]
         if vals:
             allv = np.concatenate([np.asarray(v) for v in vals])
             clim = (float(allv.min()), float(allv.max()))
