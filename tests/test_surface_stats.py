@@ -17,13 +17,13 @@ def test_constructed_example():
     r = t.loc["1 pixel"]
     assert r["points"] == 6 and r["- pt"] == 2
     assert r["σ̄"] == pytest.approx(13.1 / 6)
-    assert r["std.dev."] == pytest.approx(np.sqrt(np.mean((a - 13.1 / 6) ** 2)))
+    assert r["std.dev."] == pytest.approx(np.sqrt(np.sum((a - 13.1 / 6) ** 2) / 5))  # sample std (ddof = 1)
     assert r["max σ"] == 9.0
     assert r["σ̄<1.5"] == pytest.approx(0.525)
-    assert r["std.dev.<1.5"] == pytest.approx(np.sqrt((0.425**2 + 0.325**2 + 0.225**2 + 0.975**2) / 4))
+    assert r["std.dev.<1.5"] == pytest.approx(np.sqrt((0.425**2 + 0.325**2 + 0.225**2 + 0.975**2) / 3))
     assert r["max σ<1.5"] == 1.5
     r2 = t.loc["2 pixels"]
-    assert (r2["points"], r2["σ̄"], r2["std.dev."], r2["max σ"], r2["- pt"]) == (4, pytest.approx(0.3), pytest.approx(0.1), 0.4, 0)
+    assert (r2["points"], r2["σ̄"], r2["std.dev."], r2["max σ"], r2["- pt"]) == (4, pytest.approx(0.3), pytest.approx(np.sqrt(0.04 / 3)), 0.4, 0)
     assert r2["σ̄<1.5"] == r2["σ̄"]
     # a different threshold (table 7.2 uses 4 mm), rounding
     t4 = precision_table({"x": a}, blunder_mm=4.0, decimals=2)
@@ -44,5 +44,6 @@ def test_bad_input():
         precision_table({"b": [0.1, np.nan]})
     with pytest.raises(InputError, match="no clouds"):
         precision_table({})
+    assert precision_table({"one": [0.3]}).loc["one", "std.dev."] == 0.0
     with pytest.raises(InputError, match="columns"):
         precision_table({"a": [0.1]}, columns="latex")

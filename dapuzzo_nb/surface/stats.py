@@ -2,7 +2,8 @@
 
 For each cloud: number of points, mean / standard deviation / maximum of the Helmert point error σ
 [mm], the same over the points with σ ≤ ``blunder_mm`` (1.5 mm in table 6.1, 4.0 mm in table 7.2),
-and the number of blunders σ > ``blunder_mm``. Standard deviations are population values (ddof = 0).
+and the number of blunders σ > ``blunder_mm``. Standard deviations are sample values (ddof = 1, 0 for a single point), as
+``dapuzzo_nb.compare.stats``.
 Where a cloud has no blunders the thesis prints "-"; here the numbers are given (equal to the
 all-points ones) and the blunder count is 0.
 """
@@ -39,8 +40,11 @@ def precision_row(sigma_mm, blunder_mm: float = 1.5) -> tuple:
     good = s[s <= blunder_mm]
     if good.size == 0:
         raise InputError(f"precision_table: every point has σ > {blunder_mm} mm")
-    return (int(s.size), float(s.mean()), float(s.std()), float(s.max()),
-            float(good.mean()), float(good.std()), float(good.max()), int(s.size - good.size))
+    def sd(a):
+        return float(a.std(ddof=1)) if a.size > 1 else 0.0
+
+    return (int(s.size), float(s.mean()), sd(s), float(s.max()),
+            float(good.mean()), sd(good), float(good.max()), int(s.size - good.size))
 
 
 def precision_table(clouds_by_label: dict, blunder_mm: float = 1.5, *, columns: str = "thesis",
