@@ -270,3 +270,34 @@ def test_values_of_liboptv_unit_tests():
     c4, _ = openptv_to_camera(sheared, "d", sensor, px)
     x, y = (c4.project([[1.0, 1.0, 0.0]])[0] - 1000.0) * [px, -px]
     assert (x, y) == pytest.approx((0.158529, 0.540302), abs=1e-6)
+
+
+def test_large_principal_point_offset_needs_the_kappa_turn():
+    """OpenPTV setups often have xh, yh of millimetres (distortion about the sensor centre): the
+    shifted radial term has a linear part that only a turn about the optical axis absorbs."""
+    calib = OpenPTVCalibration(np.array([105.0, 102.0, 403.0]), -0.238, 0.244, 0.055, -2.4742, 3.2567, 100.0, k1=6.4e-5)
+    size, px = (1280, 1024), 0.012
+    cam, rep = openptv_to_camera(calib, "c", size, px)
+    assert not rep.exact and rep.max_residual_px < 0.01
+    assert abs(cam.angles[2] - calib.kappa) > 1e-4  # κ really is turned (≈ 1e-3 rad)
+    rng = np.random.default_rng(5)
+    uv = np.column_stack([rng.uniform(0, 1279, 10_000), rng.uniform(0, 1023, 10_000)])
+    pts = cam.projection_centre_mm + cam.rays(uv) * 400.0
+    ptv = pixels_from_openptv(liboptv_project(calib, size, (px, px), pts))
+    measured = np.abs(ptv - uv).max()
+    assert measured < 1.5 * rep.max_residual_px
+    # same parameters fitted without the turn: > 0.5 px (the reason the turn is fitted)
+    from dapuzzo_nb.camera import openptv as optv
+
+    q_src = np.array([calib.c_mm, calib.xh_mm, calib.yh_mm, *calib.brown, calib.scx, calib.she, 0.0])
+    tx, ty = optv._fit_tangents(size, (px, px), *q_src[:3])
+    from scipy.optimize import least_squares
+
+    def no_turn(q10):
+        return optv._residual_px(optv._openptv_metric, q_src, optv._ours_metric, np.r_[q10, 0.0], tx, ty, (px, px))
+
+    q0 = q_src[:10].copy()
+    q0[6] += calib.k1 * calib.xh_mm
+    q0[7] += calib.k1 * calib.yh_mm
+    res = least_squares(no_turn, q0, method="lm", x_scale="jac")
+    assert np.abs(res.fun).max() > 0.5

@@ -13,9 +13,11 @@ p1 p2 and affinity ``scx`` / shear ``she`` (``distort_brown_affin``). Two differ
    on the principal point, x' = A(B(x̄)) + h (A: affinity/shear, B: Brown, h = (xh, yh)).
    They coincide exactly when h = 0, or when k1 = k2 = k3 = p1 = p2 = 0 (then h' = A h). Otherwise no
    parameter set of one model reproduces the other exactly (a shifted radial term is a decentring
-   term p1 = k1 xh, p2 = k1 yh plus higher-order terms neither model has), so c, xh, yh, k1…k3, p1,
-   p2, sc, sh are fitted by least squares over the image and the residual is reported in pixels
-   (:class:`ConversionReport`); the exterior orientation is copied unchanged.
+   term p1 = k1 xh, p2 = k1 yh, a linear term k1 (2 h hᵀ + |h|² I), a constant, and higher-order terms
+   from k2, k3 neither model has), so c, xh, yh, k1…k3, p1, p2, sc, sh and a turn δκ of the camera
+   about its optical axis (R' = R·Rz(δκ); it absorbs the symmetric part of the linear term that
+   sc/sh cannot) are fitted by least squares over the image, and the residual is reported in pixels
+   (:class:`ConversionReport`). The projection centre is copied unchanged.
 
 The glass vector (multimedia refraction) has no counterpart in the thesis model: it is kept in
 ``Camera.extra["openptv"]["glass_vector_mm"]`` and written back, but never used for projection.
@@ -114,17 +116,38 @@ def _brown_affine(x, y, k1, k2, k3, p1, p2, sc, sh):
     return sc * xd - np.sin(sh) * yd, np.cos(sh) * yd
 
 
+# parameter vector q = (c, xh, yh, k1, k2, k3, p1, p2, sc, sh, δκ): δκ [rad] turns the camera frame about
+# its z axis (R' = R·Rz(δκ)); it is 0 for the source camera and fitted with the rest.
+N_Q = 11
+
+
+def _turn(q, tx, ty):
+    """Tangents in the camera frame turned by Rz(δκ)ᵀ (the frame of R·Rz(δκ))."""
+    d = q[10]
+    if d == 0.0:
+        return tx, ty
+    cd, sd = np.cos(d), np.sin(d)
+    return cd * tx + sd * ty, -sd * tx + cd * ty
+
+
 def _ours_metric(q, tx, ty):
-    """Ours: tangent directions (x_c / −z_c, y_c / −z_c) → sensor metric [mm]; q = (c, xh, yh, k1..p2, sc, sh)."""
+    """Ours: tangent directions (x_c / −z_c, y_c / −z_c) → sensor metric [mm]."""
+    tx, ty = _turn(q, tx, ty)
     c, xh, yh = q[0], q[1], q[2]
-    x, y = _brown_affine(c * tx, c * ty, *q[3:])
+    x, y = _brown_affine(c * tx, c * ty, *q[3:10])
     return x + xh, y + yh
 
 
 def _openptv_metric(q, tx, ty):
     """OpenPTV ``img_coord``: tangent directions → sensor metric [mm], distortion about the sensor centre."""
+    tx, ty = _turn(q, tx, ty)
     c, xh, yh = q[0], q[1], q[2]
-    return _brown_affine(c * tx + xh, c * ty + yh, *q[3:])
+    return _brown_affine(c * tx + xh, c * ty + yh, *q[3:10])
+
+
+def _rz(d: float) -> np.ndarray:
+    cd, sd = np.cos(d), np.sin(d)
+    return np.array([[cd, -sd, 0.0], [sd, cd, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _fit_tangents(size, pixel_mm, c_mm, xh_mm, yh_mm, grid=_FIT_GRID, margin=_FIT_MARGIN):
@@ -185,7 +208,7 @@ def openptv_to_camera(calib: OpenPTVCalibration, name: str, size, pixel_mm) -> t
     size: (w, h) [px] and pixel_mm: (px, py) or a float [mm] (OpenPTV keeps them in ``ptv.par``).
     """
     size, pixel_mm = _check_size_pixel(size, pixel_mm, name)
-    q_src = np.array([calib.c_mm, calib.xh_mm, calib.yh_mm, *calib.brown, calib.scx, calib.she])
+    q_src = np.array([calib.c_mm, calib.xh_mm, calib.yh_mm, *calib.brown, calib.scx, calib.she, 0.0])
     xh, yh = calib.xh_mm, calib.yh_mm
     if xh == 0.0 and yh == 0.0:
         q, exact, note = q_src.copy(), True, "copied: principal point at the sensor centre, the models coincide"
@@ -199,7 +222,8 @@ def openptv_to_camera(calib: OpenPTVCalibration, name: str, size, pixel_mm) -> t
         q0[6] += calib.k1 * xh  # a radial term about a shifted centre is a decentring term
         q0[7] += calib.k1 * yh
         q = _fit(_openptv_metric, q_src, _ours_metric, q0, size, pixel_mm)
-        exact, note = False, "fitted: OpenPTV distorts about the sensor centre, the thesis model about the principal point"
+        exact = False
+        note = f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, the thesis model about the principal point"
     rep = _report(_openptv_metric, q_src, _ours_metric, q, size, pixel_mm, exact, note)
     extra = {"openptv": {"glass_vector_mm": [float(v) for v in calib.glass_vector_mm]}}
     if not exact:
@@ -210,7 +234,7 @@ def openptv_to_camera(calib: OpenPTVCalibration, name: str, size, pixel_mm) -> t
         float(q[0]),
         pixel_mm,
         np.asarray(calib.projection_centre_mm, float),
-        calib.rotation,
+        calib.rotation @ _rz(q[10]),
         xh_mm=float(q[1]),
         yh_mm=float(q[2]),
         k1=float(q[3]),
@@ -227,7 +251,7 @@ def openptv_to_camera(calib: OpenPTVCalibration, name: str, size, pixel_mm) -> t
 
 def camera_to_openptv(cam: Camera) -> tuple[OpenPTVCalibration, ConversionReport]:
     """Thesis camera → OpenPTV parameters (exact where the models coincide, else fitted; see module note)."""
-    q_src = np.array([cam.c_mm, cam.xh_mm, cam.yh_mm, cam.k1, cam.k2, cam.k3, cam.p1, cam.p2, cam.sc, cam.sh])
+    q_src = np.array([cam.c_mm, cam.xh_mm, cam.yh_mm, cam.k1, cam.k2, cam.k3, cam.p1, cam.p2, cam.sc, cam.sh, 0.0])
     brown = (cam.k1, cam.k2, cam.k3, cam.p1, cam.p2)
     if cam.xh_mm == 0.0 and cam.yh_mm == 0.0:
         q, exact, note = q_src.copy(), True, "copied: principal point at the sensor centre, the models coincide"
@@ -241,9 +265,10 @@ def camera_to_openptv(cam: Camera) -> tuple[OpenPTVCalibration, ConversionReport
         q0[6] -= cam.k1 * cam.xh_mm
         q0[7] -= cam.k1 * cam.yh_mm
         q = _fit(_ours_metric, q_src, _openptv_metric, q0, cam.size, cam.pixel_mm)
-        exact, note = False, "fitted: OpenPTV distorts about the sensor centre, the thesis model about the principal point"
+        exact = False
+        note = f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, the thesis model about the principal point"
     rep = _report(_ours_metric, q_src, _openptv_metric, q, cam.size, cam.pixel_mm, exact, note)
-    omega, phi, kappa = angles_from_rotation(cam.rotation)
+    omega, phi, kappa = angles_from_rotation(cam.rotation @ _rz(q[10]))
     glass = tuple(float(v) for v in cam.extra.get("openptv", {}).get("glass_vector_mm", DEFAULT_GLASS_VECTOR_MM))
     calib = OpenPTVCalibration(
         cam.projection_centre_mm.copy(),
@@ -267,7 +292,7 @@ def openptv_project(calib: OpenPTVCalibration, size, pixel_mm, points_xyz) -> np
     pts = np.asarray(points_xyz, float).reshape(-1, 3)
     xc = (pts - np.asarray(calib.projection_centre_mm, float)) @ calib.rotation
     tx, ty = xc[:, 0] / -xc[:, 2], xc[:, 1] / -xc[:, 2]
-    q = np.array([calib.c_mm, calib.xh_mm, calib.yh_mm, *calib.brown, calib.scx, calib.she])
+    q = np.array([calib.c_mm, calib.xh_mm, calib.yh_mm, *calib.brown, calib.scx, calib.she, 0.0])
     x, y = _openptv_metric(q, tx, ty)
     w, h = size
     return np.column_stack([x / pixel_mm[0] + w / 2.0, h / 2.0 - y / pixel_mm[1]])
