@@ -17,8 +17,9 @@ def register(sub) -> None:
     p.add_argument("reference", help="reference points: CSV (x,y,z or x_mm,y_mm,z_mm [,profile]) or PLY")
     p.add_argument("--method", choices=["3nn", "mesh", "plane"], default="3nn",
                    help="distance: plane through the 3 closest points (thesis), 2.5-D mesh, or k-neighbour plane")
-    p.add_argument("--reference-unit", choices=["mm", "cm", "m", "in", "um"], default="mm",
-                   help="unit of the reference coordinates (default mm)")
+    p.add_argument("--reference-unit", choices=["mm", "cm", "m", "in", "um"], default=None,
+                   help="unit of the reference coordinates; without it mm is assumed and a reference whose extent "
+                   "differs from the cloud's by more than 7x is refused")
     p.add_argument("--initial-transform", metavar="JSON",
                    help="JSON file with a 4x4 matrix (reference -> cloud) as start, or a dict with key 'transform'")
     p.add_argument("--no-align", action="store_true", help="use the initial transform (or identity) as is")
@@ -73,7 +74,8 @@ def run(args) -> int:
     try:
         res = compare_cloud_to_reference(
             cloud.xyz, ref, method=args.method, initial_transform=T0, align_reference=not args.no_align,
-            reference_unit=args.reference_unit, curvature_radius_mm=args.curvature_radius,
+            reference_unit=args.reference_unit or "mm", check_units=args.reference_unit is None,
+            curvature_radius_mm=args.curvature_radius,
         )
     except InputError as exc:
         raise InputError(f"{cpath.name} vs {Path(args.reference).name}: {exc}") from None

@@ -15,6 +15,10 @@ import math
 
 import numpy as np
 
+# smallest curvature radius of bumpy_ellipsoid with the default shape: ≈ 14 mm (finite differences
+# along θ-lines across the bump); this lower bound is used for the facet error in tests
+BUMPY_MIN_RADIUS_MM = 10.0
+
 
 def sphere_cap(radius_mm: float, half_angle_rad: float, spacing_mm: float) -> np.ndarray:
     """Points on the cap z > r cos(half_angle) of the sphere |p| = r, about ``spacing_mm`` apart."""
@@ -62,20 +66,31 @@ def offset_along_normal(foot_mm, normals, offsets_mm) -> np.ndarray:
 
 
 def bumpy_ellipsoid(theta, phi, semi_axes_mm=(40.0, 55.0, 70.0), bump_mm=8.0) -> np.ndarray:
-    """Points r(u)·u of an ellipsoid with an off-centre Gaussian bump (no symmetry); θ from +z, φ azimuth."""
+    """Points r(u)·u of an ellipsoid with an off-centre anisotropic Gaussian bump (a "nose" towards
+    θ = 0.5, φ = 0.7; widths 0.16 and 0.25 rad): smooth, no symmetry. θ from +z, φ azimuth."""
     a, b, c = semi_axes_mm
     u = np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
     r = 1.0 / np.sqrt((u[:, 0] / a) ** 2 + (u[:, 1] / b) ** 2 + (u[:, 2] / c) ** 2)
-    r = r + bump_mm * np.exp(-((theta - 0.5) ** 2 + 0.3 * (phi - 0.7) ** 2) / 0.05)
-    return u * r[:, None]
+    t0, p0 = 0.5, 0.7
+    u0 = np.array([math.sin(t0) * math.cos(p0), math.sin(t0) * math.sin(p0), math.cos(t0)])
+    e1 = np.array([math.cos(t0) * math.cos(p0), math.cos(t0) * math.sin(p0), -math.sin(t0)])
+    e2 = np.cross(u0, e1)
+    g = np.exp(-0.5 * ((u @ e1) / 0.16) ** 2 - 0.5 * ((u @ e2) / 0.25) ** 2) * (u @ u0 > 0)
+    return u * (r + bump_mm * g)[:, None]
 
 
-def bumpy_ellipsoid_cloud(n: int, max_theta_rad: float = 1.2, seed: int = 0, **shape) -> np.ndarray:
-    """n random points (uniform in cos θ and φ) on the cap θ < max_theta of :func:`bumpy_ellipsoid`."""
+def bumpy_ellipsoid_cloud(n: int, max_theta_rad: float = 1.2, seed: int = 0, jitter: float = 0.3,
+                          **shape) -> np.ndarray:
+    """About n points on the cap θ < max_theta of :func:`bumpy_ellipsoid`: a Fibonacci spiral of
+    directions (quasi-regular like a matching grid) jittered by ``jitter`` spacings (random ``seed``)."""
     rng = np.random.default_rng(seed)
-    th = np.arccos(rng.uniform(math.cos(max_theta_rad), 1.0, n))
-    ph = rng.uniform(0.0, 2.0 * math.pi, n)
-    return bumpy_ellipsoid(th, ph, **shape)
+    i = np.arange(n) + 0.5
+    cz = 1.0 - i / n * (1.0 - math.cos(max_theta_rad))
+    ph = i * math.pi * (3.0 - math.sqrt(5.0))
+    step = math.sqrt(2.0 * math.pi * (1.0 - math.cos(max_theta_rad)) / n)  # angular spacing [rad]
+    th = np.arccos(cz) + rng.uniform(-jitter, jitter, n) * step
+    ph = ph + rng.uniform(-jitter, jitter, n) * step / np.maximum(np.sin(np.arccos(cz)), step)
+    return bumpy_ellipsoid(np.clip(th, 0.0, max_theta_rad), ph, **shape)
 
 
 def bumpy_ellipsoid_profiles(n_profiles: int = 20, n_points: int = 60, theta_range=(0.05, 1.1),

@@ -382,7 +382,7 @@ def align(reference_xyz, cloud_xyz, *, initial_transform=None, check_reflection:
     return proper
 
 
-def detect_unit_mismatch(reference_xyz, cloud_xyz, *, tolerance: float = 4.0) -> str | None:
+def detect_unit_mismatch(reference_xyz, cloud_xyz, *, tolerance: float = 7.0) -> str | None:
     """Compare the extents (bounding-box diagonals) of reference and cloud; return a message naming
     the likely unit of the reference when they differ by more than ``tolerance``×, else None."""
     ref = as_points(reference_xyz, "reference", min_points=2)

@@ -208,7 +208,8 @@ def compare_cloud_to_reference(
 @dataclass(frozen=True)
 class SurfaceStats:
     """Table 6.4 row: distances of a cloud's points to a reference cloud [mm] (absolute: average,
-    std. dev., maximum; plus the signed mean) over the ``n_used`` points inside the overlap."""
+    std. dev., maximum; plus the signed mean, > 0 where the cloud lies in front of the reference
+    cloud, towards the viewer) over the ``n_used`` points inside the overlap."""
 
     n_points: int
     n_used: int
@@ -231,4 +232,5 @@ def surface_to_surface(cloud_xyz, reference_cloud_xyz, *, method: str = "3nn", k
         raise InputError(f"no overlap: only {int(ok.sum())} of {len(cloud)} cloud points lie on the reference cloud")
     d = pd_.distance_mm[ok]
     a = distance_stats(np.abs(d), "absolute distances")
-    return SurfaceStats(len(cloud), int(ok.sum()), a.mean_mm, a.std_mm, a.max_mm, float(d.mean()))
+    # d is "reference surface minus cloud point"; report the cloud's offset from the reference surface
+    return SurfaceStats(len(cloud), int(ok.sum()), a.mean_mm, a.std_mm, a.max_mm, float(-d.mean()))
