@@ -138,9 +138,9 @@ def _obs_kernel(cams, pert, steps, poseR, poset, pts, oc, op, oi, uv, res, jc, j
                 jpo[i, a, 1] = J[a, 1]
                 jpo[i, a, 2] = J[a, 2]
                 # rotation increment θ: dX = θ × v = −[v]× θ
-                jpo[i, a, 3] = J[a, 1] * vz - J[a, 2] * vy
-                jpo[i, a, 4] = -J[a, 0] * vz + J[a, 2] * vx
-                jpo[i, a, 5] = J[a, 0] * vy - J[a, 1] * vx
+                jpo[i, a, 3] = -J[a, 1] * vz + J[a, 2] * vy
+                jpo[i, a, 4] = J[a, 0] * vz - J[a, 2] * vx
+                jpo[i, a, 5] = -J[a, 0] * vy + J[a, 1] * vx
             else:
                 for b in range(3):
                     jp[i, a, b] = J[a, b]

@@ -507,3 +507,25 @@ def write_bar_session(folder, cameras, n_frames: int = 30, length_mm: float = 20
     _write_truth(folder, cameras, {"target": "bar", "bar_length_mm": length_mm, "noise_sigma_grey": noise_sigma})
     np.save(folder / "truth" / "bar_ends.npy", ends)
     return SyntheticSession(folder, list(cameras), {"ends": ends, "length_mm": length_mm})
+
+
+def projected_observations(cameras, xyz_local_mm, ids, poses=None, *, noise_px: float = 0.0, margin_px: float = 2.0, seed: int = 0):
+    """Exact image coordinates of target points (plus Gaussian noise of σ = ``noise_px`` [px]).
+
+    poses: list of (R, t) target → object per frame (None: one frame, the points in object space).
+    Returns rows (camera index, frame, ids (k,), uv (k, 2)) of the points in front of the camera and
+    inside the image — the input of :meth:`dapuzzo_nb.calibration.Observations.build`.
+    """
+    rng = np.random.default_rng(seed)
+    X = np.asarray(xyz_local_mm, float).reshape(-1, 3)
+    ids = np.asarray(ids, np.int64)
+    poses = poses if poses is not None else [(np.eye(3), np.zeros(3))]
+    rows = []
+    for f, (R, t) in enumerate(poses):
+        W = X @ np.asarray(R).T + np.asarray(t)
+        for c, cam in enumerate(cameras):
+            uv = cam.project(W)
+            ok = cam.in_image(uv, margin_px) & (cam.depth(W) > 0)
+            if ok.any():
+                rows.append((c, f, ids[ok], uv[ok] + rng.normal(0.0, noise_px, (int(ok.sum()), 2))))
+    return rows
