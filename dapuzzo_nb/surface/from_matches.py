@@ -1,0 +1,106 @@
+"""From multi-image matching results to a measured point cloud (thesis 4.2.3 → 5.1.1 → 6.2).
+
+The matcher (:func:`dapuzzo_nb.matching.multi.match_multi_cameras`) gives, per search image, the
+matched position, its LSM precision σ_xy [px] and diagnostics. Here the template point and the
+accepted search positions become the observations of the forward intersection, weighted by σ_xy;
+the template position itself is fixed in LSM, so it gets by default the mean σ of the point's
+accepted search positions (with the a-posteriori variance only the relative weights matter).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dapuzzo_nb.errors import InputError
+
+from .cloud import PointCloud, cloud_from_intersection, colour_from_image
+from .intersection import Intersection, forward_intersection
+
+__all__ = ["observations_from_matches", "cloud_from_matches"]
+
+_ACCEPTED = 0  # dapuzzo_nb.matching.status.LSMStatus.ACCEPTED
+
+
+def observations_from_matches(template_points_px, multi, *, template_sigma_px=None, min_sigma_px: float = 0.01):
+    """(image_points (n, 1+k, 2), sigma_px (n, 1+k, 2)) with the template first, NaN where not accepted.
+
+    multi: a :class:`~dapuzzo_nb.matching.multi.MultiResult` (points (k, n, 2), status (k, n),
+    per_image LSMResult with sigma_xy (n, 2)); template_sigma_px: scalar [px] or None (the mean
+    accepted search σ of each point); σ below ``min_sigma_px`` is raised to it.
+    """
+    tp = np.asarray(template_points_px, dtype=np.float64)
+    pts = np.asarray(multi.points, dtype=np.float64)
+    status = np.asarray(multi.status)
+    if pts.ndim != 3 or pts.shape[2] != 2 or tp.shape != (pts.shape[1], 2) or status.shape != pts.shape[:2]:
+        raise InputError(f"observations_from_matches: template points {tp.shape} do not fit matches {pts.shape}")
+    k, n = status.shape
+    if len(multi.per_image) != k:
+        raise InputError("observations_from_matches: per_image results do not match the search images")
+    if not min_sigma_px > 0:
+        raise InputError("observations_from_matches: 'min_sigma_px' must be > 0")
+    ok = status == _ACCEPTED  # (k, n)
+    uv = np.full((n, k + 1, 2), np.nan)
+    sig = np.full((n, k + 1, 2), np.nan)
+    uv[:, 0] = tp
+    for j in range(k):
+        s = np.asarray(multi.per_image[j].sigma_xy, dtype=np.float64)
+        good = ok[j] & np.isfinite(pts[j]).all(axis=1) & np.isfinite(s).all(axis=1)
+        uv[good, j + 1] = pts[j, good]
+        sig[good, j + 1] = np.maximum(s[good], min_sigma_px)
+    if template_sigma_px is None:
+        with np.errstate(invalid="ignore"):
+            seen = np.isfinite(sig[:, 1:, 0])
+            mean = np.where(seen.any(axis=1), np.nansum(sig[:, 1:], axis=(1, 2)) / np.maximum(2 * seen.sum(axis=1), 1), 1.0)
+        sig[:, 0] = mean[:, None]
+    else:
+        if not float(template_sigma_px) > 0:
+            raise InputError("observations_from_matches: 'template_sigma_px' must be > 0")
+        sig[:, 0] = float(template_sigma_px)
+    sig[~np.isfinite(sig)] = 1.0  # unseen observations: the weight is never used
+    return uv, sig
+
+
+def cloud_from_matches(
+    template_camera,
+    search_cameras,
+    template_points_px,
+    multi,
+    *,
+    template_image=None,
+    variance: str = "a-posteriori",
+    blunder_mm: float | None = 1.5,
+    keep: str = "ok",
+    template_sigma_px=None,
+    **intersection_kw,
+) -> tuple[PointCloud, Intersection]:
+    """Forward intersection of matched points and the point cloud (colour from the template image).
+
+    Diagnostics per search camera ``<name>``: ``sigma0_<name>`` [grey levels], ``zncc_<name>``,
+    ``a1_<name> a2_<name> b1_<name> b2_<name>``, ``lsm_status_<name>``; plus the intersection's
+    status, sigma0, n_rays and angle_deg. Returns (cloud, intersection of all n points).
+    """
+    cams = [template_camera, *search_cameras]
+    names = [c.name for c in cams]
+    if len(set(names)) != len(names):
+        raise InputError(f"cloud_from_matches: camera names must be unique, got {names}")
+    uv, sig = observations_from_matches(template_points_px, multi, template_sigma_px=template_sigma_px)
+    if uv.shape[1] != len(cams):
+        raise InputError(f"cloud_from_matches: {uv.shape[1] - 1} search images matched but {len(search_cameras)} search cameras given")
+    inter = forward_intersection(cams, uv, sig, variance=variance, blunder_mm=blunder_mm, **intersection_kw)
+    diag = {}
+    for j, cam in enumerate(search_cameras):
+        r = multi.per_image[j]
+        diag[f"sigma0_{cam.name}"] = np.asarray(r.sigma0, dtype=np.float64)
+        diag[f"zncc_{cam.name}"] = np.asarray(r.zncc, dtype=np.float64)
+        aff = np.asarray(r.affine, dtype=np.float64)
+        for key, col in (("a1", 1), ("a2", 2), ("b1", 4), ("b2", 5)):
+            diag[f"{key}_{cam.name}"] = aff[:, col]
+        diag[f"lsm_status_{cam.name}"] = np.asarray(multi.status[j]).astype(np.int32)
+    colour = None
+    if template_image is not None:
+        img = np.asarray(template_image)
+        if (img.shape[1], img.shape[0]) != tuple(template_camera.size):
+            raise InputError(f"cloud_from_matches: template image {img.shape[1]}x{img.shape[0]} differs from camera "
+                             f"{template_camera.name!r} size {template_camera.size}")
+        colour = colour_from_image(img, uv[:, 0])
+    return cloud_from_intersection(inter, uv, colour=colour, diagnostics=diag, keep=keep), inter
