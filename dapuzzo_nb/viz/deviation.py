@@ -102,7 +102,7 @@ def _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title):
                     scalar_bar_args={"title": title, "color": "black"}, **kw)
         c = pts.mean(axis=0)
         r = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
-        pl.camera_position = [tuple(c + 2.2 * r * vdir / np.linalg.norm(vdir)), tuple(c), tuple(view_up)]
+        pl.camera_position = [tuple(c + 1.7 * r * vdir / np.linalg.norm(vdir)), tuple(c), tuple(view_up)]
         img = pl.screenshot(return_img=True)
     finally:
         pl.close()
