@@ -34,8 +34,8 @@ S_L = 18  # Lipschitz bound of F along a unit ray
 S_RB = 19  # bounding-sphere radius around the centre [mm]
 N_SHAPE = 20
 # bump table columns
-B_AMP, B_MU, B_E1, B_E2, B_IS = 0, 1, 4, 7, 10  # amplitude, centre dir (3), tangent h (3), tangent v (3), 1/σ (3)
-N_BUMP = 13
+B_AMP, B_MU, B_E1, B_E2, B_IS, B_Q = 0, 1, 4, 7, 10, 13  # amplitude, centre dir, tangents h, v, 1/σ (3), q
+N_BUMP = 14
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,8 @@ class Feature:
 
     amplitude_mm: radial height [mm]; azimuth_rad / elevation_rad: centre direction (azimuth from −Y
     toward +X, elevation from the horizontal plane); width_rad / height_rad: Gaussian σ along the
-    horizontal / vertical tangent [rad] (1 rad ≈ 95 mm on the face).
+    horizontal / vertical tangent [rad] (1 rad ≈ 95 mm on the face). sharpness: exponent q of the
+    horizontal profile exp(−½ |w|^(2q)) (1 = Gaussian; 1.5 gives the steep flanks of a nose).
     """
 
     name: str
@@ -53,18 +54,19 @@ class Feature:
     elevation_rad: float
     width_rad: float
     height_rad: float
+    sharpness: float = 1.0
 
 
-def _sym(name, amp, az, el, w, h):
-    return (Feature(f"{name} right", amp, az, el, w, h), Feature(f"{name} left", amp, -az, el, w, h))
+def _sym(name, amp, az, el, w, h, q=1.0):
+    return (Feature(f"{name} right", amp, az, el, w, h, q), Feature(f"{name} left", amp, -az, el, w, h, q))
 
 
 DEFAULT_FEATURES: tuple[Feature, ...] = (
     Feature("forehead", 5.0, 0.0, 0.48, 0.40, 0.22),
     *_sym("brow", 5.0, 0.30, 0.27, 0.20, 0.065),
     *_sym("eye socket", -8.0, 0.32, 0.12, 0.12, 0.095),
-    Feature("nose bridge", 9.0, 0.0, 0.10, 0.085, 0.14),
-    Feature("nose", 17.0, 0.0, -0.10, 0.095, 0.11),
+    Feature("nose bridge", 9.0, 0.0, 0.10, 0.085, 0.14, 1.5),
+    Feature("nose", 20.0, 0.0, -0.10, 0.10, 0.11, 1.5),
     *_sym("nostril wing", 4.0, 0.11, -0.19, 0.06, 0.06),
     *_sym("cheekbone", 7.0, 0.50, -0.08, 0.17, 0.13),
     *_sym("cheek hollow", -4.0, 0.58, -0.40, 0.18, 0.12),
@@ -90,11 +92,11 @@ def _bump_table(features, mouth_open: float) -> np.ndarray:
             el -= 0.05 * mouth_open
         elif f.name == "chin":
             el -= 0.07 * mouth_open
-        rows.append((amp, f.azimuth_rad, el, f.width_rad, f.height_rad))
+        rows.append((amp, f.azimuth_rad, el, f.width_rad, f.height_rad, f.sharpness))
     if mouth_open > 0:
-        rows.append((-7.0 * mouth_open, 0.0, -0.41, 0.13, 0.035 + 0.02 * mouth_open))
+        rows.append((-7.0 * mouth_open, 0.0, -0.41, 0.13, 0.035 + 0.02 * mouth_open, 1.0))
     tab = np.zeros((len(rows), N_BUMP))
-    for k, (amp, az, el, w, h) in enumerate(rows):
+    for k, (amp, az, el, w, h, q) in enumerate(rows):
         mu = _direction(az, el)
         e1 = np.array([math.cos(az), math.sin(az), 0.0])  # horizontal tangent
         e2 = np.cross(mu, e1)  # vertical tangent (points up)
@@ -105,6 +107,7 @@ def _bump_table(features, mouth_open: float) -> np.ndarray:
         tab[k, B_E2 : B_E2 + 3] = e2
         # the radial σ (0.3) fades a bump out toward the opposite side of the head
         tab[k, B_IS : B_IS + 3] = (1.0 / w, 1.0 / h, 1.0 / 0.3)
+        tab[k, B_Q] = q
     return tab
 
 
@@ -132,12 +135,20 @@ def radius_grad(shape, bumps, ux, uy, uz):
         w1 = (dx * bumps[k, B_E1] + dy * bumps[k, B_E1 + 1] + dz * bumps[k, B_E1 + 2]) * s1
         w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * s2
         w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * s3
-        e = 0.5 * (w1 * w1 + w2 * w2 + w3 * w3)
+        q = bumps[k, B_Q]
+        if q == 1.0:
+            p1 = w1 * w1
+            dp1 = w1  # ½ d(p1)/dw1
+        else:
+            aw = abs(w1)
+            p1 = aw ** (2.0 * q)
+            dp1 = q * aw ** (2.0 * q - 2.0) * w1
+        e = 0.5 * (p1 + w2 * w2 + w3 * w3)
         if e > 40.0:
             continue
         G = bumps[k, B_AMP] * np.exp(-e)
         r += G
-        a1 = G * w1 * s1
+        a1 = G * dp1 * s1
         a2 = G * w2 * s2
         a3 = G * w3 * s3
         gx -= a1 * bumps[k, B_E1] + a2 * bumps[k, B_E2] + a3 * bumps[k, B_MU]
@@ -158,7 +169,9 @@ def radius(shape, bumps, ux, uy, uz):
         w1 = (dx * bumps[k, B_E1] + dy * bumps[k, B_E1 + 1] + dz * bumps[k, B_E1 + 2]) * bumps[k, B_IS]
         w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * bumps[k, B_IS + 1]
         w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * bumps[k, B_IS + 2]
-        e = 0.5 * (w1 * w1 + w2 * w2 + w3 * w3)
+        q = bumps[k, B_Q]
+        p1 = w1 * w1 if q == 1.0 else abs(w1) ** (2.0 * q)
+        e = 0.5 * (p1 + w2 * w2 + w3 * w3)
         if e < 40.0:
             r += bumps[k, B_AMP] * np.exp(-e)
     return r
@@ -231,15 +244,8 @@ def rot_to_object(shape, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
-    """First crossing of the surface along o + t d (object frame, |d| = 1) with tmin ≤ t ≤ tmax.
-
-    Returns t [mm] (root to 1e-8 mm) or −1 for a miss. ``min_step`` [mm]: smallest marching step
-    (a sliver thinner than this along the ray at grazing incidence may be skipped).
-    """
-    hx, hy, hz = to_head(shape, ox, oy, oz)
-    ex, ey, ez = rot_to_head(shape, dx, dy, dz)
-    # bounding sphere
+def _sphere_entry(shape, hx, hy, hz, ex, ey, ez):
+    """Ray parameters (t0, t1) of the bounding sphere (head frame); t1 < t0 when missed."""
     cx = hx - shape[S_C]
     cy = hy - shape[S_C + 1]
     cz = hz - shape[S_C + 2]
@@ -247,23 +253,31 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
     cc = cx * cx + cy * cy + cz * cz - shape[S_RB] * shape[S_RB]
     disc = b * b - cc
     if disc <= 0.0:
-        return -1.0
+        return 1.0, -1.0
     sq = np.sqrt(disc)
-    t0 = -b - sq
-    t1 = -b + sq
-    if t1 < tmin or t0 > tmax:
-        return -1.0
-    t = max(t0, tmin)
-    tend = min(t1, tmax)
+    return -b - sq, -b + sq
+
+
+@njit(cache=True, nogil=True)
+def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f, nrec):
+    """Head frame: first crossing at t' ≥ t (up to tend); returns (t' or −1, records written).
+
+    Over-relaxed sphere tracing (Keinert et al. 2014) with the Lipschitz bound L of F along a unit
+    ray; every stretch of the ray is covered by a safe sphere unless it is shorter than min_step.
+    The evaluated (t, F > 0) pairs are recorded (up to len(rec_t)) for rays that follow nearby.
+    Root: bracketed regula falsi (Illinois) to 1e-8 mm.
+    """
     L = shape[S_L]
-    f = implicit(shape, bumps, hx + t * ex, hy + t * ey, hz + t * ez)
-    if f <= 0.0:
-        return t  # starts inside or on the surface
-    # over-relaxed sphere tracing (Keinert et al. 2014) with a Lipschitz bound L of F along the ray;
-    # every stretch of the ray is covered by a safe sphere unless it is shorter than min_step
+    nmax = rec_t.shape[0]
+    fa = implicit(shape, bumps, hx + t * ex, hy + t * ey, hz + t * ez)
+    if fa <= 0.0:
+        return t, nrec  # starts inside or on the surface
+    if nrec < nmax:
+        rec_t[nrec] = t
+        rec_f[nrec] = fa
+        nrec += 1
     omega = 1.6
     ta = t
-    fa = f
     while True:
         base = fa / L
         step = omega * base
@@ -283,6 +297,10 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
                     if flo > 0.0:
                         ta = lo
                         fa = flo
+                        if nrec < nmax:
+                            rec_t[nrec] = ta
+                            rec_f[nrec] = fa
+                            nrec += 1
                         continue
                     tb = lo
                     fb = flo
@@ -290,11 +308,14 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
         if omega > 1.0 and tb - fb / L > ta + base + min_step:
             omega = 1.0  # safe spheres do not overlap: step again from ta without relaxation
             continue
+        if nrec < nmax:
+            rec_t[nrec] = tb
+            rec_f[nrec] = fb
+            nrec += 1
         if tb >= tend:
-            return -1.0
+            return -1.0, nrec
         ta = tb
         fa = fb
-    # bracketed regula falsi (Illinois) on [ta, tb]: fa > 0 >= fb
     side = 0
     tr = tb
     for _ in range(100):
@@ -314,7 +335,70 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
             side = -1
         if tb - ta < 1e-8 or fr == 0.0:
             break
-    return tr
+    return tr, nrec
+
+
+@njit(cache=True, nogil=True)
+def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f):
+    """:func:`cast_ray` that records its safe spheres (t, F) for :func:`cast_ray_guided`; returns (t, n)."""
+    hx, hy, hz = to_head(shape, ox, oy, oz)
+    ex, ey, ez = rot_to_head(shape, dx, dy, dz)
+    t0, t1 = _sphere_entry(shape, hx, hy, hz, ex, ey, ez)
+    if t1 < tmin or t0 > tmax or t1 < t0:
+        return -1.0, 0
+    return _march(shape, bumps, hx, hy, hz, ex, ey, ez, max(t0, tmin), min(t1, tmax), min_step, rec_t, rec_f, 0)
+
+
+@njit(cache=True, nogil=True)
+def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
+    """First crossing of the surface along o + t d (object frame, |d| = 1) with tmin ≤ t ≤ tmax.
+
+    Returns t [mm] (root to 1e-8 mm) or −1 for a miss. ``min_step`` [mm]: smallest marching step
+    (a sliver thinner than this along the ray at grazing incidence may be skipped).
+    """
+    dummy = np.empty(0)
+    t, _ = cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, dummy, dummy)
+    return t
+
+
+@njit(cache=True, nogil=True)
+def cast_ray_guided(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f, nrec, rox, roy, roz,
+                    rdx, rdy, rdz):
+    """:func:`cast_ray` for a ray near a recorded reference ray (origin ro, direction rd).
+
+    The reference's safe spheres, shrunk by the distance between the rays, prove the new ray free of
+    the surface up to some t; marching starts there. Same result as :func:`cast_ray`, fewer steps.
+    """
+    hx, hy, hz = to_head(shape, ox, oy, oz)
+    ex, ey, ez = rot_to_head(shape, dx, dy, dz)
+    t0, t1 = _sphere_entry(shape, hx, hy, hz, ex, ey, ez)
+    if t1 < tmin or t0 > tmax or t1 < t0:
+        return -1.0
+    tstart = max(t0, tmin)
+    tend = min(t1, tmax)
+    L = shape[S_L]
+    do = np.sqrt((ox - rox) ** 2 + (oy - roy) ** 2 + (oz - roz) ** 2)
+    dd = np.sqrt((dx - rdx) ** 2 + (dy - rdy) ** 2 + (dz - rdz) ** 2)
+    tsafe = tstart
+    for k in range(nrec):
+        rad = rec_f[k] / L
+        sep = do + (rec_t[k] + rad) * dd  # bound on |p(t) − p_ref(t)| over the sphere's interval
+        half = rad - sep
+        if half <= 0.0 or rec_t[k] - half > tsafe:
+            break
+        if rec_t[k] + half > tsafe:
+            tsafe = rec_t[k] + half
+    if tsafe > tstart:
+        tsafe -= 1e-6
+        if tsafe >= tend:
+            return -1.0
+        dummy = np.empty(0)
+        t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tsafe, tend, min_step, dummy, dummy, 0)
+        if t < 0.0 or t > tsafe:
+            return t
+    dummy = np.empty(0)
+    t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tstart, tend, min_step, dummy, dummy, 0)
+    return t
 
 
 @njit(cache=True, nogil=True)
@@ -522,7 +606,7 @@ class DummyHead:
 
     @property
     def bump_table(self) -> np.ndarray:
-        """(n_bumps, 13) float64 table for the numba kernels (read-only)."""
+        """(n_bumps, 14) float64 table for the numba kernels (read-only)."""
         return self._cache["bumps"]
 
     @property

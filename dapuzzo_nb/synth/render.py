@@ -191,8 +191,12 @@ def _material_point(shape, bumps, rest_bumps, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz):
-    """(slide irradiance ≥ 0, lit flag) of the projector at surface point X with normal n."""
+def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, rec_f, nrec, mode, ref):
+    """(slide irradiance ≥ 0, lit flag, records) of the projector at surface point X with normal n.
+
+    The shadow ray to the projector is cast plainly (mode 0), recorded into rec_t/rec_f and its origin
+    and direction written to ref[0:6] (mode 1), or guided by that record (mode 2).
+    """
     lx = proj[CK.P_X0] - x
     ly = proj[CK.P_X0 + 1] - y
     lz = proj[CK.P_X0 + 2] - z
@@ -202,26 +206,42 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz):
     lz /= d
     cosi = nx * lx + ny * ly + nz * lz
     if cosi <= 0.0:
-        return 0.0, False
+        return 0.0, False, 0
     su, sv = CK.project_point(proj, x, y, z)
     if np.isnan(su):
-        return 0.0, False
+        return 0.0, False, 0
     g = bicubic(slide, su, sv)
     if np.isnan(g):
-        return 0.0, False
+        return 0.0, False, 0
     # shadow ray toward the projector, starting just off the surface
     eps = 1e-3
-    t = H.cast_ray(shape, bumps, x + eps * nx, y + eps * ny, z + eps * nz, lx, ly, lz, 0.0, d, q[Q_STEP])
+    ox = x + eps * nx
+    oy = y + eps * ny
+    oz = z + eps * nz
+    n_out = 0
+    if mode == 1:
+        t, n_out = H.cast_ray_record(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f)
+        ref[0] = ox
+        ref[1] = oy
+        ref[2] = oz
+        ref[3] = lx
+        ref[4] = ly
+        ref[5] = lz
+    elif mode == 2 and nrec > 0:
+        t = H.cast_ray_guided(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f, nrec,
+                              ref[0], ref[1], ref[2], ref[3], ref[4], ref[5])
+    else:
+        t = H.cast_ray(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP])
     if t >= 0.0:
-        return 0.0, False
+        return 0.0, False, n_out
     if g < 0.0:
         g = 0.0
     f = q[Q_D0] / d
-    return q[Q_PPOW] * g * cosi * f * f, True
+    return q[Q_PPOW] * g * cosi * f * f, True, n_out
 
 
 @njit(cache=True, nogil=True)
-def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z):
+def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rec_t, rec_f, nrec, mode, ref):
     nx, ny, nz = H.normal_at(shape, bumps, x, y, z)
     mx, my, mz = _material_point(shape, bumps, rest_bumps, x, y, z)
     albedo = q[Q_ALB] * (1.0 + q[Q_CON] * _skin(waves, mx, my, mz))
@@ -230,10 +250,12 @@ def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z):
         cl = 0.0
     L = q[Q_AMB] * (q[Q_A0] + (1.0 - q[Q_A0]) * cl)
     lit = True
+    n_out = 0
     if q[Q_HASP] > 0.5:
-        e, lit = _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz)
+        e, lit, n_out = _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, rec_f, nrec, mode,
+                                         ref)
         L += e
-    return albedo * L, lit, nx, ny, nz, mx, my, mz
+    return albedo * L, lit, nx, ny, nz, mx, my, mz, n_out
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -243,15 +265,23 @@ def _render_kernel(cam, shape, bumps, rest_bumps, proj, slide, waves, q, ns, rad
     Y0 = cam[CK.P_X0 + 1]
     Z0 = cam[CK.P_X0 + 2]
     for i in prange(h):
+        rp_t = np.empty(256)
+        rp_f = np.empty(256)
+        rs_t = np.empty(256)
+        rs_f = np.empty(256)
+        ref = np.empty(6)
         for j in range(w):
-            # ground truth: the exact ray through the pixel centre
-            dx, dy, dz = CK.pixel_to_ray_point(cam, float(j), float(i), 1e-9)
-            t = H.cast_ray(shape, bumps, X0, Y0, Z0, dx, dy, dz, 0.0, 1e9, q[Q_STEP])
+            # ground truth: the exact ray through the pixel centre (recorded to guide the sub-pixel rays)
+            cdx, cdy, cdz = CK.pixel_to_ray_point(cam, float(j), float(i), 1e-9)
+            t, npr = H.cast_ray_record(shape, bumps, X0, Y0, Z0, cdx, cdy, cdz, 0.0, 1e9, q[Q_STEP], rp_t, rp_f)
+            nsr = 0
             if t >= 0.0:
-                x = X0 + t * dx
-                y = Y0 + t * dy
-                z = Z0 + t * dz
-                _, lt, nx, ny, nz, mx, my, mz = _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z)
+                x = X0 + t * cdx
+                y = Y0 + t * cdy
+                z = Z0 + t * cdz
+                _, lt, nx, ny, nz, mx, my, mz, nsr = _radiance(
+                    shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rs_t, rs_f, 0, 1, ref
+                )
                 hit[i, j] = True
                 lit[i, j] = lt
                 xyz[i, j, 0] = x
@@ -277,10 +307,12 @@ def _render_kernel(cam, shape, bumps, rest_bumps, proj, slide, waves, q, ns, rad
                     u = j - 0.5 + (b + 0.5) / ns
                     v = i - 0.5 + (a + 0.5) / ns
                     dx, dy, dz = CK.pixel_to_ray_point(cam, u, v, 1e-6)
-                    t = H.cast_ray(shape, bumps, X0, Y0, Z0, dx, dy, dz, 0.0, 1e9, q[Q_STEP])
+                    t = H.cast_ray_guided(shape, bumps, X0, Y0, Z0, dx, dy, dz, 0.0, 1e9, q[Q_STEP], rp_t, rp_f, npr,
+                                          X0, Y0, Z0, cdx, cdy, cdz)
                     if t >= 0.0:
-                        r, _, _, _, _, _, _, _ = _radiance(
-                            shape, bumps, rest_bumps, proj, slide, waves, q, X0 + t * dx, Y0 + t * dy, Z0 + t * dz
+                        r, _, _, _, _, _, _, _, _ = _radiance(
+                            shape, bumps, rest_bumps, proj, slide, waves, q, X0 + t * dx, Y0 + t * dy, Z0 + t * dz,
+                            rs_t, rs_f, nsr, 2, ref
                         )
                         acc += r
                     else:
@@ -341,19 +373,21 @@ def render_views(
             raise InputError(f"projector must be a Camera or None, got {type(projector).__name__}")
         if pattern is None:
             pattern = slide_pattern(projector.size, settings.pattern_sigma_px, settings.pattern_contrast, seed)
-        pattern = np.ascontiguousarray(np.asarray(pattern, dtype=np.float64))
+        pattern = np.array(pattern, dtype=np.float64, order="C")  # writable: one numba signature
         if pattern.shape != (projector.size[1], projector.size[0]):
             raise InputError(f"pattern shape {pattern.shape} differs from projector size (h, w) = "
                              f"{(projector.size[1], projector.size[0])}")
         if not np.isfinite(pattern).all():
             raise InputError("pattern contains non-finite values")
-        proj = projector.packed()
+        proj = np.array(projector.packed())
     else:
         pattern = np.zeros((4, 4))
         proj = np.zeros(CK.N_PACKED)
     q = _params(settings, projector, head)
     waves = skin_waves(settings, seed)
-    rest_bumps = head.rest().bump_table
+    rest_bumps = np.array(head.rest().bump_table)
+    shape = np.array(head.shape_vector)
+    bumps = np.array(head.bump_table)
     rng = np.random.default_rng([int(seed), 0xA015E])
     out = []
     for cam in cameras:
@@ -364,7 +398,7 @@ def render_views(
         lit = np.empty((h, w), dtype=np.bool_)
         nrm = np.empty((h, w, 3))
         mat = np.empty((h, w, 3))
-        _render_kernel(cam.packed(), head.shape_vector, head.bump_table, rest_bumps, proj, pattern, waves, q,
+        _render_kernel(np.array(cam.packed()), shape, bumps, rest_bumps, proj, pattern, waves, q,
                        int(settings.supersampling), rad, xyz, hit, lit, nrm, mat)
         grey = settings.offset_grey + settings.gain_grey * rad
         if settings.blur_sigma_px > 0:
