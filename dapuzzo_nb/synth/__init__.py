@@ -4,6 +4,7 @@ Public API: :class:`DummyHead`, :class:`RenderSettings`, :func:`render_views`, :
 :func:`write_dummy_head_session`, and the thesis rigs :func:`rig`, :func:`projector`, :data:`RIG_NAMES`.
 """
 
+from .cmm import cmm_profiles
 from .head import DummyHead, Feature
 from .render import RenderSettings, render_views, slide_pattern, visible_from
 from .rigs import RIG_NAMES, projector, rig
@@ -13,6 +14,7 @@ __all__ = [
     "DummyHead",
     "Feature",
     "RenderSettings",
+    "cmm_profiles",
     "projector",
     "render_views",
     "rig",
