@@ -193,16 +193,48 @@ def test_duplicate_names_and_non_finite_values_refused_on_write(tmp_path):
         write_calibration(tmp_path / "c.toml", [a.replace(extra={"x": float("nan")})])
 
 
-@pytest.mark.xfail(strict=True, reason="CalibrationError derives from ValueError only, not dapuzzo_nb.errors.InputError")
 def test_calibration_error_is_input_error():
     assert issubclass(CalibrationError, InputError)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_write_table writes keys bare: an extra key with a space or dot gives a file tomllib rejects",
-)
 def test_extra_keys_needing_quotes_round_trip(tmp_path):
     cam = cams()[0].replace(extra={"serial number": "A-1", "lens.model": "H1616"})
     path = write_calibration(tmp_path / "calibration.toml", [cam])
     assert read_calibration(path)[0].extra == {"serial number": "A-1", "lens.model": "H1616"}
+
+
+def test_shear_written_with_a_warning_and_read_exactly(tmp_path):
+    from dapuzzo_nb.camera import ConversionWarning
+
+    cam = cams()[0].replace(sh=1e-3)
+    with pytest.warns(ConversionWarning, match="skew"):
+        path = write_calibration(tmp_path / "calibration.toml", [cam])
+    assert read_calibration(path)[0].sh == cam.sh
+
+
+def test_metadata_units_in_metres_scale_the_translation(tmp_path):
+    import tomllib
+
+    cam = cams()[0].replace(sh=0.0)
+    path = write_calibration(tmp_path / "a.toml", [cam])
+    data = tomllib.loads(path.read_text())
+    t = data["cam_0"]
+    lines = [
+        "[cam_0]",
+        f'name = "{t["name"]}"',
+        f"size = {t['size']}",
+        f"matrix = {t['matrix']}",
+        f"distortions = {t['distortions']}",
+        f"rotation = {t['rotation']}",
+        f"translation = {[v / 1000.0 for v in t['translation']]}",
+        "fisheye = false",
+        "[metadata]",
+        'units = "m"',
+    ]
+    p2 = tmp_path / "metres.toml"
+    p2.write_text("\n".join(lines))
+    back = read_calibration(p2)[0]
+    np.testing.assert_allclose(back.projection_centre_mm, cam.projection_centre_mm, atol=1e-9)
+    p2.write_text(p2.read_text().replace('units = "m"', 'units = "furlong"'))
+    with pytest.raises(CalibrationError, match="furlong"):
+        read_calibration(p2)

@@ -4,7 +4,7 @@ Public entry points: :class:`Camera`, :func:`read_calibration`, :func:`write_cal
 :func:`epipolar_curve`, :func:`undistort_image`, OpenCV conversion :func:`to_opencv` / :func:`from_opencv`.
 """
 
-from .calibration_file import CalibrationError, read_calibration, write_calibration
+from .calibration_file import CalibrationError, ConversionWarning, read_calibration, write_calibration
 from .model import (
     Camera,
     angles_from_rotation,
@@ -15,10 +15,27 @@ from .model import (
     undistort_image,
 )
 from .opencv import OpenCVCamera, from_opencv, opencv_skew_residual_px, to_opencv
+from .openptv import (
+    ConversionReport,
+    camera_to_openptv,
+    openptv_to_camera,
+    pixels_from_openptv,
+    pixels_to_openptv,
+    read_openptv,
+    write_openptv,
+)
 
 __all__ = [
     "Camera",
     "CalibrationError",
+    "ConversionReport",
+    "ConversionWarning",
+    "camera_to_openptv",
+    "openptv_to_camera",
+    "pixels_from_openptv",
+    "pixels_to_openptv",
+    "read_openptv",
+    "write_openptv",
     "OpenCVCamera",
     "angles_from_rotation",
     "epipolar_curve",

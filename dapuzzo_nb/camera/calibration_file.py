@@ -13,18 +13,28 @@ from __future__ import annotations
 
 import math
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from dapuzzo_nb.errors import InputError
+
 from .model import Camera
-from .opencv import from_opencv, to_opencv
+from .opencv import from_opencv, opencv_skew_residual_px, to_opencv
 
 THESIS_KEYS = ("c_mm", "xh_mm", "yh_mm", "pixel_mm", "k1", "k2", "k3", "p1", "p2", "sc", "sh")
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InputError):
     """A calibration file that cannot be read or is inconsistent; the message names the file."""
+
+
+class ConversionWarning(UserWarning):
+    """A conversion between camera models that is not exact; the message gives the residual in px."""
+
+
+_UNIT_TO_MM = {"mm": 1.0, "millimeter": 1.0, "millimetre": 1.0, "cm": 10.0, "m": 1000.0, "meter": 1000.0, "metre": 1000.0}
 
 
 def _toml_value(v) -> str:
@@ -38,10 +48,35 @@ def _toml_value(v) -> str:
             raise CalibrationError(f"non-finite value {f} cannot be written")
         return repr(f)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(v)
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)) + "]"
     raise CalibrationError(f"cannot write value of type {type(v).__name__} to TOML")
+
+
+def _toml_string(v: str) -> str:
+    out = []
+    for ch in v:
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_key(k) -> str:
+    k = str(k)
+    if k and all(ch.isascii() and (ch.isalnum() or ch in "_-") for ch in k):
+        return k
+    return _toml_string(k)
 
 
 def _write_table(lines: list[str], name: str, table: dict) -> None:
@@ -51,10 +86,10 @@ def _write_table(lines: list[str], name: str, table: dict) -> None:
         if isinstance(v, dict):
             subtables.append((k, v))
         else:
-            lines.append(f"{k} = {_toml_value(v)}")
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
     lines.append("")
     for k, v in subtables:
-        _write_table(lines, f"{name}.{k}", v)
+        _write_table(lines, f"{name}.{_toml_key(k)}", v)
 
 
 def write_calibration(path, cameras, metadata: dict | None = None) -> Path:
@@ -67,6 +102,13 @@ def write_calibration(path, cameras, metadata: dict | None = None) -> Path:
     lines: list[str] = []
     for i, cam in enumerate(cameras):
         ocv = to_opencv(cam)
+        if cam.sh != 0.0:
+            warnings.warn(
+                f"camera {cam.name!r}: the shear sh={cam.sh:.3g} rad is written as the skew K[0,1]; OpenCV and "
+                f"anipose ignore it (up to {opencv_skew_residual_px(cam, n=2000):.3g} px); dapuzzo_nb reads it exactly",
+                ConversionWarning,
+                stacklevel=2,
+            )
         table = {
             "name": cam.name,
             "size": list(cam.size),
@@ -111,12 +153,15 @@ def read_calibration(path) -> list[Camera]:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path}: not a valid TOML file ({exc})") from None
+    unit = str(data.get("metadata", {}).get("units", "mm")).lower()
+    if unit not in _UNIT_TO_MM:
+        raise CalibrationError(f"{path}: unknown length unit {unit!r} in [metadata] units (use mm, cm or m)")
     cams = []
     for key, table in data.items():
         if key == "metadata" or not isinstance(table, dict):
             continue
         try:
-            cams.append(_camera_from_table(key, table))
+            cams.append(_camera_from_table(key, table, _UNIT_TO_MM[unit]))
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{path}: camera table [{key}] is invalid: {exc}") from None
     if not cams:
@@ -127,7 +172,8 @@ def read_calibration(path) -> list[Camera]:
     return cams
 
 
-def _camera_from_table(key: str, t: dict) -> Camera:
+def _camera_from_table(key: str, t: dict, to_mm: float = 1.0) -> Camera:
+    """One camera table; ``to_mm`` scales the OpenCV ``translation`` (the thesis keys are in mm by name)."""
     name = str(t.get("name", key))
     size = t["size"]
     if t.get("fisheye", False):
@@ -141,7 +187,7 @@ def _camera_from_table(key: str, t: dict) -> Camera:
             import cv2
 
             Rcv = cv2.Rodrigues(np.asarray(t["rotation"], float).reshape(3, 1))[0]
-            tt = np.asarray(t["translation"], float)
+            tt = np.asarray(t["translation"], float) * to_mm
             rot_m = (np.diag([1.0, -1.0, -1.0]) @ Rcv).T
             X0 = -Rcv.T @ tt
         return Camera(
@@ -162,5 +208,5 @@ def _camera_from_table(key: str, t: dict) -> Camera:
             sh=float(th.get("sh", 0.0)),
             extra=extra,
         )
-    cam = from_opencv(name, size, t["matrix"], t.get("distortions", [0, 0, 0, 0, 0]), rvec=t["rotation"], t=t["translation"])
+    cam = from_opencv(name, size, t["matrix"], t.get("distortions", [0, 0, 0, 0, 0]), rvec=t["rotation"], t=np.asarray(t["translation"], float) * to_mm)
     return cam.replace(extra=extra) if extra else cam

@@ -107,11 +107,11 @@ class Camera:
 
     # --- construction helpers -------------------------------------------------------------
     @classmethod
-    def from_angles(cls, name, size, c_mm, pixel_mm, projection_centre_mm, omega, phi, kappa, **kw) -> "Camera":
+    def from_angles(cls, name, size, c_mm, pixel_mm, projection_centre_mm, omega, phi, kappa, **kw) -> Camera:
         """Build from exterior orientation angles ω, φ, κ [rad]."""
         return cls(name, size, c_mm, pixel_mm, projection_centre_mm, rotation_from_angles(omega, phi, kappa), **kw)
 
-    def replace(self, **changes) -> "Camera":
+    def replace(self, **changes) -> Camera:
         """A copy with some fields changed (the dataclass is frozen)."""
         return replace(self, **changes)
 
@@ -196,7 +196,7 @@ class Camera:
         ok &= (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
         return ok
 
-    def without_distortion(self) -> "Camera":
+    def without_distortion(self) -> Camera:
         return self.replace(k1=0.0, k2=0.0, k3=0.0, p1=0.0, p2=0.0, sc=1.0, sh=0.0)
 
 

@@ -34,16 +34,13 @@ from scipy.optimize import least_squares
 
 from dapuzzo_nb.errors import InputError
 
+from .calibration_file import ConversionWarning
 from .model import Camera, angles_from_rotation, rotation_from_angles
 
 DEFAULT_GLASS_VECTOR_MM = (0.0, 0.0, 1.0)
 ROTATION_FILE_TOL = 1e-6  # the 3x3 matrix in a .ori file is printed with 7 decimals by liboptv
 _FIT_GRID = (33, 25)  # points of the fitting grid across the image (x, y)
 _FIT_MARGIN = 0.03  # the grid extends 3 % beyond the image on each side
-
-
-class ConversionWarning(UserWarning):
-    """A conversion between camera models that is not exact; the message gives the residual [px]."""
 
 
 @dataclass(frozen=True)
