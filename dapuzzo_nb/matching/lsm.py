@@ -45,8 +45,8 @@ class LSMParams:
     max_shift_xy: float = 2.0
     epi_weight: float = 4.0
     max_epipolar_px: float = np.inf
-    conv_shift_px: float = 1e-3
-    conv_affine: float = 1e-4
+    conv_shift_px: float = 2e-3
+    conv_affine: float = 1e-3
     max_iterations: int = 20
     min_zncc: float = -1.0
     det_tol: float = 1e-3

@@ -195,7 +195,7 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
             L[i, j] = 0.0
     n_used = 0
     for i in range(m):
-        if not active[i]:
+        if active[i] == 0.0:
             continue
         d = N[i, i]
         for k in range(i):
@@ -203,20 +203,20 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
         if not (N[i, i] > 1e-12 and d > det_tol * N[i, i]):
             if i < 2:
                 return -1
-            active[i] = False
+            active[i] = 0.0
             continue
         lii = np.sqrt(d)
         L[i, i] = lii
         n_used += 1
         for j in range(i + 1, m):
-            if active[j]:
+            if active[j] != 0.0:
                 s = N[j, i]
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
                 L[j, i] = s / lii
     # forward substitution L y = b, back substitution L^T x = y
     for i in range(m):
-        if active[i]:
+        if active[i] != 0.0:
             s = b[i]
             for k in range(i):
                 s -= L[i, k] * x[k]
@@ -224,7 +224,7 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
         else:
             x[i] = 0.0
     for i in range(m - 1, -1, -1):
-        if active[i]:
+        if active[i] != 0.0:
             s = x[i]
             for k in range(i + 1, m):
                 s -= L[k, i] * x[k]
@@ -235,15 +235,15 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
 
 
 @njit(cache=True, nogil=True)
-def _shift_cofactors(L, active):
+def _shift_cofactors(L, active, tmp):
     """Q = N^-1 restricted to (a0, b0): (q00, q01, q11) from the Cholesky factor of the active set."""
     m = 8
-    q = np.zeros((2, 2))
-    y = np.zeros(m)
+    q = tmp[:4].reshape((2, 2))
+    y = tmp[4:12]
     for c in range(2):
         # solve L L^T z = e_c
         for i in range(m):
-            if active[i]:
+            if active[i] != 0.0:
                 s = 1.0 if i == c else 0.0
                 for k in range(i):
                     s -= L[i, k] * y[k]
@@ -251,7 +251,7 @@ def _shift_cofactors(L, active):
             else:
                 y[i] = 0.0
         for i in range(m - 1, -1, -1):
-            if active[i]:
+            if active[i] != 0.0:
                 s = y[i]
                 for k in range(i + 1, m):
                     s -= L[k, i] * y[k]
@@ -264,13 +264,27 @@ def _shift_cofactors(L, active):
 
 
 # ---- the single-point matcher -------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def workspace_size(hx, hy):
+    """Length of the float64 workspace that :func:`lsm_point_ws` needs for half sizes hx, hy [px]."""
+    n = (2 * hx + 1) * (2 * hy + 1)
+    nf = (2 * hx + 3) * (2 * hy + 3)
+    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8
+
 # reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
 _FAST = {"reassoc", "contract", "nsz"}
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True)
 def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     """Adaptive LSM of one point; fills ``out`` (layout ``OUT_*``) and returns the status code."""
+    ws = np.empty(workspace_size(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y]))))
+    return lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
+    """:func:`lsm_point` with a caller-owned float64 workspace of length >= workspace_size(hx, hy)."""
     for k in range(N_OUT):
         out[k] = np.nan
     out[OUT_ITER] = 0.0
@@ -299,7 +313,41 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     nx = 2 * hx + 1
     ny = 2 * hy + 1
     n = nx * ny
-    fr = np.empty((ny + 2, nx + 2))
+    nf = (nx + 2) * (ny + 2)
+    if ws.shape[0] < workspace_size(hx, hy):
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    o = 0
+    fr = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    o += nf
+    gw = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    o += nf
+    Jm = ws[o : o + 8 * n].reshape((8, n))
+    o += 8 * n
+    gv = ws[o : o + n]
+    o += n
+    lv = ws[o : o + n]
+    o += n
+    H0 = ws[o : o + 64].reshape((8, 8))
+    o += 64
+    N = ws[o : o + 64].reshape((8, 8))
+    o += 64
+    L = ws[o : o + 64].reshape((8, 8))
+    o += 64
+    o += 128  # spare
+    b = ws[o : o + 8]
+    o += 8
+    dx = ws[o : o + 8]
+    o += 8
+    acc = ws[o : o + 8]
+    o += 8
+    J = ws[o : o + 8]
+    o += 8
+    use = ws[o : o + 8]
+    o += 8
+    active = ws[o : o + 8]
+    o += 8
+    cof = ws[o : o + 16]
     integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
     if integer_point:
         iu = int(tu) - hx - 1
@@ -312,7 +360,6 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
             for j in range(nx + 2):
                 fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
     # Jm[r, p]: Jacobian row r (a0 b0 a1 a2 b1 b2 scale shift) of pixel p for IC-GN (alpha = 1)
-    Jm = np.empty((8, n))
     F = Jm[6]
     sf = 0.0
     sff = 0.0
@@ -335,12 +382,10 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
             sf += fp
             sff += fp * fp
             p += 1
-    use = np.zeros(8, dtype=np.bool_)
-    use[0] = use[1] = cfg[CFG_USE_SHIFT] != 0.0
-    use[2] = use[3] = use[4] = use[5] = cfg[CFG_USE_AFFINE] != 0.0
-    use[6] = cfg[CFG_USE_RAD_SCALE] != 0.0
-    use[7] = cfg[CFG_USE_RAD_SHIFT] != 0.0
-    H0 = np.zeros((8, 8))
+    use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
+    use[2] = use[3] = use[4] = use[5] = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
+    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
+    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
     if not forward:
         for r in range(8):
             jr = Jm[r]
@@ -358,12 +403,10 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     use_epi = epi_w > 0.0
     nu_e = -epi[3]
     nv_e = epi[2]
-    N = np.zeros((8, 8))
-    b = np.zeros(8)
-    L = np.zeros((8, 8))
-    dx = np.zeros(8)
-    active = np.zeros(8, dtype=np.bool_)
-    acc = np.zeros(8)
+    for r in range(8):
+        dx[r] = 0.0
+        b[r] = 0.0
+        active[r] = 0.0
     status = ST_NOT_CONVERGED
     ltl = 0.0
     sg = 0.0
@@ -371,9 +414,6 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     sfg = 0.0
     n_used = 0
     it = 0
-    gw = np.empty((ny + 2, nx + 2)) if forward else np.empty((1, 1))
-    gv = np.empty(n)
-    lv = np.empty(n)
     big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
     while it < max_iter:
         it += 1
@@ -468,7 +508,6 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
             for r in range(8):
                 for c in range(8):
                     N[r, c] = 0.0
-            J = np.empty(8)
             for i in range(ny):
                 y = float(i - hy)
                 for j in range(nx):
@@ -595,7 +634,7 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
         if vtv < 0.0:
             vtv = 0.0
         s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
-        q00, q01, q11 = _shift_cofactors(L, active)
+        q00, q01, q11 = _shift_cofactors(L, active, cof)
         if forward:
             cuu = q00
             cvv = q11
@@ -638,6 +677,15 @@ def lsm_point(template, search, tu, tv, init, cfg, epi, out):
 
 @njit(cache=True, nogil=True, parallel=True)
 def lsm_many(template, search, tpts, init, cfg, epi, out):
-    """:func:`lsm_point` for every row: tpts (n, 2) [px], init (n, 8), epi (n, 4), out (n, N_OUT)."""
-    for k in prange(tpts.shape[0]):
-        lsm_point(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k])
+    """:func:`lsm_point` for every row: tpts (n, 2) [px], init (n, 8), epi (n, 4), out (n, N_OUT).
+
+    Points are processed in chunks of 64, one workspace per chunk.
+    """
+    n = tpts.shape[0]
+    size = workspace_size(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y])))
+    chunk = 64
+    n_chunks = (n + chunk - 1) // chunk
+    for c in prange(n_chunks):
+        ws = np.empty(size)
+        for k in range(c * chunk, min(n, (c + 1) * chunk)):
+            lsm_point_ws(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], ws)

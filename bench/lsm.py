@@ -1,0 +1,178 @@
+"""Side-by-side benchmark of least squares matching against OpenCV peers (one process, one pair).
+
+    python bench/lsm.py --json OUT.json [--size 512] [--points 20000] [--repeats 5]
+
+Same analytic speckle pair (Gaussian blobs, sub-pixel shift, optional strain, noise σ = 2 grey,
+8-bit), same template points, same approximations (truth + uniform ±0.7 px per axis, i.e. within
+1 px) for every method:
+- ours: dapuzzo_nb.matching.match_points, 8 parameters (affine + radiometric), 13×13, bilinear and
+  B-spline (inverse compositional), and the forward Gruen formulation (bilinear);
+- OpenCV calcOpticalFlowPyrLK, no pyramid, windows 13 and 21, OPTFLOW_USE_INITIAL_FLOW;
+- OpenCV findTransformECC (MOTION_AFFINE) on 31 px subsets, one call per point (a subset of points).
+Prints points/s (median of --repeats runs), RMS error against the truth over the points each method
+accepted, the accepted fraction, and the ratios of ours to each peer. Also the first-call time of a
+fresh process (warm numba cache).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from dapuzzo_nb.matching import LSMParams, match_points
+from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
+
+SHIFT = np.array([3.37, -2.61])
+
+
+def make_pair(size: int, strain: float, noise: float, seed: int):
+    pat = speckle_pattern(size, seed=seed)
+    A = np.diag([1.0 + strain, 1.0])
+    t = SHIFT + (np.eye(2) - A) @ np.array([size / 2, size / 2])
+    T = pat.render((size, size))
+    S = pat.render((size, size), warp_from_search(A, t))
+    rng = np.random.default_rng(seed + 1)
+    T8 = np.clip(np.rint(T + rng.normal(0, noise, T.shape)), 0, 255).astype(np.uint8)
+    S8 = np.clip(np.rint(S + rng.normal(0, noise, S.shape)), 0, 255).astype(np.uint8)
+    return T8, S8, A, t
+
+
+def timed(fn, repeats):
+    fn()  # warm-up (compilation / cache load)
+    ts = []
+    out = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return out, float(np.median(ts)), [float(x) for x in ts]
+
+
+def rms(err, ok):
+    e = err[ok]
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1)) / 2)) if len(e) else float("nan")
+
+
+def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional"):
+    T = T8.astype(np.float64)
+    S = S8.astype(np.float64)
+    params = LSMParams(formulation=formulation)
+    res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params, interpolation=interpolation), repeats)
+    ok = res.accepted
+    return dict(points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
+
+
+def run_lk(T8, S8, tp, approx, truth, repeats, win):
+    p0 = tp.astype(np.float32).reshape(-1, 1, 2)
+    p1 = approx.astype(np.float32).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+
+    def call():
+        return cv2.calcOpticalFlowPyrLK(T8, S8, p0, p1.copy(), winSize=(win, win), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+
+    (nxt, st, _), t, ts = timed(call, repeats)
+    ok = st.ravel() == 1
+    return dict(points_per_s=len(tp) / t, rms_px=rms(nxt.reshape(-1, 2).astype(np.float64) - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
+
+
+def run_ecc(T8, S8, tp, approx, truth, repeats, half=15, margin=6):
+    Tf = T8.astype(np.float32)
+    Sf = S8.astype(np.float32)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4)
+
+    def call():
+        out = np.full((len(tp), 2), np.nan)
+        for k, ((u, v), (au, av)) in enumerate(zip(tp.astype(int), approx)):
+            tmpl = Tf[v - half : v + half + 1, u - half : u + half + 1]
+            cu, cv_ = int(round(au)), int(round(av))
+            u0, v0 = cu - half - margin, cv_ - half - margin
+            inp = Sf[v0 : cv_ + half + margin + 1, u0 : cu + half + margin + 1]
+            W = np.array([[1, 0, au - half - u0], [0, 1, av - half - v0]], np.float32)
+            try:
+                _, W = cv2.findTransformECC(tmpl, inp, W, cv2.MOTION_AFFINE, crit, None, 1)
+            except cv2.error:
+                continue
+            c = W @ np.array([half, half, 1.0], np.float32)
+            out[k] = (c[0] + u0, c[1] + v0)
+        return out
+
+    out, t, ts = timed(call, max(1, repeats // 2))
+    ok = np.isfinite(out).all(axis=1)
+    return dict(points_per_s=len(tp) / t, rms_px=rms(out - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
+
+
+def first_call_seconds() -> float:
+    code = (
+        "import time;t0=time.perf_counter();import numpy as np;"
+        "from dapuzzo_nb.matching import match_points;"
+        "rng=np.random.default_rng(0);T=rng.normal(128,30,(64,64));"
+        "match_points(T,T,[[32.0,32.0]],[[32.3,31.8]]);print(time.perf_counter()-t0)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ.copy())
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, help="output JSON file")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--points", type=int, default=20000)
+    ap.add_argument("--ecc-points", type=int, default=1000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--strain", type=float, default=0.0, help="uniaxial strain of the search image (0.01 = 1 %%)")
+    ap.add_argument("--noise", type=float, default=2.0)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+
+    T8, S8, A, t = make_pair(a.size, a.strain, a.noise, a.seed)
+    rng = np.random.default_rng(a.seed + 2)
+    margin = 24
+    tp = rng.integers(margin, a.size - margin, size=(a.points, 2)).astype(np.float64)
+    truth = tp @ A.T + t
+    approx = truth + rng.uniform(-0.7, 0.7, tp.shape)
+
+    res = {}
+    res["first_call_fresh_process_s"] = first_call_seconds()
+    res["lsm_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear")
+    res["lsm_bspline3_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bspline3")
+    res["lsm_forward_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", "forward")
+    res["opencv_lk_13"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 13)
+    res["opencv_lk_21"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 21)
+    k = min(a.ecc_points, a.points)
+    res["opencv_ecc_affine_31"] = run_ecc(T8, S8, tp[:k], approx[:k], truth[:k], a.repeats)
+    ours = [m for m in res if m.startswith("lsm_")]
+    peers = [m for m in res if m.startswith("opencv_")]
+    ratios = {}
+    for o in ours:
+        for p in peers:
+            ratios[f"{o}/{p}"] = dict(
+                speed=res[o]["points_per_s"] / res[p]["points_per_s"], rms=res[o]["rms_px"] / res[p]["rms_px"]
+            )
+    meta = dict(
+        size=a.size, points=a.points, ecc_points=k, repeats=a.repeats, strain=a.strain, noise_grey=a.noise, seed=a.seed,
+        shift_px=SHIFT.tolist(), approx="truth + U(-0.7, 0.7) px per axis", cpu_count=os.cpu_count(),
+        numba_threads=int(__import__("numba").get_num_threads()), opencv=cv2.__version__,
+        load_average=os.getloadavg(),
+    )
+    out = dict(meta=meta, results=res, ratios=ratios)
+    with open(a.json, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"first call in a fresh process (warm cache): {res['first_call_fresh_process_s']:.2f} s")
+    print(f"{'method':32s} {'points/s':>12s} {'RMS px':>8s} {'accepted':>9s}")
+    for m in ours + peers:
+        r = res[m]
+        print(f"{m:32s} {r['points_per_s']:12.0f} {r['rms_px']:8.4f} {r['accepted']:9.3f}")
+    for key, r in ratios.items():
+        print(f"{key:55s} speed x{r['speed']:.3f}  rms x{r['rms']:.3f}")
+    print(f"load average: {meta['load_average']}")
+
+
+if __name__ == "__main__":
+    main()
