@@ -190,9 +190,10 @@ def _normals_kernel(xyz, nbr, towards):
 
 
 @njit(cache=True, nogil=True)
-def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, edge_factor):
+def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
     """Distance to the plane through the nearest measured point and the next two neighbours that
-    form a triangle whose smallest angle has a sine >= min_sine (thesis fig. 6.11)."""
+    form a triangle whose smallest angle has a sine >= min_sine and whose normal is within
+    acos(min_cos) of the local cloud normal (thesis fig. 6.11)."""
     m = ref.shape[0]
     k = nbr.shape[1]
     d = np.full(m, np.nan)
@@ -209,7 +210,6 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, edge_factor):
         nx = 0.0
         ny = 0.0
         nz = 0.0
-        emax = 0.0
         for j1 in range(1, k - 1):
             i1 = nbr[i, j1]
             ux = xyz[i1, 0] - ax
@@ -242,9 +242,11 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, edge_factor):
                     nx = cx / twice_area
                     ny = cy / twice_area
                     nz = cz / twice_area
-                    emax = lmax
-                    found = True
-                    break
+                    # a noisy triple can span a plane across the surface: require agreement with
+                    # the cloud's local (k-neighbour PCA) normal at the nearest point
+                    if abs(nx * normals[i0, 0] + ny * normals[i0, 1] + nz * normals[i0, 2]) >= min_cos:
+                        found = True
+                        break
             if found:
                 break
         if not found:
@@ -268,12 +270,12 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, edge_factor):
         ly = py - s * ny
         lz = pz - s * nz
         lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > edge_factor * emax else 0
+        status[i] = 2 if lat[i] > max_lateral else 0
     return d, foot, nrm, lat, status
 
 
 @njit(cache=True, nogil=True)
-def _plane_fit_kernel(ref, xyz, nbr, normals, edge_factor):
+def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
     """Distance to the least-squares plane of the k nearest measured points."""
     m = ref.shape[0]
     k = nbr.shape[1]
@@ -340,12 +342,12 @@ def _plane_fit_kernel(ref, xyz, nbr, normals, edge_factor):
         ly = py - s * ny
         lz = pz - s * nz
         lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > edge_factor * rad else 0
+        status[i] = 2 if lat[i] > max_lateral else 0
     return d, foot, nrm, lat, status
 
 
 @njit(cache=True, nogil=True)
-def _quadric_kernel(ref, xyz, nbr, normals, edge_factor):
+def _quadric_kernel(ref, xyz, nbr, normals, max_lateral):
     """Distance to a local quadric h = a0 + a1 u + a2 v + a3 u² + a4 uv + a5 v² fitted to the k
     nearest points in the frame of their PCA plane (second-order accurate on smooth surfaces)."""
     m = ref.shape[0]
@@ -458,7 +460,7 @@ def _quadric_kernel(ref, xyz, nbr, normals, edge_factor):
         nrm[i, 1] = ey
         nrm[i, 2] = ez
         lat[i] = math.sqrt(up * up + vp * vp) * rad
-        status[i] = 2 if lat[i] > edge_factor * rad else 0
+        status[i] = 2 if lat[i] > max_lateral else 0
     return d, foot, nrm, lat, status
 
 
@@ -511,7 +513,7 @@ def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 
 @njit(cache=True, nogil=True)
-def _mesh_kernel(ref, verts, faces, fnormals, ptr, vf, nbr, edge_len, edge_factor):
+def _mesh_kernel(ref, verts, faces, fnormals, ptr, vf, nbr, max_lateral):
     """Closest point on the triangles incident to the k nearest vertices; signed along the face normal."""
     m = ref.shape[0]
     k = nbr.shape[1]
@@ -571,7 +573,7 @@ def _mesh_kernel(ref, verts, faces, fnormals, ptr, vf, nbr, edge_len, edge_facto
         ly = ry - s * ny
         lz = rz - s * nz
         lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > edge_factor * edge_len else 0
+        status[i] = 2 if lat[i] > max_lateral else 0
     return d, foot, nrm, lat, status
 
 
@@ -671,6 +673,8 @@ def point_distances(
     mesh: Mesh25D | None = None,
     edge_factor: float = 2.0,
     min_sine: float = 0.2,
+    max_tilt_deg: float = 45.0,
+    spacing_mm: float | None = None,
     tree: cKDTree | None = None,
 ) -> PointDistances:
     """Signed distance of every reference point to the measured cloud [mm] (thesis §6.3.2).
@@ -678,8 +682,12 @@ def point_distances(
     ``method``: ``"3nn"`` (plane through the three closest points, the thesis), ``"mesh"``
     (closest point on the 2.5-D mesh, see :func:`mesh_25d`; ``faces`` optional) or ``"plane"``
     (least-squares plane of the ``k`` nearest points) or ``"quadric"`` (see the module docstring). ``k`` is also the candidate-neighbour count
-    for 3nn and mesh. A point whose foot lies more than ``edge_factor`` × the local support size
-    from the support sideways is marked :data:`STATUS_OUTSIDE` (no overlap there).
+    for 3nn and mesh. A point whose foot lies sideways more than ``edge_factor`` × the cloud spacing
+    (median nearest-neighbour distance, or ``spacing_mm``; for the mesh its median edge) from the
+    nearest point / the neighbours' centroid / the mesh is marked :data:`STATUS_OUTSIDE`: the cloud
+    does not cover it (beyond the border, in a hole, or where grazing views left it sparse).
+    For "3nn", triangles with a smallest angle whose sine is below ``min_sine`` or tilted more than
+    ``max_tilt_deg`` from the local k-neighbour normal are skipped for the next closest triple.
     """
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -700,7 +708,7 @@ def point_distances(
         f = mesh.faces
         v = mesh.vertices_mm
         edge = float(np.median(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)))
-        out = _mesh_kernel(ref, v, f, mesh.face_normals, ptr, vf, nbr, edge, float(edge_factor))
+        out = _mesh_kernel(ref, v, f, mesh.face_normals, ptr, vf, nbr, float(edge_factor) * edge)
     else:
         tree = tree if tree is not None else cKDTree(pts)
         if normals is None:
@@ -711,13 +719,16 @@ def point_distances(
                 raise InputError(f"normals: expected {len(pts)} rows (one per cloud point), got {len(normals)}")
         _, nbr = tree.query(ref, k=k)
         nbr = np.ascontiguousarray(np.atleast_2d(nbr).reshape(len(ref), -1), dtype=np.int64)
+        if spacing_mm is None:
+            spacing_mm = cloud_spacing_mm(pts, tree=tree)
+        max_lat = float(edge_factor) * float(spacing_mm)
         if method == "3nn":
-            out = _three_nn_kernel(ref, pts, nbr, normals, float(min_sine), float(edge_factor))
+            out = _three_nn_kernel(ref, pts, nbr, normals, float(min_sine), math.cos(math.radians(max_tilt_deg)), max_lat)
         elif method == "plane":
-            out = _plane_fit_kernel(ref, pts, nbr, normals, float(edge_factor))
+            out = _plane_fit_kernel(ref, pts, nbr, normals, max_lat)
         else:
             if k < 6:
                 raise InputError(f"k: the quadric method needs at least 6 neighbours, got {k}")
-            out = _quadric_kernel(ref, pts, nbr, normals, float(edge_factor))
+            out = _quadric_kernel(ref, pts, nbr, normals, max_lat)
     d, foot, nrm, lat, status = out
     return PointDistances(method, d, foot, nrm, lat, status)

@@ -200,7 +200,8 @@ def icp_point_to_plane(
             r = np.einsum("ij,ij->i", src - tgt, n)
             valid = np.sqrt(np.maximum(dist * dist - r * r, 0.0)) <= lat_max
         else:
-            pdist = point_distances(src, pts, method=surface, k=k, normals=nrm, edge_factor=edge_factor, tree=tree)
+            pdist = point_distances(src, pts, method=surface, k=k, normals=nrm, edge_factor=edge_factor,
+                                    spacing_mm=spacing, tree=tree)
             valid = pdist.ok
             tgt = np.where(valid[:, None], pdist.foot_mm, src)
             n = np.where(valid[:, None], pdist.normal, 0.0)
