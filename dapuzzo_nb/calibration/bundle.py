@@ -29,7 +29,7 @@ INTERIOR = ("c", "xh", "yh", "k1", "k2", "k3", "p1", "p2", "sc", "sh")
 CAMERA_PARAMS = EXTERIOR + INTERIOR
 _PACK_INDEX = {"c": K.P_C, "xh": K.P_XH, "yh": K.P_YH, "k1": K.P_K1, "k2": K.P_K2, "k3": K.P_K3, "p1": K.P_P1, "p2": K.P_P2, "sc": K.P_SC, "sh": K.P_SH}
 FIELD = {"c": "c_mm", "xh": "xh_mm", "yh": "yh_mm", "k1": "k1", "k2": "k2", "k3": "k3", "p1": "p1", "p2": "p2", "sc": "sc", "sh": "sh"}
-DEFAULT_FREE = ("c", "xh", "yh", "k1", "k2", "p1", "p2")
+DEFAULT_FREE = ("c", "xh", "yh", "k1", "k2", "p1", "p2", "sc", "sh")
 
 
 def rodrigues(v) -> np.ndarray:

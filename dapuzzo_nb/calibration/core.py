@@ -285,6 +285,9 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
     """
     skipped = []
     views = _rigid_views(obs, local, 6)
+    if not views:
+        counts = [int(((obs.cam == c) & (obs.frame == f)).sum()) for c, f in set(zip(obs.cam.tolist(), obs.frame.tolist()))]
+        raise InputError(f"too few targets seen: at most {max(counts, default=0)} identified target points in any image (need at least 6)")
     cams = {}
     for c, name in enumerate(obs.camera_names):
         mine = {f: v for (cc, f), v in views.items() if cc == c}
@@ -457,7 +460,10 @@ def calibrate_rigid(obs: Observations, local: dict, pixel_mm, *, free=DEFAULT_FR
     local_adj = {i: x for i, x in local.items()}
     bres, o2, cam_ids, pids = adjust_rigid(o, local_adj, cams, poses, ref, free, check_ids, **kw)
     check_truth = {int(i): local[int(i)] for i in check_ids if int(i) in local}
-    return _finish(bres, o2, cam_ids, pids, target, list(obs.skipped) + list(extra_skipped) + skipped, check_truth)
+    res = _finish(bres, o2, cam_ids, pids, target, list(obs.skipped) + list(extra_skipped) + skipped, check_truth)
+    res.extras["reference_frame"] = ref
+    res.extras["frames"] = sorted(poses)
+    return res
 
 
 # ---------------------------------------------------------------------------------------------
