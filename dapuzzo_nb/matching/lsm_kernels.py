@@ -689,3 +689,20 @@ def lsm_many(template, search, tpts, init, cfg, epi, out):
         ws = np.empty(size)
         for k in range(c * chunk, min(n, (c + 1) * chunk)):
             lsm_point_ws(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], ws)
+
+
+@njit(cache=True, nogil=True)
+def resample_patch_kernel(img, a0, a1, a2, b0, b1, b2, hx, hy, mode):
+    """Patch (2hy+1, 2hx+1) at the affine positions; NaN where outside the valid sample region."""
+    out = np.full((2 * hy + 1, 2 * hx + 1), np.nan)
+    lo, hi = interp_margin(mode)
+    h, w = img.shape
+    for i in range(2 * hy + 1):
+        y = float(i - hy)
+        for j in range(2 * hx + 1):
+            x = float(j - hx)
+            u = a0 + a1 * x + a2 * y
+            v = b0 + b1 * x + b2 * y
+            if u >= lo and v >= lo and u <= w - 1.0 - hi and v <= h - 1.0 - hi:
+                out[i, j] = sample(img, u, v, mode)
+    return out

@@ -192,3 +192,72 @@ def render_plane_view(pattern: SpecklePattern, camera, plane_point_mm, plane_u_m
     s = (X @ eu) * px_per_mm
     t = (X @ ev) * px_per_mm
     return pattern.render_at(s.reshape(h, w), t.reshape(h, w))
+
+
+def _grid_points(size: int, step: int, margin: int) -> np.ndarray:
+    g = np.arange(margin, size - margin + 1, step, dtype=float)
+    uu, vv = np.meshgrid(g, g)
+    return np.column_stack([uu.ravel(), vv.ravel()])
+
+
+def bias_curve(pattern: SpecklePattern, size=160, fractions=None, interpolations=("bilinear", "bicubic", "bspline3"), params=None, step=16):
+    """Mean matching error [px] vs sub-pixel shift (noise-free, exact pair): dict interp -> (m, 2).
+
+    The search image is the pattern shifted by (2 + f, -1 + f/2) for each fraction f in ``fractions``.
+    """
+    from dapuzzo_nb.matching.lsm import match_points
+
+    fr = np.linspace(0.0, 1.0, 11) if fractions is None else np.asarray(fractions, float)
+    T = pattern.render((size, size))
+    tp = _grid_points(size, step, 24)
+    out = {k: np.full((len(fr), 2), np.nan) for k in interpolations}
+    for i, f in enumerate(fr):
+        t = np.array([2.0 + f, -1.0 + f / 2])
+        S = pattern.render((size, size), warp_from_search(np.eye(2), t))
+        for interp in interpolations:
+            r = match_points(T, S, tp, tp + np.round(t), params=params, interpolation=interp)
+            ok = r.accepted
+            if ok.any():
+                out[interp][i] = (r.points[ok] - (tp[ok] + t)).mean(axis=0)
+    return fr, out
+
+
+def precision_study(pattern: SpecklePattern, noises=(0.5, 1.0, 2.0, 4.0), params_sets=None, size=160, n_real=2, seed=0, interpolation="bilinear"):
+    """Empirical std of u [px] vs the Cramér-Rao bound and the reported σ̂u, per noise level and parameter set.
+
+    Integer shift (3, -2), approximations within ±1 px, noise in both images. Returns a list of dicts
+    (noise, params, empirical_std_px, bound_px (RMS of per-point bounds), mean_sigma_px, accepted).
+    """
+    from dapuzzo_nb.matching.lsm import LSMParams, match_points
+
+    if params_sets is None:
+        params_sets = {
+            "shift": LSMParams(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False),
+            "all 8": LSMParams(),
+        }
+    T0, gu, _ = pattern.render((size, size), gradients=True)
+    t = np.array([3.0, -2.0])
+    S0 = pattern.render((size, size), warp_from_search(np.eye(2), t))
+    tp = _grid_points(size, 14, 24)
+    rows = []
+    for noise in noises:
+        crb = shift_bound_px(gu, tp, 6, noise)
+        for name, p in params_sets.items():
+            errs, sig, acc = [], [], []
+            for r in range(n_real):
+                rng = np.random.default_rng(seed + 1000 * r + int(noise * 100))
+                T = T0 + rng.normal(0, noise, T0.shape)
+                S = S0 + rng.normal(0, noise, S0.shape)
+                res = match_points(T, S, tp, tp + t + rng.uniform(-1, 1, tp.shape), params=p.replace(max_sigma_xy=10.0), interpolation=interpolation)
+                ok = res.accepted
+                errs.append(res.points[ok, 0] - (tp[ok, 0] + t[0]))
+                sig.append(res.sigma_xy[ok, 0])
+                acc.append(ok.mean())
+            e = np.concatenate(errs)
+            rows.append(
+                dict(
+                    noise=noise, params=name, empirical_std_px=float(e.std()), bound_px=float(np.sqrt(np.mean(crb**2))),
+                    mean_sigma_px=float(np.sqrt(np.mean(np.concatenate(sig) ** 2))), accepted=float(np.mean(acc)),
+                )
+            )
+    return rows
