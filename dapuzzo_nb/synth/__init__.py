@@ -8,6 +8,7 @@ from .cmm import cmm_profiles
 from .head import DummyHead, Feature
 from .render import RenderSettings, render_views, slide_pattern, visible_from
 from .rigs import RIG_NAMES, projector, rig
+from .session import read_cmm_reference, read_truth, write_dummy_head_session
 
 __all__ = [
     "RIG_NAMES",
@@ -17,7 +18,10 @@ __all__ = [
     "cmm_profiles",
     "projector",
     "render_views",
+    "read_cmm_reference",
+    "read_truth",
     "rig",
     "slide_pattern",
     "visible_from",
+    "write_dummy_head_session",
 ]

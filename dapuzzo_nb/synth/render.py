@@ -347,6 +347,7 @@ def render_views(
     projector: Camera | None = None,
     seed: int = 0,
     pattern: np.ndarray | None = None,
+    frame: int = 0,
 ):
     """Render one frame of the head in every camera.
 
@@ -354,6 +355,7 @@ def render_views(
     projector (e.g. :func:`dapuzzo_nb.synth.rigs.projector`), None renders "without projection" (room
     light and the weak skin texture only). pattern: the slide (h, w) in [0, 1] matching
     ``projector.size``; default :func:`slide_pattern` with ``seed``. seed: slide, skin texture and noise.
+    frame: frame number, for the noise only (the slide and the skin stay the same through a sequence).
 
     Returns a list of ``(image uint8 (h, w), truth)`` with truth keys: ``xyz_mm`` (h, w, 3) float64, the
     surface point seen at each pixel centre (NaN where ``hit`` is False); ``depth_mm`` (h, w) distance
@@ -388,7 +390,7 @@ def render_views(
     rest_bumps = np.array(head.rest().bump_table)
     shape = np.array(head.shape_vector)
     bumps = np.array(head.bump_table)
-    rng = np.random.default_rng([int(seed), 0xA015E])
+    rng = np.random.default_rng([int(seed), int(frame), 0xA015E])
     out = []
     for cam in cameras:
         w, h = cam.size
