@@ -704,6 +704,8 @@ def calibrate_session(
 
         return replace(res, notes=res.notes + (note,))
     # bar
+    if focal_mm is None and not initial:
+        raise InputError("the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)")
     names, frames, paths = session_images(folder)
     rows, skipped, sizes = [], [], []
     for c, name in enumerate(names):

@@ -171,11 +171,14 @@ def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, star
         return np.array([np.nan, np.nan]), 1
     half = int(max(3, start_half_px))
     nan2 = np.array([np.nan, np.nan])
+    best = -1
     while True:
         i0, i1 = int(round(v0)) - half, int(round(v0)) + half + 1
         j0, j1 = int(round(u0)) - half, int(round(u0)) + half + 1
         if i0 < 0 or j0 < 0 or i1 > h or j1 > w:
-            return nan2, 1
+            if half <= int(max(3, start_half_px)):
+                return nan2, 1
+            return nan2, (3 if best > 0 else 2)  # grew to the image border without isolating a target
         win = img[i0:i1, j0:j1]
         lo, hi = np.percentile(win, 2), np.percentile(win, 99.5)
         touches = True
