@@ -32,9 +32,11 @@ from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
 SHIFT = np.array([3.37, -2.61])
 
 
-def make_pair(size: int, strain: float, noise: float, seed: int):
+def make_pair(size: int, strain: float, noise: float, seed: int, rotation_deg: float = 0.0):
     pat = speckle_pattern(size, seed=seed)
-    A = np.diag([1.0 + strain, 1.0])
+    ang = np.deg2rad(rotation_deg)
+    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    A = R @ np.diag([1.0 + strain, 1.0])
     t = SHIFT + (np.eye(2) - A) @ np.array([size / 2, size / 2])
     T = pat.render((size, size))
     S = pat.render((size, size), warp_from_search(A, t))
@@ -127,11 +129,12 @@ def main(argv=None):
     ap.add_argument("--ecc-points", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--strain", type=float, default=0.0, help="uniaxial strain of the search image (0.01 = 1 %%)")
+    ap.add_argument("--rotation-deg", type=float, default=0.0, help="rotation of the search image [deg]")
     ap.add_argument("--noise", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
 
-    T8, S8, A, t = make_pair(a.size, a.strain, a.noise, a.seed)
+    T8, S8, A, t = make_pair(a.size, a.strain, a.noise, a.seed, a.rotation_deg)
     rng = np.random.default_rng(a.seed + 2)
     margin = 24
     tp = rng.integers(margin, a.size - margin, size=(a.points, 2)).astype(np.float64)
@@ -156,7 +159,7 @@ def main(argv=None):
                 speed=res[o]["points_per_s"] / res[p]["points_per_s"], rms=res[o]["rms_px"] / res[p]["rms_px"]
             )
     meta = dict(
-        size=a.size, points=a.points, ecc_points=k, repeats=a.repeats, strain=a.strain, noise_grey=a.noise, seed=a.seed,
+        size=a.size, points=a.points, ecc_points=k, repeats=a.repeats, strain=a.strain, rotation_deg=a.rotation_deg, noise_grey=a.noise, seed=a.seed,
         shift_px=SHIFT.tolist(), approx="truth + U(-0.7, 0.7) px per axis", cpu_count=os.cpu_count(),
         numba_threads=int(__import__("numba").get_num_threads()), opencv=cv2.__version__,
         load_average=os.getloadavg(),

@@ -63,8 +63,11 @@ def _noisy_runs(pattern, template_exact, params, n_real=4, t=(3.0, -2.0), interp
     return np.concatenate(errs), np.concatenate(sig), np.concatenate(bounds)
 
 
-def test_shift_precision_reaches_cramer_rao_bound(pattern, template_exact):
-    err, sig, crb = _noisy_runs(pattern, template_exact, PARAM_SETS["shift"])
+@pytest.mark.parametrize("interpolation", ["bspline3", "bilinear"])
+def test_shift_precision_reaches_cramer_rao_bound(pattern, template_exact, interpolation):
+    # bilinear's effective gradient is a finite difference (less energy than the analytic gradient of
+    # the bound): measured 1.12-1.13 here; the B-spline reaches 1.03
+    err, sig, crb = _noisy_runs(pattern, template_exact, PARAM_SETS["shift"], interpolation=interpolation)
     ratio = np.std(err[:, 0] / crb)  # per-point bound normalised errors: std 1 at the bound
     assert 0.85 <= ratio <= 1.15, ratio
     assert abs(err.mean()) < 0.005
