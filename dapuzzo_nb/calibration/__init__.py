@@ -17,7 +17,7 @@ from .core import (
     parse_target,
     session_images,
 )
-from .export import write_opencv, write_openptv_all, write_report, write_result_toml
+from .export import residual_figure, write_opencv, write_openptv_all, write_report, write_result_toml
 from .measure import (
     FieldPoints,
     detect_bright_blobs,
@@ -48,6 +48,7 @@ __all__ = [
     "pan",
     "parse_target",
     "read_reference_field",
+    "residual_figure",
     "rotate",
     "session_images",
     "write_opencv",

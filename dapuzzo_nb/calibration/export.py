@@ -73,25 +73,31 @@ def write_openptv_all(result, folder) -> tuple[list[Path], str]:
     return out, f"OpenPTV files written to {folder}"
 
 
-def _residual_plot_png(result) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
+def residual_figure(result, max_cameras: int = 6):
+    """Matplotlib figure: residual vectors (scaled up) over each image frame, one panel per camera."""
     import matplotlib.pyplot as plt
 
     r = result.residuals[result.residuals.used]
-    names = [c.name for c in result.cameras]
-    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), squeeze=False)
-    for ax, (cam, name) in zip(axes[0], zip(result.cameras, names)):
-        d = r[r.camera == name]
+    cams = result.cameras[:max_cameras]
+    fig, axes = plt.subplots(1, len(cams), figsize=(3.6 * len(cams), 3.0), squeeze=False)
+    for ax, cam in zip(axes[0], cams):
+        d = r[r.camera == cam.name]
         scale = 0.05 * cam.size[0] / max(np.percentile(np.hypot(d.du, d.dv), 95), 1e-6) if len(d) else 1.0
         ax.quiver(d.u, d.v, d.du * scale, -d.dv * scale, angles="xy", scale_units="xy", scale=1, width=0.003)
         ax.set_xlim(0, cam.size[0])
         ax.set_ylim(cam.size[1], 0)
         ax.set_aspect("equal")
-        ax.set_title(f"{name}: residuals ×{scale:.0f}", fontsize=8)
-    buf = io.BytesIO()
+        rms = float(np.sqrt(np.mean(d.du**2 + d.dv**2))) if len(d) else float("nan")
+        ax.set_title(f"{cam.name}: RMS {rms:.3f} px, vectors x{scale:.0f}", fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def _residual_plot_png(result) -> str:
+    import matplotlib.pyplot as plt
+
+    fig = residual_figure(result)
+    buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode()
