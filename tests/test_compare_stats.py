@@ -92,3 +92,20 @@ def test_surface_to_surface_table_6_4():
     t = table_6_4({"2 pixels": s})
     assert list(t.columns) == ["points", "average distance", "std. dev.", "maximal distance"]
     assert t.loc["2 pixels", "points"] == len(sparse)
+
+
+def test_with_thesis_puts_published_values_beside_ours():
+    from dapuzzo_nb.compare.stats import with_thesis
+
+    t = with_thesis("6.2", table_6_2(D))
+    assert t.loc["absolute error", ("thesis", "average")] == 0.20
+    assert t.loc["error", ("thesis", "min")] == -1.13
+    assert t.loc["error", ("ours", "min")] == -0.3
+    s = surface_to_surface(sphere_cap(20.1, 0.8, 1.5), sphere_cap(20.0, 1.0, 0.4))
+    t4 = with_thesis("6.4", table_6_4({"2 pixels": s, "5 pixels": s}))
+    assert t4.loc["2 pixels", ("thesis", "maximal distance")] == 0.99
+    assert np.isnan(t4.loc["5 pixels", ("thesis", "points")])
+    t1 = with_thesis("6.1", table_6_1({"1 pixel": np.array([0.1, 0.3, 2.0])}))
+    assert t1.loc["1 pixel", ("thesis", "blunders")] == 476 and t1.loc["1 pixel", ("ours", "blunders")] == 1
+    with pytest.raises(InputError, match="name"):
+        with_thesis("7.1", t)

@@ -573,7 +573,9 @@ def _mesh_kernel(ref, verts, faces, fnormals, ptr, vf, nbr, max_lateral):
         ly = ry - s * ny
         lz = rz - s * nz
         lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > max_lateral else 0
+        # a foot on a border edge (beyond the mesh, over a hole) is off the facet's normal line; on
+        # an interior crease the sideways offset stays a fraction of the distance
+        status[i] = 2 if lat[i] > max_lateral + 0.5 * abs(s) else 0
     return d, foot, nrm, lat, status
 
 
@@ -683,7 +685,7 @@ def point_distances(
     (closest point on the 2.5-D mesh, see :func:`mesh_25d`; ``faces`` optional) or ``"plane"``
     (least-squares plane of the ``k`` nearest points) or ``"quadric"`` (see the module docstring). ``k`` is also the candidate-neighbour count
     for 3nn and mesh. A point whose foot lies sideways more than ``edge_factor`` × the cloud spacing
-    (median nearest-neighbour distance, or ``spacing_mm``; for the mesh its median edge) from the
+    (median nearest-neighbour distance, or ``spacing_mm``; a quarter of it plus |d|/2 for the mesh) from the
     nearest point / the neighbours' centroid / the mesh is marked :data:`STATUS_OUTSIDE`: the cloud
     does not cover it (beyond the border, in a hole, or where grazing views left it sparse).
     For "3nn", triangles with a smallest angle whose sine is below ``min_sine`` or tilted more than
@@ -705,10 +707,11 @@ def point_distances(
         _, nbr = mtree.query(ref, k=min(k, len(mesh.vertices_mm)))
         nbr = np.ascontiguousarray(np.atleast_2d(nbr).reshape(len(ref), -1), dtype=np.int64)
         ptr, vf = _vertex_faces(len(mesh.vertices_mm), mesh.faces)
-        f = mesh.faces
-        v = mesh.vertices_mm
-        edge = float(np.median(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)))
-        out = _mesh_kernel(ref, v, f, mesh.face_normals, ptr, vf, nbr, float(edge_factor) * edge)
+        spacing = cloud_spacing_mm(mesh.vertices_mm, tree=mtree) if spacing_mm is None else float(spacing_mm)
+        # inside the mesh the closest point lies on a facet (lateral ≈ 0) or on a crease; beyond a
+        # border or over a hole it lies on a border edge: allow a quarter of the 3nn/plane margin
+        out = _mesh_kernel(ref, mesh.vertices_mm, mesh.faces, mesh.face_normals, ptr, vf, nbr,
+                           0.25 * float(edge_factor) * spacing)
     else:
         tree = tree if tree is not None else cKDTree(pts)
         if normals is None:
@@ -732,3 +735,4 @@ def point_distances(
             out = _quadric_kernel(ref, pts, nbr, normals, max_lat)
     d, foot, nrm, lat, status = out
     return PointDistances(method, d, foot, nrm, lat, status)
+

@@ -220,13 +220,14 @@ class SurfaceStats:
 
 
 def surface_to_surface(cloud_xyz, reference_cloud_xyz, *, method: str = "3nn", k: int = 8, towards=None,
-                       min_overlap: int = 10) -> SurfaceStats:
+                       faces=None, min_overlap: int = 10) -> SurfaceStats:
     """Distance of every point of ``cloud_xyz`` to the surface of ``reference_cloud_xyz`` (same
-    frame, no alignment; thesis §6.4.2, table 6.4: clouds at 2…8 px steps against the 1-px one)."""
+    frame, no alignment; thesis §6.4.2, table 6.4: clouds at 2…8 px steps against the 1-px one).
+    ``faces`` (with ``method="mesh"``): triangles of ``reference_cloud_xyz`` to use as its surface."""
     cloud = as_points(cloud_xyz, "cloud", min_points=1)
     refc = as_points(reference_cloud_xyz, "reference_cloud", min_points=6)
     view = viewing_side(refc) if towards is None else towards
-    pd_ = point_distances(cloud, refc, method=method, k=k, towards=view)
+    pd_ = point_distances(cloud, refc, method=method, k=k, towards=view, faces=faces)
     ok = pd_.ok
     if int(ok.sum()) < min(min_overlap, len(cloud)):
         raise InputError(f"no overlap: only {int(ok.sum())} of {len(cloud)} cloud points lie on the reference cloud")

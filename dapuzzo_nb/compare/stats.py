@@ -151,3 +151,33 @@ def histogram(values_mm, *, bin_width_mm: float = 0.05, range_mm=None) -> tuple[
     edges = np.arange(lo, hi + 0.5 * bin_width_mm, bin_width_mm)
     counts, edges = np.histogram(a, bins=edges)
     return counts, edges
+
+
+# thesis CSV columns (data/thesis/table_*.csv) → the columns of our tables
+_THESIS_COLUMNS = {
+    "6.1": ("surface", {"points": "points", "sigma_mean_mm": "sigma_mean", "sigma_std_mm": "std_dev",
+                        "sigma_max_mm": "max_sigma", "sigma_mean_lt1.5_mm": "sigma_mean_ok",
+                        "sigma_std_lt1.5_mm": "std_dev_ok", "sigma_max_lt1.5_mm": "max_sigma_ok",
+                        "blunders": "blunders"}),
+    "6.2": ("quantity", {"average_mm": "average", "std_mm": "std.dev.", "min_mm": "min", "max_mm": "max"}),
+    "6.3": ("quantity", {"average_mm": "average", "std_mm": "std.dev.", "min_mm": "min", "max_mm": "max"}),
+    "6.4": ("surface", {"points": "points", "average_distance_mm": "average distance", "std_mm": "std. dev.",
+                        "max_distance_mm": "maximal distance"}),
+}
+
+
+def with_thesis(name: str, ours: pd.DataFrame) -> pd.DataFrame:
+    """Our table ``name`` ("6.1" … "6.4") beside the thesis's values (``dapuzzo_nb.thesis_tables``),
+    as columns (ours|thesis, column); rows the thesis does not have stay NaN. Without the thesis
+    tables installed only our values are returned (under "ours")."""
+    if name not in _THESIS_COLUMNS:
+        raise InputError(f"name: expected one of {', '.join(_THESIS_COLUMNS)}, got {name!r}")
+    try:
+        from dapuzzo_nb.thesis_tables import load
+    except ImportError:
+        return pd.concat({"ours": ours}, axis=1)
+    key, cols = _THESIS_COLUMNS[name]
+    th = load(name).set_index(key).rename(columns=cols)
+    th = th[[c for c in ours.columns if c in th.columns]]
+    th.index.name = ours.index.name
+    return pd.concat({"ours": ours, "thesis": th.reindex(ours.index)}, axis=1)
