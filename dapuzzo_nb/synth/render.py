@@ -432,3 +432,27 @@ def visible_from(head: H.DummyHead, points, centre_mm, eps_mm: float = 1e-3) -> 
     front = np.einsum("ij,ij->i", n, d) > 0
     t, hit = head.intersect(pts + eps_mm * n, d)
     return front & ~(hit & (t < dist))
+
+
+def view_summary(cameras, views, head: H.DummyHead):
+    """pandas table, one row per camera: image size, pixels on the head / visible, depth range [mm],
+    mean grey on the head, and the truth's self-check (max reprojection error [px], max |distance to
+    the analytic surface| [mm])."""
+    import pandas as pd
+
+    rows = []
+    for cam, (img, tr) in zip(cameras, views):
+        hit = tr["hit"]
+        vv, uu = np.nonzero(hit)
+        X = tr["xyz_mm"][hit]
+        row = {"camera": cam.name, "size": f"{cam.size[0]}x{cam.size[1]}", "head px": int(hit.sum()),
+               "visible px": int(tr["visible"].sum())}
+        if len(X):
+            row.update({
+                "depth min [mm]": float(np.nanmin(tr["depth_mm"])), "depth max [mm]": float(np.nanmax(tr["depth_mm"])),
+                "mean grey (head)": float(img[hit].mean()),
+                "max reproj. err [px]": float(np.abs(cam.project(X) - np.column_stack([uu, vv])).max()),
+                "max |d surface| [mm]": float(np.abs(head.signed_distance(X)).max()),
+            })
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("camera")
