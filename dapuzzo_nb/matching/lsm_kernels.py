@@ -214,7 +214,14 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
                 L[j, i] = s / lii
-    # forward substitution L y = b, back substitution L^T x = y
+    _substitute(L, active, b, x)
+    return n_used
+
+
+@njit(cache=True, nogil=True)
+def _substitute(L, active, b, x):
+    """Solve L L^T x = b on the active set (x = 0 for suppressed parameters)."""
+    m = 8
     for i in range(m):
         if active[i] != 0.0:
             s = b[i]
@@ -231,7 +238,6 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
             x[i] = s / L[i, i]
         else:
             x[i] = 0.0
-    return n_used
 
 
 @njit(cache=True, nogil=True)
@@ -415,6 +421,16 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
     n_used = 0
     it = 0
     big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
+    # IC without the epipolar row: N = D H0 D with D = diag(alpha x6, 1, 1), so the determinability
+    # (pivot / diagonal ratios are invariant to D) and the factor of H0 are fixed: factor once
+    fixed_hessian = (not forward) and (not use_epi)
+    if fixed_hessian:
+        for r in range(8):
+            active[r] = use[r]
+        n_used = _solve_adaptive(H0, b, active, det_tol, L, dx)
+        if n_used < 0:
+            status = ST_SINGULAR
+            max_iter = 0
     while it < max_iter:
         it += 1
         if forward:
@@ -427,7 +443,8 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
         for r in range(8):
             acc[r] = 0.0
             b[r] = 0.0
-            active[r] = use[r]
+            if not fixed_hessian:
+                active[r] = use[r]
         ltl = 0.0
         sg = 0.0
         sgg = 0.0
@@ -477,9 +494,10 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             for r in range(8):
                 sr = alpha if r < 6 else 1.0
                 b[r] = sr * acc[r]
-                for c in range(8):
-                    sc = alpha if c < 6 else 1.0
-                    N[r, c] = sr * sc * H0[r, c]
+                if not fixed_hessian:
+                    for c in range(8):
+                        sc = alpha if c < 6 else 1.0
+                        N[r, c] = sr * sc * H0[r, c]
             if use_epi:
                 # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
                 d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
@@ -548,10 +566,16 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                 b[0] -= epi_w * nu_e * d
                 b[1] -= epi_w * nv_e * d
                 ltl += epi_w * d * d
-        n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
-        if n_used < 0:
-            status = ST_SINGULAR
-            break
+        if fixed_hessian:
+            # H0 (D dx) = D^-1 b = acc
+            _substitute(L, active, acc, J)
+            for r in range(8):
+                dx[r] = J[r] / alpha if r < 6 else J[r]
+        else:
+            n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
+            if n_used < 0:
+                status = ST_SINGULAR
+                break
         # update
         if not forward:
             m11 = 1.0 + dx[2]
@@ -635,6 +659,10 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             vtv = 0.0
         s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
         q00, q01, q11 = _shift_cofactors(L, active, cof)
+        if fixed_hessian:
+            q00 /= alpha * alpha
+            q01 /= alpha * alpha
+            q11 /= alpha * alpha
         if forward:
             cuu = q00
             cvv = q11

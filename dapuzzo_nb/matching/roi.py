@@ -32,11 +32,12 @@ def polygon_mask(polygon_px, size_wh) -> np.ndarray:
     return inside.reshape(h, w)
 
 
-def overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px: float = 8.0, n_depths: int = 3, step_px: int = 4) -> np.ndarray:
+def overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px: float = 8.0, n_depths: int = 3, step_px: int = 4,
+                 require: str = "all") -> np.ndarray:
     """(h, w) bool: template pixels whose ray, at every sampled depth of ``depth_range_mm`` along the
     template viewing direction, projects inside every search image (``margin_px`` from its border).
 
-    Evaluated on a ``step_px`` raster and expanded to full resolution (nearest raster node).
+    ``require="any"``: at some sampled depth instead of at every one. Evaluated on a ``step_px`` raster and expanded to full resolution (nearest raster node).
     """
     near, far = map(float, depth_range_mm)
     if not (0 < near < far) or not np.isfinite(far):
@@ -48,12 +49,16 @@ def overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px: flo
     uv = np.c_[uu.ravel(), vv.ravel()]
     rays = template_camera.rays(uv)
     cos_axis = rays @ template_camera.viewing_direction
-    ok = cos_axis > 1e-6
+    if require not in ("all", "any"):
+        raise InputError(f"overlap_mask: require = {require!r}: use 'all' or 'any'")
+    front = cos_axis > 1e-6
+    ok = front.copy() if require == "all" else np.zeros_like(front)
     for d in np.linspace(near, far, max(2, int(n_depths))):
-        pts = template_camera.projection_centre_mm + (d / np.where(ok, cos_axis, 1.0))[:, None] * rays
+        pts = template_camera.projection_centre_mm + (d / np.where(front, cos_axis, 1.0))[:, None] * rays
+        seen = front.copy()
         for cam in search_cameras:
-            p = cam.project(pts)
-            ok &= np.isfinite(p).all(axis=1) & cam.in_image(np.nan_to_num(p, nan=-1e9), margin_px)
+            seen &= cam.in_image(cam.project(pts), margin_px)
+        ok = (ok & seen) if require == "all" else (ok | seen)
     coarse = ok.reshape(len(vs), len(us))
     iv = np.minimum(np.rint(np.arange(h) / step_px).astype(int), len(vs) - 1)
     iu = np.minimum(np.rint(np.arange(w) / step_px).astype(int), len(us) - 1)

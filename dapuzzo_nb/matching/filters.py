@@ -1,0 +1,168 @@
+"""Post-processing of the dense grid: grid regularization (thesis 4.3.1, fig. 6.7) and the
+neighbourhood filter (4.3.2). Rebuilt as written down in docs/matching.md.
+
+Both work on the template grid of :class:`~dapuzzo_nb.matching.growing.GrowResult` and return a new
+node status array: removed nodes get ``ST_FILTER_GRID`` or ``ST_FILTER_NEIGHBOURHOOD``.
+
+- grid regularization: in every search image the matched points must form a regular, unfolded grid
+  like the template's: a node is removed when the search-image grid folds at it (the quadrilateral to
+  its right and lower neighbours has the opposite orientation of the template's, or a side is shorter
+  than 1/4 or longer than 4× the template side), or when fewer than ``min_neighbours`` of its eight
+  neighbours are matched (isolated points and one-node spurs). Repeated until nothing changes.
+- neighbourhood filter: every matched neighbour n within half a ``grid size`` predicts the node's
+  search position by its affine, p_n + A_n (x − x_n); a node whose position is farther than ``tol_px``
+  from the median prediction, or whose a1 a2 b1 b2 differ from the neighbours' medians by more than
+  ``tol_affine``, is removed (needs ≥ 3 neighbours, else kept).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching import lsm_kernels as K
+
+ST_FILTER_GRID = 13  # removed by the grid regularization
+ST_FILTER_NEIGHBOURHOOD = 14  # removed by the neighbourhood filter
+FILTER_STATUS_NAMES = {ST_FILTER_GRID: "grid regularization", ST_FILTER_NEIGHBOURHOOD: "neighbourhood filter"}
+
+
+@njit(cache=True, nogil=True)
+def _grid_pass(status, out, ps, min_nb, new):
+    ny, nx = status.shape
+    k = out.shape[2]
+    changed = 0
+    for iy in range(ny):
+        for ix in range(nx):
+            new[iy, ix] = status[iy, ix]
+            if status[iy, ix] != 0:
+                continue
+            cnt = 0
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    if dx == 0 and dy == 0:
+                        continue
+                    jy = iy + dy
+                    jx = ix + dx
+                    if 0 <= jy < ny and 0 <= jx < nx and status[jy, jx] == 0:
+                        cnt += 1
+            bad = cnt < min_nb
+            if not bad and ix + 1 < nx and iy + 1 < ny and status[iy, ix + 1] == 0 and status[iy + 1, ix] == 0:
+                for j in range(k):
+                    if out[iy, ix, j, K.OUT_STATUS] != 0 or out[iy, ix + 1, j, K.OUT_STATUS] != 0 or out[iy + 1, ix, j, K.OUT_STATUS] != 0:
+                        continue
+                    ux = out[iy, ix + 1, j, K.OUT_U] - out[iy, ix, j, K.OUT_U]
+                    vx = out[iy, ix + 1, j, K.OUT_V] - out[iy, ix, j, K.OUT_V]
+                    uy = out[iy + 1, ix, j, K.OUT_U] - out[iy, ix, j, K.OUT_U]
+                    vy = out[iy + 1, ix, j, K.OUT_V] - out[iy, ix, j, K.OUT_V]
+                    cross = ux * vy - vx * uy  # template: (ps, 0) x (0, ps) = ps² > 0 (v down, same handedness)
+                    lx = np.sqrt(ux * ux + vx * vx)
+                    ly = np.sqrt(uy * uy + vy * vy)
+                    if cross <= 0.0 or lx < 0.25 * ps or ly < 0.25 * ps or lx > 4.0 * ps or ly > 4.0 * ps:
+                        bad = True
+                        break
+            if bad:
+                new[iy, ix] = 13
+                changed += 1
+    return changed
+
+
+def grid_regularization(status, out, pixel_shift: int, *, min_neighbours: int = 2, max_passes: int = 5) -> np.ndarray:
+    """New (ny, nx) status with folded / isolated grid nodes set to ``ST_FILTER_GRID`` (thesis 4.3.1)."""
+    st = np.ascontiguousarray(status, dtype=np.int64)
+    o = np.ascontiguousarray(out, dtype=np.float64)
+    if o.ndim != 4 or o.shape[:2] != st.shape or o.shape[3] != K.N_OUT:
+        raise InputError(f"grid_regularization: out {o.shape} does not fit status {st.shape}")
+    if not (1 <= int(min_neighbours) <= 8):
+        raise InputError(f"grid_regularization: min_neighbours = {min_neighbours} must be in 1..8")
+    new = np.empty_like(st)
+    for _ in range(int(max_passes)):
+        changed = _grid_pass(st, o, float(pixel_shift), int(min_neighbours), new)
+        st, new = new, st
+        if changed == 0:
+            break
+    return st.copy()
+
+
+@njit(cache=True, nogil=True)
+def _median(buf, n):
+    s = np.sort(buf[:n])
+    if n % 2 == 1:
+        return s[n // 2]
+    return 0.5 * (s[n // 2 - 1] + s[n // 2])
+
+
+@njit(cache=True, nogil=True)
+def _nb_filter(status, out, ps, radius, tol_px, tol_aff, new):
+    ny, nx = status.shape
+    k = out.shape[2]
+    m = (2 * radius + 1) ** 2
+    bu = np.empty(m)
+    bv = np.empty(m)
+    ba = np.empty((4, m))
+    removed = 0
+    for iy in range(ny):
+        for ix in range(nx):
+            new[iy, ix] = status[iy, ix]
+            if status[iy, ix] != 0:
+                continue
+            bad = False
+            for j in range(k):
+                if out[iy, ix, j, K.OUT_STATUS] != 0:
+                    continue
+                c = 0
+                for jy in range(max(0, iy - radius), min(ny, iy + radius + 1)):
+                    for jx in range(max(0, ix - radius), min(nx, ix + radius + 1)):
+                        if (jx == ix and jy == iy) or status[jy, jx] != 0 or out[jy, jx, j, K.OUT_STATUS] != 0:
+                            continue
+                        dx = (ix - jx) * ps
+                        dy = (iy - jy) * ps
+                        o = out[jy, jx, j]
+                        bu[c] = o[K.OUT_U] + o[K.OUT_A0 + 1] * dx + o[K.OUT_A0 + 2] * dy
+                        bv[c] = o[K.OUT_V] + o[K.OUT_A0 + 4] * dx + o[K.OUT_A0 + 5] * dy
+                        ba[0, c] = o[K.OUT_A0 + 1]
+                        ba[1, c] = o[K.OUT_A0 + 2]
+                        ba[2, c] = o[K.OUT_A0 + 4]
+                        ba[3, c] = o[K.OUT_A0 + 5]
+                        c += 1
+                if c < 3:
+                    continue
+                o = out[iy, ix, j]
+                du = o[K.OUT_U] - _median(bu, c)
+                dv = o[K.OUT_V] - _median(bv, c)
+                if np.sqrt(du * du + dv * dv) > tol_px:
+                    bad = True
+                    break
+                for q in range(4):
+                    idx = (1, 2, 4, 5)[q]
+                    if abs(o[K.OUT_A0 + idx] - _median(ba[q], c)) > tol_aff:
+                        bad = True
+                        break
+                if bad:
+                    break
+            if bad:
+                new[iy, ix] = 14
+                removed += 1
+    return removed
+
+
+def neighbourhood_filter(status, out, pixel_shift: int, grid_size_px: int, *, tol_px: float = 0.5, tol_affine: float = 0.2) -> np.ndarray:
+    """New (ny, nx) status with nodes that disagree with their neighbours set to ``ST_FILTER_NEIGHBOURHOOD`` (4.3.2).
+
+    Neighbours: matched nodes within ±grid_size_px/2 [px]; tol_px [px] on the position, tol_affine on a1 a2 b1 b2.
+    """
+    st = np.ascontiguousarray(status, dtype=np.int64)
+    o = np.ascontiguousarray(out, dtype=np.float64)
+    if o.ndim != 4 or o.shape[:2] != st.shape or o.shape[3] != K.N_OUT:
+        raise InputError(f"neighbourhood_filter: out {o.shape} does not fit status {st.shape}")
+    for name, v in (("tol_px", tol_px), ("tol_affine", tol_affine), ("grid_size_px", grid_size_px), ("pixel_shift", pixel_shift)):
+        if not (np.isfinite(v) and v > 0):
+            raise InputError(f"neighbourhood_filter: {name} = {v} must be > 0")
+    radius = max(1, int(round(0.5 * float(grid_size_px) / float(pixel_shift))))
+    new = np.empty_like(st)
+    _nb_filter(st, o, float(pixel_shift), radius, float(tol_px), float(tol_affine), new)
+    return new
+
+
+__all__ = ["grid_regularization", "neighbourhood_filter", "ST_FILTER_GRID", "ST_FILTER_NEIGHBOURHOOD", "FILTER_STATUS_NAMES"]
