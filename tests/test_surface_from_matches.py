@@ -43,10 +43,11 @@ def test_observations(scene):
     assert uv.shape == (40, 3, 2)
     np.testing.assert_array_equal(uv[:, 0], tp)
     assert np.isnan(uv[3, 1]).all() and np.isfinite(uv[3, 2]).all() and np.isnan(uv[5, 1:]).all()
-    assert sig[0, 0, 0] == pytest.approx(0.065) and sig[3, 0, 0] == pytest.approx(0.08)  # mean of accepted σ
-    assert sig[0, 1, 0] == 0.05 and sig[0, 2, 1] == 0.08
-    _, sig2 = observations_from_matches(tp, multi, template_sigma_px=0.5)
-    assert (sig2[:, 0] == 0.5).all()
+    h = np.sqrt(0.5)  # the relative LSM variance shared by template and search image
+    assert sig[0, 1, 0] == pytest.approx(0.05 * h) and sig[0, 2, 1] == pytest.approx(0.08 * h)
+    assert sig[0, 0, 0] == pytest.approx(0.065 * h) and sig[3, 0, 0] == pytest.approx(0.08 * h)  # mean search σ
+    _, sig2 = observations_from_matches(tp, multi, template_sigma_px=0.5, split_noise=False)
+    assert (sig2[:, 0] == 0.5).all() and sig2[0, 1, 0] == 0.05
     with pytest.raises(InputError, match="template points"):
         observations_from_matches(tp[:5], multi)
 
@@ -73,3 +74,4 @@ def test_cloud_from_matches(scene):
         cloud_from_matches(centre, [left, right], tp, multi, template_image=img[:10])
     with pytest.raises(InputError, match="search cameras"):
         cloud_from_matches(centre, [left], tp, multi)
+

@@ -2,9 +2,15 @@
 
 The matcher (:func:`dapuzzo_nb.matching.multi.match_multi_cameras`) gives, per search image, the
 matched position, its LSM precision σ_xy [px] and diagnostics. Here the template point and the
-accepted search positions become the observations of the forward intersection, weighted by σ_xy;
-the template position itself is fixed in LSM, so it gets by default the mean σ of the point's
-accepted search positions (with the a-posteriori variance only the relative weights matter).
+accepted search positions become the observations of the forward intersection.
+
+σ_xy of LSM is the precision of the search position *relative to* the template patch: image noise of
+both images is in it. With ``split_noise=True`` (default) the relative variance is shared equally:
+each search observation gets σ_xy/√2 and the template observation the mean of those (noise of the
+same level in every image; the template error is common to all search images, which the
+intersection models by making it one observation). With ``split_noise=False`` the search
+observations get σ_xy and the template ``template_sigma_px``. With the a-posteriori variance (the
+thesis) only the relative weights matter.
 """
 
 from __future__ import annotations
@@ -21,12 +27,14 @@ __all__ = ["observations_from_matches", "cloud_from_matches"]
 _ACCEPTED = 0  # dapuzzo_nb.matching.status.LSMStatus.ACCEPTED
 
 
-def observations_from_matches(template_points_px, multi, *, template_sigma_px=None, min_sigma_px: float = 0.01):
+def observations_from_matches(template_points_px, multi, *, template_sigma_px=None, split_noise: bool = True,
+                              min_sigma_px: float = 0.005):
     """(image_points (n, 1+k, 2), sigma_px (n, 1+k, 2)) with the template first, NaN where not accepted.
 
     multi: a :class:`~dapuzzo_nb.matching.multi.MultiResult` (points (k, n, 2), status (k, n),
-    per_image LSMResult with sigma_xy (n, 2)); template_sigma_px: scalar [px] or None (the mean
-    accepted search σ of each point); σ below ``min_sigma_px`` is raised to it.
+    per_image LSMResult with sigma_xy (n, 2)); split_noise: search σ = σ_xy/√2 (see the module
+    docstring); template_sigma_px: scalar [px] or None (the mean search σ of each point);
+    σ below ``min_sigma_px`` is raised to it.
     """
     tp = np.asarray(template_points_px, dtype=np.float64)
     pts = np.asarray(multi.points, dtype=np.float64)
@@ -46,7 +54,8 @@ def observations_from_matches(template_points_px, multi, *, template_sigma_px=No
         s = np.asarray(multi.per_image[j].sigma_xy, dtype=np.float64)
         good = ok[j] & np.isfinite(pts[j]).all(axis=1) & np.isfinite(s).all(axis=1)
         uv[good, j + 1] = pts[j, good]
-        sig[good, j + 1] = np.maximum(s[good], min_sigma_px)
+        f = np.sqrt(0.5) if split_noise else 1.0
+        sig[good, j + 1] = np.maximum(f * s[good], min_sigma_px)
     if template_sigma_px is None:
         with np.errstate(invalid="ignore"):
             seen = np.isfinite(sig[:, 1:, 0])
@@ -71,6 +80,7 @@ def cloud_from_matches(
     blunder_mm: float | None = 1.5,
     keep: str = "ok",
     template_sigma_px=None,
+    split_noise: bool = True,
     **intersection_kw,
 ) -> tuple[PointCloud, Intersection]:
     """Forward intersection of matched points and the point cloud (colour from the template image).
@@ -83,7 +93,8 @@ def cloud_from_matches(
     names = [c.name for c in cams]
     if len(set(names)) != len(names):
         raise InputError(f"cloud_from_matches: camera names must be unique, got {names}")
-    uv, sig = observations_from_matches(template_points_px, multi, template_sigma_px=template_sigma_px)
+    uv, sig = observations_from_matches(template_points_px, multi, template_sigma_px=template_sigma_px,
+                                        split_noise=split_noise)
     if uv.shape[1] != len(cams):
         raise InputError(f"cloud_from_matches: {uv.shape[1] - 1} search images matched but {len(search_cameras)} search cameras given")
     inter = forward_intersection(cams, uv, sig, variance=variance, blunder_mm=blunder_mm, **intersection_kw)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from dapuzzo_nb.camera import kernels as K
 from dapuzzo_nb.errors import InputError
@@ -125,9 +125,14 @@ def _inv3_sym(a):
     return inv, det
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, blunder_mm, max_res_px):
-    """Kernel of :func:`forward_intersection`; sig (n, k, 2) σ [px]; cos_max = cos(min angle)."""
+    """Kernel of :func:`forward_intersection`; sig (n, k, 2) σ [px]; cos_max = cos(min angle).
+
+    Serial on purpose: on the 2-core project machine ``parallel=True`` + ``prange`` measured slower
+    (92 216 points: 0.31 s vs 0.24 s) and doubled the compile time (11 s vs 6 s CPU); ``nogil``
+    lets callers split large clouds over threads or Dask workers.
+    """
     n = uv.shape[0]
     k = uv.shape[1]
     xyz = np.full((n, 3), np.nan)
@@ -137,7 +142,7 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
     nr = np.zeros(n, dtype=np.int64)
     status = np.zeros(n, dtype=np.int8)
     ang = np.full(n, np.nan)
-    for i in prange(n):
+    for i in range(n):
         dirs = np.empty((k, 3))
         seen = np.zeros(k, dtype=np.bool_)
         m = 0
