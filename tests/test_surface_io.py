@@ -87,6 +87,16 @@ def test_round_trip_exact(tmp_path, suffix, binary, grey):
     _assert_same(c, read_point_cloud(p))
 
 
+@pytest.mark.parametrize("suffix", [".ply", ".csv"])
+def test_empty_and_single_point(tmp_path, suffix):
+    for n in (0, 1):
+        c = PointCloud(np.arange(3.0 * n).reshape(n, 3), sigma=np.full(n, 0.2))
+        back = read_point_cloud(write_point_cloud(tmp_path / f"c{n}{suffix}", c))
+        assert len(back) == n and back.xyz.dtype == np.float64
+        np.testing.assert_array_equal(back.xyz, c.xyz)
+        np.testing.assert_array_equal(back.sigma, c.sigma)
+
+
 def test_ply_header_and_pyvista(tmp_path):
     pv = pytest.importorskip("pyvista")
     c = _cloud(n=30)

@@ -299,6 +299,8 @@ def read_csv(path) -> PointCloud:
         df = pd.read_csv(path, sep=sep, comment="#", header=None if headerless else 0, engine="c" if sep != r"\s+" else "python")
     except (pd.errors.ParserError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: corrupt CSV point cloud: {e}") from None
+    if len(df) == 0:
+        df = df.astype(np.float64)  # a header-only file: an empty cloud
     if headerless:
         if df.shape[1] < 3:
             raise InputError(f"{path}: headerless point file needs at least 3 columns (x y z)")
