@@ -36,6 +36,7 @@ N_SHAPE = 20
 # bump table columns
 B_AMP, B_MU, B_E1, B_E2, B_IS, B_Q = 0, 1, 4, 7, 10, 13  # amplitude, centre dir, tangents h, v, 1/σ (3), q
 N_BUMP = 14
+E_CUT = 30.0  # a bump is ignored where its exponent exceeds this (exp(−30) · 30 mm ≈ 3e-12 mm)
 
 
 @dataclass(frozen=True)
@@ -130,11 +131,7 @@ def radius_grad(shape, bumps, ux, uy, uz):
         dy = uy - bumps[k, B_MU + 1]
         dz = uz - bumps[k, B_MU + 2]
         s1 = bumps[k, B_IS]
-        s2 = bumps[k, B_IS + 1]
-        s3 = bumps[k, B_IS + 2]
         w1 = (dx * bumps[k, B_E1] + dy * bumps[k, B_E1 + 1] + dz * bumps[k, B_E1 + 2]) * s1
-        w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * s2
-        w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * s3
         q = bumps[k, B_Q]
         if q == 1.0:
             p1 = w1 * w1
@@ -143,8 +140,16 @@ def radius_grad(shape, bumps, ux, uy, uz):
             aw = abs(w1)
             p1 = aw ** (2.0 * q)
             dp1 = q * aw ** (2.0 * q - 2.0) * w1
+        if p1 > 2.0 * E_CUT:
+            continue
+        s2 = bumps[k, B_IS + 1]
+        w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * s2
+        if p1 + w2 * w2 > 2.0 * E_CUT:
+            continue
+        s3 = bumps[k, B_IS + 2]
+        w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * s3
         e = 0.5 * (p1 + w2 * w2 + w3 * w3)
-        if e > 40.0:
+        if e > E_CUT:
             continue
         G = bumps[k, B_AMP] * np.exp(-e)
         r += G
@@ -167,12 +172,17 @@ def radius(shape, bumps, ux, uy, uz):
         dy = uy - bumps[k, B_MU + 1]
         dz = uz - bumps[k, B_MU + 2]
         w1 = (dx * bumps[k, B_E1] + dy * bumps[k, B_E1 + 1] + dz * bumps[k, B_E1 + 2]) * bumps[k, B_IS]
-        w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * bumps[k, B_IS + 1]
-        w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * bumps[k, B_IS + 2]
         q = bumps[k, B_Q]
         p1 = w1 * w1 if q == 1.0 else abs(w1) ** (2.0 * q)
-        e = 0.5 * (p1 + w2 * w2 + w3 * w3)
-        if e < 40.0:
+        if p1 > 2.0 * E_CUT:
+            continue
+        w2 = (dx * bumps[k, B_E2] + dy * bumps[k, B_E2 + 1] + dz * bumps[k, B_E2 + 2]) * bumps[k, B_IS + 1]
+        p12 = p1 + w2 * w2
+        if p12 > 2.0 * E_CUT:
+            continue
+        w3 = (dx * bumps[k, B_MU] + dy * bumps[k, B_MU + 1] + dz * bumps[k, B_MU + 2]) * bumps[k, B_IS + 2]
+        e = 0.5 * (p12 + w3 * w3)
+        if e < E_CUT:
             r += bumps[k, B_AMP] * np.exp(-e)
     return r
 
