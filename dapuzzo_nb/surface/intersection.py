@@ -229,22 +229,28 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
             xyz[i, 1] = X[1]
             xyz[i, 2] = X[2]
             continue
-        # final residuals with the converged point, vᵀPv
+        # residuals and normal matrix at the converged point: vᵀPv, Qxx = N⁻¹
         vpv = 0.0
         maxres = 0.0
+        N[:, :] = 0.0
         for j in range(k):
             if not seen[j]:
                 continue
-            u, v = K.project_point(cams[j], X[0], X[1], X[2])
-            if not np.isfinite(u):
+            p = K.project_point_jac(cams[j], X[0], X[1], X[2])
+            if not np.isfinite(p[0]):
                 behind = True
                 continue
-            ru = uv[i, j, 0] - u
-            rv = uv[i, j, 1] - v
-            res[i, j, 0] = ru
-            res[i, j, 1] = rv
-            vpv += ru * ru / (sig[i, j, 0] * sig[i, j, 0]) + rv * rv / (sig[i, j, 1] * sig[i, j, 1])
-            maxres = max(maxres, abs(ru), abs(rv))
+            for q in range(2):
+                w = 1.0 / (sig[i, j, q] * sig[i, j, q])
+                rq = uv[i, j, q] - p[q]
+                res[i, j, q] = rq
+                vpv += w * rq * rq
+                maxres = max(maxres, abs(rq))
+                for r in range(3):
+                    for c in range(3):
+                        N[r, c] += w * p[2 + 3 * q + r] * p[2 + 3 * q + c]
+        if not behind:
+            Ninv, det = _inv3_sym(N)
         xyz[i, 0] = X[0]
         xyz[i, 1] = X[1]
         xyz[i, 2] = X[2]
