@@ -229,7 +229,7 @@ def match_dense(
     t2 = time.perf_counter()
     if filters:
         st = grid_regularization(g.status, g.out, params.pixel_shift)
-        st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.max_shift_small)
+        st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.max_shift_xy)
         g = GrowResult(g.grid_u, g.grid_v, st.reshape(g.status.shape), g.out, g.region, g.order, g.depth_mm, g.evaluations)
     timings["filters"] = time.perf_counter() - t2
     tp_m, multi = _grid_to_multi(g)

@@ -9,7 +9,8 @@ node status array: removed nodes get ``ST_FILTER_GRID`` or ``ST_FILTER_NEIGHBOUR
   its right and lower neighbours has the opposite orientation of the template's, or a side is shorter
   than 1/4 or longer than 4× the template side), or when fewer than ``min_neighbours`` of its eight
   neighbours are matched (isolated points and one-node spurs). Repeated until nothing changes.
-- neighbourhood filter: every matched neighbour n within half a ``grid size`` predicts the node's
+- neighbourhood filter: every matched neighbour n within half a ``grid size`` (sampled on at most
+  a 5 × 5 sub-grid) predicts the node's
   search position by its affine, p_n + A_n (x − x_n); a node whose position is farther than ``tol_px``
   from the median prediction, or whose a1 a2 b1 b2 differ from the neighbours' medians by more than
   ``tol_affine``, is removed (needs ≥ 3 neighbours, else kept).
@@ -94,10 +95,10 @@ def _median(buf, n):
 
 
 @njit(cache=True, nogil=True)
-def _nb_filter(status, out, ps, radius, tol_px, tol_aff, new):
+def _nb_filter(status, out, ps, radius, stride, tol_px, tol_aff, new):
     ny, nx = status.shape
     k = out.shape[2]
-    m = (2 * radius + 1) ** 2
+    m = (2 * (radius // stride) + 1) ** 2
     bu = np.empty(m)
     bv = np.empty(m)
     ba = np.empty((4, m))
@@ -112,8 +113,12 @@ def _nb_filter(status, out, ps, radius, tol_px, tol_aff, new):
                 if out[iy, ix, j, K.OUT_STATUS] != 0:
                     continue
                 c = 0
-                for jy in range(max(0, iy - radius), min(ny, iy + radius + 1)):
-                    for jx in range(max(0, ix - radius), min(nx, ix + radius + 1)):
+                for jy in range(iy - (radius // stride) * stride, iy + radius + 1, stride):
+                    if jy < 0 or jy >= ny:
+                        continue
+                    for jx in range(ix - (radius // stride) * stride, ix + radius + 1, stride):
+                        if jx < 0 or jx >= nx:
+                            continue
                         if (jx == ix and jy == iy) or status[jy, jx] != 0 or out[jy, jx, j, K.OUT_STATUS] != 0:
                             continue
                         dx = (ix - jx) * ps
@@ -160,8 +165,9 @@ def neighbourhood_filter(status, out, pixel_shift: int, grid_size_px: int, *, to
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"neighbourhood_filter: {name} = {v} must be > 0")
     radius = max(1, int(round(0.5 * float(grid_size_px) / float(pixel_shift))))
+    stride = max(1, radius // 2)  # at most 5 x 5 neighbours: the median needs no more
     new = np.empty_like(st)
-    _nb_filter(st, o, float(pixel_shift), radius, float(tol_px), float(tol_affine), new)
+    _nb_filter(st, o, float(pixel_shift), radius, stride, float(tol_px), float(tol_affine), new)
     return new
 
 

@@ -5,7 +5,7 @@ correspondences grow through its Voronoi region by horizontal and vertical shift
 starts from its matched neighbour's parameters (position predicted by the neighbour's affine, same
 a1 a2 b1 b2, rs rt; epipolar line at the neighbour's depth), and the best-quality points (smallest
 LSM σ of the matched position) are expanded first (a binary min-heap per region). The regions grow in
-parallel (numba ``prange``; they share no node). Table C.1 logic per search image (docs/matching.md):
+parallel threads (the numba kernel releases the GIL; regions share no node). Table C.1 logic per search image (docs/matching.md):
 
 - displacement from the prediction ≤ ``no_search_shift·pixel_shift`` [px]: accepted;
 - up to ``search_shift·pixel_shift``: verified by a second LSM with the bigger patch from the same
@@ -19,10 +19,12 @@ The work is done in chunks so that a callback can draw partial results (real-tim
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
@@ -298,26 +300,6 @@ def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, sta
     return done
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def grow_chunk(tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, depth, tries, order, chunk_id,
-               cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
-    """One chunk of the growing: every region heap pops up to ``budget`` nodes, in parallel (regions share no node)."""
-    n_regions = hsize.shape[0]
-    counts = np.zeros(n_regions, dtype=np.int64)
-    for r in prange(n_regions):
-        counts[r] = _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, depth, tries, order,
-                              chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
-    return counts.sum()
-
-
-@njit(cache=True, nogil=True)
-def grow_chunk_serial(tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, depth, tries, order, chunk_id,
-                      cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
-    """:func:`grow_chunk` for one heap (close the gaps)."""
-    return _grow_one(0, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, depth, tries, order,
-                     chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
-
-
 @njit(cache=True, nogil=True)
 def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
     """Push (node ← matched neighbour) for every unmatched ROI node next to a matched one."""
@@ -485,10 +467,19 @@ def grow(
     def snapshot():
         return _result(grid_u, grid_v, status[:n_nodes], res[:n_nodes], label[:n_nodes], order[:n_nodes], depth[:n_nodes], evaluations, nx, ny, k)
 
-    while hsize.sum() > 0:
-        evaluations += int(grow_chunk(tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, depth, tries, order, chunk,
-                                      cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget if callback else 1 << 60))
-        chunk += 1
+    def run_region(r, chunk_id, bud, hc_, hn_, hp_, hoff_, hsize_, hcap_):
+        return int(_grow_one(r, tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, depth, tries, order, chunk_id,
+                             cfgs, ctrl, hc_, hn_, hp_, hoff_, hsize_, hcap_, bud))
+
+    n_threads = max(1, min(os.cpu_count() or 1, ns))
+    with ThreadPoolExecutor(max_workers=n_threads) as pool:
+        while hsize.sum() > 0:
+            active = [int(r) for r in np.nonzero(hsize > 0)[0]]
+            bud = budget if callback else 1 << 60
+            # regions share no node: their heaps run in parallel threads (the kernels release the GIL)
+            done = pool.map(lambda r, c=chunk, b=bud: run_region(r, c, b, hc, hn, hp, hoff, hsize, hcap), active)
+            evaluations += sum(done)
+            chunk += 1
         if callback is not None:
             callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum() + (status[:n_nodes] > 0).sum() * 0) / n_in))
     if params.close_the_gaps:
@@ -502,9 +493,7 @@ def grow(
         hoff2 = np.zeros(1, np.int64)
         hcap2 = np.array([cap], np.int64)
         while hs2[0] > 0:
-            evaluations += int(grow_chunk_serial(tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, depth, tries, order,
-                                                 chunk, cfgs, ctrl, hc2, hn2, hp2, hoff2, hs2, hcap2,
-                                                 int(chunk_nodes) if callback else 1 << 60))
+            evaluations += run_region(0, chunk, int(chunk_nodes) if callback else 1 << 60, hc2, hn2, hp2, hoff2, hs2, hcap2)
             chunk += 1
             if callback is not None:
                 callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))
