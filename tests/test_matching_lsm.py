@@ -140,3 +140,38 @@ def test_epipolar_lines_from_camera_model_with_distortion():
     assert np.abs(d).max() < 0.01, np.abs(d).max()
     with pytest.raises(InputError, match="depth_range_mm"):
         epipolar_lines(left, centre, tp, (1300.0, 900.0))
+
+
+def test_presets_config_layout_and_frame(pattern):
+    from dapuzzo_nb.matching import LSM_PRESETS
+
+    c = LSM_PRESETS["dummy"].config("bspline3")
+    assert c.shape == (K.N_CFG,)
+    assert (c[K.CFG_HALF_X], c[K.CFG_HALF_Y]) == (6, 6)
+    assert (c[K.CFG_MAX_SIGMA0], c[K.CFG_MAX_SIGMA_XY], c[K.CFG_MAX_SHIFT_XY], c[K.CFG_EPI_WEIGHT]) == (20.0, 0.15, 1.0, 4.0)
+    assert c[K.CFG_INTERP] == K.INTERP_BSPLINE3
+    assert LSM_PRESETS["walking"].epi_weight == 1.0 and LSM_PRESETS["baseball"].epi_weight == 2.0
+    assert LSM_PRESETS["tracking-baseball"].max_sigma_xy == 0.25
+    assert LSMParams(patch=(13, 21)).config()[K.CFG_HALF_Y] == 10
+    T, S = _pair(pattern, t=(0.5, 0.25))
+    r = match_points(T, S, _grid()[:5], _grid()[:5] + 0.5, params=LSMParams(use_affine=False))
+    df = r.to_frame()
+    assert len(df) == 5 and (df.status_name == "ACCEPTED").all() and (df.n_params == 4).all()
+    assert np.allclose(df[["a1", "a2", "b1", "b2"]].to_numpy(), [1, 0, 0, 1])
+
+
+def test_workspace_interface_and_forward_epipolar(pattern):
+    t = np.array([0.6, -0.3])
+    T, S = _pair(pattern, t=t)
+    cfg = LSMParams(formulation="forward").config("bicubic")
+    init = np.array([60.0 + t[0] - 0.4, 1, 0, 60.0 + t[1] + 0.5, 0, 1, 0, 1])
+    ang = np.deg2rad(60.0)
+    truth = np.array([60.0, 60.0]) + t
+    epi = np.array([truth[0] - np.cos(ang), truth[1] - np.sin(ang), np.cos(ang), np.sin(ang)])
+    out = np.empty(K.N_OUT)
+    st = K.lsm_point_ws(T, S, 60.0, 60.0, init, cfg, epi, out, np.empty(K.workspace_size(6, 6)))
+    assert st == 0 and abs(out[K.OUT_U] - truth[0]) < 0.02 and abs(out[K.OUT_V] - truth[1]) < 0.02
+    assert abs(out[K.OUT_EPI_DIST]) < 0.01
+    # too small a workspace is refused, never overrun
+    st = K.lsm_point_ws(T, S, 60.0, 60.0, init, cfg, epi, out, np.empty(10))
+    assert st == K.ST_INVALID and out[K.OUT_STATUS] == LSMStatus.INVALID_INPUT
