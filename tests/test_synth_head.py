@@ -99,3 +99,51 @@ def test_json_round_trip_and_bad_input(head):
         head.closest_points([[np.nan, 0, 0]])
     with pytest.raises(InputError, match="differ"):
         head.intersect(np.zeros((2, 3)), np.ones((3, 3)))
+
+
+def test_guided_rays_agree_with_plain_casting(head):
+    """The renderer's shortcut (sub-pixel and shadow rays guided by a recorded neighbour) is exact."""
+    from numba import njit
+
+    from dapuzzo_nb.synth.head import cast_ray, cast_ray_guided, cast_ray_record
+
+    @njit
+    def compare(shape, bumps, o, ref_d, d, o2):
+        n = d.shape[0]
+        out = np.empty((n, 2))
+        rt = np.empty(256)
+        rf = np.empty(256)
+        for i in range(n):
+            _, nrec = cast_ray_record(shape, bumps, o[i, 0], o[i, 1], o[i, 2], ref_d[i, 0], ref_d[i, 1], ref_d[i, 2],
+                                      0.0, 1e9, 0.05, rt, rf)
+            out[i, 0] = cast_ray(shape, bumps, o2[i, 0], o2[i, 1], o2[i, 2], d[i, 0], d[i, 1], d[i, 2], 0.0, 1e9, 0.05)
+            out[i, 1] = cast_ray_guided(shape, bumps, o2[i, 0], o2[i, 1], o2[i, 2], d[i, 0], d[i, 1], d[i, 2], 0.0, 1e9,
+                                        0.05, rt, rf, nrec, o[i, 0], o[i, 1], o[i, 2], ref_d[i, 0], ref_d[i, 1],
+                                        ref_d[i, 2])
+        return out
+
+    cam = rig("validation-triplet", scale=0.25)[0]
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([0, 0], [159, 119], (3000, 2))
+    ref = cam.rays(uv)
+    sub = cam.rays(uv + rng.uniform(-0.5, 0.5, uv.shape))
+    o = np.repeat(cam.projection_centre_mm[None], len(uv), axis=0)
+    res = compare(head.shape_vector, head.bump_table, o, ref, sub, o)
+    assert ((res[:, 0] >= 0) == (res[:, 1] >= 0)).all() and (res[:, 0] >= 0).sum() > 500
+    hit = res[:, 0] >= 0
+    assert np.abs(res[hit, 0] - res[hit, 1]).max() < 1e-6
+    # shadow-like rays leaving the surface from neighbouring points toward one far point
+    p = head.sample_surface(3000, seed=5)
+    p = p[p[:, 1] < 0]
+    n = head.normals(p)
+    q = p + 0.3 * np.cross(n, [0.0, 0.0, 1.0])  # neighbours ~0.3 mm away (near the surface)
+    q = head.closest_points(q)
+    nq = head.normals(q)
+    target = np.array([100.0, -1200.0, -200.0])
+    o1, o2 = p + 1e-3 * n, q + 1e-3 * nq
+    d1 = (target - o1) / np.linalg.norm(target - o1, axis=1)[:, None]
+    d2 = (target - o2) / np.linalg.norm(target - o2, axis=1)[:, None]
+    res = compare(head.shape_vector, head.bump_table, o1, d1, d2, o2)
+    assert ((res[:, 0] >= 0) == (res[:, 1] >= 0)).all() and (res[:, 0] >= 0).sum() > 10
+    hit = res[:, 0] >= 0
+    assert np.abs(res[hit, 0] - res[hit, 1]).max() < 1e-6
