@@ -89,6 +89,6 @@ def run(args) -> int:
         write_json(args.json, res, per_point=True)
         print(f"wrote {args.json}")
     if args.report:
-        write_report(args.report, res, title=f"{cpath.name} vs {Path(args.reference).name}")
+        write_report(args.report, res, title=f"{cpath.name} vs {Path(args.reference).name}", cloud_xyz=cloud.xyz)
         print(f"wrote {args.report}")
     return 0

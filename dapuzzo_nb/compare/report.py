@@ -73,10 +73,11 @@ def _img_tag(obj, alt: str) -> str:
 
 def write_report(path, result: ComparisonResult, *, title: str = "Comparison with the CMM reference",
                  tables: dict | None = None, figures: dict | None = None, colour_map: bool = True,
-                 consistency: pd.DataFrame | None = None) -> Path:
+                 consistency: pd.DataFrame | None = None, cloud_xyz=None) -> Path:
     """Write a self-contained HTML report: summary, table 6.2, tolerance bands, ``consistency``
     (§6.5), ``tables`` ({caption: DataFrame}), figs. 6.13/6.14 histograms, the fig. 6.15 colour map
-    of the deviations on the aligned reference points, and ``figures`` ({caption: figure or RGB})."""
+    of the deviations on the aligned reference points (over the grey ``cloud_xyz`` when given), and
+    ``figures`` ({caption: figure or RGB})."""
     import matplotlib.pyplot as plt
 
     from dapuzzo_nb.viz.deviation import deviation_image, error_histogram
@@ -108,7 +109,7 @@ def write_report(path, result: ComparisonResult, *, title: str = "Comparison wit
         parts.append(_img_tag(fig, "Absolute error distribution (fig. 6.14)" if absolute else "Error distribution (fig. 6.13)"))
         plt.close(fig)
     if colour_map:
-        img = deviation_image(result.reference_aligned_mm[ok], d, view_direction=_view_of(result))
+        img = deviation_image(result.reference_aligned_mm[ok], d, view_direction=_view_of(result), backdrop_mm=cloud_xyz)
         parts.append(_img_tag(img, "Deviation of the measured surface at the reference points (fig. 6.15)"))
     for cap, obj in (figures or {}).items():
         parts.append(_img_tag(obj, str(cap)))

@@ -53,13 +53,16 @@ def error_histogram(distances_mm, *, absolute: bool = False, bin_width_mm: float
 
 
 def deviation_image(points_mm, distances_mm, *, faces=None, clim_mm=None, window_size=(640, 480), view_up=(0, 1, 0),
-                    view_direction=None, backend: str = "auto", title: str = "deviation [mm]") -> np.ndarray:
+                    view_direction=None, backend: str = "auto", title: str = "deviation [mm]",
+                    backdrop_mm=None, backdrop_faces=None, point_size: float = 6.0) -> np.ndarray:
     """Colour map of per-point deviations [mm] on the surface (fig. 6.15) as an (h, w, 3) uint8 image.
 
     ``points_mm`` (n, 3) carry ``distances_mm`` (n,); with ``faces`` (f, 3) the mesh is coloured,
     otherwise the points. ``clim_mm`` symmetric colour limit (default: 99th percentile of |d|).
     ``view_direction`` points from the surface towards the camera (default +z).
     ``backend``: "pyvista", "matplotlib" or "auto" (PyVista, falling back to matplotlib).
+    ``backdrop_mm`` (m, 3) with optional ``backdrop_faces``: the measured surface drawn in grey
+    behind coloured reference points.
     """
     pts = np.asarray(points_mm, dtype=np.float64)
     d = np.asarray(distances_mm, dtype=np.float64).reshape(-1)
@@ -77,29 +80,37 @@ def deviation_image(points_mm, distances_mm, *, faces=None, clim_mm=None, window
         raise InputError(f"backend: expected auto, pyvista or matplotlib, got {backend!r}")
     if backend in ("auto", "pyvista"):
         try:
-            return _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title)
+            return _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title, backdrop_mm, backdrop_faces,
+                                  point_size)
         except Exception:
             if backend == "pyvista":
                 raise
-    return _matplotlib_image(pts, d, lim, window_size, view_up, vdir, title)
+    return _matplotlib_image(pts, d, lim, window_size, view_up, vdir, title, backdrop_mm)
 
 
-def _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title):
+def _polydata(pv, pts, faces):
+    if faces is None:
+        return pv.PolyData(np.asarray(pts, dtype=np.float64))
+    f = np.asarray(faces, dtype=np.int64)
+    return pv.PolyData(np.asarray(pts, dtype=np.float64), np.hstack([np.full((len(f), 1), 3), f]).ravel())
+
+
+def _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title, backdrop, backdrop_faces, point_size):
     _prepare_vtk_offscreen()
     import pyvista as pv
 
-    if faces is not None:
-        f = np.asarray(faces, dtype=np.int64)
-        mesh = pv.PolyData(pts, np.hstack([np.full((len(f), 1), 3), f]).ravel())
-    else:
-        mesh = pv.PolyData(pts)
+    mesh = _polydata(pv, pts, faces)
     mesh["deviation [mm]"] = d
     pl = pv.Plotter(off_screen=True, window_size=list(window_size))
     try:
         pl.set_background("white")
-        kw = {} if faces is not None else {"point_size": 4, "render_points_as_spheres": True}
+        if backdrop is not None:
+            bd = _polydata(pv, backdrop, backdrop_faces)
+            bkw = {} if backdrop_faces is not None else {"point_size": 2}
+            pl.add_mesh(bd, color="lightgrey", **bkw)
+        kw = {} if faces is not None else {"point_size": point_size, "render_points_as_spheres": True}
         pl.add_mesh(mesh, scalars="deviation [mm]", cmap="RdBu_r", clim=[-lim, lim], nan_color="lightgrey",
-                    scalar_bar_args={"title": title, "color": "black"}, **kw)
+                    scalar_bar_args={"title": title, "color": "black", "n_labels": 5, "fmt": "%.2f"}, **kw)
         c = pts.mean(axis=0)
         r = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
         pl.camera_position = [tuple(c + 1.7 * r * vdir / np.linalg.norm(vdir)), tuple(c), tuple(view_up)]
@@ -109,7 +120,7 @@ def _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title):
     return np.ascontiguousarray(img[..., :3], dtype=np.uint8)
 
 
-def _matplotlib_image(pts, d, lim, window_size, view_up, vdir, title):
+def _matplotlib_image(pts, d, lim, window_size, view_up, vdir, title, backdrop=None):
     import matplotlib.pyplot as plt
 
     # project on a view plane: x' right, y' up
@@ -122,6 +133,9 @@ def _matplotlib_image(pts, d, lim, window_size, view_up, vdir, title):
     order = np.argsort(c @ z)
     w, h = window_size
     fig, ax = plt.subplots(figsize=(w / 100, h / 100), dpi=100)
+    if backdrop is not None:
+        b = np.asarray(backdrop, dtype=float) - pts.mean(axis=0)
+        ax.scatter(b @ x, b @ y, s=0.5, color="lightgrey", zorder=0)
     sc = ax.scatter((c @ x)[order], (c @ y)[order], c=d[order], s=3, cmap="RdBu_r", vmin=-lim, vmax=lim)
     ax.set_aspect("equal")
     ax.axis("off")
