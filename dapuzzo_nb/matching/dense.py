@@ -90,7 +90,9 @@ def _stack(images, name="search_images"):
 def _grid_to_multi(grid: GrowResult) -> tuple[np.ndarray, MultiResult]:
     m = grid.matched
     tp = grid.template_points
-    out = grid.out[m]  # (n, k, N_OUT)
+    out = grid.out[m].copy()  # (n, k, N_OUT)
+    for q in (K.OUT_ITER, K.OUT_N_PARAMS):
+        out[..., q] = np.nan_to_num(out[..., q], nan=0.0)
     k = grid.out.shape[2]
     per = tuple(LSMResult.from_kernel(np.ascontiguousarray(out[:, j])) for j in range(k))
     status = np.stack([p.status for p in per]) if k else np.zeros((0, len(tp)), np.int32)
@@ -285,4 +287,123 @@ def status_summary(result: DenseResult) -> dict:
     return {("matched" if v == 0 else _lsm_status_name(int(v))): int(c) for v, c in zip(vals, counts)}
 
 
-__all__ = ["DenseResult", "MatchingWarning", "match_dense", "cloud_from_dense", "status_summary", "K"]
+@dataclass(frozen=True)
+class SessionMeasurement:
+    """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
+    calibration), the cameras (template first), the frame and the template image (grey)."""
+
+    dense: DenseResult
+    cloud: object
+    intersection: object
+    cameras: tuple
+    frame: int
+    template_image: np.ndarray
+
+
+def default_template(session) -> str:
+    """The middle camera of the session's camera order (the thesis uses the central camera)."""
+    names = list(session.camera_names)
+    if not names:
+        raise InputError(f"{session.path}: no cameras")
+    return names[(len(names) - 1) // 2]
+
+
+def measure_session(
+    session,
+    *,
+    frame: int | None = None,
+    template: str | None = None,
+    params: DenseParams | str = "dummy",
+    step: int | None = None,
+    roi="session",
+    seeds="session",
+    min_images: int = 1,
+    variance: str = "a-priori",
+    callback=None,
+) -> SessionMeasurement:
+    """Dense surface measurement of one frame of a session folder (docs/formats.md).
+
+    roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
+    seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
+    step: pixel shift [px] overriding the preset's. Without calibration the matching runs unconstrained
+    and ``cloud`` is None.
+    """
+    from pathlib import Path
+
+    from dapuzzo_nb.acquisition.session import Roi, Seeds, Session, load_roi, load_seeds
+
+    if not isinstance(session, Session):
+        session = Session.open(session)
+    if isinstance(params, str):
+        params = dense_preset(params)
+    if step is not None:
+        params = params.replace(pixel_shift=int(step))
+    params = params.validated()
+    names = list(session.camera_names)
+    if len(names) < 2:
+        raise InputError(f"{session.path}: {len(names)} camera(s); dense matching needs at least two")
+    if frame is None:
+        frame = session.frames[0]
+    if frame not in session.frames:
+        fr = session.frames
+        raise InputError(f"{session.path}: frame {frame} not found (frames {fr[0]}..{fr[-1]}, {len(fr)} in all)")
+    template = template or default_template(session)
+    if template not in names:
+        raise InputError(f"--template {template!r}: not a camera of {session.path} ({', '.join(names)})")
+    others = [n for n in names if n != template]
+    tmpl = session.image(template, frame)
+    search = [session.image(n, frame) for n in others]
+    cams = None
+    if session.calibrated:
+        tcam = session.camera(template)
+        scams = [session.camera(n) for n in others]
+        cams = (tcam, *scams)
+    # ROI
+    polygon = None
+    if isinstance(roi, str) and roi == "session":
+        r = session.roi()
+        polygon = None if r is None else r
+    elif isinstance(roi, str) and roi == "auto" or roi is None:
+        polygon = None
+    elif isinstance(roi, (str, Path)):
+        polygon = load_roi(roi)
+    else:
+        polygon = np.asarray(roi, float)
+    if isinstance(polygon, Roi):
+        if polygon.camera != template:
+            raise InputError(f"roi.json: drawn in camera {polygon.camera!r}, but the template is {template!r}")
+        polygon = polygon.polygon
+    # seeds
+    sd = None
+    if isinstance(seeds, str) and seeds == "session":
+        sd = session.seeds()
+    elif isinstance(seeds, Seeds):
+        sd = seeds
+    elif isinstance(seeds, (str, Path)) and str(seeds) != "auto":
+        sd = load_seeds(seeds)
+    seed_tp = given = None
+    mode = None
+    if sd is not None:
+        if sd.template != template:
+            raise InputError(f"seeds.json: template {sd.template!r} differs from the template camera {template!r}")
+        unknown = [c for c in sd.points if c not in names]
+        if unknown:
+            raise InputError(f"seeds.json: cameras {unknown} are not in {session.path}")
+        seed_tp = np.asarray(sd.points[template], float)
+        given = np.stack([np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others])
+        mode = sd.mode
+    dense = match_dense(
+        tmpl, search,
+        template_camera=cams[0] if cams else None,
+        search_cameras=list(cams[1:]) if cams else None,
+        params=params, seeds=seed_tp, seeds_given=given, seed_mode=mode,
+        roi_polygon=polygon, min_images=min_images, callback=callback,
+    )
+    cloud = inter = None
+    if cams is not None and dense.n_points:
+        colour_img = session.image(template, frame, grey=False, dtype=None)
+        cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
+    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
+
+
+__all__ = ["DenseResult", "SessionMeasurement", "measure_session", "default_template", "MatchingWarning", "match_dense", "cloud_from_dense", "status_summary", "K"]

@@ -135,6 +135,8 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
             for q in range(K.N_OUT):
                 o[q] = np.nan
             o[K.OUT_STATUS] = ST_NO_PARENT
+            o[K.OUT_ITER] = 0.0
+            o[K.OUT_N_PARAMS] = 0.0
             continue
         _predict(pout[j], dx, dy, init)
         use_epi = False
