@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 from numba import njit
 
@@ -194,7 +195,7 @@ def _check(problem: BundleProblem):
 def adjust(
     problem: BundleProblem,
     *,
-    max_iter: int = 60,
+    max_iter: int = 100,
     snooping: bool = True,
     snoop_threshold: float = 4.5,
     max_snoop_rounds: int = 6,
@@ -379,8 +380,8 @@ def _adjust_once(problem: BundleProblem, used: np.ndarray, max_iter: int) -> Bun
         accepted = False
         for _ in range(12):
             try:
-                y = np.linalg.solve(Ns + lam * np.eye(nun), -gs)
-            except np.linalg.LinAlgError:
+                y = sla.solve(Ns + lam * np.eye(nun), -gs, assume_a="pos", check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
                 lam *= 10
                 continue
             d = y / dg
@@ -414,9 +415,14 @@ def _adjust_once(problem: BundleProblem, used: np.ndarray, max_iter: int) -> Bun
     N = (J.T @ J).toarray()
     dg = np.sqrt(np.maximum(np.diag(N), 1e-300))
     Ns = N / dg[:, None] / dg[None, :]
-    cond = np.linalg.cond(Ns)
+    ev = sla.eigvalsh(Ns, check_finite=False)
+    cond = ev[-1] / ev[0] if ev[0] > 0 else np.inf
     rank_def = not np.isfinite(cond) or cond > 1e13
-    Q = (np.linalg.pinv(Ns, rcond=1e-13) if rank_def else np.linalg.inv(Ns)) / dg[:, None] / dg[None, :]
+    if rank_def:
+        Qs = sla.pinvh(Ns, rtol=1e-13)
+    else:
+        Qs = sla.cho_solve(sla.cho_factor(Ns, check_finite=False), np.eye(nun), check_finite=False)
+    Q = Qs / dg[:, None] / dg[None, :]
     sigma0 = float(np.sqrt(cost / redundancy))
     resid = np.full((n, 2), np.nan)
     resid[sel] = r[sel]

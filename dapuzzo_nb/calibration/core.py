@@ -523,6 +523,9 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
         cams[k] = O.camera_with_pose(approx(k), Rw, tw)
         for f, s, ok in zip(fr, swap, inl):
             swaps[(k, f)] = bool(s) if ok else None
+    if len(cams) < 2:
+        why = "; ".join(f"{c}: {r}" for c, _, r in skipped if _ == -1) or "no other camera sees the bar together with it"
+        raise InputError(f"only camera {names[ref]!r} could be oriented from the bar ({why})")
     # consistent point numbering: 2·frame + end (end order of the reference camera)
     rows = []
     frames = sorted({f for (c, f) in good if c == ref})

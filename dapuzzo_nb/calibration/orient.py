@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import scipy.linalg
 
 from dapuzzo_nb.camera import Camera, from_opencv, to_opencv
 from dapuzzo_nb.errors import InputError
@@ -34,7 +35,7 @@ def dlt(xyz_mm: np.ndarray, uv: np.ndarray) -> np.ndarray:
     for (a, b, c), (u, v) in zip(Xn, xn):
         A.append([a, b, c, 1, 0, 0, 0, 0, -u * a, -u * b, -u * c, -u])
         A.append([0, 0, 0, 0, a, b, c, 1, -v * a, -v * b, -v * c, -v])
-    _, sv, vt = np.linalg.svd(np.array(A))
+    _, _, vt = scipy.linalg.svd(np.array(A), full_matrices=False)
     Pn = vt[-1].reshape(3, 4)
     T = np.array([[su, 0, -su * mu[0]], [0, su, -su * mu[1]], [0, 0, 1]])
     U = np.diag([s, s, s, 1.0])
@@ -177,7 +178,17 @@ def bar_relative_orientation(cam0: Camera, camk: Camera, uv0: np.ndarray, uvk: n
     p0 = np.concatenate([a[:, 0], a[:, 1], a[:, 0], a[:, 1]])
     pk = np.concatenate([b[:, 0], b[:, 1], b[:, 1], b[:, 0]])
     thr = 2.0 / max(n0.focal_px[0], nk.focal_px[0])
-    E, mask = cv2.findEssentialMat(p0, pk, np.eye(3), method=cv2.RANSAC, prob=0.9999, threshold=thr)
+    E = None
+    # the candidate set holds every target twice (both assignments); OpenCV's 5-point solver can hit a
+    # degenerate sample and assert: retry with other random samples and methods
+    for method, seed in ((cv2.USAC_MAGSAC, 0), (cv2.RANSAC, 1), (cv2.RANSAC, 2), (cv2.USAC_DEFAULT, 3), (cv2.RANSAC, 4)):
+        cv2.setRNGSeed(seed)
+        try:
+            E, _ = cv2.findEssentialMat(p0, pk, np.eye(3), method=method, prob=0.9999, threshold=thr)
+        except cv2.error:
+            E = None
+        if E is not None and E.shape[0] >= 3:
+            break
     if E is None or E.shape != (3, 3):
         if E is not None and E.shape[0] > 3:
             E = E[:3]
