@@ -118,6 +118,7 @@ def match_dense(
     filters: bool = True,
     callback=None,
     chunk_nodes: int = 4000,
+    names=None,
 ) -> DenseResult:
     """Dense matching of a template against k ≥ 1 search images (thesis ch. 4 strategy).
 
@@ -126,6 +127,7 @@ def match_dense(
     (m, 2) [px]; default with cameras: where every search camera sees the template for the seeds'
     depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
     min_images: search images a point must be matched in. callback(grid_so_far, fraction).
+    names: optional (template name, [search names]) for cameraless (unconstrained) runs.
     """
     t0 = time.perf_counter()
     timings = {}
@@ -246,8 +248,8 @@ def match_dense(
         multi=multi,
         seeds=sm,
         roi_mask=roi_mask,
-        template_name=template_camera.name if has_cams else "template",
-        search_names=tuple(c.name for c in search_cameras) if has_cams else tuple(f"search{j}" for j in range(k)),
+        template_name=template_camera.name if has_cams else (names[0] if names else "template"),
+        search_names=tuple(c.name for c in search_cameras) if has_cams else (tuple(names[1]) if names else tuple(f"search{j}" for j in range(k))),
         constrained=bool(has_cams and params.use_epipolar),
         messages=tuple(messages),
         timings_s=timings,
@@ -325,6 +327,7 @@ def measure_session(
 
     roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
     seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
+    template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
     step: pixel shift [px] overriding the preset's. Without calibration the matching runs unconstrained
     and ``cloud`` is None.
     """
@@ -347,7 +350,12 @@ def measure_session(
     if frame not in session.frames:
         fr = session.frames
         raise InputError(f"{session.path}: frame {frame} not found (frames {fr[0]}..{fr[-1]}, {len(fr)} in all)")
-    template = template or default_template(session)
+    if template is None:  # the camera the session's seeds.json / roi.json were drawn in, else the middle one
+        if isinstance(seeds, str) and seeds == "session" and session.seeds() is not None:
+            template = session.seeds().template
+        elif isinstance(roi, str) and roi == "session" and session.roi() is not None:
+            template = session.roi().camera
+        template = template or default_template(session)
     if template not in names:
         raise InputError(f"--template {template!r}: not a camera of {session.path} ({', '.join(names)})")
     others = [n for n in names if n != template]
@@ -397,7 +405,7 @@ def measure_session(
         template_camera=cams[0] if cams else None,
         search_cameras=list(cams[1:]) if cams else None,
         params=params, seeds=seed_tp, seeds_given=given, seed_mode=mode,
-        roi_polygon=polygon, min_images=min_images, callback=callback,
+        roi_polygon=polygon, min_images=min_images, callback=callback, names=(template, others),
     )
     cloud = inter = None
     if cams is not None and dense.n_points:

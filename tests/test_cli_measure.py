@@ -1,0 +1,81 @@
+"""`dapuzzo measure` end to end on a small session folder (exact plane, validation triplet at half size)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from dapuzzo_nb.acquisition.session import save_roi, save_seeds, write_image
+from dapuzzo_nb.camera import write_calibration
+from dapuzzo_nb.cli.main import main
+from dapuzzo_nb.surface import read_point_cloud
+from dapuzzo_nb.synth import rig
+from tests.test_matching_dense import NORMAL, P0, _plane_images
+
+
+@pytest.fixture(scope="module")
+def session_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("plane_session")
+    cams = rig("validation-triplet", scale=0.5)
+    write_calibration(d / "calibration.toml", cams)
+    for c, img in zip(cams, _plane_images(cams)):
+        write_image(d, c.name, 0, img)
+    return d
+
+
+def test_measure_automatic(session_dir, tmp_path, capsys):
+    out = tmp_path / "cloud.ply"
+    js = tmp_path / "stats.json"
+    mesh = tmp_path / "mesh.obj"
+    rc = main(["measure", str(session_dir), "--step", "3", "--out", str(out), "--json", str(js), "--mesh", str(mesh), "--quiet"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    cloud = read_point_cloud(out)
+    d = (cloud.xyz - P0) @ NORMAL
+    assert len(cloud) > 3000 and np.abs(d).mean() < 0.1 and np.isfinite(cloud.xyz).all()
+    stats = json.loads(js.read_text())
+    assert stats["template"] == "centre" and stats["search"] == ["left", "right"] and stats["matched_points"] == len(cloud)
+    assert stats["pixel_shift_px"] == 3 and stats["seeds"]["mode"] == "automatic" and stats["roi_coverage"] > 0.9
+    assert "table_6.1" in stats and "points" in captured.out.lower() and mesh.exists()
+
+
+def test_measure_session_files_and_errors(session_dir, tmp_path, capsys):
+    s = tmp_path / "s"
+    shutil.copytree(session_dir, s)
+    save_roi(s / "roi.json", "centre", [[100, 80], [220, 80], [220, 160], [100, 160]])
+    save_seeds(s / "seeds.json", "centre", {"centre": np.array([[160.0, 120.0]])}, mode="semi-automatic")
+    js = tmp_path / "st.json"
+    assert main(["measure", str(s), "--step", "4", "--json", str(js), "--quiet"]) == 0
+    st = json.loads(js.read_text())
+    assert st["seeds"]["mode"] == "semi-automatic" and st["seeds"]["given"] == 1
+    assert (s / "measure" / "frame_000000.ply").exists()
+    n_roi = sum(st["node_status"].values())
+    assert n_roi == pytest.approx((120 / 4) * (80 / 4), rel=0.1)
+    capsys.readouterr()
+    # a missing frame, an unknown template, a seed outside the image: one line, exit 2
+    assert main(["measure", str(s), "--frame", "7", "--quiet"]) == 2
+    assert "frame 7 not found" in capsys.readouterr().err
+    assert main(["measure", str(s), "--template", "nobody", "--quiet"]) == 2
+    assert "nobody" in capsys.readouterr().err
+    save_seeds(s / "bad_seeds.json", "centre", {"centre": np.array([[1000.0, 120.0]])})
+    assert main(["measure", str(s), "--seeds", str(s / "bad_seeds.json"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "outside the template image" in err and "Traceback" not in err
+
+
+def test_measure_without_calibration(session_dir, tmp_path, capsys):
+    s = tmp_path / "u"
+    shutil.copytree(session_dir, s)
+    (s / "calibration.toml").unlink()
+    save_roi(s / "roi.json", "centre", [[100, 80], [220, 80], [220, 160], [100, 160]])
+    out = tmp_path / "m.ply"
+    assert main(["measure", str(s), "--step", "4", "--out", str(out), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.count("unconstrained") == 1
+    import pandas as pd
+
+    df = pd.read_csv(out.with_suffix(".csv"))
+    assert len(df) > 400 and {"u_centre", "v_centre", "u_left", "u_right", "status_left"} <= set(df.columns)
