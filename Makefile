@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.dapuzzo-installed
 export MPLBACKEND ?= Agg
-export VTK_DEFAULT_OPENGL_WINDOW ?= vtkOSOpenGLRenderWindow
+export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export PYVISTA_OFF_SCREEN ?= true
 
 .PHONY: demo test lint bench setup clean
