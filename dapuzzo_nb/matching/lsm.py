@@ -251,17 +251,28 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     depths = np.linspace(near, far, int(n_samples))
     pts = template_camera.projection_centre_mm[None, None, :] + (depths[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
     curve = search_camera.project(pts.reshape(-1, 3)).reshape(n, len(depths), 2)
-    out = np.zeros((n, 4))
     ref = None if near_points is None else _points(near_points, "near_points", n)
-    for i in range(n):
-        c = curve[i][np.isfinite(curve[i]).all(axis=1)]
-        if len(c) < 2:
-            raise InputError(f"epipolar_lines: template point {i} {tp[i]} has no epipolar curve in camera {search_camera.name!r}")
-        k = len(c) // 2 if ref is None else int(np.argmin(((c - ref[i]) ** 2).sum(axis=1)))
-        k0, k1 = max(0, k - 1), min(len(c) - 1, k + 1)
-        d = c[k1] - c[k0]
-        d /= np.linalg.norm(d)
-        out[i] = (c[k, 0], c[k, 1], d[0], d[1])
+    finite = np.isfinite(curve).all(axis=2)  # (n, m)
+    n_ok = finite.sum(axis=1)
+    bad = np.nonzero(n_ok < 2)[0]
+    if len(bad):
+        i = int(bad[0])
+        raise InputError(f"epipolar_lines: template point {i} {tp[i]} has no epipolar curve in camera {search_camera.name!r}")
+    m = curve.shape[1]
+    if ref is None:
+        # middle finite sample
+        cum = np.cumsum(finite, axis=1)
+        k = np.argmax(cum >= (n_ok[:, None] + 1) // 2, axis=1)
+    else:
+        d2 = ((curve - ref[:, None, :]) ** 2).sum(axis=2)
+        k = np.argmin(np.where(finite, d2, np.inf), axis=1)
+    rows = np.arange(n)
+    # neighbours: the nearest finite samples on either side (the curve is finite on one interval)
+    k0 = np.where((k > 0) & finite[rows, np.maximum(k - 1, 0)], k - 1, k)
+    k1 = np.where((k < m - 1) & finite[rows, np.minimum(k + 1, m - 1)], k + 1, k)
+    d = curve[rows, k1] - curve[rows, k0]
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    out = np.column_stack([curve[rows, k], d])
     return out
 
 
