@@ -9,6 +9,7 @@ from dapuzzo_nb.calibration import (
     calibrate_session,
     detect_bright_blobs,
     detect_markers,
+    measure,
     measure_circle,
     parse_target,
     read_reference_field,
@@ -72,21 +73,33 @@ def test_duplicate_codes_in_one_image_are_ignored_and_reported():
 def test_field_session_calibrates_from_rendered_images(field_session, triplet):
     res = calibrate_session(field_session.folder, "field:reference_field.csv", pixel_um=7.4)
     assert [c.name for c in res.cameras] == ["centre", "left", "right"]  # folder names, sorted
-    # rendered circles (noise 2 grey levels) are measured to about 0.01 px
-    assert 0.002 < res.sigma0_px < 0.03
+    assert "eccentricity" in res.summary() and "circular targets" in res.summary()
+    # the measurement precision of the rendered circles, from the truth (eccentricity removed exactly)
+    f = field_session.truth["field"]
+    circ = np.flatnonzero([k == "circle" for k in f.kind])
+    normals = measure.plane_normals(f.xyz_mm)
+    errs = []
+    for cam in triplet:
+        img = cv2.imread(str(field_session.folder / "images" / cam.name / "000000.png"), cv2.IMREAD_GRAYSCALE)
+        truth = cam.project(f.xyz_mm[circ])
+        uv, st = measure_circles(img, truth)
+        for k in np.flatnonzero(st == 0):
+            e = measure.eccentricity_px(cam, f.xyz_mm[circ[k]], normals[circ[k]], f.circle_radius_mm)
+            errs.append(uv[k] - e - truth[k])
+    sigma_meas = float(np.sqrt(np.mean(np.square(errs))))
+    assert 0.002 < sigma_meas < 0.02
+    assert 0.85 < res.sigma0_px / sigma_meas < 1.15
+    # interior orientation within 3 σ of the truth, c to < 0.1 %
     df = res.with_truth(triplet)
+    io = df[df.parameter.isin(["c", "xh", "yh", "k1", "k2", "p1", "p2", "sc", "sh"])]
+    assert (io.error_sigma.abs() < 3.0).all(), io
     c = df[df.parameter == "c"]
-    assert (np.abs(c.value - c.truth) / c.truth < 2e-3).all()
-    xh = df[df.parameter.isin(["xh", "yh"])]
-    assert (np.abs(xh.value - xh.truth) < 0.5 * 0.0074 * 10).all()  # < 5 px... principal point to ~2 px
-    # the mean distortion at the image corner agrees with the truth to < 0.1 px
+    assert (np.abs(c.value - c.truth) / c.truth < 1e-3).all()
+    # the distortion at the image corners agrees with the truth to < 0.05 px
     for cam in res.cameras:
         t = next(x for x in triplet if x.name == cam.name)
         corner = np.array([[5.0, 5.0], [634.0, 474.0], [5.0, 474.0], [634.0, 5.0]])
-        shift_est = cam.undistort_points(corner) - corner
-        shift_tru = t.undistort_points(corner) - corner
-        assert np.abs(shift_est - shift_tru).max() < 0.5
-    assert "circular targets" in res.summary()
+        assert np.abs((cam.undistort_points(corner) - corner) - (t.undistort_points(corner) - corner)).max() < 0.05
 
 
 def test_cli_calibrate_writes_toml_report_and_exports(field_session, tmp_path, capsys):

@@ -642,8 +642,9 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
     cams, poses, ref, sk2 = approximate_rigid(obs, coded, pixel_mm, focal_mm, initial)
     circ = np.flatnonzero(fp.kind == "circle")
     if len(circ) == 0 or not cams:
-        return obs, local, sk2
+        return obs, local, sk2, np.zeros(len(obs.cam))
     rows2 = list(rows)
+    areas = []
     for (c, f), img in images.items():
         if c not in cams or f not in poses:
             continue
@@ -654,10 +655,56 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
         vis = cam.in_image(uvp, 3) & (cam.depth(X) > 0)
         if not vis.any():
             continue
-        uv, st = M.measure_circles(img, uvp[vis])
+        uv, st, area = M.measure_circles(img, uvp[vis], return_area=True)
         ok = st == 0
         rows2.append((c, f, fp.ids[circ][vis][ok], uv[ok]))
-    return Observations.build(names, sizes, rows2, skipped), local, sk2
+        areas.append(area[ok])
+    obs2 = Observations.build(names, sizes, rows2, skipped)
+    area_all = np.concatenate([np.zeros(len(obs.cam))] + areas) if areas else np.zeros(len(obs2.cam))
+    return obs2, local, sk2, area_all
+
+
+def _correct_eccentricity(obs: Observations, area: np.ndarray, fp: M.FieldPoints, res: CalibrationResult):
+    """Observations of circles with the eccentricity (centroid − image of the centre) removed, using the
+    adjusted cameras and target poses of a first adjustment."""
+    normals = M.plane_normals(fp.xyz_mm)
+    lut = fp.lookup()
+    cams = {c.name: c for c in res.cameras}
+    frames = res.extras.get("frames", [])
+    pose = {f: (res.extras["poses_R"][k], res.extras["poses_t"][k]) for k, f in enumerate(frames)}
+    circ = np.array([fp.kind[lut[int(i)]] == "circle" if int(i) in lut else False for i in obs.point])
+    # radius per point from the blob areas: area ≈ π r² (f/Z)² cos θ
+    r_est = {}
+    for i in np.flatnonzero(circ & (area > 0)):
+        name = obs.camera_names[obs.cam[i]]
+        j = lut[int(obs.point[i])]
+        if name not in cams or int(obs.frame[i]) not in pose or not np.isfinite(normals[j]).all():
+            continue
+        cam = cams[name]
+        R, t = pose[int(obs.frame[i])]
+        X = R @ fp.xyz_mm[j] + t
+        n = R @ normals[j]
+        d = X - cam.projection_centre_mm
+        cos_t = abs(n @ d) / np.linalg.norm(d)
+        Z = float(cam.depth(X[None])[0])
+        if cos_t > 0.2 and Z > 0:
+            r_est.setdefault(j, []).append(np.sqrt(area[i] / (np.pi * cos_t)) * Z / cam.focal_px[0])
+    if not r_est:
+        return None, "eccentricity of the circular targets not corrected (no planar neighbourhoods)"
+    radius = {j: float(np.median(v)) for j, v in r_est.items()}
+    uv = obs.uv.copy()
+    n_corr = 0
+    for i in np.flatnonzero(circ):
+        j = lut[int(obs.point[i])]
+        name = obs.camera_names[obs.cam[i]]
+        if j not in radius or name not in cams or int(obs.frame[i]) not in pose:
+            continue
+        R, t = pose[int(obs.frame[i])]
+        uv[i] -= M.eccentricity_px(cams[name], R @ fp.xyz_mm[j] + t, R @ normals[j], radius[j])
+        n_corr += 1
+    med_r = float(np.median(list(radius.values())))
+    obs_c = Observations(obs.camera_names, obs.image_sizes, obs.cam, obs.frame, obs.point, uv, obs.skipped)
+    return obs_c, f"eccentricity of {n_corr} circle observations corrected (median target radius from the blobs {med_r:.2f} mm)"
 
 
 def calibrate_session(
@@ -669,13 +716,16 @@ def calibrate_session(
     focal_mm: float | None = None,
     initial=None,
     check_ids=(),
+    correct_eccentricity: bool = True,
 ) -> CalibrationResult:
     """Calibrate the cameras of a session folder (images/<camera>/<frame:06d>.png) from a target.
 
     pixel_um: pixel size [µm] (default: from ``initial`` cameras, else 7.4 µm, as the thesis cameras);
     focal_mm: approximate camera constant (needed by the bar method without ``initial``);
     initial: {camera name: Camera} approximations (e.g. a previous calibration.toml);
-    check_ids: field points held out of the adjustment and reported as check points.
+    check_ids: field points held out of the adjustment and reported as check points;
+    correct_eccentricity: for circular targets, remove the perspective offset of the blob centroid
+    (disc normal from the neighbouring field points, radius from the blob areas) and adjust again.
     """
     folder = Path(folder)
     spec = parse_target(target, folder) if isinstance(target, str) else target
@@ -697,15 +747,20 @@ def calibrate_session(
         if len(check_ids):
             fp = fp.with_check_points(check_ids)
             spec = TargetSpec("field", field=fp)
-        obs, local, sk = measure_field(folder, spec, pixel_mm, focal_mm, initial)
+        obs, local, sk, area = measure_field(folder, spec, pixel_mm, focal_mm, initial)
         has_circ = (fp.kind == "circle").any() and np.isin(obs.point, fp.ids[fp.kind == "circle"]).sum() >= 20
         adjust_ids = fp.ids[fp.kind == "circle"] if has_circ else None
         checks = fp.ids[fp.role == "check"]
-        note = "adjusted on the circular targets; coded targets used for identification and approximations" if has_circ else "adjusted on the coded target corners"
+        notes = ["adjusted on the circular targets; coded targets used for identification and approximations" if has_circ else "adjusted on the coded target corners"]
         res = calibrate_rigid(obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe(), adjust_ids=adjust_ids, check_ids=checks)
+        if has_circ and correct_eccentricity:
+            obs_c, msg = _correct_eccentricity(obs, area, fp, res)
+            if obs_c is not None:
+                res = calibrate_rigid(obs_c, local, pixel_mm, free=free, initial={c.name: c for c in res.cameras}, target=spec.describe(), adjust_ids=adjust_ids, check_ids=checks)
+            notes.append(msg)
         from dataclasses import replace
 
-        return replace(res, notes=res.notes + (note,))
+        return replace(res, notes=res.notes + tuple(notes))
     # bar
     if focal_mm is None and not initial:
         raise InputError("the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)")

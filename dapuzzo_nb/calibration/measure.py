@@ -155,6 +155,15 @@ def _grey(image) -> np.ndarray:
 
 
 def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, start_half_px: float = 6.0):
+    """Sub-pixel centre of the bright circular target under ``uv_pred`` [px]: (uv (2,), status).
+
+    See :func:`_measure_circle` (status 0 ok, 1 outside the image, 2 no bright blob, 3 not a round target).
+    """
+    uv, st, _ = _measure_circle(image, uv_pred, max_radius_px, start_half_px)
+    return uv, st
+
+
+def _measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, start_half_px: float = 6.0):
     """Sub-pixel centre of the bright circular target under ``uv_pred`` [px] (thesis B.4: signalized points).
 
     In a window that grows until it holds the whole blob: threshold halfway between the local dark
@@ -168,7 +177,7 @@ def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, star
     h, w = img.shape
     u0, v0 = float(uv_pred[0]), float(uv_pred[1])
     if not (np.isfinite(u0) and np.isfinite(v0)):
-        return np.array([np.nan, np.nan]), 1
+        return np.array([np.nan, np.nan]), 1, 0.0
     half = int(max(3, start_half_px))
     nan2 = np.array([np.nan, np.nan])
     best = -1
@@ -177,8 +186,8 @@ def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, star
         j0, j1 = int(round(u0)) - half, int(round(u0)) + half + 1
         if i0 < 0 or j0 < 0 or i1 > h or j1 > w:
             if half <= int(max(3, start_half_px)):
-                return nan2, 1
-            return nan2, (3 if best > 0 else 2)  # grew to the image border without isolating a target
+                return nan2, 1, 0.0
+            return nan2, (3 if best > 0 else 2), 0.0  # grew to the image border without isolating a target
         win = img[i0:i1, j0:j1]
         lo, hi = np.percentile(win, 2), np.percentile(win, 99.5)
         touches = True
@@ -198,11 +207,11 @@ def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, star
                 x, y, bw, bh = stats[best, :4]
                 touches = x <= 1 or y <= 1 or x + bw >= win.shape[1] - 1 or y + bh >= win.shape[0] - 1
             elif half >= 2 * start_half_px:
-                return nan2, 2
+                return nan2, 2, 0.0
         if not touches:
             break
         if half >= max_radius_px:
-            return nan2, (3 if best > 0 else 2)
+            return nan2, (3 if best > 0 else 2), 0.0
         half = int(np.ceil(half * 1.6))
     blob = (lab == best).astype(np.uint8)
     cnts, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -210,33 +219,34 @@ def measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, star
         (_, _), (a, b), _ = cv2.fitEllipse(cnts[0])
         area = float(blob.sum())
         if min(a, b) < 0.3 * max(a, b) or (area > 30 and abs(area - np.pi * a * b / 4.0) > 0.12 * area + 3.0):
-            return nan2, 3
+            return nan2, 3, 0.0
         hull = cv2.convexHull(cnts[0])
         if area > 30 and cv2.contourArea(hull) > 1.12 * cv2.contourArea(cnts[0]) + 3.0:
-            return nan2, 3
+            return nan2, 3, 0.0
     big = cv2.dilate(blob, np.ones((5, 5), np.uint8))
     ring = cv2.dilate(big, np.ones((5, 5), np.uint8)) & (1 - big) & (lab == 0).astype(np.uint8)
     bg = float(np.median(win[ring > 0])) if ring.any() else lo
     wgt = np.where(big > 0, np.maximum(win - bg, 0.0), 0.0)
     tot = wgt.sum()
     if tot <= 0:
-        return nan2, 2
+        return nan2, 2, 0.0
     yy, xx = np.mgrid[0 : win.shape[0], 0 : win.shape[1]]
     uv = np.array([(wgt * xx).sum() / tot + j0, (wgt * yy).sum() / tot + i0])
     if np.hypot(uv[0] - u0, uv[1] - v0) > np.sqrt(blob.sum() / np.pi) + 2.0:
-        return nan2, 3  # the prediction was not on this target
-    return uv, 0
+        return nan2, 3, 0.0  # the prediction was not on this target
+    return uv, 0, float(blob.sum())
 
 
-def measure_circles(image: np.ndarray, uv_pred: np.ndarray, max_radius_px: float = 40.0):
-    """:func:`measure_circle` for many predictions: uv (n, 2) and status (n,) int."""
+def measure_circles(image: np.ndarray, uv_pred: np.ndarray, max_radius_px: float = 40.0, return_area: bool = False):
+    """:func:`measure_circle` for many predictions: uv (n, 2), status (n,) int [, blob area (n,) px²]."""
     uvp = np.asarray(uv_pred, float).reshape(-1, 2)
     img = np.asarray(_grey(image), float)
     out = np.full((len(uvp), 2), np.nan)
     st = np.zeros(len(uvp), np.int64)
+    area = np.zeros(len(uvp))
     for k, p in enumerate(uvp):
-        out[k], st[k] = measure_circle(img, p, max_radius_px)
-    return out, st
+        out[k], st[k], area[k] = _measure_circle(img, p, max_radius_px)
+    return (out, st, area) if return_area else (out, st)
 
 
 def detect_charuco(image: np.ndarray, board) -> tuple[np.ndarray, np.ndarray]:
@@ -288,3 +298,47 @@ def detect_bright_blobs(image: np.ndarray, min_area_px: float = 4.0, max_area_px
         return np.zeros((0, 2)), np.zeros(0)
     order = np.argsort(areas)[::-1]
     return np.array(out)[order], np.array(areas, float)[order]
+
+
+def plane_normals(xyz_mm: np.ndarray, k: int = 8, max_flatness: float = 0.02) -> np.ndarray:
+    """Unit normals (n, 3) of the local plane through each point and its k nearest neighbours; NaN where
+    the neighbourhood is not planar (smallest/largest singular value > ``max_flatness``)."""
+    from scipy.spatial import cKDTree
+
+    X = np.asarray(xyz_mm, float).reshape(-1, 3)
+    out = np.full(X.shape, np.nan)
+    if len(X) < 4:
+        return out
+    _, idx = cKDTree(X).query(X, k=min(k + 1, len(X)))
+    for i, nb in enumerate(idx):
+        P = X[nb] - X[nb].mean(0)
+        _, s, vt = np.linalg.svd(P, full_matrices=False)
+        if s[0] > 0 and s[2] / s[0] <= max_flatness:
+            out[i] = vt[2]
+    return out
+
+
+def eccentricity_px(cam, centre_mm, normal, radius_mm: float, n: int = 96) -> np.ndarray:
+    """Image of the area centroid of a projected disc minus the image of its centre (2,) [px].
+
+    The intensity centroid of a circular target measures the centroid of its image ellipse, which is
+    not the image of the circle's centre under perspective (eccentricity error; Ahn et al. 1999).
+    """
+    C = np.asarray(centre_mm, float)
+    nrm = np.asarray(normal, float) / np.linalg.norm(normal)
+    e1 = np.cross(nrm, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 0.1:
+        e1 = np.cross(nrm, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(nrm, e1)
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    P = C + radius_mm * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
+    uv = cam.project(P)
+    c = cam.project(C[None])[0]
+    x, y = uv[:, 0] - c[0], uv[:, 1] - c[1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    A = cross.sum() / 2.0
+    if not np.isfinite(A) or abs(A) < 1e-12:
+        return np.zeros(2)
+    return np.array([((x + xn) * cross).sum() / (6 * A), ((y + yn) * cross).sum() / (6 * A)])
