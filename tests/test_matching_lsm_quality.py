@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.matching import LSMParams, LSMStatus, match_points
-from dapuzzo_nb.matching.testing import shift_bound_px, speckle_pattern, warp_from_search
+from dapuzzo_nb.matching.testing import affine_bound_px, shift_bound_px, speckle_pattern, warp_from_search
 
 SIZE = 240
 NOISE = 2.0
@@ -81,6 +81,16 @@ def test_reported_sigma_matches_empirical_std(pattern, template_exact, name):
         assert 0.8 <= ratio <= 1.25, (name, k, ratio)
     # the full model can only be less precise than the bound
     assert np.std(err[:, 0]) > 0.85 * np.sqrt(np.mean(crb**2))
+
+
+def test_full_model_reaches_its_own_bound(pattern, template_exact):
+    # the 8-parameter bound (Fisher information of all parameters, exact gradients) is what the full
+    # model can reach; the B-spline matcher measured 1.04 x it, bilinear 1.16 x (integer shift)
+    T0, gu, gv = template_exact
+    err, sig, _ = _noisy_runs(pattern, template_exact, PARAM_SETS["all"], interpolation="bspline3")
+    crb8 = affine_bound_px(T0, gu, gv, _grid(), 6, NOISE)
+    ratio = np.std(err[:, 0]) / np.sqrt(np.mean(crb8**2))
+    assert 0.9 <= ratio <= 1.15, ratio
 
 
 def test_subpixel_bias_bspline_below_3_millipixel(pattern, template_exact):

@@ -261,3 +261,25 @@ def precision_study(pattern: SpecklePattern, noises=(0.5, 1.0, 2.0, 4.0), params
                 )
             )
     return rows
+
+
+def affine_bound_px(image, grad_u, grad_v, points, half: int, noise: float, radiometric: bool = True) -> np.ndarray:
+    """Cramér-Rao bound of the u shift in the full model (affine [+ radiometric]), noise σ in both images.
+
+    Exact image and gradients (e.g. from ``SpecklePattern.render(..., gradients=True)``); (n,) [px]:
+    √(2σ² (JᵀJ)⁻¹₀₀) with J = [g_u, g_v, g_u x, g_u y, g_v x, g_v y (, f, 1)].
+    """
+    yy, xx = np.mgrid[-half : half + 1, -half : half + 1]
+    x = xx.ravel().astype(float)
+    y = yy.ravel().astype(float)
+    out = np.empty(len(points))
+    for k, (u, v) in enumerate(np.asarray(points, int)):
+        sl = (slice(v - half, v + half + 1), slice(u - half, u + half + 1))
+        a = grad_u[sl].ravel()
+        b = grad_v[sl].ravel()
+        cols = [a, b, a * x, a * y, b * x, b * y]
+        if radiometric:
+            cols += [image[sl].ravel(), np.ones_like(a)]
+        J = np.column_stack(cols)
+        out[k] = np.sqrt(2.0 * noise**2 * np.linalg.inv(J.T @ J)[0, 0])
+    return out
