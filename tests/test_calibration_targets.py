@@ -199,4 +199,6 @@ def test_target_spec_errors(spec, msg):
 def test_parse_good_specs():
     t = parse_target("charuco:7x5,30,22,4X4_250")
     assert t.charuco == (7, 5, 30.0, 22.0, "DICT_4X4_250")
+    assert not t.charuco_legacy
+    assert parse_target("charuco:6x6,30,22,DICT_4X4_250,legacy").charuco_legacy
     assert parse_target("bar:200").bar_length_mm == 200.0

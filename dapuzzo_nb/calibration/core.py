@@ -37,6 +37,7 @@ class TargetSpec:
     charuco: tuple | None = None
     bar_length_mm: float | None = None
     bar_sigma_mm: float = 0.01
+    charuco_legacy: bool = False  # OpenCV < 4.6 board layout (even row counts)
 
     def describe(self) -> str:
         if self.kind == "field":
@@ -48,7 +49,7 @@ class TargetSpec:
 
 
 def parse_target(text: str, session=None) -> TargetSpec:
-    """``field:FILE`` | ``charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY`` | ``bar:LENGTH_MM``."""
+    """``field:FILE`` | ``charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY[,legacy]`` | ``bar:LENGTH_MM``."""
     kind, _, arg = str(text).partition(":")
     kind = kind.strip().lower()
     if kind == "field":
@@ -57,12 +58,13 @@ def parse_target(text: str, session=None) -> TargetSpec:
             path = Path(session) / path
         return TargetSpec("field", field=M.read_reference_field(path))
     if kind == "charuco":
-        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*,\s*([\d.eE+-]+)\s*,\s*([\d.eE+-]+)\s*(?:,\s*(\w+))?\s*", arg)
+        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*,\s*([\d.eE+-]+)\s*,\s*([\d.eE+-]+)\s*(?:,\s*(\w+))?\s*(,\s*legacy\s*)?", arg, flags=re.IGNORECASE)
         if not m:
             raise InputError(f"--target {text!r}: expected charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY (e.g. charuco:7x5,30,22,DICT_4X4_250)")
         cols, rows, sq, mk, d = int(m[1]), int(m[2]), float(m[3]), float(m[4]), (m[5] or "DICT_4X4_250")
         M.charuco_board(cols, rows, sq, mk, d)  # validates
-        return TargetSpec("charuco", charuco=(cols, rows, sq, mk, d.upper() if d.upper().startswith("DICT_") else "DICT_" + d.upper()))
+        dname = d.upper() if d.upper().startswith("DICT_") else "DICT_" + d.upper()
+        return TargetSpec("charuco", charuco=(cols, rows, sq, mk, dname), charuco_legacy=bool(m[6]))
     if kind == "bar":
         try:
             L = float(arg)
@@ -336,7 +338,7 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
             continue
         res[(c, f)] = (R, t)
     if not res:
-        raise InputError("no image fits the target geometry; check the target specification (board size, dictionary, field file)")
+        raise InputError("no image fits the target geometry; check the target specification (board size, dictionary, legacy layout, field file)")
     count = {}
     for _, f in res:
         count[f] = count.get(f, 0) + 1
@@ -586,6 +588,8 @@ def measure_charuco(folder, spec: TargetSpec):
     """ChArUco corners in every image: (Observations, local board coordinates {id: xyz [mm]})."""
     cols, rows_, sq, mk, d = spec.charuco
     board = M.charuco_board(cols, rows_, sq, mk, d)
+    if spec.charuco_legacy:
+        board.setLegacyPattern(True)
     local = {i: np.asarray(x, float) for i, x in enumerate(board.getChessboardCorners())}
     names, frames, paths = session_images(folder)
     rows, skipped, sizes = [], [], []
