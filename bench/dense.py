@@ -1,0 +1,122 @@
+"""Benchmark: dense matching of the synthetic dummy head (validation triplet, 640x480, noise 2, blur 0.5).
+
+Reports, for pixel shift 1 (and optionally others): cold run (compilation included when the numba
+cache is empty) and warm run times, coverage of the template pixels that all cameras see, accuracy
+against the analytic head (mean |d|, blunders |d| > 1 mm) and the honesty of the reported precision
+(median |d| / σ_n, σ_n = √(nᵀ C n) along the true normal). Side by side: OpenCV StereoSGBM +
+triangulation on the rectified centre/left pair (same images; left = first camera of the pair).
+
+    .venv/bin/python bench/dense.py [--scale 1.0] [--shifts 1 2 4] [--cache /tmp/dense_head.npz]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def render(scale: float, cache: Path | None):
+    from dapuzzo_nb.synth import DummyHead, RenderSettings, projector, render_views, rig
+
+    cams = rig("validation-triplet", scale=scale)
+    if cache is not None and cache.exists():
+        d = np.load(cache)
+        if d["imgs"].shape[1:] == (cams[0].size[1], cams[0].size[0]):
+            return cams, d["imgs"], d["xyz"], d["vis"]
+    views = render_views(cams, DummyHead(), RenderSettings(), projector=projector("validation-triplet"), seed=1)
+    imgs = np.stack([v[0] for v in views])
+    xyz = np.stack([v[1]["xyz_mm"] for v in views])
+    vis = np.stack([v[1]["visible"] for v in views])
+    if cache is not None:
+        np.savez(cache, imgs=imgs, xyz=xyz, vis=vis)
+    return cams, imgs, xyz, vis
+
+
+def all_see(cams, xyz, vis, t=1, others=(0, 2)):
+    h, w = vis.shape[1:]
+    X = xyz[t].reshape(-1, 3)
+    ok = vis[t].ravel().copy()
+    for j in others:
+        p = cams[j].project(np.nan_to_num(X))
+        inside = cams[j].in_image(p, 0)
+        iu = np.clip(np.rint(np.nan_to_num(p[:, 0])).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(np.nan_to_num(p[:, 1])).astype(int), 0, h - 1)
+        ok &= inside & vis[j][iv, iu] & (np.linalg.norm(xyz[j][iv, iu] - X, axis=1) < 1.0)
+    return ok.reshape(h, w)
+
+
+def accuracy(head, xyz, cov):
+    d = head.signed_distance(xyz)
+    n = head.normals(head.closest_points(xyz))
+    sn = np.sqrt(np.einsum("ni,nij,nj->n", n, cov, n))
+    return float(np.abs(d).mean()), float((np.abs(d) > 1.0).mean()), float(np.median(np.abs(d) / sn))
+
+
+def sgbm(cams, imgs, head, t=0, s=1):
+    import cv2
+
+    from dapuzzo_nb.camera.opencv import to_opencv
+
+    a, b = to_opencv(cams[t]), to_opencv(cams[s])
+    size = tuple(cams[t].size)
+    R = b.R @ a.R.T
+    T = (b.t - R @ a.t).reshape(3, 1)
+    # converging cameras: keep both principal points (flags=0), disparities then hold their difference
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(a.K, a.dist, b.K, b.dist, size, R, T, flags=0, alpha=-1)
+    m1 = cv2.initUndistortRectifyMap(a.K, a.dist, R1, P1, size, cv2.CV_32FC1)
+    m2 = cv2.initUndistortRectifyMap(b.K, b.dist, R2, P2, size, cv2.CV_32FC1)
+    r1 = cv2.remap(imgs[t], *m1, cv2.INTER_LINEAR)
+    r2 = cv2.remap(imgs[s], *m2, cv2.INTER_LINEAR)
+    L, Rr = (r1, r2) if P2[0, 3] < 0 else (r2, r1)  # SGBM wants the left image first
+    matcher = cv2.StereoSGBM_create(minDisparity=-128, numDisparities=256, blockSize=5, P1=8 * 25, P2=32 * 25,
+                                    uniquenessRatio=5, mode=cv2.STEREO_SGBM_MODE_HH)
+    t0 = time.perf_counter()
+    disp = matcher.compute(L, Rr).astype(np.float32) / 16.0
+    pts = cv2.reprojectImageTo3D(disp, Q)
+    dt = time.perf_counter() - t0
+    ok = disp > -128
+    X = pts[ok].reshape(-1, 3).astype(np.float64)
+    Xc = X @ R1  # rectified frame of the first camera -> its camera frame
+    Xo = (Xc - a.t) @ a.R  # -> object space
+    Xo = Xo[np.linalg.norm(Xo - head.centre_object_mm, axis=1) < head.bounding_radius_mm + 5.0]
+    d = head.implicit_value(Xo)  # radial distance [mm] (signed_distance does not converge far off the surface)
+    good = np.abs(d) < 50
+    return dt, int(good.sum()), float(np.abs(d[good]).mean()), float((np.abs(d[good]) > 1).mean())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--shifts", type=int, nargs="*", default=[1])
+    ap.add_argument("--cache", default="/tmp/dense_head.npz")
+    args = ap.parse_args(argv)
+    from dapuzzo_nb.matching.dense import cloud_from_dense, match_dense
+    from dapuzzo_nb.synth import DummyHead
+
+    head = DummyHead()
+    t0 = time.perf_counter()
+    cams, imgs, xyz, vis = render(args.scale, Path(args.cache) if args.cache else None)
+    print(f"render/load {time.perf_counter() - t0:.1f} s, images {imgs.shape}")
+    sees = all_see(cams, xyz, vis)
+    for ps in args.shifts:
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]],
+                            params="dummy" if ps == 1 else __import__("dapuzzo_nb.matching.presets", fromlist=["x"]).dense_preset("dummy", pixel_shift=ps))
+            times.append(time.perf_counter() - t0)
+        cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
+        m, bl, ratio = accuracy(head, cloud.xyz, cloud.cov)
+        cov = r.coverage(sees & r.roi_mask)
+        print(f"pixel shift {ps}: points {len(cloud)}, first run {times[0]:.2f} s, warm {times[1]:.2f} s "
+              f"({r.timings_s}), coverage {100 * cov:.1f} % of {(sees & r.roi_mask).sum()} all-see ROI pixels, "
+              f"mean|d| {m:.4f} mm, blunders {100 * bl:.3f} %, median |d|/sigma_n {ratio:.3f}, sigma mean {cloud.sigma.mean():.4f} mm")
+    dt, n, md, bl = sgbm(cams, imgs, head)
+    print(f"OpenCV StereoSGBM (left/centre rectified, HH, block 5): {dt:.2f} s, {n} points, mean|d| {md:.3f} mm, blunders {100 * bl:.2f} %")
+
+
+if __name__ == "__main__":
+    main()
