@@ -431,11 +431,11 @@ def _intersect_many(shape, bumps, orig, dirs, tmin, tmax, min_step):
     return t
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _normals_many(shape, bumps, pts):
     n = pts.shape[0]
     out = np.empty((n, 3))
-    for i in prange(n):
+    for i in range(n):
         a, b, c = normal_at(shape, bumps, pts[i, 0], pts[i, 1], pts[i, 2])
         out[i, 0] = a
         out[i, 1] = b
@@ -501,21 +501,21 @@ def _closest_many(shape, bumps, pts, tol_mm, max_iter):
     return out, dist, status
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _radius_many(shape, bumps, dirs):
     n = dirs.shape[0]
     out = np.empty(n)
-    for i in prange(n):
+    for i in range(n):
         out[i] = radius(shape, bumps, dirs[i, 0], dirs[i, 1], dirs[i, 2])
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _slope_many(shape, bumps, dirs):
     """|tangential gradient of r| / r for unit directions (bounds |dF/dt| − 1 outside the surface)."""
     n = dirs.shape[0]
     out = np.empty(n)
-    for i in prange(n):
+    for i in range(n):
         ux, uy, uz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         r, gx, gy, gz = radius_grad(shape, bumps, ux, uy, uz)
         gu = gx * ux + gy * uy + gz * uz
