@@ -123,6 +123,17 @@ def test_cli_calibrate_writes_toml_report_and_exports(field_session, tmp_path, c
     assert "sigma0" in capsys.readouterr().out
 
 
+def test_cli_with_initial_calibration_and_fixed_interior(field_session, tmp_path):
+    out = tmp_path / "cal.toml"
+    truth = field_session.folder / "truth" / "calibration_truth.toml"
+    rc = main(["calibrate", str(field_session.folder), "--target", "field:reference_field.csv", "--initial", str(truth), "--free", "none", "--out", str(out)])
+    assert rc == 0
+    cams = {c.name: c for c in read_calibration(out)}
+    for t in read_calibration(truth):
+        assert cams[t.name].c_mm == pytest.approx(t.c_mm, abs=1e-12)  # interior held
+        assert np.linalg.norm(cams[t.name].projection_centre_mm - t.projection_centre_mm) < 1.0
+
+
 def test_cli_wrong_board_spec_is_one_line(field_session, capsys):
     rc = main(["calibrate", str(field_session.folder), "--target", "charuco:7x5,30,40,DICT_4X4_250"])
     err = capsys.readouterr().err.strip()

@@ -659,7 +659,7 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
         vis = cam.in_image(uvp, 3) & (cam.depth(X) > 0)
         if not vis.any():
             continue
-        uv, st, area = M.measure_circles(img, uvp[vis], return_area=True)
+        uv, st, area = M.measure_circles(img, uvp[vis], max_radius_px=max(40.0, 0.08 * max(img.shape)), return_area=True)
         ok = st == 0
         rows2.append((c, f, fp.ids[circ][vis][ok], uv[ok]))
         areas.append(area[ok])
