@@ -82,14 +82,16 @@ def test_moved_field_check_points_within_1_50000_of_field_size(field):
     for k in range(6):
         R = rotation_from_angles(*rng.uniform(-0.15, 0.15, 3)) if k else np.eye(3)
         poses.append((R, ctr - R @ ctr + (rng.uniform(-20, 20, 3) if k else 0.0)))
-    rows = T.projected_observations(cams, field.xyz_mm, field.ids, poses, noise_px=0.02, seed=1)
+    # 0.01 px: about twice the precision measured on the rendered circles (0.0055 px, test_calibration_targets)
+    rows = T.projected_observations(cams, field.xyz_mm, field.ids, poses, noise_px=0.01, seed=1)
     circ = field.ids[np.array([k == "circle" for k in field.kind])]
     check = circ[::8]
     res = calibrate_rigid(_obs(cams, rows), _local(field), cams[0].pixel_mm, free=FREE_ALL, check_ids=check)
-    assert 0.9 < res.sigma0_px / 0.02 < 1.1
+    assert 0.9 < res.sigma0_px / 0.01 < 1.1
     assert len(res.check_points) == len(check)
     rms = float(np.sqrt(np.mean(res.check_points.error_mm**2)))
-    assert rms <= field.size_mm / 50_000
+    assert res.check_points.error_mm.max() <= field.size_mm / 50_000
+    assert rms <= field.size_mm / 100_000
     # the reported check-point σ agrees with the actual errors
     assert 0.5 < rms / np.sqrt(np.mean(res.check_points.sigma_mm**2)) < 2.0
     df = res.with_truth(cams)
