@@ -482,8 +482,8 @@ def grow(
             done = pool.map(lambda r, c=chunk, b=bud: run_region(r, c, b, hc, hn, hp, hoff, hsize, hcap), active)
             evaluations += sum(done)
             chunk += 1
-        if callback is not None:
-            callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum() + (status[:n_nodes] > 0).sum() * 0) / n_in))
+            if callback is not None:
+                callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))
     if params.close_the_gaps:
         ctrl[C_RESTRICT] = 0.0
         ctrl[C_MAXTRY] = int(max_tries) + 1
