@@ -269,13 +269,14 @@ def _sphere_entry(shape, hx, hy, hz, ex, ey, ez):
 
 
 @njit(cache=True, nogil=True)
-def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f, nrec):
+def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f, nrec, tol=1e-8, any_hit=False):
     """Head frame: first crossing at t' ≥ t (up to tend); returns (t' or −1, records written).
 
     Over-relaxed sphere tracing (Keinert et al. 2014) with the Lipschitz bound L of F along a unit
     ray; every stretch of the ray is covered by a safe sphere unless it is shorter than min_step.
     The evaluated (t, F > 0) pairs are recorded (up to len(rec_t)) for rays that follow nearby.
-    Root: bracketed regula falsi (Illinois) to 1e-8 mm.
+    Root: bracketed regula falsi (Illinois) to ``tol`` [mm]; ``any_hit``: return as soon as a
+    crossing is bracketed (shadow rays: blocked or not; t is then only within the bracket).
     """
     L = shape[S_L]
     nmax = rec_t.shape[0]
@@ -326,6 +327,8 @@ def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f
             return -1.0, nrec
         ta = tb
         fa = fb
+    if any_hit:
+        return tb, nrec
     side = 0
     tr = tb
     for _ in range(100):
@@ -343,20 +346,23 @@ def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f
             if side == -1:
                 fa *= 0.5
             side = -1
-        if tb - ta < 1e-8 or fr == 0.0:
+        if tb - ta < tol or fr == 0.0:
             break
     return tr, nrec
 
 
 @njit(cache=True, nogil=True)
-def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f):
-    """:func:`cast_ray` that records its safe spheres (t, F) for :func:`cast_ray_guided`; returns (t, n)."""
+def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f, any_hit=False):
+    """:func:`cast_ray` that records its safe spheres (t, F) for :func:`cast_ray_guided`; returns (t, n).
+
+    ``any_hit``: stop at the first bracketed crossing (t not refined; for shadow rays)."""
     hx, hy, hz = to_head(shape, ox, oy, oz)
     ex, ey, ez = rot_to_head(shape, dx, dy, dz)
     t0, t1 = _sphere_entry(shape, hx, hy, hz, ex, ey, ez)
     if t1 < tmin or t0 > tmax or t1 < t0:
         return -1.0, 0
-    return _march(shape, bumps, hx, hy, hz, ex, ey, ez, max(t0, tmin), min(t1, tmax), min_step, rec_t, rec_f, 0)
+    return _march(shape, bumps, hx, hy, hz, ex, ey, ez, max(t0, tmin), min(t1, tmax), min_step, rec_t, rec_f, 0,
+                  1e-8, any_hit)
 
 
 @njit(cache=True, nogil=True)
@@ -373,11 +379,12 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
 
 @njit(cache=True, nogil=True)
 def cast_ray_guided(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f, nrec, rox, roy, roz,
-                    rdx, rdy, rdz):
+                    rdx, rdy, rdz, tol=1e-8, any_hit=False):
     """:func:`cast_ray` for a ray near a recorded reference ray (origin ro, direction rd).
 
     The reference's safe spheres, shrunk by the distance between the rays, prove the new ray free of
-    the surface up to some t; marching starts there. Same result as :func:`cast_ray`, fewer steps.
+    the surface up to some t; marching starts there. Same result as :func:`cast_ray` (root to ``tol``
+    [mm]; ``any_hit``: hit or miss only), fewer steps.
     """
     hx, hy, hz = to_head(shape, ox, oy, oz)
     ex, ey, ez = rot_to_head(shape, dx, dy, dz)
@@ -403,11 +410,11 @@ def cast_ray_guided(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, 
         if tsafe >= tend:
             return -1.0
         dummy = np.empty(0)
-        t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tsafe, tend, min_step, dummy, dummy, 0)
+        t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tsafe, tend, min_step, dummy, dummy, 0, tol, any_hit)
         if t < 0.0 or t > tsafe:
             return t
     dummy = np.empty(0)
-    t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tstart, tend, min_step, dummy, dummy, 0)
+    t, _ = _march(shape, bumps, hx, hy, hz, ex, ey, ez, tstart, tend, min_step, dummy, dummy, 0, tol, any_hit)
     return t
 
 

@@ -220,7 +220,7 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, r
     oz = z + eps * nz
     n_out = 0
     if mode == 1:
-        t, n_out = H.cast_ray_record(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f)
+        t, n_out = H.cast_ray_record(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f, True)
         ref[0] = ox
         ref[1] = oy
         ref[2] = oz
@@ -229,7 +229,7 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, r
         ref[5] = lz
     elif mode == 2 and nrec > 0:
         t = H.cast_ray_guided(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f, nrec,
-                              ref[0], ref[1], ref[2], ref[3], ref[4], ref[5])
+                              ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], 1e-8, True)
     else:
         t = H.cast_ray(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP])
     if t >= 0.0:
@@ -308,7 +308,7 @@ def _render_kernel(cam, shape, bumps, rest_bumps, proj, slide, waves, q, ns, rad
                     v = i - 0.5 + (a + 0.5) / ns
                     dx, dy, dz = CK.pixel_to_ray_point(cam, u, v, 1e-6)
                     t = H.cast_ray_guided(shape, bumps, X0, Y0, Z0, dx, dy, dz, 0.0, 1e9, q[Q_STEP], rp_t, rp_f, npr,
-                                          X0, Y0, Z0, cdx, cdy, cdz)
+                                          X0, Y0, Z0, cdx, cdy, cdz, 1e-6, False)
                     if t >= 0.0:
                         r, _, _, _, _, _, _, _, _ = _radiance(
                             shape, bumps, rest_bumps, proj, slide, waves, q, X0 + t * dx, Y0 + t * dy, Z0 + t * dz,
