@@ -469,7 +469,10 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                         g11 = search[i0 + 1, j0 + 1]
                         r0 = g00 + fx * (g01 - g00)
                         r1 = g10 + fx * (g11 - g10)
-                        gv[p] = r0 + fy * (r1 - r0)
+                        gval = r0 + fy * (r1 - r0)
+                        gv[p] = gval
+                        lval = gval - alpha * F[p] - beta
+                        lv[p] = lval
                         p += 1
             else:
                 p = 0
@@ -477,20 +480,46 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                     y = float(i - hy)
                     for j in range(nx):
                         x = float(j - hx)
-                        gv[p] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                        gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                        gv[p] = gval
+                        lv[p] = gval - alpha * F[p] - beta
                         p += 1
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            s4 = 0.0
+            s5 = 0.0
+            s6 = 0.0
+            s7 = 0.0
+            s8 = 0.0
+            j0r = Jm[0]
+            j1r = Jm[1]
+            j2r = Jm[2]
+            j3r = Jm[3]
+            j4r = Jm[4]
+            j5r = Jm[5]
+            j6r = Jm[6]
             for q in range(n):
-                lv[q] = gv[q] - alpha * F[q] - beta
-            for r in range(8):
-                jr = Jm[r]
-                acc0 = 0.0
-                for q in range(n):
-                    acc0 += jr[q] * lv[q]
-                acc[r] = acc0
-            acc0 = 0.0
-            for q in range(n):
-                acc0 += lv[q] * lv[q]
-            ltl = acc0
+                lq = lv[q]
+                s0 += j0r[q] * lq
+                s1 += j1r[q] * lq
+                s2 += j2r[q] * lq
+                s3 += j3r[q] * lq
+                s4 += j4r[q] * lq
+                s5 += j5r[q] * lq
+                s6 += j6r[q] * lq
+                s7 += lq
+                s8 += lq * lq
+            acc[0] = s0
+            acc[1] = s1
+            acc[2] = s2
+            acc[3] = s3
+            acc[4] = s4
+            acc[5] = s5
+            acc[6] = s6
+            acc[7] = s7
+            ltl = s8
             for r in range(8):
                 sr = alpha if r < 6 else 1.0
                 b[r] = sr * acc[r]
