@@ -654,7 +654,8 @@ class DummyHead:
     def intersect(self, origins, directions, tmin: float = 0.0, tmax: float = 1e9, min_step_mm: float = 0.05):
         """Ray casting: first surface crossing of o + t d; returns (t (n,) [mm], hit bool (n,)).
 
-        ``directions`` are normalised here. t is exact to 1e-8 mm where hit; 0 where not.
+        ``directions`` are normalised here. t is exact to 1e-8 mm where hit; 0 where not. A ray that
+        starts inside the head (or on it) hits at t = tmin.
         """
         o = _as_points(origins, "origins")
         d = _as_points(directions, "directions")
