@@ -144,6 +144,11 @@ def test_determinism_and_seed(head):
     c = render_views(cams, head, st, projector=projector(), seed=6)[0][0]
     assert np.array_equal(a, b)
     assert np.abs(a.astype(int) - c.astype(int)).mean() > 5  # other slide and noise
+    # without quantization: float grey = clean grey + noise, noise-free with σ = 0
+    st = RenderSettings(supersampling=1, quantize=False, noise_sigma_grey=0.0)
+    img, tr = render_views(cams, head, st, projector=projector(), seed=5)[0]
+    assert img.dtype == np.float32 and np.allclose(img, tr["clean_grey"], atol=1e-3)
+    assert np.abs(img - a).max() < 12  # same scene as the 8-bit image, up to noise and rounding
 
 
 def test_without_projection_is_weakly_textured(head, triplet):

@@ -131,3 +131,8 @@ def test_cli_writes_a_session_and_reports_errors(tmp_path, capsys):
         main(["synth", "dummy-head", str(tmp_path / "r"), "--rig", "nope"])
     assert exc.value.code == 2
     assert main(["synth"]) == 2
+
+
+def test_session_needs_quantized_images(tmp_path):
+    with pytest.raises(InputError, match="quantize"):
+        write_dummy_head_session(tmp_path / "q", scale=0.25, settings=RenderSettings(quantize=False))

@@ -36,7 +36,7 @@ class RenderSettings:
     supersampling: anti-aliasing rays per pixel along each axis (n × n, regular grid) [1…8].
     blur_sigma_px: Gaussian optical blur σ [px] (0 = none).
     noise_sigma_grey: Gaussian image noise σ [grey levels] (added after blur, before quantization).
-    quantize: round and clip to 8 bits (False: float images in ``truth['clean_grey']`` only).
+    quantize: round and clip to 8 bits (False: the image is float32 grey, noisy, neither rounded nor clipped).
     gain_grey: grey level of radiance 1. offset_grey: dark level [grey].
     background_radiance: the black cloth behind the head.
     projector_power: radiance factor of the slide projector (irradiance 1 at D0, normal incidence).
@@ -357,7 +357,7 @@ def render_views(
     ``projector.size``; default :func:`slide_pattern` with ``seed``. seed: slide, skin texture and noise.
     frame: frame number, for the noise only (the slide and the skin stay the same through a sequence).
 
-    Returns a list of ``(image uint8 (h, w), truth)`` with truth keys: ``xyz_mm`` (h, w, 3) float64, the
+    Returns a list of ``(image uint8 (h, w), truth)`` (float32 image if ``settings.quantize`` is False) with truth keys: ``xyz_mm`` (h, w, 3) float64, the
     surface point seen at each pixel centre (NaN where ``hit`` is False); ``depth_mm`` (h, w) distance
     along the optical axis (NaN off the head); ``hit`` bool; ``visible`` bool (hit and lit: by the
     projector, or by room light without projection); ``normal`` (h, w, 3); ``material_mm`` (h, w, 3)
@@ -406,7 +406,7 @@ def render_views(
         if settings.blur_sigma_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), float(settings.blur_sigma_px), borderType=cv2.BORDER_REFLECT)
         noisy = grey + rng.normal(0.0, settings.noise_sigma_grey, grey.shape) if settings.noise_sigma_grey > 0 else grey
-        img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8) if settings.quantize else noisy.astype(np.float32)
         depth = np.where(hit, (xyz - cam.projection_centre_mm) @ cam.viewing_direction, np.nan)
         truth = {
             "xyz_mm": xyz,

@@ -82,6 +82,8 @@ def write_dummy_head_session(
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     frames, seed = int(frames), int(seed)
     settings = settings or RenderSettings()
+    if not settings.quantize:
+        raise InputError("RenderSettings.quantize must be True for a session (8-bit PNG images)")
     head = head or DummyHead()
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
