@@ -160,7 +160,7 @@ def test_charuco_session_from_rendered_images(tmp_path, triplet):
 
 
 def test_bar_session_from_rendered_images_recovers_scale(tmp_path, triplet):
-    s = T.write_bar_session(tmp_path / "bar", triplet, n_frames=30, length_mm=150.0, noise_sigma=2.0, seed=4, supersample=3)
+    s = T.write_bar_session(tmp_path / "bar", triplet, n_frames=30, length_mm=150.0, noise_sigma=2.0, seed=4, supersample=2)
     # one frame where the bar leaves camera 'left': skipped with a reason, the rest calibrated
     img = cv2.imread(str(s.folder / "images" / "left" / "000003.png"), cv2.IMREAD_GRAYSCALE)
     cv2.imwrite(str(s.folder / "images" / "left" / "000003.png"), np.full_like(img, 25))
