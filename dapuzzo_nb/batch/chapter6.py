@@ -175,3 +175,12 @@ def thesis_beside(name: str, ours: pd.DataFrame) -> pd.DataFrame:
     from dapuzzo_nb.compare.stats import with_thesis
 
     return with_thesis(name, ours)
+
+
+def cmm_truth_transform(session_dir) -> np.ndarray | None:
+    """The true 4×4 transform CMM reference frame → object (cloud) frame of a synthetic session, else None."""
+    p = Path(session_dir) / "truth" / "cmm_transform.json"
+    if not p.exists():
+        return None
+    T = np.asarray(json.loads(p.read_text())["reference_from_object"], dtype=float)
+    return np.linalg.inv(T)
