@@ -223,8 +223,10 @@ def _measure_circle(image: np.ndarray, uv_pred, max_radius_px: float = 40.0, sta
         hull = cv2.convexHull(cnts[0])
         if area > 30 and cv2.contourArea(hull) > 1.12 * cv2.contourArea(cnts[0]) + 3.0:
             return nan2, 3, 0.0
-    big = cv2.dilate(blob, np.ones((5, 5), np.uint8))
-    ring = cv2.dilate(big, np.ones((5, 5), np.uint8)) & (1 - big) & (lab == 0).astype(np.uint8)
+    # the blob's blurred edge (2 px), but not the edges of neighbouring bright regions (panel, other targets)
+    other = cv2.dilate(((lab > 0) & (lab != best)).astype(np.uint8), np.ones((3, 3), np.uint8))
+    big = cv2.dilate(blob, np.ones((5, 5), np.uint8)) & (1 - other)
+    ring = cv2.dilate(big, np.ones((5, 5), np.uint8)) & (1 - big) & (lab == 0).astype(np.uint8) & (1 - other)
     bg = float(np.median(win[ring > 0])) if ring.any() else lo
     wgt = np.where(big > 0, np.maximum(win - bg, 0.0), 0.0)
     tot = wgt.sum()
@@ -301,8 +303,9 @@ def detect_bright_blobs(image: np.ndarray, min_area_px: float = 4.0, max_area_px
 
 
 def plane_normals(xyz_mm: np.ndarray, k: int = 8, max_flatness: float = 0.02) -> np.ndarray:
-    """Unit normals (n, 3) of the local plane through each point and its k nearest neighbours; NaN where
-    the neighbourhood is not planar (smallest/largest singular value > ``max_flatness``)."""
+    """Unit normals (n, 3) of the local plane through each point and its nearest neighbours (k, or fewer
+    down to 4 where k span two planes); NaN where no planar, non-collinear neighbourhood is found
+    (smallest/largest singular value > ``max_flatness``)."""
     from scipy.spatial import cKDTree
 
     X = np.asarray(xyz_mm, float).reshape(-1, 3)
@@ -311,10 +314,13 @@ def plane_normals(xyz_mm: np.ndarray, k: int = 8, max_flatness: float = 0.02) ->
         return out
     _, idx = cKDTree(X).query(X, k=min(k + 1, len(X)))
     for i, nb in enumerate(idx):
-        P = X[nb] - X[nb].mean(0)
-        _, s, vt = np.linalg.svd(P, full_matrices=False)
-        if s[0] > 0 and s[2] / s[0] <= max_flatness:
-            out[i] = vt[2]
+        # fewer neighbours where the neighbourhood spans two planes (edges of a panel)
+        for kk in range(len(nb), 4, -1):
+            P = X[nb[:kk]] - X[nb[:kk]].mean(0)
+            _, s, vt = np.linalg.svd(P, full_matrices=False)
+            if s[0] > 0 and s[1] > 0.2 * s[0] and s[2] / s[0] <= max_flatness:
+                out[i] = vt[2]
+                break
     return out
 
 
