@@ -185,3 +185,26 @@ def test_bad_arguments(head):
         render_views(cams, head, projector="slide")
     with pytest.raises(InputError, match="pattern shape"):
         render_views(cams, head, projector=projector(), pattern=np.zeros((10, 10)))
+
+
+def test_correspondences_are_the_truth_of_dense_matching(head, triplet):
+    from dapuzzo_nb.synth import correspondences
+
+    cams, res = triplet
+    uv, valid = correspondences(res[1][1], cams[2], head, margin_px=1.0)
+    tr_b = res[2][1]
+    assert valid.sum() > 0.7 * res[1][1]["visible"].sum()
+    assert np.isnan(uv[~valid]).all() and np.isfinite(uv[valid]).all()
+    # B's own truth, bilinearly interpolated at uv, is the same surface point (smooth parts)
+    X = res[1][1]["xyz_mm"][valid]
+    p = uv[valid]
+    XB = np.stack([map_coordinates(np.nan_to_num(tr_b["xyz_mm"][..., k]), [p[:, 1], p[:, 0]], order=1)
+                   for k in range(3)], axis=1)
+    near = map_coordinates(tr_b["hit"].astype(float), [p[:, 1], p[:, 0]], order=1) > 0.999
+    err = np.linalg.norm(XB[near] - X[near], axis=1)
+    assert np.median(err) < 0.02 and (err < 0.5).mean() > 0.95  # mm; misses: depth edges (pixel ≈ 1 mm)
+    # points hidden from B (the nose's shadow side) are not valid
+    hidden = res[1][1]["visible"] & ~valid
+    assert hidden.sum() > 20
+    with pytest.raises(InputError, match="truth_a"):
+        correspondences({}, cams[2], head)

@@ -6,7 +6,7 @@ Public API: :class:`DummyHead`, :class:`RenderSettings`, :func:`render_views`, :
 
 from .cmm import cmm_profiles
 from .head import DummyHead, Feature
-from .render import RenderSettings, render_views, slide_pattern, view_summary, visible_from
+from .render import RenderSettings, correspondences, render_views, slide_pattern, view_summary, visible_from
 from .rigs import RIG_NAMES, projector, rig
 from .session import read_cmm_reference, read_truth, write_dummy_head_session
 
@@ -16,6 +16,7 @@ __all__ = [
     "Feature",
     "RenderSettings",
     "cmm_profiles",
+    "correspondences",
     "projector",
     "render_views",
     "read_cmm_reference",

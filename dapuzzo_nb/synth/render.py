@@ -456,3 +456,31 @@ def view_summary(cameras, views, head: H.DummyHead):
             })
         rows.append(row)
     return pd.DataFrame(rows).set_index("camera")
+
+
+def correspondences(truth_a: dict, camera_b: Camera, head: H.DummyHead, margin_px: float = 0.0):
+    """Exact matches of camera A's pixel centres in camera B (the ground truth of dense matching).
+
+    ``truth_a``: camera A's truth from :func:`render_views`. Returns ``(uv_b (h, w, 2) [px], valid (h, w))``:
+    uv_b is the projection into B (distortion included) of the surface point seen at each A pixel, valid
+    where that point is visible in A (hit and lit), faces B, is not hidden from B by the head and lands
+    inside B's image with ``margin_px``; uv_b is NaN elsewhere.
+    """
+    if not isinstance(camera_b, Camera):
+        raise InputError(f"camera_b must be a Camera, got {type(camera_b).__name__}")
+    try:
+        xyz, vis = truth_a["xyz_mm"], truth_a["visible"]
+    except (KeyError, TypeError):
+        raise InputError("truth_a must be a truth dict of render_views (keys xyz_mm, visible)") from None
+    h, w = vis.shape
+    uv = np.full((h, w, 2), np.nan)
+    valid = np.zeros((h, w), dtype=bool)
+    if vis.any():
+        X = np.asarray(xyz[vis], dtype=np.float64)
+        p = camera_b.project(X)
+        ok = camera_b.in_image(p, margin_px) & visible_from(head, X, camera_b.projection_centre_mm)
+        idx = np.nonzero(vis)
+        sel = (idx[0][ok], idx[1][ok])
+        uv[sel] = p[ok]
+        valid[sel] = True
+    return uv, valid
