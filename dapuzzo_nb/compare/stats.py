@@ -89,20 +89,12 @@ def tolerance_bands(signed_mm, bands_mm=DEFAULT_BANDS_MM) -> pd.DataFrame:
 
 def precision_summary(sigma_mm, blunder_mm: float = 1.5) -> dict:
     """Table 6.1 row from Helmert point errors σ = √tr(Q) [mm] (eq. 6.1): all points and those with
-    σ ≤ ``blunder_mm`` (the thesis: 1.5 mm), and the number of blunders."""
-    s = _finite(sigma_mm, "sigma_mm")
-    good = s[s <= blunder_mm]
-    row = {
-        "points": int(s.size),
-        "sigma_mean": float(s.mean()),
-        "std_dev": float(s.std(ddof=1)) if s.size > 1 else 0.0,
-        "max_sigma": float(s.max()),
-        "sigma_mean_ok": float(good.mean()) if good.size else float("nan"),
-        "std_dev_ok": float(good.std(ddof=1)) if good.size > 1 else float("nan"),
-        "max_sigma_ok": float(good.max()) if good.size else float("nan"),
-        "blunders": int(s.size - good.size),
-    }
-    return row
+    σ ≤ ``blunder_mm`` (the thesis: 1.5 mm), and the number of blunders
+    (:func:`dapuzzo_nb.surface.stats.precision_row` with this module's column names)."""
+    from dapuzzo_nb.surface.stats import precision_row
+
+    keys = ("points", "sigma_mean", "std_dev", "max_sigma", "sigma_mean_ok", "std_dev_ok", "max_sigma_ok", "blunders")
+    return dict(zip(keys, precision_row(_finite(sigma_mm, "sigma_mm"), blunder_mm)))
 
 
 def table_6_1(sigmas_by_surface: dict, blunder_mm: float = 1.5) -> pd.DataFrame:

@@ -38,13 +38,14 @@ def precision_row(sigma_mm, blunder_mm: float = 1.5) -> tuple:
     if not np.isfinite(s).all() or (s < 0).any():
         raise InputError("precision_table: σ values must be finite and ≥ 0 (keep only intersected points)")
     good = s[s <= blunder_mm]
-    if good.size == 0:
-        raise InputError(f"precision_table: every point has σ > {blunder_mm} mm")
+
     def sd(a):
         return float(a.std(ddof=1)) if a.size > 1 else 0.0
 
+    nan = float("nan")  # every point a blunder: the "below the threshold" columns stay empty (thesis: "-")
     return (int(s.size), float(s.mean()), sd(s), float(s.max()),
-            float(good.mean()), sd(good), float(good.max()), int(s.size - good.size))
+            float(good.mean()) if good.size else nan, sd(good) if good.size else nan,
+            float(good.max()) if good.size else nan, int(s.size - good.size))
 
 
 def precision_table(clouds_by_label: dict, blunder_mm: float = 1.5, *, columns: str = "thesis",
