@@ -213,3 +213,16 @@ def test_parse_good_specs():
     assert not t.charuco_legacy
     assert parse_target("charuco:6x6,30,22,DICT_4X4_250,legacy").charuco_legacy
     assert parse_target("bar:200").bar_length_mm == 200.0
+
+
+def test_moved_field_rendered_check_points_within_1_50000(tmp_path, triplet):
+    field = T.reference_field()
+    s = T.write_field_session(tmp_path / "moved", triplet, field, noise_sigma=2.0, seed=2, supersample=3, poses=T.field_poses(field, 4, seed=3))
+    circles = field.ids[np.array([k == "circle" for k in field.kind])]
+    res = calibrate_session(s.folder, "field:reference_field.csv", pixel_um=7.4, check_ids=circles[::8])
+    assert len(res.check_points) == len(circles[::8])
+    assert res.check_points.error_mm.max() <= field.size_mm / 50_000
+    df = res.with_truth(triplet)
+    io = df[df.parameter.isin(["c", "xh", "yh", "k1", "k2", "p1", "p2", "sc", "sh"])]
+    assert (io.error_sigma.abs() < 3.0).all(), io
+    assert res.sigma0_px < 0.01

@@ -469,16 +469,35 @@ def _write_truth(folder: Path, cameras, meta: dict) -> None:
     write_calibration(folder / "truth" / "calibration_truth.toml", cameras, metadata=meta)
 
 
-def write_field_session(folder, cameras, field_: ReferenceField | None = None, *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4) -> SyntheticSession:
-    """One multi-image of the static reference field: images/<cam>/000000.png, reference_field.csv, truth/."""
+def field_poses(field_: ReferenceField, n_frames: int, *, seed: int = 0, max_angle_rad: float = 0.15, max_shift_mm: float = 20.0):
+    """Rigid poses (R, t) of a moved field: frame 0 identity, then small turns about the field centre."""
+    rng = np.random.default_rng(seed)
+    ctr = field_.xyz_mm.mean(axis=0)
+    poses = [(np.eye(3), np.zeros(3))]
+    for _ in range(1, n_frames):
+        R = rotation_from_angles(*rng.uniform(-max_angle_rad, max_angle_rad, 3))
+        poses.append((R, ctr - R @ ctr + rng.uniform(-max_shift_mm, max_shift_mm, 3)))
+    return poses
+
+
+def write_field_session(folder, cameras, field_: ReferenceField | None = None, *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4, poses=None) -> SyntheticSession:
+    """The reference field seen by all cameras: images/<cam>/<frame>.png, reference_field.csv, truth/.
+
+    ``poses``: optional list of (R, t) field → object per frame (a moved field, e.g. :func:`field_poses`);
+    default one frame with the field in object coordinates.
+    """
     folder = Path(folder)
     field_ = field_ or reference_field()
     rng = np.random.default_rng(seed)
-    for cam in cameras:
-        _write_images(folder, cam, 0, render_panels(cam, field_.panels, noise_sigma=noise_sigma, rng=rng, supersample=supersample))
+    poses = poses if poses is not None else [(np.eye(3), np.zeros(3))]
+    for f, (R, t) in enumerate(poses):
+        panels = [_move_panel(p, np.asarray(R, float), np.asarray(t, float)) for p in field_.panels]
+        for cam in cameras:
+            _write_images(folder, cam, f, render_panels(cam, panels, noise_sigma=noise_sigma, rng=rng, supersample=supersample))
     field_.write_csv(folder / "reference_field.csv")
     _write_truth(folder, cameras, {"target": "field", "noise_sigma_grey": noise_sigma})
-    return SyntheticSession(folder, list(cameras), {"field": field_})
+    np.savez(folder / "truth" / "field_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses]))
+    return SyntheticSession(folder, list(cameras), {"field": field_, "poses": poses})
 
 
 def write_charuco_session(folder, cameras, n_frames: int = 8, spec: CharucoSpec = CharucoSpec(), *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4, tilt_deg: float = 30.0) -> SyntheticSession:
