@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dapuzzo_nb.camera import Camera, look_at_rotation
+from dapuzzo_nb.errors import InputError
 
 RIG_NAMES = ("validation-triplet", "face-five", "walking-pair", "baseball-triplet")
 
@@ -94,7 +95,7 @@ def rig_spec(name: str) -> RigSpec:
     try:
         return _SPECS[name]
     except KeyError:
-        raise ValueError(f"unknown rig {name!r}; known rigs: {', '.join(RIG_NAMES)}") from None
+        raise InputError(f"unknown rig {name!r}; known rigs: {', '.join(RIG_NAMES)}") from None
 
 
 def rig(name: str, *, distortion: bool = True, seed: int = 7, scale: float = 1.0) -> list[Camera]:
