@@ -1,0 +1,638 @@
+"""Second-order (quadratic shape function) least squares matching (docs/lsm_quadratic.md).
+
+Affine LSM (Gruen 1985; thesis 4.2.3) is biased on curved surfaces: over a patch the mapping between
+two views of a convex surface is not affine, and the best affine fit of u = ... + a3 x² + a5 y² over a
+symmetric patch shifts the centre by ≈ a3 <x²> + a5 <y²> (∝ patch²). The cure from digital image
+correlation is the second-order shape function (Lu & Cary 2000):
+
+    u = a0 + a1 x + a2 y + a3 x² + a4 x y + a5 y²,   v = b0 + b1 x + b2 y + b3 x² + b4 x y + b5 y²,
+    f(x, y) − e = rs + rt · g(u, v)
+
+(x, y template offsets [px]; 12 geometric + 2 radiometric parameters), solved here in the forward
+(Gruen) formulation with search-image gradients and the conventions of
+:func:`dapuzzo_nb.matching.lsm_kernels.lsm_point_ws` (same arguments, ``cfg``/``out``/``epi`` layout,
+status codes and quality checks; docs/lsm.md).
+
+Numba-callable:
+- ``lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws)``
+- ``lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_quad, ws)``
+  (also returns a3 a4 a5 b3 b4 b5 in ``out_quad`` float64[6])
+- ``lsm_point_order_ws(...)``: affine when ``cfg[CFG_WARP_ORDER] < 1.5``, quadratic when it is 2.
+- ``workspace_size_quadratic(hx, hy)``: large enough for all three (and the affine kernel).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching import lsm_kernels as K
+from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, _epipolar_array, _points, prepare_image
+from dapuzzo_nb.matching.lsm_kernels import (
+    CFG_CONV_AFFINE,
+    CFG_CONV_SHIFT,
+    CFG_DET_TOL,
+    CFG_EPI_WEIGHT,
+    CFG_HALF_X,
+    CFG_HALF_Y,
+    CFG_INTERP,
+    CFG_MAX_EPI,
+    CFG_MAX_ITER,
+    CFG_MAX_SHIFT_XY,
+    CFG_MAX_SIGMA0,
+    CFG_MAX_SIGMA_XY,
+    CFG_MIN_ZNCC,
+    CFG_USE_AFFINE,
+    CFG_USE_RAD_SCALE,
+    CFG_USE_RAD_SHIFT,
+    CFG_USE_SHIFT,
+    INTERP_BSPLINE3,
+    N_CFG,
+    N_OUT,
+    OUT_A0,
+    OUT_EPI_DIST,
+    OUT_ITER,
+    OUT_N_PARAMS,
+    OUT_RS,
+    OUT_RT,
+    OUT_SHIFT_U,
+    OUT_SHIFT_V,
+    OUT_SIGMA0,
+    OUT_SIGMA_U,
+    OUT_SIGMA_V,
+    OUT_STATUS,
+    OUT_U,
+    OUT_V,
+    OUT_ZNCC,
+    ST_ACCEPTED,
+    ST_DIVERGED,
+    ST_EPIPOLAR,
+    ST_INVALID,
+    ST_LEFT_IMAGE,
+    ST_NOT_CONVERGED,
+    ST_SHIFT,
+    ST_SIGMA0,
+    ST_SIGMA_XY,
+    ST_SINGULAR,
+    ST_TEMPLATE_BORDER,
+    ST_ZNCC,
+    interp_margin,
+    sample,
+)
+
+#: cfg index of the warp order (reserved slot 18 of lsm_kernels): 0 or 1 = affine, 2 = quadratic
+CFG_WARP_ORDER = 18
+WARP_AFFINE = 1
+WARP_QUADRATIC = 2
+
+#: unknowns in the normal equations, in this order (a0 b0 first: judged on their own by the adaptive
+#: suppression; the quadratic terms last: suppressed first when the texture cannot determine them)
+N_PARAMS = 14
+PARAM_NAMES = ("a0", "b0", "a1", "a2", "b1", "b2", "rt", "rs", "a3", "a4", "a5", "b3", "b4", "b5")
+N_QUAD_OUT = 6  # out_quad: a3 a4 a5 b3 b4 b5
+
+_FAST = {"reassoc", "contract", "nsz"}
+
+
+# ---- m-parameter adaptive solver (the 8-parameter one of lsm_kernels generalised) ------------------
+@njit(cache=True, nogil=True)
+def _substitute_m(L, active, b, x, m):
+    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters)."""
+    for i in range(m):
+        if active[i] != 0.0:
+            s = b[i]
+            for k in range(i):
+                s -= L[i, k] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
+    for i in range(m - 1, -1, -1):
+        if active[i] != 0.0:
+            s = x[i]
+            for k in range(i + 1, m):
+                s -= L[k, i] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _solve_adaptive_m(N, b, active, det_tol, L, x, m):
+    """:func:`lsm_kernels._solve_adaptive` for m parameters (Gruen's adaptive suppression).
+
+    A parameter whose Cholesky pivot < det_tol · N_ii is suppressed; returns the number estimated, or
+    −1 when a0 or b0 (indices 0, 1) should be estimated but is not determinable.
+    """
+    for i in range(m):
+        for j in range(m):
+            L[i, j] = 0.0
+    n_used = 0
+    for i in range(m):
+        if active[i] == 0.0:
+            continue
+        d = N[i, i]
+        for k in range(i):
+            d -= L[i, k] * L[i, k]
+        if not (N[i, i] > 1e-12 and d > det_tol * N[i, i]):
+            if i < 2:
+                return -1
+            active[i] = 0.0
+            continue
+        lii = np.sqrt(d)
+        L[i, i] = lii
+        n_used += 1
+        for j in range(i + 1, m):
+            if active[j] != 0.0:
+                s = N[j, i]
+                for k in range(i):
+                    s -= L[j, k] * L[i, k]
+                L[j, i] = s / lii
+    _substitute_m(L, active, b, x, m)
+    return n_used
+
+
+@njit(cache=True, nogil=True)
+def _shift_cofactors_m(L, active, e, y, m):
+    """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the full cofactor matrix)."""
+    q00 = 0.0
+    q01 = 0.0
+    q10 = 0.0
+    q11 = 0.0
+    for c in range(2):
+        for i in range(m):
+            e[i] = 1.0 if i == c else 0.0
+        _substitute_m(L, active, e, y, m)
+        if c == 0:
+            q00 = y[0]
+            q10 = y[1]
+        else:
+            q01 = y[0]
+            q11 = y[1]
+    return q00, 0.5 * (q01 + q10), q11
+
+
+# ---- workspace ----------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _core_size(hx, hy):
+    n = (2 * hx + 1) * (2 * hy + 1)
+    nf = (2 * hx + 3) * (2 * hy + 3)
+    return nf + (N_PARAMS + 2) * n + 2 * N_PARAMS * N_PARAMS + 7 * N_PARAMS
+
+
+@njit(cache=True, nogil=True)
+def workspace_size_quadratic(hx, hy):
+    """float64 workspace length for half sizes hx, hy [px], enough for :func:`lsm_point_quadratic_ws`,
+    :func:`lsm_point_quadratic_ws2`, :func:`lsm_point_order_ws` and ``lsm_kernels.lsm_point_ws``."""
+    return max(_core_size(hx, hy) + N_QUAD_OUT, K.workspace_size(hx, hy))
+
+
+# ---- the single-point matcher --------------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
+    """Quadratic-warp forward LSM of one point; ``out`` as lsm_point_ws, ``out_quad`` = a3 a4 a5 b3 b4 b5.
+
+    ``init`` float64[8] a0 a1 a2 b0 b1 b2 rs rt (the quadratic terms start at 0); ``ws`` float64 of
+    length >= workspace_size_quadratic(hx, hy) - 6. Returns the status code.
+    """
+    for k in range(N_OUT):
+        out[k] = np.nan
+    for k in range(N_QUAD_OUT):
+        out_quad[k] = np.nan
+    out[OUT_ITER] = 0.0
+    out[OUT_EPI_DIST] = 0.0
+    out[OUT_N_PARAMS] = 0.0
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    mode = int(cfg[CFG_INTERP])
+    max_iter = int(cfg[CFG_MAX_ITER])
+    det_tol = cfg[CFG_DET_TOL]
+    a0, a1, a2, b0, b1, b2, rs, rt = init[0], init[1], init[2], init[3], init[4], init[5], init[6], init[7]
+    a3 = a4 = a5 = b3 = b4 = b5 = 0.0
+    ok = np.isfinite(tu) and np.isfinite(tv)
+    for k in range(8):
+        ok = ok and np.isfinite(init[k])
+    if not ok or rt == 0.0 or hx < 1 or hy < 1:
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    u_start = a0
+    v_start = b0
+    lo, hi = interp_margin(mode)
+    # same template check as the affine kernel (patch plus a one-pixel frame)
+    if not K._patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
+        out[OUT_STATUS] = ST_TEMPLATE_BORDER
+        return ST_TEMPLATE_BORDER
+    m = N_PARAMS
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
+    nf = (nx + 2) * (ny + 2)
+    if ws.shape[0] < _core_size(hx, hy):
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    o = 0
+    gw = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    o += nf
+    Jm = ws[o : o + m * n].reshape((m, n))
+    o += m * n
+    F = ws[o : o + n]
+    o += n
+    lv = ws[o : o + n]
+    o += n
+    N = ws[o : o + m * m].reshape((m, m))
+    o += m * m
+    L = ws[o : o + m * m].reshape((m, m))
+    o += m * m
+    b = ws[o : o + m]
+    o += m
+    dx = ws[o : o + m]
+    o += m
+    use = ws[o : o + m]
+    o += m
+    active = ws[o : o + m]
+    o += m
+    e = ws[o : o + m]
+    o += m
+    y_tmp = ws[o : o + m]
+    o += m
+    # template grey values of the patch
+    integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
+    sf = 0.0
+    sff = 0.0
+    p = 0
+    for i in range(ny):
+        for j in range(nx):
+            if integer_point:
+                fp = template[int(tv) - hy + i, int(tu) - hx + j]
+            else:
+                fp = sample(template, tu + (j - hx), tv + (i - hy), mode)
+            F[p] = fp
+            sf += fp
+            sff += fp * fp
+            p += 1
+    u_sh = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
+    u_af = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
+    use[0] = use[1] = u_sh
+    for r in range(2, 6):
+        use[r] = u_af
+    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
+    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
+    for r in range(8, m):
+        use[r] = u_af  # the quadratic terms go with the affine group
+    epi_w = cfg[CFG_EPI_WEIGHT] * n
+    use_epi = epi_w > 0.0
+    nu_e = -epi[3]
+    nv_e = epi[2]
+    for r in range(m):
+        dx[r] = 0.0
+        b[r] = 0.0
+        active[r] = 0.0
+    h, w = search.shape
+    umax = w - 1.0 - hi
+    vmax = h - 1.0 - hi
+    hs = float(max(hx, hy))
+    status = ST_NOT_CONVERGED
+    ltl = 0.0
+    sg = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    n_used = 0
+    it = 0
+    big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
+    while it < max_iter:
+        it += 1
+        # resample the search patch with a one-pixel frame at the quadratic positions
+        inside = True
+        for i in range(ny + 2):
+            y = float(i - hy - 1)
+            ub = a0 + a2 * y + a5 * y * y
+            vb = b0 + b2 * y + b5 * y * y
+            uc = a1 + a4 * y
+            vc = b1 + b4 * y
+            for j in range(nx + 2):
+                x = float(j - hx - 1)
+                u = ub + (uc + a3 * x) * x
+                v = vb + (vc + b3 * x) * x
+                if not (u >= lo and u <= umax and v >= lo and v <= vmax):
+                    inside = False
+                    break
+                gw[i, j] = sample(search, u, v, mode)
+            if not inside:
+                break
+        if not inside:
+            status = ST_LEFT_IMAGE
+            break
+        ltl = 0.0
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        degenerate = False
+        p = 0
+        for i in range(ny):
+            y = float(i - hy)
+            for j in range(nx):
+                x = float(j - hx)
+                g = gw[i + 1, j + 1]
+                gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
+                gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
+                # local Jacobian d(u, v)/d(x, y) of the quadratic warp; d/du = J^-T d/dx
+                j11 = a1 + 2.0 * a3 * x + a4 * y
+                j12 = a2 + a4 * x + 2.0 * a5 * y
+                j21 = b1 + 2.0 * b3 * x + b4 * y
+                j22 = b2 + b4 * x + 2.0 * b5 * y
+                det = j11 * j22 - j12 * j21
+                if not (det > 0.0625 and det < 16.0):
+                    degenerate = True
+                    det = 1.0
+                s = rt / det
+                gdu = s * (j22 * gxx - j21 * gyy)
+                gdv = s * (j11 * gyy - j12 * gxx)
+                fp = F[p]
+                l = fp - rs - rt * g
+                xx = x * x
+                xy = x * y
+                yy = y * y
+                Jm[0, p] = gdu
+                Jm[1, p] = gdv
+                Jm[2, p] = gdu * x
+                Jm[3, p] = gdu * y
+                Jm[4, p] = gdv * x
+                Jm[5, p] = gdv * y
+                Jm[6, p] = g
+                Jm[7, p] = 1.0
+                Jm[8, p] = gdu * xx
+                Jm[9, p] = gdu * xy
+                Jm[10, p] = gdu * yy
+                Jm[11, p] = gdv * xx
+                Jm[12, p] = gdv * xy
+                Jm[13, p] = gdv * yy
+                lv[p] = l
+                ltl += l * l
+                sg += g
+                sgg += g * g
+                sfg += fp * g
+                p += 1
+        if degenerate:
+            status = ST_DIVERGED
+            break
+        for r in range(m):
+            active[r] = use[r]
+            jr = Jm[r]
+            acc = 0.0
+            for q in range(n):
+                acc += jr[q] * lv[q]
+            b[r] = acc
+            if use[r] == 0.0:
+                for c in range(r, m):
+                    N[r, c] = 0.0
+                    N[c, r] = 0.0
+                continue
+            for c in range(r, m):
+                if use[c] == 0.0:
+                    N[r, c] = 0.0
+                    N[c, r] = 0.0
+                    continue
+                jc = Jm[c]
+                acc = 0.0
+                for q in range(n):
+                    acc += jr[q] * jc[q]
+                N[r, c] = acc
+                N[c, r] = acc
+        if use_epi:
+            d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+            N[0, 0] += epi_w * nu_e * nu_e
+            N[0, 1] += epi_w * nu_e * nv_e
+            N[1, 0] += epi_w * nu_e * nv_e
+            N[1, 1] += epi_w * nv_e * nv_e
+            b[0] -= epi_w * nu_e * d
+            b[1] -= epi_w * nv_e * d
+            ltl += epi_w * d * d
+        n_used = _solve_adaptive_m(N, b, active, det_tol, L, dx, m)
+        if n_used < 0:
+            status = ST_SINGULAR
+            break
+        du = dx[0]
+        dv = dx[1]
+        da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
+        for r in range(8, m):
+            da = max(da, hs * abs(dx[r]))
+        a0 += dx[0]
+        b0 += dx[1]
+        a1 += dx[2]
+        a2 += dx[3]
+        b1 += dx[4]
+        b2 += dx[5]
+        rt += dx[6]
+        rs += dx[7]
+        a3 += dx[8]
+        a4 += dx[9]
+        a5 += dx[10]
+        b3 += dx[11]
+        b4 += dx[12]
+        b5 += dx[13]
+        if not (rt > 1e-3):
+            status = ST_DIVERGED
+            break
+        det = a1 * b2 - a2 * b1
+        if not (det > 0.0625 and det < 16.0 and np.isfinite(a0) and np.isfinite(b0)):
+            status = ST_DIVERGED
+            break
+        if abs(a0 - u_start) > big_shift or abs(b0 - v_start) > big_shift:
+            status = ST_SHIFT
+            break
+        if abs(du) < cfg[CFG_CONV_SHIFT] and abs(dv) < cfg[CFG_CONV_SHIFT] and da < cfg[CFG_CONV_AFFINE]:
+            status = ST_ACCEPTED
+            break
+    out[OUT_ITER] = it
+    out[OUT_U] = a0
+    out[OUT_V] = b0
+    out[OUT_A0] = a0
+    out[OUT_A0 + 1] = a1
+    out[OUT_A0 + 2] = a2
+    out[OUT_A0 + 3] = b0
+    out[OUT_A0 + 4] = b1
+    out[OUT_A0 + 5] = b2
+    out[OUT_RS] = rs
+    out[OUT_RT] = rt
+    out[OUT_SHIFT_U] = a0 - u_start
+    out[OUT_SHIFT_V] = b0 - v_start
+    out_quad[0] = a3
+    out_quad[1] = a4
+    out_quad[2] = a5
+    out_quad[3] = b3
+    out_quad[4] = b4
+    out_quad[5] = b5
+    if use_epi:
+        out[OUT_EPI_DIST] = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+    if status == ST_ACCEPTED or status == ST_NOT_CONVERGED or status == ST_SHIFT:
+        out[OUT_N_PARAMS] = n_used
+        vtv = ltl
+        for r in range(m):
+            vtv -= dx[r] * b[r]
+        redundancy = n + (1 if use_epi else 0) - n_used
+        if vtv < 0.0:
+            vtv = 0.0
+        s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
+        q00, q01, q11 = _shift_cofactors_m(L, active, e, y_tmp, m)
+        out[OUT_SIGMA0] = s0
+        out[OUT_SIGMA_U] = s0 * np.sqrt(max(q00, 0.0))
+        out[OUT_SIGMA_V] = s0 * np.sqrt(max(q11, 0.0))
+        dfn = sff - sf * sf / n
+        dgn = sgg - sg * sg / n
+        if dfn > 0.0 and dgn > 0.0:
+            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
+        else:
+            out[OUT_ZNCC] = 0.0
+        if status == ST_ACCEPTED:
+            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
+                status = ST_SHIFT
+            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
+                status = ST_SIGMA0
+            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
+                status = ST_SIGMA_XY
+            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
+                status = ST_EPIPOLAR
+            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
+                status = ST_ZNCC
+    out[OUT_STATUS] = status
+    return status
+
+
+@njit(cache=True, nogil=True)
+def lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws):
+    """Quadratic-warp LSM with the signature of ``lsm_kernels.lsm_point_ws`` (a3…b5 kept in ``ws``).
+
+    ``ws`` float64 of length >= workspace_size_quadratic(hx, hy); its last 6 used entries hold
+    a3 a4 a5 b3 b4 b5 after the call (at ``ws[_core_size(hx, hy):][:6]``).
+    """
+    hx = max(1, int(cfg[CFG_HALF_X]))
+    hy = max(1, int(cfg[CFG_HALF_Y]))
+    core = _core_size(hx, hy)
+    if ws.shape[0] < core + N_QUAD_OUT:
+        for k in range(N_OUT):
+            out[k] = np.nan
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    return lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, ws[core : core + N_QUAD_OUT], ws[:core])
+
+
+@njit(cache=True, nogil=True)
+def lsm_point_order_ws(template, search, tu, tv, init, cfg, epi, out, ws):
+    """Dispatch on ``cfg[CFG_WARP_ORDER]``: < 1.5 → ``lsm_kernels.lsm_point_ws`` (affine), 2 → quadratic.
+
+    ``ws`` of length >= workspace_size_quadratic(hx, hy) serves both. Other orders → INVALID_INPUT.
+    """
+    order = cfg[CFG_WARP_ORDER]
+    if order < 1.5:
+        return K.lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws)
+    if order == 2.0:
+        return lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws)
+    for k in range(N_OUT):
+        out[k] = np.nan
+    out[OUT_STATUS] = ST_INVALID
+    return ST_INVALID
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def lsm_many_quadratic(template, search, tpts, init, cfg, epi, out, out_quad):
+    """:func:`lsm_point_quadratic_ws2` for every row (tpts (n, 2), init (n, 8), epi (n, 4),
+    out (n, N_OUT), out_quad (n, 6)); chunks of 64 points, one workspace per chunk."""
+    n = tpts.shape[0]
+    size = workspace_size_quadratic(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y])))
+    chunk = 64
+    n_chunks = (n + chunk - 1) // chunk
+    for c in prange(n_chunks):
+        ws = np.empty(size)
+        for k in range(c * chunk, min(n, (c + 1) * chunk)):
+            lsm_point_quadratic_ws2(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], out_quad[k], ws)
+
+
+# ---- Python entry point ----------------------------------------------------------------------
+def quadratic_config(params: LSMParams | None = None, interpolation: str = "bilinear") -> np.ndarray:
+    """``params.config(interpolation)`` with ``cfg[CFG_WARP_ORDER] = 2`` (for the dispatcher / grower)."""
+    cfg = (params or LSMParams()).config(interpolation)
+    assert cfg.shape[0] == N_CFG
+    cfg[CFG_WARP_ORDER] = WARP_QUADRATIC
+    return cfg
+
+
+def match_points_quadratic(
+    template_image,
+    search_image,
+    template_points,
+    approx_points,
+    *,
+    params: LSMParams | None = None,
+    interpolation: str = "bilinear",
+    epipolar=None,
+    init_affine=None,
+    init_radiometric=None,
+    return_quadratic: bool = False,
+):
+    """Second-order LSM of every template point (forward Gruen form, 12 + 2 parameters; Lu & Cary 2000).
+
+    Arguments as :func:`dapuzzo_nb.matching.match_points` (``params.formulation`` is ignored: the
+    quadratic kernel is always forward). Returns an :class:`LSMResult` (``affine`` holds a0 a1 a2 b0 b1
+    b2 at the patch centre); with ``return_quadratic=True`` also (n, 6) a3 a4 a5 b3 b4 b5 [px⁻¹].
+    """
+    cfg = quadratic_config(params, interpolation)
+    tmpl = prepare_image(template_image, interpolation, "template_image")
+    srch = prepare_image(search_image, interpolation, "search_image")
+    tp = _points(template_points, "template_points")
+    n = len(tp)
+    ap = _points(approx_points, "approx_points", n)
+    init = np.zeros((n, 8))
+    init[:, 0] = ap[:, 0]
+    init[:, 3] = ap[:, 1]
+    if init_affine is None:
+        init[:, 1] = 1.0
+        init[:, 5] = 1.0
+    else:
+        ia = np.asarray(init_affine, float)
+        if ia.shape != (n, 4):
+            _raise_shape("init_affine", n, 4, "a1 a2 b1 b2", ia.shape)
+        init[:, [1, 2, 4, 5]] = ia
+    if init_radiometric is None:
+        init[:, 7] = 1.0
+    else:
+        ir = np.asarray(init_radiometric, float)
+        if ir.shape != (n, 2):
+            _raise_shape("init_radiometric", n, 2, "rs rt", ir.shape)
+        init[:, 6:8] = ir
+    epi, use_epi = _epipolar_array(epipolar, n)
+    if not use_epi:
+        cfg[K.CFG_EPI_WEIGHT] = 0.0
+    out = np.empty((n, N_OUT))
+    quad = np.empty((n, N_QUAD_OUT))
+    if n:
+        # bands of 16 template rows, then by u (cache locality, as match_points)
+        key_v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0) // 16
+        key_u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
+        order = np.lexsort((key_u, key_v))
+        out_s = np.empty((n, N_OUT))
+        quad_s = np.empty((n, N_QUAD_OUT))
+        lsm_many_quadratic(
+            tmpl, srch, np.ascontiguousarray(tp[order]), np.ascontiguousarray(init[order]), cfg, np.ascontiguousarray(epi[order]), out_s, quad_s
+        )
+        out[order] = out_s
+        quad[order] = quad_s
+    res = LSMResult.from_kernel(out)
+    return (res, quad) if return_quadratic else res
+
+
+def _raise_shape(name, n, k, what, shape):
+    raise InputError(f"{name}: expected ({n}, {k}) {what}, got shape {shape}")
+
+
+__all__ = [
+    "CFG_WARP_ORDER",
+    "WARP_AFFINE",
+    "WARP_QUADRATIC",
+    "lsm_point_quadratic_ws",
+    "lsm_point_quadratic_ws2",
+    "lsm_point_order_ws",
+    "lsm_many_quadratic",
+    "workspace_size_quadratic",
+    "quadratic_config",
+    "match_points_quadratic",
+]
