@@ -15,7 +15,7 @@ from dapuzzo_nb.errors import InputError
 def register(sub) -> None:
     p = sub.add_parser("calibrate", help="calibrate the cameras of a session from a reference field, ChArUco board or reference bar")
     p.add_argument("session", help="session folder with images/<camera>/<frame:06d>.png")
-    p.add_argument("--target", required=True, help="field:FILE | charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY | bar:LENGTH_MM")
+    p.add_argument("--target", required=True, help="field:FILE | charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY[,legacy] | bar:LENGTH_MM")
     p.add_argument("--free", default="c,xh,yh,k1,k2,p1,p2,sc,sh", help="interior parameters to estimate (of c,xh,yh,k1,k2,k3,p1,p2,sc,sh; 'none' for none)")
     p.add_argument("--out", default=None, help="output calibration.toml (default SESSION/calibration.toml)")
     p.add_argument("--report", default=None, help="write an HTML report here")
