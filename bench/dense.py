@@ -92,6 +92,7 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--shifts", type=int, nargs="*", default=[1])
     ap.add_argument("--cache", default="/tmp/dense_head.npz")
+    ap.add_argument("--min-images", type=int, default=None, help="default: all search images")
     args = ap.parse_args(argv)
     from dapuzzo_nb.matching.dense import cloud_from_dense, match_dense
     from dapuzzo_nb.synth import DummyHead
@@ -105,7 +106,7 @@ def main(argv=None):
         times = []
         for _ in range(2):
             t0 = time.perf_counter()
-            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]],
+            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]], min_images=args.min_images,
                             params="dummy" if ps == 1 else __import__("dapuzzo_nb.matching.presets", fromlist=["x"]).dense_preset("dummy", pixel_shift=ps))
             times.append(time.perf_counter() - t0)
         cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])

@@ -114,7 +114,7 @@ def match_dense(
     roi_mask=None,
     roi_polygon=None,
     depth_range_mm=None,
-    min_images: int = 1,
+    min_images: int | None = None,
     filters: bool = True,
     callback=None,
     chunk_nodes: int = 4000,
@@ -126,7 +126,8 @@ def match_dense(
     search positions (NaN = find it; all given = manual mode). roi_mask (h, w) bool or roi_polygon
     (m, 2) [px]; default with cameras: where every search camera sees the template for the seeds'
     depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
-    min_images: search images a point must be matched in. callback(grid_so_far, fraction).
+    min_images: search images a point must be matched in (default all: every point has k + 1 rays,
+    so the intersection can check it). callback(grid_so_far, fraction).
     names: optional (template name, [search names]) for cameraless (unconstrained) runs.
     """
     t0 = time.perf_counter()
@@ -144,6 +145,9 @@ def match_dense(
     if k < 1:
         raise InputError("match_dense: at least one search image is needed (two cameras)")
     has_cams = template_camera is not None and search_cameras is not None
+    min_images = k if min_images is None else int(min_images)
+    if not 1 <= min_images <= k:
+        raise InputError(f"min_images = {min_images}: must be in 1..{k} (the number of search images)")
     if has_cams:
         search_cameras = list(search_cameras)
         if len(search_cameras) != k:
@@ -256,18 +260,21 @@ def match_dense(
     )
 
 
-def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "a-priori", blunder_mm: float | None = 1.5):
+def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "a-priori",
+                     blunder_mm: float | None = 1.5, max_residual_px: float | None = 0.5):
     """Forward intersection of the dense matches → (PointCloud, Intersection) (thesis 5.1.1).
 
     variance: "a-priori" takes the LSM σ of the matched positions as true (C = Qxx); "a-posteriori"
-    scales by σ̂0² (the thesis; with 2-3 rays it rests on 1-3 residuals).
+    scales by σ̂0² (the thesis; with 2-3 rays it rests on 1-3 residuals). max_residual_px: a point
+    whose rays miss each other by more (any image residual, px) is a blunder (status, not in the cloud).
     """
     from dapuzzo_nb.surface.from_matches import cloud_from_matches
 
     if result.n_points == 0:
         raise InputError("no matched points to intersect")
     return cloud_from_matches(template_camera, list(search_cameras), result.template_points, result.multi,
-                              template_image=template_image, variance=variance, blunder_mm=blunder_mm)
+                              template_image=template_image, variance=variance, blunder_mm=blunder_mm,
+                              max_residual_px=max_residual_px)
 
 
 def _lsm_status_name(code: int) -> str:
@@ -319,7 +326,7 @@ def measure_session(
     step: int | None = None,
     roi="session",
     seeds="session",
-    min_images: int = 1,
+    min_images: int | None = None,
     variance: str = "a-priori",
     callback=None,
 ) -> SessionMeasurement:

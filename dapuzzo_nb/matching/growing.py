@@ -12,6 +12,9 @@ parallel threads (the numba kernel releases the GIL; regions share no node). Tab
   start; kept only if both agree within ``max x,y small`` [px];
 - larger, or LSM rejected: with ``bigger patch`` the point is matched again with the bigger patch.
 
+A search image in which the neighbour was not matched is started from the geometry instead (the
+template ray at the neighbour's depth projected into it), so an image lost in one place comes back.
+
 ``close the gaps``: afterwards one sequential heap, seeded with every matched node next to an
 unmatched one, grows across region borders (each node gets ``max_tries`` attempts in all).
 The work is done in chunks so that a callback can draw partial results (real-time view).
@@ -120,6 +123,33 @@ def _predict(pout, dx, dy, init):
 
 
 @njit(cache=True, nogil=True)
+def _predict_depth(tcam, scam, tu, tv, t, init):
+    """Start from the geometry when the neighbour was not matched in this image: the template ray at
+    the neighbour's depth t [mm] projected into the search camera, affine from the projections of the
+    rays through (tu+1, tv) and (tu, tv+1) at the same distance; rs = 0, rt = 1."""
+    if not np.isfinite(t):
+        return False
+    cx, cy, cz = tcam[CK.P_X0], tcam[CK.P_X0 + 1], tcam[CK.P_X0 + 2]
+    d0x, d0y, d0z = _ray(tcam, tu, tv)
+    d1x, d1y, d1z = _ray(tcam, tu + 1.0, tv)
+    d2x, d2y, d2z = _ray(tcam, tu, tv + 1.0)
+    u0, v0 = CK.project_point(scam, cx + t * d0x, cy + t * d0y, cz + t * d0z)
+    u1, v1 = CK.project_point(scam, cx + t * d1x, cy + t * d1y, cz + t * d1z)
+    u2, v2 = CK.project_point(scam, cx + t * d2x, cy + t * d2y, cz + t * d2z)
+    if not (np.isfinite(u0) and np.isfinite(u1) and np.isfinite(u2) and np.isfinite(v0) and np.isfinite(v1) and np.isfinite(v2)):
+        return False
+    init[0] = u0
+    init[1] = u1 - u0
+    init[2] = u2 - u0
+    init[3] = v0
+    init[4] = v1 - v0
+    init[5] = v2 - v0
+    init[6] = 0.0
+    init[7] = 1.0
+    return True
+
+
+@njit(cache=True, nogil=True)
 def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_big, tmp, init, epi):
     """LSM of one template point (tu, tv) [px] in every search image, started from the parent's results
     ``pout`` (k, N_OUT) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT); returns the number of
@@ -131,14 +161,15 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
     hyb = cfgs[1, K.CFG_HALF_Y]
     for j in range(k):
         o = out[j]
-        if pout[j, K.OUT_STATUS] != 0.0:
+        if pout[j, K.OUT_STATUS] == 0.0:
+            _predict(pout[j], dx, dy, init)
+        elif not (has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init)):
             for q in range(K.N_OUT):
                 o[q] = np.nan
             o[K.OUT_STATUS] = ST_NO_PARENT
             o[K.OUT_ITER] = 0.0
             o[K.OUT_N_PARAMS] = 0.0
             continue
-        _predict(pout[j], dx, dy, init)
         use_epi = False
         if has_cam:
             use_epi = _epi_line(cams[0], cams[j + 1], tu, tv, pdepth, epi)
