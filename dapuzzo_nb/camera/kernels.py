@@ -182,71 +182,65 @@ def pixel_to_ray_point(cam, u, v, tol_px):
     return d0 / n, d1 / n, d2 / n
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def project_many(cam, pts):
-    n = pts.shape[0]
-    out = np.empty((n, 2))
-    for i in prange(n):
-        u, v = project_point(cam, pts[i, 0], pts[i, 1], pts[i, 2])
-        out[i, 0] = u
-        out[i, 1] = v
-    return out
+# --- many points: a serial kernel per operation over [lo, hi), run in chunks by one parallel driver ---
+OP_PROJECT, OP_PROJECT_JAC, OP_RAYS, OP_DISTORT, OP_UNDISTORT = 0, 1, 2, 3, 4
+PARALLEL_MIN_POINTS = 4096  # below this, threads cost more than they save (measured: ~14 ms a call under load)
+_CHUNK = 1024
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def project_jac_many(cam, pts):
-    n = pts.shape[0]
-    uv = np.empty((n, 2))
-    jac = np.empty((n, 2, 3))
-    for i in prange(n):
-        res = project_point_jac(cam, pts[i, 0], pts[i, 1], pts[i, 2])
-        uv[i, 0] = res[0]
-        uv[i, 1] = res[1]
-        for k in range(3):
-            jac[i, 0, k] = res[2 + k]
-            jac[i, 1, k] = res[5 + k]
-    return uv, jac
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def rays_many(cam, uv, tol_px):
-    n = uv.shape[0]
-    out = np.empty((n, 3))
-    for i in prange(n):
-        d0, d1, d2 = pixel_to_ray_point(cam, uv[i, 0], uv[i, 1], tol_px)
-        out[i, 0] = d0
-        out[i, 1] = d1
-        out[i, 2] = d2
-    return out
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def distort_pixels_many(cam, uv_ideal):
-    """Ideal (distortion-free) pixels → distorted pixels of the same camera."""
-    n = uv_ideal.shape[0]
-    out = np.empty((n, 2))
-    for i in prange(n):
-        x, y = pixel_to_metric(cam, uv_ideal[i, 0], uv_ideal[i, 1])
-        xd, yd = distort_metric(cam, x - cam[P_XH], y - cam[P_YH])
-        u, v = metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
-        out[i, 0] = u
-        out[i, 1] = v
-    return out
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def undistort_pixels_many(cam, uv, tol_px):
-    """Distorted (measured) pixels → ideal (distortion-free) pixels of the same camera."""
-    n = uv.shape[0]
-    out = np.empty((n, 2))
+@njit(cache=True, nogil=True)
+def _many_range(op, cam, src, out, jac, tol_px, lo, hi):
+    """Apply operation ``op`` to rows lo..hi of ``src`` (points (n, 3) or pixels (n, 2))."""
     tol_mm = tol_px * min(cam[P_PX], cam[P_PY])
-    for i in prange(n):
-        x, y = pixel_to_metric(cam, uv[i, 0], uv[i, 1])
-        xb, yb = undistort_metric(cam, x - cam[P_XH], y - cam[P_YH], tol_mm, 50)
-        u, v = metric_to_pixel(cam, xb + cam[P_XH], yb + cam[P_YH])
-        out[i, 0] = u
-        out[i, 1] = v
-    return out
+    for i in range(lo, hi):
+        if op == OP_PROJECT:
+            u, v = project_point(cam, src[i, 0], src[i, 1], src[i, 2])
+            out[i, 0] = u
+            out[i, 1] = v
+        elif op == OP_PROJECT_JAC:
+            res = project_point_jac(cam, src[i, 0], src[i, 1], src[i, 2])
+            out[i, 0] = res[0]
+            out[i, 1] = res[1]
+            for k in range(3):
+                jac[i, 0, k] = res[2 + k]
+                jac[i, 1, k] = res[5 + k]
+        elif op == OP_RAYS:
+            d0, d1, d2 = pixel_to_ray_point(cam, src[i, 0], src[i, 1], tol_px)
+            out[i, 0] = d0
+            out[i, 1] = d1
+            out[i, 2] = d2
+        else:
+            x, y = pixel_to_metric(cam, src[i, 0], src[i, 1])
+            if op == OP_DISTORT:
+                xd, yd = distort_metric(cam, x - cam[P_XH], y - cam[P_YH])
+            else:
+                xd, yd = undistort_metric(cam, x - cam[P_XH], y - cam[P_YH], tol_mm, 50)
+            u, v = metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
+            out[i, 0] = u
+            out[i, 1] = v
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _many_parallel(op, cam, src, out, jac, tol_px):
+    n = src.shape[0]
+    nchunks = (n + _CHUNK - 1) // _CHUNK
+    for c in prange(nchunks):
+        _many_range(op, cam, src, out, jac, tol_px, c * _CHUNK, min(n, (c + 1) * _CHUNK))
+
+
+def many(op: int, cam, src, tol_px: float = 1e-7):
+    """Run operation ``op`` (OP_*) over all rows of ``src``; threads only for large inputs.
+
+    Returns ``out`` ((n, 2) pixels or (n, 3) ray directions) and, for OP_PROJECT_JAC, the Jacobians (n, 2, 3).
+    """
+    n = src.shape[0]
+    out = np.empty((n, 3 if op == OP_RAYS else 2))
+    jac = np.empty((n if op == OP_PROJECT_JAC else 0, 2, 3))
+    if n >= PARALLEL_MIN_POINTS:
+        _many_parallel(op, cam, src, out, jac, tol_px)
+    else:
+        _many_range(op, cam, src, out, jac, tol_px, 0, n)
+    return (out, jac) if op == OP_PROJECT_JAC else out
 
 
 @njit(cache=True, nogil=True)

@@ -162,25 +162,25 @@ class Camera:
     def project(self, points_xyz) -> np.ndarray:
         """Object points (n, 3) [mm] → pixels (n, 2); NaN for points behind the camera."""
         pts = _as_points(points_xyz, 3)
-        return K.project_many(self.packed(), pts)
+        return K.many(K.OP_PROJECT, self.packed(), pts)
 
     def project_with_jacobian(self, points_xyz) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (n, 2) and Jacobians d(u, v)/d(X, Y, Z) (n, 2, 3) [px/mm]."""
         pts = _as_points(points_xyz, 3)
-        return K.project_jac_many(self.packed(), pts)
+        return K.many(K.OP_PROJECT_JAC, self.packed(), pts)
 
     def rays(self, pixels, tol_px: float = 1e-7) -> np.ndarray:
         """Pixels (n, 2) → unit ray directions (n, 3) from the projection centre (distortion removed)."""
         uv = _as_points(pixels, 2)
-        return K.rays_many(self.packed(), uv, tol_px)
+        return K.many(K.OP_RAYS, self.packed(), uv, tol_px)
 
     def undistort_points(self, pixels, tol_px: float = 1e-7) -> np.ndarray:
         """Measured (distorted) pixels → ideal pixels of a distortion-free camera with the same c, xh, yh."""
-        return K.undistort_pixels_many(self.packed(), _as_points(pixels, 2), tol_px)
+        return K.many(K.OP_UNDISTORT, self.packed(), _as_points(pixels, 2), tol_px)
 
     def distort_points(self, pixels_ideal) -> np.ndarray:
         """Inverse of :meth:`undistort_points`."""
-        return K.distort_pixels_many(self.packed(), _as_points(pixels_ideal, 2))
+        return K.many(K.OP_DISTORT, self.packed(), _as_points(pixels_ideal, 2))
 
     def depth(self, points_xyz) -> np.ndarray:
         """Distance in front of the camera along its optical axis [mm] (negative: behind)."""
