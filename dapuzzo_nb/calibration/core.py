@@ -20,7 +20,6 @@ import pandas as pd
 from dapuzzo_nb.camera import Camera, angles_from_rotation
 from dapuzzo_nb.errors import InputError
 
-from . import kernels as K
 from . import measure as M
 from . import orient as O
 from .bundle import CAMERA_PARAMS, DEFAULT_FREE, FIELD, INTERIOR, BundleProblem, adjust, rodrigues
@@ -376,7 +375,7 @@ def adjust_rigid(obs: Observations, local: dict, cams: dict, poses: dict, ref: i
         for s in sel:
             cam = cams[int(o.cam[s])]
             R, t = poses[int(o.frame[s])]
-            d = R.T @ K.rays(cam, o.uv[s])[0]
+            d = R.T @ cam.rays(o.uv[s])[0]
             C = R.T @ (cam.projection_centre_mm - t)
             P = np.eye(3) - np.outer(d, d)
             A += P

@@ -339,10 +339,9 @@ def eccentricity_px(cam, centre_mm, normal, radius_mm: float, n: int = 96) -> np
     e2 = np.cross(nrm, e1)
     t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     P = C + radius_mm * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
-    from .kernels import project
 
-    uv = project(cam, P)
-    c = project(cam, C[None])[0]
+    uv = cam.project(P)
+    c = cam.project(C[None])[0]
     x, y = uv[:, 0] - c[0], uv[:, 1] - c[1]
     xn, yn = np.roll(x, -1), np.roll(y, -1)
     cross = x * yn - xn * y

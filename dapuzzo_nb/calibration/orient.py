@@ -18,8 +18,6 @@ import scipy.linalg
 from dapuzzo_nb.camera import Camera, from_opencv, to_opencv
 from dapuzzo_nb.errors import InputError
 
-from .kernels import rays as serial_rays
-
 
 def dlt(xyz_mm: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Direct linear transformation: 3×4 projection matrix from ≥ 6 non-coplanar points (Abdel-Aziz & Karara 1971)."""
@@ -149,7 +147,7 @@ def triangulate(cameras, uv_list) -> np.ndarray:
     """Linear multi-image intersection of one point: cameras (k,), uv_list (k, 2) [px] → XYZ (3,) [mm]."""
     A = []
     for cam, uv in zip(cameras, uv_list):
-        d = serial_rays(cam, np.asarray(uv, float).reshape(1, 2))[0]
+        d = cam.rays(np.asarray(uv, float).reshape(1, 2))[0]
         C = cam.projection_centre_mm
         P = np.eye(3) - np.outer(d, d)
         A.append((P, P @ C))

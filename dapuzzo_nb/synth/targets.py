@@ -16,8 +16,6 @@ import cv2
 import numpy as np
 from numba import njit, prange
 
-from dapuzzo_nb.calibration.kernels import project as _project
-from dapuzzo_nb.calibration.kernels import rays as _rays
 from dapuzzo_nb.camera import Camera, rotation_from_angles, write_calibration
 from dapuzzo_nb.errors import InputError
 
@@ -254,7 +252,7 @@ def charuco_poses(cameras, n_frames: int, spec: CharucoSpec = CharucoSpec(), see
         shift = rng.uniform(-spread_mm, spread_mm, 3)
         t = target + shift - R @ np.array([board_w / 2.0, board_h / 2.0, 0.0])
         corners = np.array([[0, 0, 0], [board_w, 0, 0], [0, board_h, 0], [board_w, board_h, 0]]) @ R.T + t
-        if not all(c.in_image(_project(c, corners), -0.5 * min(c.size)).all() for c in cameras):
+        if not all(c.in_image(c.project(corners), -0.5 * min(c.size)).all() for c in cameras):
             continue  # mostly outside some camera: draw again (part of the board may leave the image)
         poses.append((R, t))
     return poses
@@ -281,7 +279,7 @@ def bar_sequence(cameras, n_frames: int, length_mm: float = 200.0, seed: int = 0
             d[1] *= 0.5  # mostly across the view direction
             d /= np.linalg.norm(d)
             ends = np.array([mid - d * length_mm / 2, mid + d * length_mm / 2])
-            if all(c.in_image(_project(c, ends), margin).all() for c in cameras):
+            if all(c.in_image(c.project(ends), margin).all() for c in cameras):
                 break
         out[f] = ends
     return out
@@ -429,7 +427,7 @@ def render_spheres(cam: Camera, centres_mm, radius_mm: float, *, grey: float = 2
         depth = float(cam.depth(c[k : k + 1])[0])
         if depth <= radius_mm:
             continue
-        uv = _project(cam, c[k : k + 1])[0]
+        uv = cam.project(c[k : k + 1])[0]
         if not np.isfinite(uv).all():
             continue
         rpx = cam.focal_px[0] * radius_mm / depth * 1.5 + 4
@@ -440,7 +438,7 @@ def render_spheres(cam: Camera, centres_mm, radius_mm: float, *, grey: float = 2
         jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
         uu = (jj[..., None] + du).ravel()
         vv = (ii[..., None] + dv).ravel()
-        rays = _rays(cam, np.column_stack([uu, vv]))
+        rays = cam.rays(np.column_stack([uu, vv]))
         tr = _trace_spheres(cam.projection_centre_mm, rays, c, np.full(len(c), float(radius_mm)), np.full(len(c), float(grey)), float(background))
         vals[i0:i1, j0:j1] = tr.reshape(i1 - i0, j1 - j0, s * s)
     return _finish(vals.ravel(), cam, supersample, blur_px, noise_sigma, rng)
