@@ -1,0 +1,257 @@
+"""Second-order LSM (dapuzzo_nb.matching.lsm_quadratic) on exact data.
+
+Curved surface: a sphere (radius 60 mm, at the rig target) with a band-limited solid texture
+f(X) = 128 + Σ A cos(k·X + φ) (wavelengths 5-12 mm), point-sampled at the pixel centres of the
+validation-triplet centre (template) and left (search) cameras at scale 0.5 (320×240, ≈ 1 mm/px).
+Truth: template pixel → ray–sphere hit → left camera projection; exact local affine and second
+derivatives of that map by finite differences. Plane: a 2-D texture under an exact affine map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching import LSMParams, LSMStatus, match_points, prepare_image
+from dapuzzo_nb.matching import lsm_kernels as K
+from dapuzzo_nb.matching import lsm_quadratic as Q
+from dapuzzo_nb.synth.rigs import rig
+
+SPHERE_C = np.array([0.0, 0.0, 10.0])
+SPHERE_R = 60.0
+
+
+def _solid_texture(X, seed=3, n=24, lam=(5.0, 12.0)):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, X.shape[1]))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    k = d * (2 * np.pi / rng.uniform(*lam, n))[:, None]
+    ph = rng.uniform(0, 2 * np.pi, n)
+    return 128.0 + 60.0 / np.sqrt(n) * np.cos(X @ k.T + ph).sum(axis=1)
+
+
+def _sphere_hit(cam, uv):
+    d = cam.rays(uv)
+    oc = cam.projection_centre_mm - SPHERE_C
+    bb = d @ oc
+    disc = bb * bb - (oc @ oc - SPHERE_R**2)
+    t = -bb - np.sqrt(np.where(disc > 0, disc, np.nan))
+    return cam.projection_centre_mm + t[:, None] * d
+
+
+def _render_sphere(cam):
+    w, h = cam.size
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    X = _sphere_hit(cam, uv)
+    g = np.full(len(uv), 128.0)
+    ok = np.isfinite(X).all(axis=1)
+    g[ok] = _solid_texture(X[ok])
+    return g.reshape(h, w)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    left, centre = rig("validation-triplet", scale=0.5)[:2]
+    T = _render_sphere(centre)
+    S = _render_sphere(left)
+    uc, vc = centre.project(SPHERE_C[None])[0]
+    g = np.arange(-12, 13, 4.0)
+    tp = np.array([[round(uc) + a, round(vc) + b] for a in g for b in g])
+
+    def tmap(p):
+        return left.project(_sphere_hit(centre, p))
+
+    truth = tmap(tp)
+    e = 0.5
+    du = (tmap(tp + [e, 0]) - tmap(tp - [e, 0])) / (2 * e)
+    dv = (tmap(tp + [0, e]) - tmap(tp - [0, e])) / (2 * e)
+    ia = np.column_stack([du[:, 0], dv[:, 0], du[:, 1], dv[:, 1]])
+    e = 1.0
+    c0 = truth
+    duu = (tmap(tp + [e, 0]) - 2 * c0 + tmap(tp - [e, 0])) / e**2
+    dvv = (tmap(tp + [0, e]) - 2 * c0 + tmap(tp - [0, e])) / e**2
+    duv = (tmap(tp + [e, e]) - tmap(tp + [e, -e]) - tmap(tp + [-e, e]) + tmap(tp + [-e, -e])) / (4 * e**2)
+    # a3 a4 a5 b3 b4 b5 of the exact map: ½ ∂²u/∂x², ∂²u/∂x∂y, ½ ∂²u/∂y², same for v
+    quad = np.column_stack([0.5 * duu[:, 0], duv[:, 0], 0.5 * dvv[:, 0], 0.5 * duu[:, 1], duv[:, 1], 0.5 * dvv[:, 1]])
+    return dict(T=T, S=S, tp=tp, truth=truth, ia=ia, quad=quad)
+
+
+def _texture_2d(u, v):
+    X = np.stack([u.ravel(), v.ravel()], axis=1) * 1.0
+    return _solid_texture(X, seed=5, n=20, lam=(4.0, 10.0)).reshape(u.shape)
+
+
+@pytest.fixture(scope="module")
+def plane():
+    """Template T(u, v) = f(u, v); search S(q) = f(M⁻¹(q − t)): template p ↦ search M p + t exactly."""
+    M = np.array([[1.02, 0.03], [-0.04, 0.97]])
+    t = np.array([5.3, -2.7])
+    size = 120
+    uu, vv = np.meshgrid(np.arange(size, dtype=float), np.arange(size, dtype=float))
+    T = _texture_2d(uu, vv)
+    Mi = np.linalg.inv(M)
+    pu = Mi[0, 0] * (uu - t[0]) + Mi[0, 1] * (vv - t[1])
+    pv = Mi[1, 0] * (uu - t[0]) + Mi[1, 1] * (vv - t[1])
+    S = _texture_2d(pu, pv)
+    g = np.arange(24, 97, 8.0)
+    tp = np.array([[a, b] for a in g for b in g])
+    truth = tp @ M.T + t
+    ia = np.tile([M[0, 0], M[0, 1], M[1, 0], M[1, 1]], (len(tp), 1))
+    return dict(T=T, S=S, tp=tp, truth=truth, ia=ia)
+
+
+P13 = LSMParams(patch=13, max_sigma_xy=1.0)
+
+
+@pytest.mark.parametrize("interp", ["bspline3", "bilinear"])
+def test_affine_curvature_bias_removed_by_quadratic(sphere, interp):
+    s = sphere
+    ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"])
+    rq, quad = Q.match_points_quadratic(
+        s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"], return_quadratic=True
+    )
+    assert ra.accepted.all() and rq.accepted.all()
+    ea = np.median(ra.points - s["truth"], axis=0)  # bias (signed median) [px]
+    eq = np.median(rq.points - s["truth"], axis=0)
+    aq = np.median(np.abs(rq.points - s["truth"]), axis=0)
+    # the documented problem: affine LSM is biased on the curved surface (measured −0.095 px in u)
+    assert ea[0] < -0.05
+    assert np.abs(ea).max() > 0.03
+    # second order removes the bias: >= 10x smaller
+    assert np.abs(eq).max() < np.abs(ea).max() / 10
+    if interp == "bspline3":
+        assert aq.max() < 0.002  # exact up to the (tiny) B-spline interpolation error
+        # the estimated second-order coefficients are those of the exact map
+        assert np.allclose(quad, s["quad"], atol=2e-4), np.abs(quad - s["quad"]).max()
+        assert np.abs(s["quad"]).max() > 2e-3  # ... which really is curved
+    else:
+        # bilinear: the per-point interpolation error (S-curve) is left, amplified ~2x by the 6 extra
+        # parameters (measured median |e| 0.015 / 0.019 px vs affine 0.096 / 0.029 px)
+        assert aq.max() < 0.025
+        assert aq[0] < np.abs(ea[0]) / 4
+
+
+def test_patch_size_bias_grows_with_patch(sphere):
+    s = sphere
+    bias = []
+    for patch in (7, 21):
+        p = LSMParams(patch=patch, max_sigma_xy=1.0)
+        ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
+        rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
+        assert rq.accepted.all()
+        bias.append(np.median(ra.points[:, 0] - s["truth"][:, 0]))
+        assert np.median(np.abs(rq.points - s["truth"])) < 0.002
+    # ∝ patch²: (21/7)² = 9 (measured −0.024 and −0.259 px)
+    assert 6 < bias[1] / bias[0] < 13
+
+
+def test_sigma_honest_under_noise(sphere):
+    s = sphere
+    r0 = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation="bilinear", init_affine=s["ia"])
+    rng = np.random.default_rng(11)
+    err, sig = [], []
+    for _ in range(4):
+        Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
+        Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
+        r = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bilinear", init_affine=s["ia"])
+        ok = r.accepted & r0.accepted
+        err.append((r.points - r0.points)[ok])
+        sig.append(r.sigma_xy[ok])
+    err = np.concatenate(err)
+    sig = np.concatenate(sig)
+    assert len(err) > 150
+    ratio = err.std(axis=0) / np.sqrt((sig**2).mean(axis=0))
+    assert np.all((ratio > 0.75) & (ratio < 1.35)), ratio
+
+
+def test_plane_unbiased_and_precision_cost(plane):
+    s = plane
+    rq, quad = Q.match_points_quadratic(
+        s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"], return_quadratic=True
+    )
+    assert rq.accepted.all()
+    err = np.abs(rq.points - s["truth"])
+    # B-spline interpolation error of the 4-10 px texture (affine kernel: median 0.0007, max 0.0023 px)
+    assert np.median(err) < 0.002 and err.max() < 0.01
+    assert np.abs(quad).max() < 5e-4 and np.median(np.abs(quad)) < 1e-4  # sphere: up to > 2e-3
+    assert np.allclose(rq.affine[:, [1, 2, 4, 5]], s["ia"], atol=2e-3)
+    # precision under noise: the 6 extra parameters cost precision. With a uniform patch the variance
+    # inflation of the centre by x², y² (mean h²/3) is 1 + 2·<x²>²/var(x²) = 3.55 for 13 px: σ ×1.88
+    rng = np.random.default_rng(4)
+    Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
+    Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
+    rq = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"])
+    ra = match_points(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"])
+    assert rq.accepted.all() and ra.accepted.all()
+    ratio = np.median(rq.sigma_xy, axis=0) / np.median(ra.sigma_xy, axis=0)
+    assert np.all((ratio > 1.4) & (ratio < 2.3)), ratio
+    # still unbiased with noise: mean error within 3 standard errors
+    e = rq.points - s["truth"]
+    assert np.all(np.abs(e.mean(axis=0)) < 3 * e.std(axis=0) / np.sqrt(len(e)) + 1e-3)
+
+
+def _cfg(order, patch=13, interp=K.INTERP_BSPLINE3):
+    cfg = LSMParams(patch=patch, max_sigma_xy=1.0).config("bilinear")
+    cfg[K.CFG_INTERP] = interp
+    cfg[K.CFG_EPI_WEIGHT] = 0.0
+    cfg[Q.CFG_WARP_ORDER] = order
+    return cfg
+
+
+def test_dispatcher_and_workspace(sphere):
+    s = sphere
+    T = prepare_image(s["T"], "bspline3")
+    S = prepare_image(s["S"], "bspline3")
+    ws = np.empty(Q.workspace_size_quadratic(6, 6))
+    assert len(ws) >= K.workspace_size(6, 6)
+    epi = np.zeros(4)
+    k = 10
+    init = np.array([s["truth"][k, 0], s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1], s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0])
+    tu, tv = map(float, s["tp"][k])
+    for order in (0.0, 1.0):
+        o1 = np.empty(K.N_OUT)
+        o2 = np.empty(K.N_OUT)
+        st = Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(order), epi, o1, ws)
+        K.lsm_point_ws(T, S, tu, tv, init, _cfg(order), epi, o2, np.empty(K.workspace_size(6, 6)))
+        assert st == 0 and np.array_equal(o1, o2)
+    o_aff = o1
+    o1 = np.empty(K.N_OUT)
+    o2 = np.empty(K.N_OUT)
+    oq = np.empty(6)
+    st = Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(2.0), epi, o1, ws)
+    Q.lsm_point_quadratic_ws2(T, S, tu, tv, init, _cfg(2.0), epi, o2, oq, np.empty(len(ws)))
+    assert st == 0 and np.array_equal(o1, o2)
+    assert np.abs(o1[[K.OUT_U, K.OUT_V]] - s["truth"][k]).max() < 0.003
+    assert np.abs(oq - s["quad"][k]).max() < 3e-4
+    assert abs(o_aff[K.OUT_U] - s["truth"][k, 0]) > 0.03  # the affine order at the same point is biased
+    assert Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(3.0), epi, o1, ws) == LSMStatus.INVALID_INPUT
+    # too small a workspace is refused, not overrun
+    assert Q.lsm_point_quadratic_ws(T, S, tu, tv, init, _cfg(2.0), epi, o1, np.empty(100)) == LSMStatus.INVALID_INPUT
+    assert np.isnan(o1[K.OUT_U])
+
+
+def test_failure_statuses(plane):
+    s = plane
+    flat = np.full((60, 60), 100.0)
+    r = Q.match_points_quadratic(flat, flat, [[30, 30]], [[30, 30]])
+    assert r.status[0] == LSMStatus.SINGULAR and r.n_params[0] == 0
+    r = Q.match_points_quadratic(s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]])
+    assert list(r.status) == [LSMStatus.TEMPLATE_BORDER, LSMStatus.LEFT_IMAGE, LSMStatus.INVALID_INPUT]
+    # a texture varying along u only: v not determinable -> SINGULAR; with a 35° epipolar line accepted
+    uu, vv = np.meshgrid(np.arange(80.0), np.arange(80.0))
+    stripes = 128 + 40 * np.cos(2 * np.pi * uu / 7.0) + 20 * np.cos(2 * np.pi * uu / 4.3 + 1.0)
+    shifted = 128 + 40 * np.cos(2 * np.pi * (uu - 0.4) / 7.0) + 20 * np.cos(2 * np.pi * (uu - 0.4) / 4.3 + 1.0)
+    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]])
+    assert r.status[0] == LSMStatus.SINGULAR
+    a = np.deg2rad(35.0)
+    epi = np.array([[40.4, 40.0, np.cos(a), np.sin(a)]])
+    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3")
+    assert r.status[0] == LSMStatus.ACCEPTED
+    assert np.abs(r.points[0] - [40.4, 40.0]).max() < 0.02
+    assert r.n_params[0] < 14  # the v-terms are suppressed
+    with pytest.raises(InputError, match="init_affine"):
+        Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], init_affine=np.ones((2, 4)))
+    with pytest.raises(InputError, match="approx_points"):
+        Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"][:3])
