@@ -79,3 +79,24 @@ def test_measure_without_calibration(session_dir, tmp_path, capsys):
 
     df = pd.read_csv(out.with_suffix(".csv"))
     assert len(df) > 400 and {"u_centre", "v_centre", "u_left", "u_right", "status_left"} <= set(df.columns)
+
+
+def test_partial_results_written_as_it_goes(session_dir, tmp_path):
+    from dapuzzo_nb.matching.dense import measure_session
+    from dapuzzo_nb.surface import PointCloudWriter
+
+    part = tmp_path / "partial.csv"
+    sizes = []
+
+    def cb(grid, fraction):
+        sizes.append(part.stat().st_size if part.exists() else 0)
+
+    m = measure_session(session_dir, step=3, seeds="auto", roi="auto", callback=cb, partial_path=part)
+    assert len(sizes) >= 2 and sizes[-1] > sizes[0] >= 0
+    w = PointCloudWriter(part, resume=True)
+    got = w.read()
+    w.close()
+    # the partial file holds every matched point (before the filters), intersected chunk by chunk
+    assert len(w.chunks_done) >= 2 and len(got) >= len(m.cloud) and len(got) <= 1.2 * len(m.cloud)
+    d = (got.xyz - P0) @ NORMAL
+    assert np.abs(d).mean() < 0.1

@@ -1,7 +1,8 @@
 """``dapuzzo measure SESSION``: dense multi-image matching and surface measurement of one frame.
 
 Fully automatic by default (automatic seeds, ROI where the template sees the other cameras'
-overlap); writes the cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and a JSON of statistics, prints a
+overlap); while matching, the points found so far go chunk by chunk to ``<out>.partial.csv``
+(kept if the run is interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and a JSON of statistics, prints a
 progress bar and the table 6.1 row. Without calibration the matching runs unconstrained and the 2-D
 correspondences are written as CSV.
 """
@@ -71,10 +72,15 @@ def run(args) -> int:
             bar.update(pct - state["done"])
             state["done"] = pct
 
+    frame = args.frame if args.frame is not None else (session.frames[0] if session.frames else None)
+    if out is None:
+        out = session.path / "measure" / f"frame_{frame if frame is not None else 0:06d}.ply"
+    partial = out.parent / (out.stem + ".partial.csv")
+    out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MatchingWarning)
         m = measure_session(session, frame=args.frame, template=args.template, params=args.preset, step=args.step,
-                            roi=roi, seeds=seeds, min_images=args.min_images, callback=callback)
+                            roi=roi, seeds=seeds, min_images=args.min_images, callback=callback, partial_path=partial)
     if state["done"] < 100:
         bar.update(100 - state["done"])
     bar.close()
@@ -85,8 +91,6 @@ def run(args) -> int:
             seen.add(text)
             print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
     dense = m.dense
-    if out is None:
-        out = session.path / "measure" / f"frame_{m.frame:06d}.ply"
     stats = {
         "session": str(session.path),
         "frame": m.frame,
@@ -125,6 +129,9 @@ def run(args) -> int:
             (write_obj if mp.suffix.lower() == ".obj" else write_vrml)(mp, mesh)
             stats["mesh"] = str(mp)
             print(f"mesh written to {mp}")
+    for p in (partial, Path(str(partial) + ".chunks")):  # the complete result is written: drop the partial one
+        if p.exists():
+            p.unlink()
     if args.json:
         jp = Path(args.json)
         jp.parent.mkdir(parents=True, exist_ok=True)

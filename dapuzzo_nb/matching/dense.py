@@ -329,13 +329,16 @@ def measure_session(
     min_images: int | None = None,
     variance: str = "a-priori",
     callback=None,
+    partial_path=None,
 ) -> SessionMeasurement:
     """Dense surface measurement of one frame of a session folder (docs/formats.md).
 
     roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
     seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
     template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
-    step: pixel shift [px] overriding the preset's. Without calibration the matching runs unconstrained
+    step: pixel shift [px] overriding the preset's. partial_path: a CSV that receives the points
+    (intersected, before the filters) chunk by chunk while the growing runs, so that a long run keeps
+    what it matched (:class:`~dapuzzo_nb.surface.PointCloudWriter`). Without calibration the matching runs unconstrained
     and ``cloud`` is None.
     """
     from pathlib import Path
@@ -407,13 +410,39 @@ def measure_session(
         seed_tp = np.asarray(sd.points[template], float)
         given = np.stack([np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others])
         mode = sd.mode
-    dense = match_dense(
-        tmpl, search,
-        template_camera=cams[0] if cams else None,
-        search_cameras=list(cams[1:]) if cams else None,
-        params=params, seeds=seed_tp, seeds_given=given, seed_mode=mode,
-        roi_polygon=polygon, min_images=min_images, callback=callback, names=(template, others),
-    )
+    writer = None
+    user_callback = callback
+    if partial_path is not None and cams is not None:
+        from dapuzzo_nb.surface import PointCloudWriter
+        from dapuzzo_nb.surface.from_matches import cloud_from_matches
+
+        writer = PointCloudWriter(partial_path, resume=False)
+        written = {"mask": None, "chunk": 0}
+
+        def callback(grid, fraction):  # noqa: F811 - wraps the user's callback
+            new = grid.matched if written["mask"] is None else grid.matched & ~written["mask"]
+            written["mask"] = grid.matched.copy()
+            if new.any():
+                sub = GrowResult(grid.grid_u, grid.grid_v, np.where(new, 0, -2), grid.out, grid.region, grid.order,
+                                 grid.depth_mm, grid.evaluations)
+                tp_new, multi_new = _grid_to_multi(sub)
+                c, _ = cloud_from_matches(cams[0], list(cams[1:]), tp_new, multi_new, variance=variance)
+                if len(c):
+                    writer.append(c, chunk=written["chunk"])
+                written["chunk"] += 1
+            if user_callback is not None:
+                user_callback(grid, fraction)
+    try:
+        dense = match_dense(
+            tmpl, search,
+            template_camera=cams[0] if cams else None,
+            search_cameras=list(cams[1:]) if cams else None,
+            params=params, seeds=seed_tp, seeds_given=given, seed_mode=mode,
+            roi_polygon=polygon, min_images=min_images, callback=callback, names=(template, others),
+        )
+    finally:
+        if writer is not None:
+            writer.close()
     cloud = inter = None
     if cams is not None and dense.n_points:
         colour_img = session.image(template, frame, grey=False, dtype=None)
