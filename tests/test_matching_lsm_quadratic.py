@@ -145,6 +145,12 @@ def test_patch_size_bias_grows_with_patch(sphere):
         assert np.median(np.abs(rq.points - s["truth"])) < 0.002
     # ∝ patch²: (21/7)² = 9 (measured −0.024 and −0.259 px)
     assert 6 < bias[1] / bias[0] < 13
+    # small patch + bilinear (49 pixels for 14 parameters): the forward iteration falls into a 2-cycle
+    # unless reversing steps are halved; with the damping every point converges in a few iterations
+    p = LSMParams(patch=7, max_sigma_xy=1.0)
+    rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bilinear", init_affine=s["ia"])
+    assert rq.accepted.all() and rq.iterations.mean() < 8
+    assert np.median(np.abs(rq.points - s["truth"])) < 0.04
 
 
 def test_sigma_honest_under_noise(sphere):

@@ -299,6 +299,8 @@ def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_q
     n_used = 0
     it = 0
     big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
+    du_prev = 0.0
+    dv_prev = 0.0
     while it < max_iter:
         it += 1
         # resample the search patch with a one-pixel frame at the quadratic positions
@@ -411,8 +413,15 @@ def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_q
         if n_used < 0:
             status = ST_SINGULAR
             break
+        # a step that reverses the previous shift step (a 2-cycle, typical of forward Gauss-Newton on
+        # bilinear resampling with few pixels per parameter) is halved: lands near the fixed point
+        if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
+            for r in range(m):
+                dx[r] *= 0.5
         du = dx[0]
         dv = dx[1]
+        du_prev = du
+        dv_prev = dv
         da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
         for r in range(8, m):
             da = max(da, hs * abs(dx[r]))
