@@ -217,3 +217,24 @@ def test_filters_remove_blunders_and_folds():
     st2 = st.copy()
     st2[2, 10] = 5
     assert grid_regularization(st2, out, 2)[1, 11] == ST_FILTER_GRID  # one neighbour left: removed
+
+
+def test_any_rig_sizes_and_names():
+    """Five cameras (face rig) and a stereo pair of two different image sizes, other camera names."""
+    five = rig("face-five", scale=0.4)  # 256 x 192
+    imgs = _plane_images(five, seed=5)
+    r = match_dense(imgs[2], [imgs[j] for j in (0, 1, 3, 4)], template_camera=five[2],
+                    search_cameras=[five[j] for j in (0, 1, 3, 4)], params=dense_preset("dummy", pixel_shift=3))
+    assert r.search_names == ("cam1", "cam2", "cam4", "cam5") and r.n_points > 300
+    assert (r.multi.status == 0).all()  # every point matched in all four search images
+    cloud, _ = cloud_from_dense(r, five[2], [five[j] for j in (0, 1, 3, 4)])
+    assert np.abs(_plane_distance(cloud.xyz)).mean() < 0.1
+    # a pair: template 320 x 240, search camera 384 x 288 (other sensor), renamed
+    a = rig("validation-triplet", scale=0.5)[1].replace(name="A")
+    b = rig("validation-triplet", scale=0.6)[2].replace(name="B")
+    ia, ib = _plane_images([a, b], seed=6)
+    assert ib.shape == (288, 384)
+    r2 = match_dense(ia, [ib], template_camera=a, search_cameras=[b], params=dense_preset("dummy", pixel_shift=3))
+    ok = r2.multi.status[0] == 0
+    err = np.linalg.norm(r2.multi.points[0][ok] - _truth_uv(a, b, r2.template_points[ok]), axis=1)
+    assert r2.n_points > 1000 and np.median(err) < 0.05
