@@ -75,16 +75,27 @@ def sgbm(cams, imgs, head, t=0, s=1):
                                     uniquenessRatio=5, mode=cv2.STEREO_SGBM_MODE_HH)
     t0 = time.perf_counter()
     disp = matcher.compute(L, Rr).astype(np.float32) / 16.0
-    pts = cv2.reprojectImageTo3D(disp, Q)
     dt = time.perf_counter() - t0
-    ok = disp > -128
-    X = pts[ok].reshape(-1, 3).astype(np.float64)
-    Xc = X @ R1  # rectified frame of the first camera -> its camera frame
-    Xo = (Xc - a.t) @ a.R  # -> object space
+    # back to the original (distorted) pixels through the rectification maps, then our own forward
+    # intersection with the thesis cameras (no frame conversions to get wrong)
+    vv, uu = np.nonzero(disp > -128)
+    if P2[0, 3] >= 0:  # the pair was swapped for SGBM
+        raise RuntimeError("unexpected rectification order")
+    ua = np.c_[m1[0][vv, uu], m1[1][vv, uu]].astype(np.float64)
+    xs = (uu - disp[vv, uu]).astype(np.float32)
+    from scipy.ndimage import map_coordinates
+
+    coords = np.vstack([vv.astype(np.float64), xs.astype(np.float64)])
+    ub = np.c_[map_coordinates(m2[0], coords, order=1), map_coordinates(m2[1], coords, order=1)].astype(np.float64)
+    from dapuzzo_nb.surface import forward_intersection
+
+    inter = forward_intersection([cams[t], cams[s]], np.stack([ua, ub], axis=1), 1.0, blunder_mm=None)
+    Xo = inter.xyz[np.isfinite(inter.xyz).all(axis=1)]
     Xo = Xo[np.linalg.norm(Xo - head.centre_object_mm, axis=1) < head.bounding_radius_mm + 5.0]
     d = head.implicit_value(Xo)  # radial distance [mm] (signed_distance does not converge far off the surface)
     good = np.abs(d) < 50
-    return dt, int(good.sum()), float(np.abs(d[good]).mean()), float((np.abs(d[good]) > 1).mean())
+    dg = np.abs(d[good])
+    return dt, int(good.sum()), float(dg.mean()), float(np.median(dg)), float((dg > 1).mean())
 
 
 def main(argv=None):
@@ -115,8 +126,9 @@ def main(argv=None):
         print(f"pixel shift {ps}: points {len(cloud)}, first run {times[0]:.2f} s, warm {times[1]:.2f} s "
               f"({r.timings_s}), coverage {100 * cov:.1f} % of {(sees & r.roi_mask).sum()} all-see ROI pixels, "
               f"mean|d| {m:.4f} mm, blunders {100 * bl:.3f} %, median |d|/sigma_n {ratio:.3f}, sigma mean {cloud.sigma.mean():.4f} mm")
-    dt, n, md, bl = sgbm(cams, imgs, head)
-    print(f"OpenCV StereoSGBM (left/centre rectified, HH, block 5): {dt:.2f} s, {n} points, mean|d| {md:.3f} mm, blunders {100 * bl:.2f} %")
+    dt, n, md, med, bl = sgbm(cams, imgs, head)
+    print(f"OpenCV StereoSGBM (left/centre rectified, HH, block 5, unfiltered, points within the head's sphere): {dt:.2f} s, "
+          f"{n} points, mean|d| {md:.3f} mm, median |d| {med:.3f} mm, |d| > 1 mm {100 * bl:.2f} %")
 
 
 if __name__ == "__main__":
