@@ -153,14 +153,24 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
 def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_big, tmp, init, epi):
     """LSM of one template point (tu, tv) [px] in every search image, started from the parent's results
     ``pout`` (k, N_OUT) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT); returns the number of
-    accepted search images. cfgs (4, N_CFG): normal, bigger, normal without / bigger without epipolar line."""
+    accepted search images (images after a failure that leaves fewer than ctrl[C_MINOK] reachable are
+    not tried: status SEARCH_FAILED). cfgs (4, N_CFG): normal, bigger, normal without / bigger without epipolar line."""
     k = srch.shape[0]
     n_ok = 0
     has_cam = ctrl[C_HASCAM] > 0.5
     hxb = cfgs[1, K.CFG_HALF_X]
     hyb = cfgs[1, K.CFG_HALF_Y]
+    min_ok = int(ctrl[C_MINOK])
     for j in range(k):
         o = out[j]
+        if n_ok + (k - j) < min_ok:
+            # the node cannot reach min_ok any more: the remaining images are not tried
+            for q in range(K.N_OUT):
+                o[q] = np.nan
+            o[K.OUT_STATUS] = ST_NO_PARENT
+            o[K.OUT_ITER] = 0.0
+            o[K.OUT_N_PARAMS] = 0.0
+            continue
         if pout[j, K.OUT_STATUS] == 0.0:
             _predict(pout[j], dx, dy, init)
         elif not (has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init)):
