@@ -450,4 +450,4 @@ def measure_session(
     return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
 
 
-__all__ = ["DenseResult", "SessionMeasurement", "measure_session", "default_template", "MatchingWarning", "match_dense", "cloud_from_dense", "status_summary", "K"]
+__all__ = ["DenseResult", "SessionMeasurement", "measure_session", "default_template", "MatchingWarning", "match_dense", "cloud_from_dense", "status_summary"]
