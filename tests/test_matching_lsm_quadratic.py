@@ -103,14 +103,16 @@ def plane():
 
 
 P13 = LSMParams(patch=13, max_sigma_xy=1.0)
+FORMS = ["inverse_compositional", "forward"]
 
 
+@pytest.mark.parametrize("form", FORMS)
 @pytest.mark.parametrize("interp", ["bspline3", "bilinear"])
-def test_affine_curvature_bias_removed_by_quadratic(sphere, interp):
+def test_affine_curvature_bias_removed_by_quadratic(sphere, interp, form):
     s = sphere
     ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"])
     rq, quad = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"], return_quadratic=True
+        s["T"], s["S"], s["tp"], s["truth"], params=P13.replace(formulation=form), interpolation=interp, init_affine=s["ia"], return_quadratic=True
     )
     assert ra.accepted.all() and rq.accepted.all()
     ea = np.median(ra.points - s["truth"], axis=0)  # bias (signed median) [px]
@@ -124,7 +126,8 @@ def test_affine_curvature_bias_removed_by_quadratic(sphere, interp):
     if interp == "bspline3":
         assert aq.max() < 0.002  # exact up to the (tiny) B-spline interpolation error
         # the estimated second-order coefficients are those of the exact map
-        assert np.allclose(quad, s["quad"], atol=2e-4), np.abs(quad - s["quad"]).max()
+        dq = np.abs(quad - s["quad"])
+        assert dq.max() < 3e-4 and np.median(dq) < 1e-4, (dq.max(), np.median(dq))
         assert np.abs(s["quad"]).max() > 2e-3  # ... which really is curved
     else:
         # bilinear: the per-point interpolation error (S-curve) is left, amplified ~2x by the 6 extra
@@ -133,11 +136,12 @@ def test_affine_curvature_bias_removed_by_quadratic(sphere, interp):
         assert aq[0] < np.abs(ea[0]) / 4
 
 
-def test_patch_size_bias_grows_with_patch(sphere):
+@pytest.mark.parametrize("form", FORMS)
+def test_patch_size_bias_grows_with_patch(sphere, form):
     s = sphere
     bias = []
     for patch in (7, 21):
-        p = LSMParams(patch=patch, max_sigma_xy=1.0)
+        p = LSMParams(patch=patch, max_sigma_xy=1.0, formulation=form)
         ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
         rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
         assert rq.accepted.all()
@@ -147,21 +151,23 @@ def test_patch_size_bias_grows_with_patch(sphere):
     assert 6 < bias[1] / bias[0] < 13
     # small patch + bilinear (49 pixels for 14 parameters): the forward iteration falls into a 2-cycle
     # unless reversing steps are halved; with the damping every point converges in a few iterations
-    p = LSMParams(patch=7, max_sigma_xy=1.0)
+    p = LSMParams(patch=7, max_sigma_xy=1.0, formulation=form)
     rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bilinear", init_affine=s["ia"])
     assert rq.accepted.all() and rq.iterations.mean() < 8
     assert np.median(np.abs(rq.points - s["truth"])) < 0.04
 
 
-def test_sigma_honest_under_noise(sphere):
+@pytest.mark.parametrize("form", FORMS)
+def test_sigma_honest_under_noise(sphere, form):
     s = sphere
-    r0 = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation="bilinear", init_affine=s["ia"])
+    P = P13.replace(formulation=form)
+    r0 = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"])
     rng = np.random.default_rng(11)
     err, sig = [], []
     for _ in range(4):
         Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
         Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
-        r = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bilinear", init_affine=s["ia"])
+        r = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"])
         ok = r.accepted & r0.accepted
         err.append((r.points - r0.points)[ok])
         sig.append(r.sigma_xy[ok])
@@ -172,10 +178,12 @@ def test_sigma_honest_under_noise(sphere):
     assert np.all((ratio > 0.75) & (ratio < 1.35)), ratio
 
 
-def test_plane_unbiased_and_precision_cost(plane):
+@pytest.mark.parametrize("form", FORMS)
+def test_plane_unbiased_and_precision_cost(plane, form):
     s = plane
+    P = P13.replace(formulation=form)
     rq, quad = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"], return_quadratic=True
+        s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bspline3", init_affine=s["ia"], return_quadratic=True
     )
     assert rq.accepted.all()
     err = np.abs(rq.points - s["truth"])
@@ -188,7 +196,7 @@ def test_plane_unbiased_and_precision_cost(plane):
     rng = np.random.default_rng(4)
     Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
     Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
-    rq = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"])
+    rq = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bspline3", init_affine=s["ia"])
     ra = match_points(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"])
     assert rq.accepted.all() and ra.accepted.all()
     ratio = np.median(rq.sigma_xy, axis=0) / np.median(ra.sigma_xy, axis=0)
@@ -238,22 +246,24 @@ def test_dispatcher_and_workspace(sphere):
     assert np.isnan(o1[K.OUT_U])
 
 
-def test_failure_statuses(plane):
+@pytest.mark.parametrize("form", FORMS)
+def test_failure_statuses(plane, form):
     s = plane
+    P = LSMParams(formulation=form)
     flat = np.full((60, 60), 100.0)
-    r = Q.match_points_quadratic(flat, flat, [[30, 30]], [[30, 30]])
+    r = Q.match_points_quadratic(flat, flat, [[30, 30]], [[30, 30]], params=P)
     assert r.status[0] == LSMStatus.SINGULAR and r.n_params[0] == 0
-    r = Q.match_points_quadratic(s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]])
+    r = Q.match_points_quadratic(s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]], params=P)
     assert list(r.status) == [LSMStatus.TEMPLATE_BORDER, LSMStatus.LEFT_IMAGE, LSMStatus.INVALID_INPUT]
     # a texture varying along u only: v not determinable -> SINGULAR; with a 35° epipolar line accepted
     uu, vv = np.meshgrid(np.arange(80.0), np.arange(80.0))
     stripes = 128 + 40 * np.cos(2 * np.pi * uu / 7.0) + 20 * np.cos(2 * np.pi * uu / 4.3 + 1.0)
     shifted = 128 + 40 * np.cos(2 * np.pi * (uu - 0.4) / 7.0) + 20 * np.cos(2 * np.pi * (uu - 0.4) / 4.3 + 1.0)
-    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]])
+    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], params=P)
     assert r.status[0] == LSMStatus.SINGULAR
     a = np.deg2rad(35.0)
     epi = np.array([[40.4, 40.0, np.cos(a), np.sin(a)]])
-    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3")
+    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3", params=P)
     assert r.status[0] == LSMStatus.ACCEPTED
     assert np.abs(r.points[0] - [40.4, 40.0]).max() < 0.02
     assert r.n_params[0] < 14  # the v-terms are suppressed

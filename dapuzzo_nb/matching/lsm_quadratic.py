@@ -8,8 +8,10 @@ correlation is the second-order shape function (Lu & Cary 2000):
     u = a0 + a1 x + a2 y + a3 x² + a4 x y + a5 y²,   v = b0 + b1 x + b2 y + b3 x² + b4 x y + b5 y²,
     f(x, y) − e = rs + rt · g(u, v)
 
-(x, y template offsets [px]; 12 geometric + 2 radiometric parameters), solved here in the forward
-(Gruen) formulation with search-image gradients and the conventions of
+(x, y template offsets [px]; 12 geometric + 2 radiometric parameters), solved as selected by
+``cfg[CFG_FORMULATION]``: forward (Gruen; search-image gradients, additive update) or inverse
+compositional (IC-GN2 of DIC, Gao et al. 2015: template gradients, constant 14×14 Hessian, warp update
+W ← W ∘ W(Δp)⁻¹ with 6×6 second-order warp matrices; the default, ≈ 2× faster), with the conventions of
 :func:`dapuzzo_nb.matching.lsm_kernels.lsm_point_ws` (same arguments, ``cfg``/``out``/``epi`` layout,
 status codes and quality checks; docs/lsm.md).
 
@@ -34,6 +36,7 @@ from dapuzzo_nb.matching.lsm_kernels import (
     CFG_CONV_SHIFT,
     CFG_DET_TOL,
     CFG_EPI_WEIGHT,
+    CFG_FORMULATION,
     CFG_HALF_X,
     CFG_HALF_Y,
     CFG_INTERP,
@@ -47,6 +50,8 @@ from dapuzzo_nb.matching.lsm_kernels import (
     CFG_USE_RAD_SCALE,
     CFG_USE_RAD_SHIFT,
     CFG_USE_SHIFT,
+    FORM_FORWARD,
+    INTERP_BILINEAR,
     INTERP_BSPLINE3,
     N_CFG,
     N_OUT,
@@ -177,7 +182,7 @@ def _shift_cofactors_m(L, active, e, y, m):
 def _core_size(hx, hy):
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
-    return nf + (N_PARAMS + 2) * n + 2 * N_PARAMS * N_PARAMS + 7 * N_PARAMS
+    return 2 * nf + (N_PARAMS + 2) * n + 3 * N_PARAMS * N_PARAMS + 7 * N_PARAMS + 84
 
 
 @njit(cache=True, nogil=True)
@@ -188,13 +193,22 @@ def workspace_size_quadratic(hx, hy):
 
 
 # ---- the single-point matcher --------------------------------------------------------------------
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True)
 def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
-    """Quadratic-warp forward LSM of one point; ``out`` as lsm_point_ws, ``out_quad`` = a3 a4 a5 b3 b4 b5.
+    """Quadratic-warp LSM of one point; ``out`` as lsm_point_ws, ``out_quad`` = a3 a4 a5 b3 b4 b5.
 
     ``init`` float64[8] a0 a1 a2 b0 b1 b2 rs rt (the quadratic terms start at 0); ``ws`` float64 of
-    length >= workspace_size_quadratic(hx, hy) - 6. Returns the status code.
+    length >= workspace_size_quadratic(hx, hy) - 6. ``cfg[CFG_FORMULATION]``: forward (Gruen) or
+    inverse compositional (constant Hessian). Returns the status code.
     """
+    if int(cfg[CFG_FORMULATION]) == FORM_FORWARD:
+        return _quadratic_forward(template, search, tu, tv, init, cfg, epi, out, out_quad, ws)
+    return _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _quadratic_forward(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
+    """Forward (Gruen) quadratic LSM: search-image gradients, additive update."""
     for k in range(N_OUT):
         out[k] = np.nan
     for k in range(N_QUAD_OUT):
@@ -508,6 +522,438 @@ def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_q
 
 
 @njit(cache=True, nogil=True)
+def _compose_inverse(a, d, Mm, Mi):
+    """a (12: a0..a5, b0..b5 as u = a0 + a1 x + a2 y + a3 x² + a4 xy + a5 y²) ← W(a) ∘ W_Δ⁻¹.
+
+    W_Δ: x → x + Δu, y → y + Δv with d = (Δa0, Δb0, Δa1, Δa2, Δb1, Δb2, ·, ·, Δa3, Δa4, Δa5, Δb3, Δb4, Δb5)
+    (the normal-equation order). Second-order warps as 6×6 matrices on ξ = (x², xy, y², x, y, 1)
+    (truncated to second order; Gao et al. 2015); exact at convergence (Δ = 0). Returns False if
+    W_Δ is degenerate.
+    """
+    # coefficients of u' = x + Δu, v' = y + Δv in the basis (x², xy, y², x, y, 1)
+    A1, A2, A3, A4, A5, A6 = d[8], d[9], d[10], 1.0 + d[2], d[3], d[0]
+    B1, B2, B3, B4, B5, B6 = d[11], d[12], d[13], d[4], 1.0 + d[5], d[1]
+    if not (A4 * B5 - A5 * B4 > 0.0625):
+        return False
+    # row u'²
+    Mm[0, 0] = A4 * A4 + 2.0 * A1 * A6
+    Mm[0, 1] = 2.0 * A4 * A5 + 2.0 * A2 * A6
+    Mm[0, 2] = A5 * A5 + 2.0 * A3 * A6
+    Mm[0, 3] = 2.0 * A4 * A6
+    Mm[0, 4] = 2.0 * A5 * A6
+    Mm[0, 5] = A6 * A6
+    # row u'v'
+    Mm[1, 0] = A4 * B4 + A1 * B6 + B1 * A6
+    Mm[1, 1] = A4 * B5 + A5 * B4 + A2 * B6 + B2 * A6
+    Mm[1, 2] = A5 * B5 + A3 * B6 + B3 * A6
+    Mm[1, 3] = A4 * B6 + B4 * A6
+    Mm[1, 4] = A5 * B6 + B5 * A6
+    Mm[1, 5] = A6 * B6
+    # row v'²
+    Mm[2, 0] = B4 * B4 + 2.0 * B1 * B6
+    Mm[2, 1] = 2.0 * B4 * B5 + 2.0 * B2 * B6
+    Mm[2, 2] = B5 * B5 + 2.0 * B3 * B6
+    Mm[2, 3] = 2.0 * B4 * B6
+    Mm[2, 4] = 2.0 * B5 * B6
+    Mm[2, 5] = B6 * B6
+    Mm[3, 0], Mm[3, 1], Mm[3, 2], Mm[3, 3], Mm[3, 4], Mm[3, 5] = A1, A2, A3, A4, A5, A6
+    Mm[4, 0], Mm[4, 1], Mm[4, 2], Mm[4, 3], Mm[4, 4], Mm[4, 5] = B1, B2, B3, B4, B5, B6
+    for c in range(5):
+        Mm[5, c] = 0.0
+    Mm[5, 5] = 1.0
+    # Gauss-Jordan inverse with partial pivoting
+    for i in range(6):
+        for j in range(6):
+            Mi[i, j] = 1.0 if i == j else 0.0
+    for c in range(6):
+        piv = c
+        best = abs(Mm[c, c])
+        for r in range(c + 1, 6):
+            if abs(Mm[r, c]) > best:
+                best = abs(Mm[r, c])
+                piv = r
+        if not (best > 1e-12):
+            return False
+        if piv != c:
+            for j in range(6):
+                t = Mm[c, j]
+                Mm[c, j] = Mm[piv, j]
+                Mm[piv, j] = t
+                t = Mi[c, j]
+                Mi[c, j] = Mi[piv, j]
+                Mi[piv, j] = t
+        inv = 1.0 / Mm[c, c]
+        for j in range(6):
+            Mm[c, j] *= inv
+            Mi[c, j] *= inv
+        for r in range(6):
+            if r != c:
+                f = Mm[r, c]
+                if f != 0.0:
+                    for j in range(6):
+                        Mm[r, j] -= f * Mm[c, j]
+                        Mi[r, j] -= f * Mi[c, j]
+    # new rows: (a3 a4 a5 a1 a2 a0) · Mi and (b3 b4 b5 b1 b2 b0) · Mi
+    ru0, ru1, ru2, ru3, ru4, ru5 = a[3], a[4], a[5], a[1], a[2], a[0]
+    rv0, rv1, rv2, rv3, rv4, rv5 = a[9], a[10], a[11], a[7], a[8], a[6]
+    for j in range(6):  # Mm (now the identity) holds the new rows
+        Mm[0, j] = ru0 * Mi[0, j] + ru1 * Mi[1, j] + ru2 * Mi[2, j] + ru3 * Mi[3, j] + ru4 * Mi[4, j] + ru5 * Mi[5, j]
+        Mm[1, j] = rv0 * Mi[0, j] + rv1 * Mi[1, j] + rv2 * Mi[2, j] + rv3 * Mi[3, j] + rv4 * Mi[4, j] + rv5 * Mi[5, j]
+    a[3], a[4], a[5], a[1], a[2], a[0] = Mm[0, 0], Mm[0, 1], Mm[0, 2], Mm[0, 3], Mm[0, 4], Mm[0, 5]
+    a[9], a[10], a[11], a[7], a[8], a[6] = Mm[1, 0], Mm[1, 1], Mm[1, 2], Mm[1, 3], Mm[1, 4], Mm[1, 5]
+    return True
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
+    """Inverse compositional quadratic LSM (IC-GN2): template gradients, constant Hessian, W ← W ∘ W_Δ⁻¹.
+
+    Radiometry as the affine IC kernel: g = α f + β on the template side, N = D H0 D; reported back as
+    rt = 1/α, rs = −β/α.
+    """
+    for k in range(N_OUT):
+        out[k] = np.nan
+    for k in range(N_QUAD_OUT):
+        out_quad[k] = np.nan
+    out[OUT_ITER] = 0.0
+    out[OUT_EPI_DIST] = 0.0
+    out[OUT_N_PARAMS] = 0.0
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    mode = int(cfg[CFG_INTERP])
+    max_iter = int(cfg[CFG_MAX_ITER])
+    det_tol = cfg[CFG_DET_TOL]
+    rs = init[6]
+    rt = init[7]
+    ok = np.isfinite(tu) and np.isfinite(tv)
+    for k in range(8):
+        ok = ok and np.isfinite(init[k])
+    if not ok or rt == 0.0 or hx < 1 or hy < 1:
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    lo, hi = interp_margin(mode)
+    if not K._patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
+        out[OUT_STATUS] = ST_TEMPLATE_BORDER
+        return ST_TEMPLATE_BORDER
+    m = N_PARAMS
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
+    nf = (nx + 2) * (ny + 2)
+    if ws.shape[0] < _core_size(hx, hy):
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    o = 0
+    fr = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    o += 2 * nf
+    Jm = ws[o : o + m * n].reshape((m, n))
+    o += m * n
+    gv = ws[o : o + n]
+    o += n
+    lv = ws[o : o + n]
+    o += n
+    H0 = ws[o : o + m * m].reshape((m, m))
+    o += m * m
+    N = ws[o : o + m * m].reshape((m, m))
+    o += m * m
+    L = ws[o : o + m * m].reshape((m, m))
+    o += m * m
+    b = ws[o : o + m]
+    o += m
+    dx = ws[o : o + m]
+    o += m
+    use = ws[o : o + m]
+    o += m
+    active = ws[o : o + m]
+    o += m
+    acc = ws[o : o + m]
+    o += m
+    e = ws[o : o + m]
+    o += m
+    y_tmp = ws[o : o + m]
+    o += m
+    Mm = ws[o : o + 36].reshape((6, 6))
+    o += 36
+    Mi = ws[o : o + 36].reshape((6, 6))
+    o += 36
+    wp = ws[o : o + 12]  # warp a0..a5, b0..b5
+    wp[0] = init[0]
+    wp[1] = init[1]
+    wp[2] = init[2]
+    wp[6] = init[3]
+    wp[7] = init[4]
+    wp[8] = init[5]
+    wp[3] = wp[4] = wp[5] = wp[9] = wp[10] = wp[11] = 0.0
+    u_start = wp[0]
+    v_start = wp[6]
+    integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
+    if integer_point:
+        iu = int(tu) - hx - 1
+        iv = int(tv) - hy - 1
+        for i in range(ny + 2):
+            for j in range(nx + 2):
+                fr[i, j] = template[iv + i, iu + j]
+    else:
+        for i in range(ny + 2):
+            for j in range(nx + 2):
+                fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
+    F = Jm[6]
+    sf = 0.0
+    sff = 0.0
+    p = 0
+    for i in range(ny):
+        y = float(i - hy)
+        for j in range(nx):
+            x = float(j - hx)
+            fp = fr[i + 1, j + 1]
+            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
+            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
+            Jm[0, p] = gx
+            Jm[1, p] = gy
+            Jm[2, p] = gx * x
+            Jm[3, p] = gx * y
+            Jm[4, p] = gy * x
+            Jm[5, p] = gy * y
+            Jm[6, p] = fp
+            Jm[7, p] = 1.0
+            Jm[8, p] = gx * x * x
+            Jm[9, p] = gx * x * y
+            Jm[10, p] = gx * y * y
+            Jm[11, p] = gy * x * x
+            Jm[12, p] = gy * x * y
+            Jm[13, p] = gy * y * y
+            sf += fp
+            sff += fp * fp
+            p += 1
+    u_af = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
+    use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
+    for r in range(2, 6):
+        use[r] = u_af
+    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
+    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
+    for r in range(8, m):
+        use[r] = u_af
+    for r in range(m):
+        jr = Jm[r]
+        for c in range(r, m):
+            jc = Jm[c]
+            s = 0.0
+            for q in range(n):
+                s += jr[q] * jc[q]
+            H0[r, c] = s
+            H0[c, r] = s
+    alpha = 1.0 / rt
+    beta = -rs / rt
+    epi_w = cfg[CFG_EPI_WEIGHT] * n
+    use_epi = epi_w > 0.0
+    nu_e = -epi[3]
+    nv_e = epi[2]
+    for r in range(m):
+        dx[r] = 0.0
+        b[r] = 0.0
+        active[r] = 0.0
+    h, w = search.shape
+    umax = w - 1.0 - hi
+    vmax = h - 1.0 - hi
+    hs = float(max(hx, hy))
+    status = ST_NOT_CONVERGED
+    ltl = 0.0
+    n_used = 0
+    it = 0
+    big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
+    fixed_hessian = not use_epi
+    du_prev = 0.0
+    dv_prev = 0.0
+    if fixed_hessian:
+        for r in range(m):
+            active[r] = use[r]
+        n_used = _solve_adaptive_m(H0, b, active, det_tol, L, dx, m)
+        if n_used < 0:
+            status = ST_SINGULAR
+            max_iter = 0
+    while it < max_iter:
+        it += 1
+        a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
+        b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
+        inside = True
+        p = 0
+        for i in range(ny):
+            y = float(i - hy)
+            ub = a0 + a2 * y + a5 * y * y
+            vb = b0 + b2 * y + b5 * y * y
+            uc = a1 + a4 * y
+            vc = b1 + b4 * y
+            for j in range(nx):
+                x = float(j - hx)
+                u = ub + (uc + a3 * x) * x
+                v = vb + (vc + b3 * x) * x
+                if not (u >= lo and u <= umax and v >= lo and v <= vmax):
+                    inside = False
+                    break
+                if mode == INTERP_BILINEAR:
+                    j0 = int(u)
+                    i0 = int(v)
+                    if j0 >= w - 1:
+                        j0 = w - 2
+                    if i0 >= h - 1:
+                        i0 = h - 2
+                    fx = u - j0
+                    fy = v - i0
+                    g00 = search[i0, j0]
+                    g01 = search[i0, j0 + 1]
+                    g10 = search[i0 + 1, j0]
+                    g11 = search[i0 + 1, j0 + 1]
+                    r0 = g00 + fx * (g01 - g00)
+                    r1 = g10 + fx * (g11 - g10)
+                    gval = r0 + fy * (r1 - r0)
+                else:
+                    gval = sample(search, u, v, mode)
+                gv[p] = gval
+                lv[p] = gval - alpha * F[p] - beta
+                p += 1
+            if not inside:
+                break
+        if not inside:
+            status = ST_LEFT_IMAGE
+            break
+        ltl = 0.0
+        for q in range(n):
+            ltl += lv[q] * lv[q]
+        for r in range(m):
+            jr = Jm[r]
+            s = 0.0
+            for q in range(n):
+                s += jr[q] * lv[q]
+            acc[r] = s
+        for r in range(m):
+            sr = alpha if (r < 6 or r >= 8) else 1.0
+            b[r] = sr * acc[r]
+            if not fixed_hessian:
+                active[r] = use[r]
+                for c in range(m):
+                    sc = alpha if (c < 6 or c >= 8) else 1.0
+                    N[r, c] = sr * sc * H0[r, c]
+        if use_epi:
+            d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+            c0 = nu_e * a1 + nv_e * b1
+            c1 = nu_e * a2 + nv_e * b2
+            N[0, 0] += epi_w * c0 * c0
+            N[0, 1] += epi_w * c0 * c1
+            N[1, 0] += epi_w * c0 * c1
+            N[1, 1] += epi_w * c1 * c1
+            b[0] += epi_w * c0 * d
+            b[1] += epi_w * c1 * d
+            ltl += epi_w * d * d
+        if fixed_hessian:
+            _substitute_m(L, active, acc, e, m)
+            for r in range(m):
+                dx[r] = e[r] if (r == 6 or r == 7) else e[r] / alpha
+        else:
+            n_used = _solve_adaptive_m(N, b, active, det_tol, L, dx, m)
+            if n_used < 0:
+                status = ST_SINGULAR
+                break
+        # halve a step that reverses the previous shift step (2-cycles; see _quadratic_forward)
+        if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
+            for r in range(m):
+                dx[r] *= 0.5
+        du_prev = dx[0]
+        dv_prev = dx[1]
+        if not _compose_inverse(wp, dx, Mm, Mi):
+            status = ST_DIVERGED
+            break
+        du = wp[0] - a0
+        dv = wp[6] - b0
+        da = max(abs(wp[1] - a1), abs(wp[2] - a2), abs(wp[7] - b1), abs(wp[8] - b2))
+        da = max(da, hs * max(abs(wp[3] - a3), abs(wp[4] - a4), abs(wp[5] - a5)))
+        da = max(da, hs * max(abs(wp[9] - b3), abs(wp[10] - b4), abs(wp[11] - b5)))
+        alpha += dx[6]
+        beta += dx[7]
+        if not (alpha > 1e-3):
+            status = ST_DIVERGED
+            break
+        det = wp[1] * wp[8] - wp[2] * wp[7]
+        if not (det > 0.0625 and det < 16.0 and np.isfinite(wp[0]) and np.isfinite(wp[6])):
+            status = ST_DIVERGED
+            break
+        if abs(wp[0] - u_start) > big_shift or abs(wp[6] - v_start) > big_shift:
+            status = ST_SHIFT
+            break
+        if abs(du) < cfg[CFG_CONV_SHIFT] and abs(dv) < cfg[CFG_CONV_SHIFT] and da < cfg[CFG_CONV_AFFINE]:
+            status = ST_ACCEPTED
+            break
+    rt = 1.0 / alpha
+    rs = -beta / alpha
+    a0, a1, a2, b0, b1, b2 = wp[0], wp[1], wp[2], wp[6], wp[7], wp[8]
+    out[OUT_ITER] = it
+    out[OUT_U] = a0
+    out[OUT_V] = b0
+    out[OUT_A0] = a0
+    out[OUT_A0 + 1] = a1
+    out[OUT_A0 + 2] = a2
+    out[OUT_A0 + 3] = b0
+    out[OUT_A0 + 4] = b1
+    out[OUT_A0 + 5] = b2
+    out[OUT_RS] = rs
+    out[OUT_RT] = rt
+    out[OUT_SHIFT_U] = a0 - u_start
+    out[OUT_SHIFT_V] = b0 - v_start
+    out_quad[0] = wp[3]
+    out_quad[1] = wp[4]
+    out_quad[2] = wp[5]
+    out_quad[3] = wp[9]
+    out_quad[4] = wp[10]
+    out_quad[5] = wp[11]
+    if use_epi:
+        out[OUT_EPI_DIST] = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+    if status == ST_ACCEPTED or status == ST_NOT_CONVERGED or status == ST_SHIFT:
+        out[OUT_N_PARAMS] = n_used
+        vtv = ltl
+        for r in range(m):
+            vtv -= dx[r] * b[r]
+        redundancy = n + (1 if use_epi else 0) - n_used
+        if vtv < 0.0:
+            vtv = 0.0
+        s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
+        q00, q01, q11 = _shift_cofactors_m(L, active, e, y_tmp, m)
+        if fixed_hessian:
+            q00 /= alpha * alpha
+            q01 /= alpha * alpha
+            q11 /= alpha * alpha
+        cuu = a1 * a1 * q00 + 2.0 * a1 * a2 * q01 + a2 * a2 * q11
+        cvv = b1 * b1 * q00 + 2.0 * b1 * b2 * q01 + b2 * b2 * q11
+        out[OUT_SIGMA0] = s0 / alpha
+        out[OUT_SIGMA_U] = s0 * np.sqrt(max(cuu, 0.0))
+        out[OUT_SIGMA_V] = s0 * np.sqrt(max(cvv, 0.0))
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        for q in range(n):
+            sg += gv[q]
+            sgg += gv[q] * gv[q]
+            sfg += F[q] * gv[q]
+        dfn = sff - sf * sf / n
+        dgn = sgg - sg * sg / n
+        if dfn > 0.0 and dgn > 0.0:
+            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
+        else:
+            out[OUT_ZNCC] = 0.0
+        if status == ST_ACCEPTED:
+            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
+                status = ST_SHIFT
+            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
+                status = ST_SIGMA0
+            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
+                status = ST_SIGMA_XY
+            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
+                status = ST_EPIPOLAR
+            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
+                status = ST_ZNCC
+    out[OUT_STATUS] = status
+    return status
+
+
+@njit(cache=True, nogil=True)
 def lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws):
     """Quadratic-warp LSM with the signature of ``lsm_kernels.lsm_point_ws`` (a3…b5 kept in ``ws``).
 
@@ -578,10 +1024,10 @@ def match_points_quadratic(
     init_radiometric=None,
     return_quadratic: bool = False,
 ):
-    """Second-order LSM of every template point (forward Gruen form, 12 + 2 parameters; Lu & Cary 2000).
+    """Second-order LSM of every template point (12 + 2 parameters; Lu & Cary 2000).
 
-    Arguments as :func:`dapuzzo_nb.matching.match_points` (``params.formulation`` is ignored: the
-    quadratic kernel is always forward). Returns an :class:`LSMResult` (``affine`` holds a0 a1 a2 b0 b1
+    Arguments as :func:`dapuzzo_nb.matching.match_points` (``params.formulation``: "inverse_compositional"
+    (default, IC-GN2) or "forward" (Gruen)). Returns an :class:`LSMResult` (``affine`` holds a0 a1 a2 b0 b1
     b2 at the patch centre); with ``return_quadratic=True`` also (n, 6) a3 a4 a5 b3 b4 b5 [px⁻¹].
     """
     cfg = quadratic_config(params, interpolation)
