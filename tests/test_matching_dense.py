@@ -120,7 +120,7 @@ def test_dense_plane_automatic(plane):
     ratio = np.median(np.abs(d) / sn)
     print("points", len(cloud), "mean|d|", np.abs(d).mean(), "blunders", (np.abs(d) > 1).mean(), "median |d|/sigma_n", ratio)
     assert np.abs(d).mean() < 0.1 and (np.abs(d) > 1.0).mean() <= 1e-3
-    assert 0.5 < ratio < 1.0
+    assert 0.55 < ratio < 0.8  # a-posteriori covariance (the thesis); measured 0.78
     assert np.isfinite(cloud.xyz).all() and np.isfinite(cloud.sigma).all()
     # every ROI node has a status; none silently NaN
     assert (r.grid.status[r.grid.status != -2] >= -1).all()

@@ -260,12 +260,13 @@ def match_dense(
     )
 
 
-def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "a-priori",
+def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "a-posteriori",
                      blunder_mm: float | None = 1.5, max_residual_px: float | None = 0.5):
     """Forward intersection of the dense matches → (PointCloud, Intersection) (thesis 5.1.1).
 
-    variance: "a-priori" takes the LSM σ of the matched positions as true (C = Qxx); "a-posteriori"
-    scales by σ̂0² (the thesis; with 2-3 rays it rests on 1-3 residuals). max_residual_px: a point
+    variance: "a-posteriori" (default, the thesis) scales Qxx by σ̂0² of the intersection (with 2-3 rays
+    it rests on 1-3 residuals); "a-priori" takes the LSM σ of the matched positions as true (C = Qxx;
+    measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89 instead of 0.674). max_residual_px: a point
     whose rays miss each other by more (any image residual, px) is a blunder (status, not in the cloud).
     """
     from dapuzzo_nb.surface.from_matches import cloud_from_matches
@@ -327,7 +328,7 @@ def measure_session(
     roi="session",
     seeds="session",
     min_images: int | None = None,
-    variance: str = "a-priori",
+    variance: str = "a-posteriori",
     callback=None,
     partial_path=None,
 ) -> SessionMeasurement:
