@@ -104,8 +104,11 @@ def main(argv=None):
     ap.add_argument("--shifts", type=int, nargs="*", default=[1])
     ap.add_argument("--cache", default="/tmp/dense_head.npz")
     ap.add_argument("--min-images", type=int, default=None, help="default: all search images")
+    ap.add_argument("--warp", default="quadratic", choices=["affine", "quadratic"], help="LSM shape function")
+    ap.add_argument("--interpolation", default="bilinear", choices=["bilinear", "bicubic", "bspline3"])
     args = ap.parse_args(argv)
     from dapuzzo_nb.matching.dense import cloud_from_dense, match_dense
+    from dapuzzo_nb.matching.presets import dense_preset
     from dapuzzo_nb.synth import DummyHead
 
     head = DummyHead()
@@ -118,12 +121,12 @@ def main(argv=None):
         for _ in range(2):
             t0 = time.perf_counter()
             r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]], min_images=args.min_images,
-                            params="dummy" if ps == 1 else __import__("dapuzzo_nb.matching.presets", fromlist=["x"]).dense_preset("dummy", pixel_shift=ps))
+                            params=dense_preset("dummy", pixel_shift=ps, warp=args.warp, interpolation=args.interpolation))
             times.append(time.perf_counter() - t0)
         cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
         m, bl, ratio = accuracy(head, cloud.xyz, cloud.cov)
         cov = r.coverage(sees & r.roi_mask)
-        print(f"pixel shift {ps}: points {len(cloud)}, first run {times[0]:.2f} s, warm {times[1]:.2f} s "
+        print(f"warp {args.warp}, {args.interpolation}, pixel shift {ps}: points {len(cloud)}, first run {times[0]:.2f} s, warm {times[1]:.2f} s "
               f"({r.timings_s}), coverage {100 * cov:.1f} % of {(sees & r.roi_mask).sum()} all-see ROI pixels, "
               f"mean|d| {m:.4f} mm, blunders {100 * bl:.3f} %, median |d|/sigma_n {ratio:.3f}, sigma mean {cloud.sigma.mean():.4f} mm")
     dt, n, md, med, bl = sgbm(cams, imgs, head)

@@ -153,7 +153,9 @@ def test_unconstrained_without_cameras(plane):
     roi = [[80, 60], [240, 60], [240, 180], [80, 180]]
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        r = match_dense(imgs[1], [imgs[0], imgs[2]], params=dense_preset("dummy", pixel_shift=3), roi_polygon=roi)
+        # a plane: the affine shape function is the exact model (the quadratic one doubles the bilinear
+        # interpolation error there, docs/lsm_quadratic.md)
+        r = match_dense(imgs[1], [imgs[0], imgs[2]], params=dense_preset("dummy", pixel_shift=3, warp="affine"), roi_polygon=roi)
     msgs = [str(x.message) for x in w if issubclass(x.category, MatchingWarning)]
     assert len(msgs) == 1 and "unconstrained" in msgs[0]
     assert not r.constrained and r.coverage() > 0.9

@@ -26,20 +26,32 @@ def _distances(head, xyz):
     return d
 
 
+def _honesty(head, cloud):
+    """median(|d| / σ_n), σ_n the point's σ along the true surface normal (0.674 for honest Gaussian σ)."""
+    d = _distances(head, cloud.xyz)
+    ok = np.abs(d) < 1.0
+    n = head.normals(head.closest_points(cloud.xyz[ok]))
+    sn = np.sqrt(np.einsum("ni,nij,nj->n", n, cloud.cov[ok], n))
+    return float(np.median(np.abs(d[ok]) / sn))
+
+
 def test_head_accuracy_half_size(head_session):
     s = Session.open(head_session)
     head = DummyHead.from_json((head_session / "truth" / "head.json").read_text())
-    m = measure_session(s, template="centre", params="dummy", step=1, seeds="auto", roi="auto")
+    m = measure_session(s, template="centre", params="dummy", step=1, seeds="auto", roi="auto", min_images=None)
     cloud = m.cloud
     d = _distances(head, cloud.xyz)
-    print("points", len(cloud), "mean|d|", np.abs(d).mean(), "blunders", (np.abs(d) > 1).mean())
-    # measured here: ≈ 7000 points, mean |d| 0.23 mm (1 px ≈ 1 mm on the head at this size), ≈ 0.1 % blunders
-    assert len(cloud) > 4000
-    assert np.abs(d).mean() < 0.3
-    assert (np.abs(d) > 1.0).mean() < 0.005
+    print("points", len(cloud), "mean|d|", np.abs(d).mean(), "blunders", (np.abs(d) > 1).mean(), "ratio", _honesty(head, cloud))
+    # measured here (quadratic LSM, pooled variance): 10 129 points, mean |d| 0.048 mm (1 px ≈ 1 mm on the
+    # head at this size), no blunders, median |d|/σ_n 0.77 (all search images required)
+    assert len(cloud) > 8000
+    assert np.abs(d).mean() < 0.08
+    assert (np.abs(d) > 1.0).mean() < 0.002
+    assert 0.5 < _honesty(head, cloud) < 0.9
     assert np.isfinite(cloud.xyz).all() and np.isfinite(cloud.cov).all()
     # every matched point was matched in both search images (default min_images = all)
     assert (m.dense.multi.status == 0).all()
-    # min_images=1 grows farther (two rays suffice) at the price of more blunders
-    m1 = measure_session(s, template="centre", params="dummy", step=2, seeds="auto", roi="auto", min_images=1)
-    assert len(m1.cloud) > len(cloud) / 4
+    # the default min_images=1 grows farther (two rays suffice); full-size targets: test_matching_dense_fullsize.py
+    m1 = measure_session(s, template="centre", params="dummy", step=1, seeds="auto", roi="auto")
+    assert len(m1.cloud) > 1.5 * len(cloud)
+    assert np.isfinite(m1.cloud.xyz).all()

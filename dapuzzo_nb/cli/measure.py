@@ -26,7 +26,7 @@ def register(sub) -> None:
     p.add_argument("--step", type=int, default=None, help="pixel shift [px] (default: the preset's)")
     p.add_argument("--roi", default=None, help="roi.json (default: the session's, else automatic); 'auto' forces automatic")
     p.add_argument("--seeds", default=None, help="seeds.json or 'auto' (default: the session's seeds.json, else automatic)")
-    p.add_argument("--min-images", type=int, default=None, help="search images a point must be matched in (default: all)")
+    p.add_argument("--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)")
     p.add_argument("--out", default=None, help="point cloud .ply or .csv (default SESSION/measure/frame_NNNNNN.ply)")
     p.add_argument("--mesh", default=None, help="also write a textured 2.5-D mesh (.obj or .wrl)")
     p.add_argument("--json", default=None, help="write statistics (points, coverage, statuses, table 6.1 row, timings)")

@@ -114,7 +114,7 @@ def match_dense(
     roi_mask=None,
     roi_polygon=None,
     depth_range_mm=None,
-    min_images: int | None = None,
+    min_images: int | None = 1,
     filters: bool = True,
     callback=None,
     chunk_nodes: int = 4000,
@@ -126,8 +126,9 @@ def match_dense(
     search positions (NaN = find it; all given = manual mode). roi_mask (h, w) bool or roi_polygon
     (m, 2) [px]; default with cameras: where every search camera sees the template for the seeds'
     depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
-    min_images: search images a point must be matched in (default all: every point has k + 1 rays,
-    so the intersection can check it). callback(grid_so_far, fraction).
+    min_images: search images a point must be matched in (default 1: two rays make a 3-D point, thesis
+    5.1.1; None = all, so that every point has k + 1 rays — fewer points where one view is oblique:
+    coverage 86-88 % instead of 97 % on the synthetic head). callback(grid_so_far, fraction).
     names: optional (template name, [search names]) for cameraless (unconstrained) runs.
     """
     t0 = time.perf_counter()
@@ -260,12 +261,13 @@ def match_dense(
     )
 
 
-def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "a-posteriori",
+def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "pooled",
                      blunder_mm: float | None = 1.5, max_residual_px: float | None = 0.5):
     """Forward intersection of the dense matches → (PointCloud, Intersection) (thesis 5.1.1).
 
-    variance: "a-posteriori" (default, the thesis) scales Qxx by σ̂0² of the intersection (with 2-3 rays
-    it rests on 1-3 residuals); "a-priori" takes the LSM σ of the matched positions as true (C = Qxx;
+    variance: "pooled" (default) scales Qxx by one σ̂0² pooled over all points of the set (measured honest
+    on the synthetic head: median |d|/σ_n 0.59-0.77); "a-posteriori" (the thesis) by each point's own σ̂0²
+    (with 2-3 rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ of the matched positions as true (C = Qxx;
     measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89 instead of 0.674). max_residual_px: a point
     whose rays miss each other by more (any image residual, px) is a blunder (status, not in the cloud).
     """
@@ -327,8 +329,8 @@ def measure_session(
     step: int | None = None,
     roi="session",
     seeds="session",
-    min_images: int | None = None,
-    variance: str = "a-posteriori",
+    min_images: int | None = 1,
+    variance: str = "pooled",
     callback=None,
     partial_path=None,
 ) -> SessionMeasurement:

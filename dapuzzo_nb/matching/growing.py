@@ -32,6 +32,7 @@ from numba import njit
 from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_kernels as K
+from dapuzzo_nb.matching import lsm_quadratic as Q
 
 #: node states of :attr:`GrowResult.node_status` besides the LSM status codes (0 = matched)
 NODE_OUTSIDE = -2  # not a grid node of the ROI
@@ -187,7 +188,7 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
         c_big = cfgs[1] if use_epi else cfgs[3]
         w = sizes[j, 0]
         h = sizes[j, 1]
-        st = K.lsm_point_ws(tmpl, srch[j], tu, tv, init, c_norm, epi, o, ws)
+        st = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_norm, epi, o, ws)
         if st == 0 and not _inside_real(o, w, h, hxb, hyb):
             st = K.ST_LEFT_IMAGE
         if st == 0:
@@ -196,11 +197,11 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
                 st = K.ST_SHIFT
             elif d > ctrl[C_NS]:
                 # verification with the bigger patch from the same start
-                st2 = K.lsm_point_ws(tmpl, srch[j], tu, tv, init, c_big, epi, tmp, ws_big)
+                st2 = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, tmp, ws_big)
                 if st2 != 0 or max(abs(tmp[K.OUT_U] - o[K.OUT_U]), abs(tmp[K.OUT_V] - o[K.OUT_V])) > ctrl[C_SMALL]:
                     st = K.ST_SHIFT
         if st != 0 and ctrl[C_BIG] > 0.5:
-            st = K.lsm_point_ws(tmpl, srch[j], tu, tv, init, c_big, epi, o, ws_big)
+            st = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, o, ws_big)
             if st == 0 and not _inside_real(o, w, h, hxb, hyb):
                 st = K.ST_LEFT_IMAGE
             if st == 0 and max(abs(o[K.OUT_SHIFT_U]), abs(o[K.OUT_SHIFT_V])) > ctrl[C_S]:
@@ -287,8 +288,8 @@ def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, sta
     k = srch.shape[0]
     hx = int(cfgs[0, K.CFG_HALF_X])
     hy = int(cfgs[0, K.CFG_HALF_Y])
-    ws = np.empty(K.workspace_size(max(1, hx), max(1, hy)))
-    ws_big = np.empty(K.workspace_size(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y]))))
+    ws = np.empty(Q.workspace_size_quadratic(max(1, hx), max(1, hy)))
+    ws_big = np.empty(Q.workspace_size_quadratic(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y]))))
     tmp = np.empty(K.N_OUT)
     init = np.empty(8)
     epi = np.zeros(4)
@@ -400,6 +401,7 @@ def _cfgs(params, interpolation_code=None) -> np.ndarray:
     c = np.zeros((4, K.N_CFG))
     c[0] = params.lsm_params(False).config(interp)
     c[1] = params.lsm_params(True).config(interp)
+    c[:2, Q.CFG_WARP_ORDER] = 2.0 if params.warp == "quadratic" else 1.0
     c[2] = c[0]
     c[3] = c[1]
     c[2, K.CFG_EPI_WEIGHT] = 0.0

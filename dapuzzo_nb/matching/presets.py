@@ -30,6 +30,8 @@ class DenseParams:
     small") [px]: quality control. patch_size, bigger_patch_size [px] (odd). pixel_shift [px]: grid
     step of the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of
     the grid regularization and neighbourhood filter.
+    warp: shape function of the dense LSM, "affine" (the thesis, Gruen 1985) or "quadratic" (second order,
+    default: removes the curvature bias of affine LSM on curved surfaces, docs/lsm_quadratic.md).
     """
 
     search_shift: float = 1.0
@@ -52,6 +54,7 @@ class DenseParams:
     grid_size: int = 15
     interpolation: str = "bilinear"
     max_iterations: int = 20
+    warp: str = "quadratic"
 
     def replace(self, **changes) -> DenseParams:
         return replace(self, **changes)
@@ -74,6 +77,8 @@ class DenseParams:
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise InputError(f"DenseParams.{name} = {v}: must be an integer >= 1 [px]")
+        if self.warp not in ("affine", "quadratic"):
+            raise InputError(f"DenseParams.warp = {self.warp!r}: must be 'affine' or 'quadratic'")
         if not (np.isfinite(self.epi_weight) and self.epi_weight >= 0):
             raise InputError(f"DenseParams.epi_weight = {self.epi_weight}: must be finite and >= 0")
         self.lsm_params().validated()

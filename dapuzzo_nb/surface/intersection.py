@@ -46,6 +46,7 @@ class IntersectionStatus(IntEnum):
 
 
 STATUS_NAMES = ("ok", "too few rays", "ill-conditioned", "behind camera", "blunder")
+VARIANCES = ("a-posteriori", "a-priori", "pooled")
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +300,8 @@ def forward_intersection(
     cameras: k :class:`~dapuzzo_nb.camera.Camera`; image_points_px: (n, k, 2) measured (distorted)
     pixels, NaN where a camera does not see the point ((k, 2) for one point); sigma_px: image
     precision [px], scalar, (n, k) or (n, k, 2) (σ of the LSM matched positions);
-    variance: "a-posteriori" (C = σ̂0² Qxx, the thesis) or "a-priori" (C = Qxx).
+    variance: "a-posteriori" (C = σ̂0² Qxx with the point's own σ̂0, the thesis), "a-priori" (C = Qxx) or
+    "pooled" (C = σ̂0² Qxx with one σ̂0² pooled over all points: Σ vᵀPv / Σ redundancy).
     blunder_mm: Helmert σ above it → status "blunder" (1.5 mm in table 6.1; None: off);
     max_residual_px: any |residual| above it → "blunder" (None: off);
     min_angle_deg: widest pair of rays below this intersection angle → "ill-conditioned".
@@ -320,8 +322,8 @@ def forward_intersection(
     seen = np.isfinite(uv).all(axis=2)
     if seen.shape[0] and not (np.isfinite(sig[seen]) & (sig[seen] > 0)).all():
         raise InputError("forward_intersection: 'sigma_px' must be finite and > 0 for every observed image point")
-    if variance not in ("a-posteriori", "a-priori"):
-        raise InputError(f"forward_intersection: 'variance' must be 'a-posteriori' or 'a-priori', not {variance!r}")
+    if variance not in VARIANCES:
+        raise InputError(f"forward_intersection: 'variance' must be one of {', '.join(VARIANCES)}, not {variance!r}")
     if not (0.0 <= min_angle_deg < 90.0):
         raise InputError("forward_intersection: 'min_angle_deg' must lie in [0, 90)")
     if max_iter < 1 or not tol_mm > 0:
@@ -334,6 +336,17 @@ def forward_intersection(
         packed, uv, sig, float(np.cos(np.radians(min_angle_deg))), int(max_iter), float(tol_mm),
         variance == "a-posteriori", bl, mr,
     )
+    if variance == "pooled":
+        # one variance factor for the whole point set (the adjustment's σ̂0², pooled over every point's
+        # redundancy): it carries the image-measurement misfit that per-point σ̂0 (1-3 residuals) cannot
+        red = np.maximum(2 * nr - 3, 0).astype(np.float64)
+        use = (status == 0) & (red > 0) & np.isfinite(s0)
+        if use.any():
+            f = float(np.sum(s0[use] ** 2 * red[use]) / np.sum(red[use]))
+            cov = cov * f
+            tr = np.einsum("nii->n", cov)
+            with np.errstate(invalid="ignore"):
+                status = np.where((status == 0) & (np.sqrt(tr) > bl), np.int8(IntersectionStatus.BLUNDER), status)
     diag = np.diagonal(cov, axis1=1, axis2=2)
     with np.errstate(invalid="ignore"):
         sigma_xyz = np.sqrt(diag)
