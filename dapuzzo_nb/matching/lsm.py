@@ -169,12 +169,12 @@ class LSMResult:
             sigma0=out[:, K.OUT_SIGMA0].copy(),
             sigma_xy=out[:, [K.OUT_SIGMA_U, K.OUT_SIGMA_V]].copy(),
             zncc=out[:, K.OUT_ZNCC].copy(),
-            iterations=out[:, K.OUT_ITER].astype(np.int32),
+            iterations=np.nan_to_num(out[:, K.OUT_ITER]).astype(np.int32),
             affine=out[:, K.OUT_A0 : K.OUT_A0 + 6].copy(),
             radiometric=out[:, [K.OUT_RS, K.OUT_RT]].copy(),
             epipolar_distance=out[:, K.OUT_EPI_DIST].copy(),
             shift=out[:, [K.OUT_SHIFT_U, K.OUT_SHIFT_V]].copy(),
-            n_params=out[:, K.OUT_N_PARAMS].astype(np.int32),
+            n_params=np.nan_to_num(out[:, K.OUT_N_PARAMS]).astype(np.int32),
             status=out[:, K.OUT_STATUS].astype(np.int32),
         )
 
