@@ -226,9 +226,10 @@ def test_any_rig_sizes_and_names():
     five = rig("face-five", scale=0.4)  # 256 x 192
     imgs = _plane_images(five, seed=5)
     r = match_dense(imgs[2], [imgs[j] for j in (0, 1, 3, 4)], template_camera=five[2],
-                    search_cameras=[five[j] for j in (0, 1, 3, 4)], params=dense_preset("dummy", pixel_shift=3))
+                    search_cameras=[five[j] for j in (0, 1, 3, 4)], params=dense_preset("dummy", pixel_shift=3),
+                    min_images=None)
     assert r.search_names == ("cam1", "cam2", "cam4", "cam5") and r.n_points > 300
-    assert (r.multi.status == 0).all()  # every point matched in all four search images
+    assert (r.multi.status == 0).all()  # min_images=None: every point matched in all four search images
     cloud, _ = cloud_from_dense(r, five[2], [five[j] for j in (0, 1, 3, 4)])
     assert np.abs(_plane_distance(cloud.xyz)).mean() < 0.1
     # a pair: template 320 x 240, search camera 384 x 288 (other sensor), renamed
