@@ -172,7 +172,8 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
             o[K.OUT_ITER] = 0.0
             o[K.OUT_N_PARAMS] = 0.0
             continue
-        if pout[j, K.OUT_STATUS] == 0.0:
+        parent_ok = pout[j, K.OUT_STATUS] == 0.0
+        if parent_ok:
             _predict(pout[j], dx, dy, init)
         elif not (has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init)):
             for q in range(K.N_OUT):
@@ -200,7 +201,8 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
                 st2 = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, tmp, ws_big)
                 if st2 != 0 or max(abs(tmp[K.OUT_U] - o[K.OUT_U]), abs(tmp[K.OUT_V] - o[K.OUT_V])) > ctrl[C_SMALL]:
                     st = K.ST_SHIFT
-        if st != 0 and ctrl[C_BIG] > 0.5:
+        # bigger-patch retry only where the parent matched this image (not in its occluded / failed areas)
+        if st != 0 and ctrl[C_BIG] > 0.5 and parent_ok:
             st = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, o, ws_big)
             if st == 0 and not _inside_real(o, w, h, hxb, hyb):
                 st = K.ST_LEFT_IMAGE
