@@ -103,7 +103,7 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--shifts", type=int, nargs="*", default=[1])
     ap.add_argument("--cache", default="/tmp/dense_head.npz")
-    ap.add_argument("--min-images", type=int, default=None, help="default: all search images")
+    ap.add_argument("--min-images", type=int, default=1, help="search images a point needs (default 1, as dapuzzo measure; 0 = all)")
     ap.add_argument("--warp", default="quadratic", choices=["affine", "quadratic"], help="LSM shape function")
     ap.add_argument("--interpolation", default="bilinear", choices=["bilinear", "bicubic", "bspline3"])
     args = ap.parse_args(argv)
@@ -120,7 +120,8 @@ def main(argv=None):
         times = []
         for _ in range(2):
             t0 = time.perf_counter()
-            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]], min_images=args.min_images,
+            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]],
+                            min_images=args.min_images or None,
                             params=dense_preset("dummy", pixel_shift=ps, warp=args.warp, interpolation=args.interpolation))
             times.append(time.perf_counter() - t0)
         cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
