@@ -114,7 +114,9 @@ def run(args) -> int:
 
         out.parent.mkdir(parents=True, exist_ok=True)
         write_point_cloud(out, m.cloud)
-        table = precision_table({f"{stats['pixel_shift_px']} pixel": m.cloud})
+        from dapuzzo_nb.batch.chapter6 import shift_label
+
+        table = precision_table({shift_label(int(stats["pixel_shift_px"])): m.cloud})
         stats["table_6.1"] = {k: (v.item() if hasattr(v, "item") else v) for k, v in table.iloc[0].items()}
         stats["cloud"] = str(out)
         print(f"{len(m.cloud)} points written to {out}")
