@@ -318,6 +318,24 @@ def match_points(
     cfg = params.config(interpolation)
     tmpl = prepare_image(template_image, interpolation, "template_image")
     srch = prepare_image(search_image, interpolation, "search_image")
+    tp, init, epi, use_epi = prepare_starts(template_points, approx_points, init_affine, init_radiometric, epipolar)
+    if not use_epi:
+        cfg[K.CFG_EPI_WEIGHT] = 0.0
+    n = len(tp)
+    out = np.empty((n, K.N_OUT))
+    if n:
+        order = row_band_order(tp)
+        out_sorted = np.empty((n, K.N_OUT))
+        K.lsm_many(
+            tmpl, srch, np.ascontiguousarray(tp[order]), np.ascontiguousarray(init[order]), cfg, np.ascontiguousarray(epi[order]), out_sorted
+        )
+        out[order] = out_sorted
+    return LSMResult.from_kernel(out)
+
+
+def prepare_starts(template_points, approx_points, init_affine=None, init_radiometric=None, epipolar=None):
+    """Validated kernel inputs: template points (n, 2), start vectors (n, 8) a0 a1 a2 b0 b1 b2 rs rt,
+    epipolar lines (n, 4) and whether any is given (shared by the affine and second-order matchers)."""
     tp = _points(template_points, "template_points")
     n = len(tp)
     ap = _points(approx_points, "approx_points", n)
@@ -340,21 +358,15 @@ def match_points(
             raise InputError(f"init_radiometric: expected ({n}, 2) rs rt, got shape {ir.shape}")
         init[:, 6:8] = ir
     epi, use_epi = _epipolar_array(epipolar, n)
-    if not use_epi:
-        cfg[K.CFG_EPI_WEIGHT] = 0.0
-    out = np.empty((n, K.N_OUT))
-    if n:
-        # process the points in bands of 16 template rows (then by u): neighbouring patches share cache
-        # lines, ~1.4x faster than random order; results are returned in the caller's order
-        key_v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0) // 16
-        key_u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
-        order = np.lexsort((key_u, key_v))
-        out_sorted = np.empty((n, K.N_OUT))
-        K.lsm_many(
-            tmpl, srch, np.ascontiguousarray(tp[order]), np.ascontiguousarray(init[order]), cfg, np.ascontiguousarray(epi[order]), out_sorted
-        )
-        out[order] = out_sorted
-    return LSMResult.from_kernel(out)
+    return tp, init, epi, use_epi
+
+
+def row_band_order(tp) -> np.ndarray:
+    """Processing order of template points: bands of 16 rows, then by u (neighbouring patches share
+    cache lines, ~1.4x faster than random order); results go back to the caller's order."""
+    key_v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0) // 16
+    key_u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
+    return np.lexsort((key_u, key_v))
 
 
 __all__ = [

@@ -28,9 +28,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, _epipolar_array, _points, prepare_image
+from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, prepare_image, prepare_starts, row_band_order
 from dapuzzo_nb.matching.lsm_kernels import (
     CFG_CONV_AFFINE,
     CFG_CONV_SHIFT,
@@ -1033,37 +1032,14 @@ def match_points_quadratic(
     cfg = quadratic_config(params, interpolation)
     tmpl = prepare_image(template_image, interpolation, "template_image")
     srch = prepare_image(search_image, interpolation, "search_image")
-    tp = _points(template_points, "template_points")
-    n = len(tp)
-    ap = _points(approx_points, "approx_points", n)
-    init = np.zeros((n, 8))
-    init[:, 0] = ap[:, 0]
-    init[:, 3] = ap[:, 1]
-    if init_affine is None:
-        init[:, 1] = 1.0
-        init[:, 5] = 1.0
-    else:
-        ia = np.asarray(init_affine, float)
-        if ia.shape != (n, 4):
-            _raise_shape("init_affine", n, 4, "a1 a2 b1 b2", ia.shape)
-        init[:, [1, 2, 4, 5]] = ia
-    if init_radiometric is None:
-        init[:, 7] = 1.0
-    else:
-        ir = np.asarray(init_radiometric, float)
-        if ir.shape != (n, 2):
-            _raise_shape("init_radiometric", n, 2, "rs rt", ir.shape)
-        init[:, 6:8] = ir
-    epi, use_epi = _epipolar_array(epipolar, n)
+    tp, init, epi, use_epi = prepare_starts(template_points, approx_points, init_affine, init_radiometric, epipolar)
     if not use_epi:
         cfg[K.CFG_EPI_WEIGHT] = 0.0
+    n = len(tp)
     out = np.empty((n, N_OUT))
     quad = np.empty((n, N_QUAD_OUT))
     if n:
-        # bands of 16 template rows, then by u (cache locality, as match_points)
-        key_v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0) // 16
-        key_u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
-        order = np.lexsort((key_u, key_v))
+        order = row_band_order(tp)
         out_s = np.empty((n, N_OUT))
         quad_s = np.empty((n, N_QUAD_OUT))
         lsm_many_quadratic(
@@ -1073,10 +1049,6 @@ def match_points_quadratic(
         quad[order] = quad_s
     res = LSMResult.from_kernel(out)
     return (res, quad) if return_quadratic else res
-
-
-def _raise_shape(name, n, k, what, shape):
-    raise InputError(f"{name}: expected ({n}, {k}) {what}, got shape {shape}")
 
 
 __all__ = [
