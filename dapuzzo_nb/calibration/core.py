@@ -130,6 +130,33 @@ def session_images(folder) -> tuple[list, list, dict]:
     return cams, frames, paths
 
 
+def detect_in_session(folder, detect, keep_images: bool = False):
+    """Run ``detect(img, camera, frame, skipped) -> (ids, uv) | str`` on every image of a session; a str is
+    the reason the image is skipped (``detect`` may add notes to ``skipped`` itself). Returns (camera
+    names, rows (cam index, frame, ids, uv), skipped (camera, frame, reason), image sizes (w, h) per
+    camera, {(cam index, frame): image} (empty unless ``keep_images``))."""
+    names, frames, paths = session_images(folder)
+    rows, skipped, sizes, images = [], [], [], {}
+    for c, name in enumerate(names):
+        size = None
+        for f in frames:
+            p = paths.get((name, f))
+            if p is None:
+                skipped.append((name, f, "image missing"))
+                continue
+            img = _read(p)
+            if keep_images:
+                images[(c, f)] = img
+            size = (img.shape[1], img.shape[0])
+            found = detect(img, name, f, skipped)
+            if isinstance(found, str):
+                skipped.append((name, f, found))
+                continue
+            rows.append((c, f, *found))
+        sizes.append(size or (0, 0))
+    return names, rows, skipped, sizes, images
+
+
 def _read(path: Path) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
@@ -591,23 +618,11 @@ def measure_charuco(folder, spec: TargetSpec):
     if spec.charuco_legacy:
         board.setLegacyPattern(True)
     local = {i: np.asarray(x, float) for i, x in enumerate(board.getChessboardCorners())}
-    names, frames, paths = session_images(folder)
-    rows, skipped, sizes = [], [], []
-    for c, name in enumerate(names):
-        size = None
-        for f in frames:
-            p = paths.get((name, f))
-            if p is None:
-                skipped.append((name, f, "image missing"))
-                continue
-            img = _read(p)
-            size = (img.shape[1], img.shape[0])
-            ids, uv = M.detect_charuco(img, board)
-            if len(ids) < 6:
-                skipped.append((name, f, f"board not seen ({len(ids)} corners)"))
-                continue
-            rows.append((c, f, ids, uv))
-        sizes.append(size or (0, 0))
+    def detect(img, name, f, skipped):
+        ids, uv = M.detect_charuco(img, board)
+        return (ids, uv) if len(ids) >= 6 else f"board not seen ({len(ids)} corners)"
+
+    names, rows, skipped, sizes, _ = detect_in_session(folder, detect)
     if not rows:
         raise InputError(f"{folder}: no ChArUco corners found in any image; check COLSxROWS, the dictionary ({d}) and the images")
     return Observations.build(names, sizes, rows, skipped), local
@@ -617,27 +632,14 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
     """Coded targets, approximate orientation, then the circular targets identified by back-projection."""
     fp = spec.field
     dictionary = M.aruco_dictionary(fp.dictionary)
-    names, frames, paths = session_images(folder)
-    rows, skipped, sizes, images = [], [], [], {}
-    for c, name in enumerate(names):
-        size = None
-        for f in frames:
-            p = paths.get((name, f))
-            if p is None:
-                skipped.append((name, f, "image missing"))
-                continue
-            img = _read(p)
-            images[(c, f)] = img
-            size = (img.shape[1], img.shape[0])
-            ids, corners, dup = M.detect_markers(img, dictionary, return_duplicates=True)
-            if len(dup):
-                skipped.append((name, f, f"duplicate code(s) {dup.tolist()} in one image: those markers ignored"))
-            pid, uv = M.marker_points(ids, corners, fp)
-            if len(pid) < 6:
-                skipped.append((name, f, f"too few coded targets identified ({len(pid)} points)"))
-                continue
-            rows.append((c, f, pid, uv))
-        sizes.append(size or (0, 0))
+    def detect(img, name, f, skipped):
+        ids, corners, dup = M.detect_markers(img, dictionary, return_duplicates=True)
+        if len(dup):
+            skipped.append((name, f, f"duplicate code(s) {dup.tolist()} in one image: those markers ignored"))
+        pid, uv = M.marker_points(ids, corners, fp)
+        return (pid, uv) if len(pid) >= 6 else f"too few coded targets identified ({len(pid)} points)"
+
+    names, rows, skipped, sizes, images = detect_in_session(folder, detect, keep_images=True)
     if not rows:
         raise InputError(f"{folder}: no coded targets of the field found in any image (dictionary {fp.dictionary})")
     obs = Observations.build(names, sizes, rows, skipped)
@@ -768,23 +770,11 @@ def calibrate_session(
     # bar
     if focal_mm is None and not initial:
         raise InputError("the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)")
-    names, frames, paths = session_images(folder)
-    rows, skipped, sizes = [], [], []
-    for c, name in enumerate(names):
-        size = None
-        for f in frames:
-            p = paths.get((name, f))
-            if p is None:
-                skipped.append((name, f, "image missing"))
-                continue
-            img = _read(p)
-            size = (img.shape[1], img.shape[0])
-            uv, _ = M.detect_bright_blobs(img)
-            if len(uv) != 2:
-                skipped.append((name, f, f"{len(uv)} bright targets found (need exactly 2)"))
-                continue
-            rows.append((c, f, np.array([0, 1]), uv))
-        sizes.append(size or (0, 0))
+    def detect(img, name, f, skipped):
+        uv, _ = M.detect_bright_blobs(img)
+        return (np.array([0, 1]), uv) if len(uv) == 2 else f"{len(uv)} bright targets found (need exactly 2)"
+
+    names, rows, skipped, sizes, _ = detect_in_session(folder, detect)
     if not rows:
         raise InputError(f"{folder}: the bar targets were not found in any image")
     obs = Observations.build(names, sizes, rows, skipped)
