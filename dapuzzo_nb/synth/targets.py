@@ -214,6 +214,18 @@ class CharucoSpec:
 def _move_panel(p: Panel, R: np.ndarray, t: np.ndarray) -> Panel:
     return Panel(R @ p.origin_mm + t, R @ p.ex, R @ p.ey, p.texture, p.px_per_mm)
 
+def common_view_point(cameras) -> np.ndarray:
+    """Least-squares intersection of the cameras' optical axes [mm]: the centre of their common view."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c in cameras:
+        d = c.viewing_direction
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c.projection_centre_mm
+    return np.linalg.solve(A, b)
+
+
 
 def charuco_poses(cameras, n_frames: int, spec: CharucoSpec = CharucoSpec(), seed: int = 0, tilt_deg: float = 30.0, spread_mm: float = 60.0):
     """Board poses (R (3, 3), t (3,) [mm]: board → object) moved through the common view of the cameras.
@@ -222,15 +234,7 @@ def charuco_poses(cameras, n_frames: int, spec: CharucoSpec = CharucoSpec(), see
     """
     rng = np.random.default_rng(seed)
     centres = np.array([c.projection_centre_mm for c in cameras])
-    dirs = np.array([c.viewing_direction for c in cameras])
-    # approximate common point: least squares intersection of the optical axes
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for C, d in zip(centres, dirs):
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ C
-    target = np.linalg.solve(A, b)
+    target = common_view_point(cameras)
     to_cams = centres.mean(0) - target
     to_cams /= np.linalg.norm(to_cams)
     board_w = spec.cols * spec.square_mm
@@ -262,15 +266,7 @@ def bar_sequence(cameras, n_frames: int, length_mm: float = 200.0, seed: int = 0
     """Reference bar end points (n_frames, 2, 3) [mm] moved and turned through the common view (thesis 8.1.1);
     poses are drawn until both targets are inside every image (``margin`` px)."""
     rng = np.random.default_rng(seed)
-    centres = np.array([c.projection_centre_mm for c in cameras])
-    dirs = np.array([c.viewing_direction for c in cameras])
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for C, d in zip(centres, dirs):
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ C
-    target = np.linalg.solve(A, b)
+    target = common_view_point(cameras)
     out = np.empty((n_frames, 2, 3))
     for f in range(n_frames):
         for _ in range(2000):  # rejection sampling: both targets inside every image
