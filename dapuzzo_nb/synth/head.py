@@ -222,19 +222,12 @@ def implicit_grad(shape, bumps, x, y, z):
 @njit(cache=True, nogil=True)
 def to_head(shape, x, y, z):
     """Object point → head frame: Rᵀ (p − t)."""
-    dx = x - shape[S_T]
-    dy = y - shape[S_T + 1]
-    dz = z - shape[S_T + 2]
-    R = S_R
-    return (
-        shape[R] * dx + shape[R + 3] * dy + shape[R + 6] * dz,
-        shape[R + 1] * dx + shape[R + 4] * dy + shape[R + 7] * dz,
-        shape[R + 2] * dx + shape[R + 5] * dy + shape[R + 8] * dz,
-    )
+    return rot_to_head(shape, x - shape[S_T], y - shape[S_T + 1], z - shape[S_T + 2])
 
 
 @njit(cache=True, nogil=True)
 def rot_to_head(shape, x, y, z):
+    """Direction in the object frame → head frame: Rᵀ d."""
     R = S_R
     return (
         shape[R] * x + shape[R + 3] * y + shape[R + 6] * z,
