@@ -140,42 +140,52 @@ def _orientation(xyz, towards) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
+def _neighbourhood_pca(xyz, idx, cov):
+    """Centroid (cx, cy, cz), radius [mm] and eigen-decomposition (w ascending, v columns) of the points
+    ``xyz[idx]``; ``cov`` (3, 3) is scratch."""
+    k = idx.shape[0]
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    for j in range(k):
+        q = idx[j]
+        cx += xyz[q, 0]
+        cy += xyz[q, 1]
+        cz += xyz[q, 2]
+    cx /= k
+    cy /= k
+    cz /= k
+    for a in range(3):
+        for b in range(3):
+            cov[a, b] = 0.0
+    rad = 0.0
+    for j in range(k):
+        q = idx[j]
+        dx = xyz[q, 0] - cx
+        dy = xyz[q, 1] - cy
+        dz = xyz[q, 2] - cz
+        rad = max(rad, math.sqrt(dx * dx + dy * dy + dz * dz))
+        cov[0, 0] += dx * dx
+        cov[0, 1] += dx * dy
+        cov[0, 2] += dx * dz
+        cov[1, 1] += dy * dy
+        cov[1, 2] += dy * dz
+        cov[2, 2] += dz * dz
+    cov[1, 0] = cov[0, 1]
+    cov[2, 0] = cov[0, 2]
+    cov[2, 1] = cov[1, 2]
+    w, v = np.linalg.eigh(cov)
+    return cx, cy, cz, rad, w, v
+
+
+@njit(cache=True, nogil=True)
 def _normals_kernel(xyz, nbr, towards):
     """Unit normals from the PCA of k neighbours, oriented so that n·towards >= 0."""
     n = xyz.shape[0]
-    k = nbr.shape[1]
     out = np.empty((n, 3))
     cov = np.empty((3, 3))
     for i in range(n):
-        cx = 0.0
-        cy = 0.0
-        cz = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            cx += xyz[q, 0]
-            cy += xyz[q, 1]
-            cz += xyz[q, 2]
-        cx /= k
-        cy /= k
-        cz /= k
-        for a in range(3):
-            for b in range(3):
-                cov[a, b] = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            dx = xyz[q, 0] - cx
-            dy = xyz[q, 1] - cy
-            dz = xyz[q, 2] - cz
-            cov[0, 0] += dx * dx
-            cov[0, 1] += dx * dy
-            cov[0, 2] += dx * dz
-            cov[1, 1] += dy * dy
-            cov[1, 2] += dy * dz
-            cov[2, 2] += dz * dz
-        cov[1, 0] = cov[0, 1]
-        cov[2, 0] = cov[0, 2]
-        cov[2, 1] = cov[1, 2]
-        _, v = np.linalg.eigh(cov)
+        _, _, _, _, _, v = _neighbourhood_pca(xyz, nbr[i], cov)
         nx = v[0, 0]
         ny = v[1, 0]
         nz = v[2, 0]
@@ -278,7 +288,6 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
 def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
     """Distance to the least-squares plane of the k nearest measured points."""
     m = ref.shape[0]
-    k = nbr.shape[1]
     d = np.full(m, np.nan)
     foot = np.full((m, 3), np.nan)
     nrm = np.full((m, 3), np.nan)
@@ -286,37 +295,7 @@ def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
     status = np.full(m, 1, dtype=np.int8)
     cov = np.empty((3, 3))
     for i in range(m):
-        cx = 0.0
-        cy = 0.0
-        cz = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            cx += xyz[q, 0]
-            cy += xyz[q, 1]
-            cz += xyz[q, 2]
-        cx /= k
-        cy /= k
-        cz /= k
-        for a in range(3):
-            for b in range(3):
-                cov[a, b] = 0.0
-        rad = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            dx = xyz[q, 0] - cx
-            dy = xyz[q, 1] - cy
-            dz = xyz[q, 2] - cz
-            rad = max(rad, math.sqrt(dx * dx + dy * dy + dz * dz))
-            cov[0, 0] += dx * dx
-            cov[0, 1] += dx * dy
-            cov[0, 2] += dx * dz
-            cov[1, 1] += dy * dy
-            cov[1, 2] += dy * dz
-            cov[2, 2] += dz * dz
-        cov[1, 0] = cov[0, 1]
-        cov[2, 0] = cov[0, 2]
-        cov[2, 1] = cov[1, 2]
-        w, v = np.linalg.eigh(cov)
+        cx, cy, cz, rad, w, v = _neighbourhood_pca(xyz, nbr[i], cov)
         if w[1] <= 1e-6 * w[2] or w[2] <= 0.0:  # neighbours (nearly) collinear
             continue
         nx = v[0, 0]
@@ -362,37 +341,7 @@ def _quadric_kernel(ref, xyz, nbr, normals, max_lateral):
     rhs = np.empty(6)
     row = np.empty(6)
     for i in range(m):
-        cx = 0.0
-        cy = 0.0
-        cz = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            cx += xyz[q, 0]
-            cy += xyz[q, 1]
-            cz += xyz[q, 2]
-        cx /= k
-        cy /= k
-        cz /= k
-        for a in range(3):
-            for b in range(3):
-                cov[a, b] = 0.0
-        rad = 0.0
-        for j in range(k):
-            q = nbr[i, j]
-            dx = xyz[q, 0] - cx
-            dy = xyz[q, 1] - cy
-            dz = xyz[q, 2] - cz
-            rad = max(rad, math.sqrt(dx * dx + dy * dy + dz * dz))
-            cov[0, 0] += dx * dx
-            cov[0, 1] += dx * dy
-            cov[0, 2] += dx * dz
-            cov[1, 1] += dy * dy
-            cov[1, 2] += dy * dz
-            cov[2, 2] += dz * dz
-        cov[1, 0] = cov[0, 1]
-        cov[2, 0] = cov[0, 2]
-        cov[2, 1] = cov[1, 2]
-        w, v = np.linalg.eigh(cov)
+        cx, cy, cz, rad, w, v = _neighbourhood_pca(xyz, nbr[i], cov)
         if w[1] <= 1e-6 * w[2] or w[2] <= 0.0 or rad <= 0.0:
             continue
         n0 = v[0, 0]
