@@ -271,3 +271,69 @@ def test_failure_statuses(plane, form):
         Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], init_affine=np.ones((2, 4)))
     with pytest.raises(InputError, match="approx_points"):
         Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"][:3])
+
+
+@pytest.mark.parametrize("form", FORMS)
+def test_serial_kernel_kinds_match_the_parallel_matchers(sphere, form):
+    """match_points_serial (the seeds' / grower's compile-time kernel choice) = the public matchers, bit for bit."""
+    s = sphere
+    params = P13.replace(formulation=form)
+    rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", return_quadratic=True)
+    rs, qs = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
+    assert np.array_equal(rq[0].points, rs.points) and np.array_equal(rq[1], qs) and np.array_equal(rq[0].status, rs.status)
+    ra = match_points(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
+    rsa, qa = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", warp="affine")
+    assert np.array_equal(ra.points, rsa.points) and np.array_equal(ra.sigma_xy, rsa.sigma_xy) and not qa.any()
+
+
+def test_ic_template_shared_and_quadratic_start(sphere):
+    """One template side serves several searches; starting from the exact second-order terms needs fewer
+    iterations and lands on the same point (within the convergence threshold)."""
+    s = sphere
+    T = prepare_image(s["T"], "bspline3")
+    S = prepare_image(s["S"], "bspline3")
+    cfg = _cfg(2.0)
+    ws = np.empty(Q.workspace_size_quadratic(6, 6))
+    its0, its1 = [], []
+    for k in range(len(s["tp"])):
+        tu, tv = map(float, s["tp"][k])
+        assert Q.ic_template(T, tu, tv, cfg, ws) == 0
+        init = np.array([s["truth"][k, 0] + 0.4, s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1] - 0.3, s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0])
+        o0, o1 = np.empty(K.N_OUT), np.empty(K.N_OUT)
+        q0, q1 = np.empty(6), np.empty(6)
+        st0 = Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o0, q0, ws)
+        st1 = Q.ic_match(S, init, s["quad"][k].copy(), cfg, np.zeros(4), o1, q1, ws)  # same prepared template
+        ref = np.empty(K.N_OUT)
+        Q.lsm_point_quadratic_ws2(T, S, tu, tv, init, cfg, np.zeros(4), ref, np.empty(6), np.empty(len(ws)))
+        assert st0 == st1 == 0 and np.array_equal(o0, ref)
+        assert np.abs(o1[[K.OUT_U, K.OUT_V]] - o0[[K.OUT_U, K.OUT_V]]).max() < 0.004
+        its0.append(o0[K.OUT_ITER])
+        its1.append(o1[K.OUT_ITER])
+    assert np.mean(its1) < np.mean(its0)
+    # a template point too close to the border is refused before any search
+    assert Q.ic_template(T, 2.0, 2.0, cfg, ws) == LSMStatus.TEMPLATE_BORDER
+    o = np.empty(K.N_OUT)
+    assert Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o, np.empty(6), ws) == LSMStatus.INVALID_INPUT  # not prepared
+
+
+def test_grower_compiles_only_the_kernel_in_use(tmp_path):
+    """Dense matching with the quadratic IC kernel compiles neither the affine nor the forward kernels
+    (a fresh process with an empty numba cache: what compiles shows in the dispatchers' signatures)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from dapuzzo_nb.matching import lsm_kernels as K, lsm_quadratic as Q\n"
+        "from dapuzzo_nb.matching.dense import match_dense\n"
+        "from dapuzzo_nb.matching.testing import speckle_pattern\n"
+        "pat = speckle_pattern(200, seed=4)\n"
+        "T = pat.render((120, 100)); S = np.roll(T, 2, axis=1)\n"
+        "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], [90, 30], [90, 70], [30, 70]])\n"
+        "assert r.n_points > 500, r.n_points\n"
+        "print(len(K.lsm_point_ws.signatures), len(Q._quadratic_forward.signatures), len(Q.ic_match.signatures))\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.split()[-3:] == ["0", "0", "1"], out.stdout + out.stderr

@@ -74,11 +74,13 @@ def forstner_points(
     border: int = 8,
     max_points: int | None = None,
     mask=None,
+    refine: bool = True,
 ) -> InterestPoints:
     """Interest points: q > min_roundness, w > weight_factor · mean(w), local maxima of w.
 
     border [px]: points closer to the image edge are dropped (LSM needs a patch around them);
-    mask: optional boolean image (True = allowed, e.g. the ROI); max_points: keep the strongest.
+    mask: optional boolean image (True = allowed, e.g. the ROI); max_points: keep the strongest;
+    refine: Förstner's sub-pixel corner location (:func:`refine_corners`), else the integer maxima.
     """
     if not (0.0 <= min_roundness <= 1.0):
         raise InputError(f"forstner_points: min_roundness = {min_roundness} must be in [0, 1]")
@@ -101,8 +103,15 @@ def forstner_points(
     if max_points is not None:
         order = order[: int(max_points)]
     vv, uu = vv[order], uu[order]
-    pts = _refine(_grey(image), uu, vv, window)
+    pts = _refine(_grey(image), uu, vv, window) if refine else np.column_stack([uu, vv]).astype(np.float64)
     return InterestPoints(pts, w[vv, uu], q[vv, uu])
+
+
+def refine_corners(image, points_uv, window: int = 5) -> np.ndarray:
+    """Förstner's optimal corner location (m, 2) [px] near integer points ``points_uv`` (m, 2) [px]
+    (at most one window away; a point without a determinable location stays where it is)."""
+    p = np.rint(np.asarray(points_uv, float).reshape(-1, 2)).astype(int)
+    return _refine(_grey(image), p[:, 0], p[:, 1], window)
 
 
 def _refine(img, uu, vv, window):

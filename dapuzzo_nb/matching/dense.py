@@ -233,7 +233,7 @@ def match_dense(
         for j, c in enumerate(search_cameras):
             cams[j + 1] = c.packed()
     g = grow(tmpl, stack, sizes, cams, sm_ok.template, sm_ok.out, sm_ok.depth_mm, roi_mask, params,
-             has_cameras=has_cams, min_images=min_images, callback=callback, chunk_nodes=chunk_nodes)
+             has_cameras=has_cams, min_images=min_images, callback=callback, chunk_nodes=chunk_nodes, seeds_quadratic=sm_ok.quadratic)
     timings["growing"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     if filters:

@@ -27,12 +27,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import literally, njit
 
 from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_kernels as K
 from dapuzzo_nb.matching import lsm_quadratic as Q
+from dapuzzo_nb.matching.lsm_quadratic import KIND_AFFINE, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
 
 #: node states of :attr:`GrowResult.node_status` besides the LSM status codes (0 = matched)
 NODE_OUTSIDE = -2  # not a grid node of the ROI
@@ -40,8 +41,8 @@ NODE_UNTRIED = -1  # in the ROI, never reached
 ST_NO_PARENT = 12  # (SEARCH_FAILED) the neighbour was not matched in this search image
 
 # per-node flags in the control vector
-C_NS, C_S, C_SMALL, C_BIG, C_MINOK, C_MAXTRY, C_HASCAM, C_RESTRICT = 0, 1, 2, 3, 4, 5, 6, 7
-N_CTRL = 8
+C_NS, C_S, C_SMALL, C_BIG, C_MINOK, C_MAXTRY, C_HASCAM, C_RESTRICT, C_MINZNCC = 0, 1, 2, 3, 4, 5, 6, 7, 8
+N_CTRL = 9
 
 
 @njit(cache=True, nogil=True)
@@ -106,21 +107,32 @@ def _inside_real(out, w, h, hx, hy):
 
 
 @njit(cache=True, nogil=True)
-def _predict(pout, dx, dy, init):
+def _predict(pout, pq, dx, dy, init, iq):
+    """The parent's warp (affine ``pout``, quadratic terms ``pq`` a3 a4 a5 b3 b4 b5) re-centred on the
+    child at template offset (dx, dy) [px]: start ``init`` (a0 a1 a2 b0 b1 b2 rs rt) and ``iq``."""
     a0 = pout[K.OUT_A0]
     a1 = pout[K.OUT_A0 + 1]
     a2 = pout[K.OUT_A0 + 2]
     b0 = pout[K.OUT_A0 + 3]
     b1 = pout[K.OUT_A0 + 4]
     b2 = pout[K.OUT_A0 + 5]
-    init[0] = a0 + a1 * dx + a2 * dy
-    init[1] = a1
-    init[2] = a2
-    init[3] = b0 + b1 * dx + b2 * dy
-    init[4] = b1
-    init[5] = b2
+    a3, a4, a5, b3, b4, b5 = pq[0], pq[1], pq[2], pq[3], pq[4], pq[5]
+    if not (np.isfinite(a3) and np.isfinite(a4) and np.isfinite(a5) and np.isfinite(b3) and np.isfinite(b4) and np.isfinite(b5)):
+        a3 = a4 = a5 = b3 = b4 = b5 = 0.0
+    init[0] = a0 + a1 * dx + a2 * dy + a3 * dx * dx + a4 * dx * dy + a5 * dy * dy
+    init[1] = a1 + 2.0 * a3 * dx + a4 * dy
+    init[2] = a2 + a4 * dx + 2.0 * a5 * dy
+    init[3] = b0 + b1 * dx + b2 * dy + b3 * dx * dx + b4 * dx * dy + b5 * dy * dy
+    init[4] = b1 + 2.0 * b3 * dx + b4 * dy
+    init[5] = b2 + b4 * dx + 2.0 * b5 * dy
     init[6] = pout[K.OUT_RS]
     init[7] = pout[K.OUT_RT]
+    iq[0] = a3
+    iq[1] = a4
+    iq[2] = a5
+    iq[3] = b3
+    iq[4] = b4
+    iq[5] = b5
 
 
 @njit(cache=True, nogil=True)
@@ -151,36 +163,85 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
 
 
 @njit(cache=True, nogil=True)
-def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_big, tmp, init, epi):
-    """LSM of one template point (tu, tv) [px] in every search image, started from the parent's results
-    ``pout`` (k, N_OUT) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT); returns the number of
-    accepted search images (images after a failure that leaves fewer than ctrl[C_MINOK] reachable are
-    not tried: status SEARCH_FAILED). cfgs (4, N_CFG): normal, bigger, normal without / bigger without epipolar line."""
+def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
+    """ZNCC of the template patch at (tu, tv) [px] and the search patch under the affine start ``init``
+    (−2 if that patch leaves the search image): a cheap check of a geometric start before LSM."""
+    lo, hi = K.interp_margin(mode)
+    if not K._patch_inside(srch, init[0], init[1], init[2], init[3], init[4], init[5], hx, hy, lo, hi):
+        return -2.0
+    n = (2 * hx + 1) * (2 * hy + 1)
+    sf = 0.0
+    sg = 0.0
+    sff = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    for i in range(-hy, hy + 1):
+        for j in range(-hx, hx + 1):
+            f = K.sample(tmpl, tu + j, tv + i, mode)
+            g = K.sample(srch, init[0] + init[1] * j + init[2] * i, init[3] + init[4] * j + init[5] * i, mode)
+            sf += f
+            sg += g
+            sff += f * f
+            sgg += g * g
+            sfg += f * g
+    df = sff - sf * sf / n
+    dg = sgg - sg * sg / n
+    if df <= 0.0 or dg <= 0.0:
+        return 0.0
+    return (sfg - sf * sg / n) / np.sqrt(df * dg)
+
+
+@njit(cache=True, nogil=True)
+def _fail(o, oq, st):
+    for q in range(K.N_OUT):
+        o[q] = np.nan
+    for q in range(oq.shape[0]):
+        oq[q] = np.nan
+    o[K.OUT_STATUS] = st
+    o[K.OUT_ITER] = 0.0
+    o[K.OUT_N_PARAMS] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, dy, cfgs, ctrl, out, quad, ws, ws_big, tmp, tmpq,
+               init, iq, epi):
+    """LSM of one template point (tu, tv) [px] in every search image with kernel ``kind`` (compile-time constant,
+    :data:`dapuzzo_nb.matching.lsm_quadratic.KIND_QUADRATIC_IC` etc.), started from the parent's results
+    ``pout`` (k, N_OUT) and quadratic terms ``pquad`` (k, 6) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT)
+    and ``quad`` (k, 6); returns the number of accepted search images (images after a failure that leaves
+    fewer than ctrl[C_MINOK] reachable are not tried: status SEARCH_FAILED). The template side (patch,
+    Hessian) is computed once per patch size and shared by all search images. cfgs (4, N_CFG): normal,
+    bigger, normal without / bigger without epipolar line."""
     k = srch.shape[0]
     n_ok = 0
     has_cam = ctrl[C_HASCAM] > 0.5
     hxb = cfgs[1, K.CFG_HALF_X]
     hyb = cfgs[1, K.CFG_HALF_Y]
     min_ok = int(ctrl[C_MINOK])
+    st_norm = -1  # template side of the normal / bigger patch: -1 = not prepared yet
+    st_big = -1
     for j in range(k):
         o = out[j]
+        oq = quad[j]
         if n_ok + (k - j) < min_ok:
             # the node cannot reach min_ok any more: the remaining images are not tried
-            for q in range(K.N_OUT):
-                o[q] = np.nan
-            o[K.OUT_STATUS] = ST_NO_PARENT
-            o[K.OUT_ITER] = 0.0
-            o[K.OUT_N_PARAMS] = 0.0
+            _fail(o, oq, ST_NO_PARENT)
             continue
         parent_ok = pout[j, K.OUT_STATUS] == 0.0
         if parent_ok:
-            _predict(pout[j], dx, dy, init)
-        elif not (has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init)):
-            for q in range(K.N_OUT):
-                o[q] = np.nan
-            o[K.OUT_STATUS] = ST_NO_PARENT
-            o[K.OUT_ITER] = 0.0
-            o[K.OUT_N_PARAMS] = 0.0
+            _predict(pout[j], pquad[j], dx, dy, init, iq)
+        elif has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init):
+            for q in range(6):
+                iq[q] = 0.0
+            # the image was lost at the parent (occlusion, oblique view): LSM only if the geometric start
+            # correlates (most such starts fail after many iterations otherwise)
+            zc = _prediction_zncc(tmpl, srch[j], tu, tv, init, int(cfgs[0, K.CFG_HALF_X]), int(cfgs[0, K.CFG_HALF_Y]),
+                                  int(cfgs[0, K.CFG_INTERP]))
+            if zc < ctrl[C_MINZNCC]:
+                _fail(o, oq, K.ST_LEFT_IMAGE if zc < -1.5 else K.ST_ZNCC)
+                continue
+        else:
+            _fail(o, oq, ST_NO_PARENT)
             continue
         use_epi = False
         if has_cam:
@@ -189,7 +250,13 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
         c_big = cfgs[1] if use_epi else cfgs[3]
         w = sizes[j, 0]
         h = sizes[j, 1]
-        st = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_norm, epi, o, ws)
+        if st_norm < 0:
+            st_norm = Q.lsm_template(kind, tmpl, tu, tv, c_norm, ws)
+        if st_norm != 0:
+            _fail(o, oq, st_norm)
+            st = st_norm
+        else:
+            st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_norm, epi, o, oq, ws)
         if st == 0 and not _inside_real(o, w, h, hxb, hyb):
             st = K.ST_LEFT_IMAGE
         if st == 0:
@@ -198,12 +265,22 @@ def match_node(tmpl, srch, sizes, cams, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl
                 st = K.ST_SHIFT
             elif d > ctrl[C_NS]:
                 # verification with the bigger patch from the same start
-                st2 = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, tmp, ws_big)
+                if st_big < 0:
+                    st_big = Q.lsm_template(kind, tmpl, tu, tv, c_big, ws_big)
+                st2 = st_big
+                if st2 == 0:
+                    st2 = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_big, epi, tmp, tmpq, ws_big)
                 if st2 != 0 or max(abs(tmp[K.OUT_U] - o[K.OUT_U]), abs(tmp[K.OUT_V] - o[K.OUT_V])) > ctrl[C_SMALL]:
                     st = K.ST_SHIFT
         # bigger-patch retry only where the parent matched this image (not in its occluded / failed areas)
         if st != 0 and ctrl[C_BIG] > 0.5 and parent_ok:
-            st = Q.lsm_point_order_ws(tmpl, srch[j], tu, tv, init, c_big, epi, o, ws_big)
+            if st_big < 0:
+                st_big = Q.lsm_template(kind, tmpl, tu, tv, c_big, ws_big)
+            if st_big != 0:
+                _fail(o, oq, st_big)
+                st = st_big
+            else:
+                st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_big, epi, o, oq, ws_big)
             if st == 0 and not _inside_real(o, w, h, hxb, hyb):
                 st = K.ST_LEFT_IMAGE
             if st == 0 and max(abs(o[K.OUT_SHIFT_U]), abs(o[K.OUT_SHIFT_V])) > ctrl[C_S]:
@@ -283,8 +360,8 @@ def _heap_pop(hc, hn, hp, off, size):
     return size
 
 
-@njit(cache=True, nogil=True)
-def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, depth, tries, order, chunk_id,
+@njit(cache=True, nogil=True, inline="always")
+def _grow_one(kind, r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
               cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
     """Pop up to ``budget`` nodes from heap r; returns the number of LSM node evaluations."""
     k = srch.shape[0]
@@ -293,7 +370,9 @@ def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, sta
     ws = np.empty(Q.workspace_size_quadratic(max(1, hx), max(1, hy)))
     ws_big = np.empty(Q.workspace_size_quadratic(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y]))))
     tmp = np.empty(K.N_OUT)
+    tmpq = np.empty(6)
     init = np.empty(8)
+    iq = np.zeros(6)
     epi = np.zeros(4)
     n_nodes = grid_nx * grid_ny
     done = 0
@@ -312,7 +391,8 @@ def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, sta
         tv = nodes_uv[node, 1]
         dx = tu - nodes_uv[parent, 0]
         dy = tv - nodes_uv[parent, 1]
-        n_ok = match_node(tmpl, srch, sizes, cams, tu, tv, res[parent], depth[parent], dx, dy, cfgs, ctrl, res[node], ws, ws_big, tmp, init, epi)
+        n_ok = match_node(kind, tmpl, srch, sizes, cams, tu, tv, res[parent], quad[parent], depth[parent], dx, dy, cfgs, ctrl, res[node],
+                          quad[node], ws, ws_big, tmp, tmpq, init, iq, epi)
         done += 1
         if n_ok >= min_ok:
             status[node] = 0
@@ -344,6 +424,33 @@ def _grow_one(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, sta
     if n_nodes < 0:
         return -1
     return done
+
+
+# one small entry per kernel kind, the kind a compile-time constant: only the kernel in use is compiled
+# (numba.literally of an argument would cost a dispatch retry on every call)
+@njit(cache=True, nogil=True)
+def _grow_quadratic_ic(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
+                       cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
+    return _grow_one(literally(KIND_QUADRATIC_IC), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries,
+                     order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+
+
+@njit(cache=True, nogil=True)
+def _grow_quadratic_forward(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order,
+                            chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
+    return _grow_one(literally(KIND_QUADRATIC_FORWARD), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth,
+                     tries, order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+
+
+@njit(cache=True, nogil=True)
+def _grow_affine(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
+                 cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
+    return _grow_one(literally(KIND_AFFINE), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries,
+                     order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+
+
+#: kernel kind → growing entry (pops up to ``budget`` nodes from heap r; returns the node evaluations)
+GROW_REGION = {KIND_QUADRATIC_IC: _grow_quadratic_ic, KIND_QUADRATIC_FORWARD: _grow_quadratic_forward, KIND_AFFINE: _grow_affine}
 
 
 @njit(cache=True, nogil=True)
@@ -427,6 +534,8 @@ def grow(
     max_tries: int = 2,
     chunk_nodes: int = 4000,
     callback=None,
+    seeds_quadratic=None,
+    geometric_start_zncc: float = 0.6,
 ) -> GrowResult:
     """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense` wraps it).
 
@@ -435,7 +544,10 @@ def grow(
     N_PACKED) template first (zeros without cameras); seeds_uv (ns, 2) template pixels, seeds_out
     (ns, k, N_OUT) their LSM results, seeds_depth (ns,) [mm]; roi_mask (h, w) bool;
     params: :class:`~dapuzzo_nb.matching.presets.DenseParams`. callback(result_so_far, fraction) is
-    called after each chunk of about ``chunk_nodes`` evaluations.
+    called after each chunk of about ``chunk_nodes`` evaluations. seeds_quadratic: optional (ns, k, 6)
+    quadratic terms a3 a4 a5 b3 b4 b5 of the seeds' LSM (default 0). geometric_start_zncc: a search image
+    lost at the parent is tried again from the geometry (parent's depth) only where the ZNCC of that start
+    reaches this value (else status ZNCC_LOW).
     """
     params = params.validated()
     tmpl = np.ascontiguousarray(template, dtype=np.float64)
@@ -468,6 +580,10 @@ def grow(
     status = np.concatenate([status, np.zeros(ns, np.int64)])  # seeds: matched
     res = np.full((n_nodes + ns, k, K.N_OUT), np.nan)
     res[n_nodes:] = seeds_out
+    quad = np.zeros((n_nodes + ns, k, 6))
+    if seeds_quadratic is not None:
+        quad[n_nodes:] = np.nan_to_num(np.asarray(seeds_quadratic, dtype=np.float64).reshape(ns, k, 6))
+    grow_region = GROW_REGION[Q.kernel_kind(params.warp)]
     depth = np.full(n_nodes + ns, np.nan)
     depth[n_nodes:] = np.asarray(seeds_depth, float).reshape(ns)
     tries = np.zeros(n_nodes + ns, np.int64)
@@ -504,6 +620,7 @@ def grow(
     ctrl[C_MAXTRY] = int(max_tries)
     ctrl[C_HASCAM] = 1.0 if has_cameras else 0.0
     ctrl[C_RESTRICT] = 1.0
+    ctrl[C_MINZNCC] = float(geometric_start_zncc)
     sizes = np.ascontiguousarray(sizes, dtype=np.float64).reshape(k, 2)
     cams = np.ascontiguousarray(cams_packed, dtype=np.float64)
     n_in = max(1, int(inroi.sum()))
@@ -511,12 +628,13 @@ def grow(
     chunk = 0
     budget = max(1, int(chunk_nodes) // max(1, ns))
 
-    def snapshot():
-        return _result(grid_u, grid_v, status[:n_nodes], res[:n_nodes], label[:n_nodes], order[:n_nodes], depth[:n_nodes], evaluations, nx, ny, k)
+    def snapshot(copy=True):
+        return _result(grid_u, grid_v, status[:n_nodes], res[:n_nodes], label[:n_nodes], order[:n_nodes], depth[:n_nodes], evaluations, nx, ny,
+                       k, copy)
 
     def run_region(r, chunk_id, bud, hc_, hn_, hp_, hoff_, hsize_, hcap_):
-        return int(_grow_one(r, tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, depth, tries, order, chunk_id,
-                             cfgs, ctrl, hc_, hn_, hp_, hoff_, hsize_, hcap_, bud))
+        return int(grow_region(r, tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, quad, depth, tries, order, chunk_id,
+                               cfgs, ctrl, hc_, hn_, hp_, hoff_, hsize_, hcap_, bud))
 
     n_threads = max(1, min(os.cpu_count() or 1, ns))
     with ThreadPoolExecutor(max_workers=n_threads) as pool:
@@ -544,22 +662,27 @@ def grow(
             chunk += 1
             if callback is not None:
                 callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))
-    return snapshot()
+    return snapshot(copy=False)
 
 
 def _heap_push_py(hc, hn, hp, off, size, cap, cost, node, parent):
     return int(_heap_push(hc, hn, hp, int(off), int(size), int(cap), float(cost), int(node), int(parent)))
 
 
-def _result(grid_u, grid_v, status, res, label, order, depth, evaluations, nx, ny, k) -> GrowResult:
+def _result(grid_u, grid_v, status, res, label, order, depth, evaluations, nx, ny, k, copy=True) -> GrowResult:
+    """The grid arrays as a GrowResult (``copy=False``: views of the growing's arrays, for the final result)."""
+
+    def c(a):
+        return a.copy() if copy else a
+
     return GrowResult(
         grid_u=grid_u,
         grid_v=grid_v,
-        status=status.reshape(ny, nx).copy(),
-        out=res.reshape(ny, nx, k, K.N_OUT).copy(),
-        region=label.reshape(ny, nx).copy(),
-        order=order.reshape(ny, nx).copy(),
-        depth_mm=depth.reshape(ny, nx).copy(),
+        status=c(status.reshape(ny, nx)),
+        out=c(res.reshape(ny, nx, k, K.N_OUT)),
+        region=c(label.reshape(ny, nx)),
+        order=c(order.reshape(ny, nx)),
+        depth_mm=c(depth.reshape(ny, nx)),
         evaluations=int(evaluations),
     )
 

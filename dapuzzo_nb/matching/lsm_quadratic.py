@@ -26,7 +26,8 @@ Numba-callable:
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import errors, literally, njit, prange, types
+from numba.extending import overload
 
 from dapuzzo_nb.matching import lsm_kernels as K
 from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, prepare_image, prepare_starts, row_band_order
@@ -181,7 +182,7 @@ def _shift_cofactors_m(L, active, e, y, m):
 def _core_size(hx, hy):
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
-    return 2 * nf + (N_PARAMS + 2) * n + 3 * N_PARAMS * N_PARAMS + 7 * N_PARAMS + 84
+    return 2 * nf + (N_PARAMS + 2) * n + 3 * N_PARAMS * N_PARAMS + 7 * N_PARAMS + 100
 
 
 @njit(cache=True, nogil=True)
@@ -201,13 +202,14 @@ def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_q
     inverse compositional (constant Hessian). Returns the status code.
     """
     if int(cfg[CFG_FORMULATION]) == FORM_FORWARD:
-        return _quadratic_forward(template, search, tu, tv, init, cfg, epi, out, out_quad, ws)
+        return _quadratic_forward(template, search, tu, tv, init, np.zeros(N_QUAD_OUT), cfg, epi, out, out_quad, ws)
     return _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _quadratic_forward(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
-    """Forward (Gruen) quadratic LSM: search-image gradients, additive update."""
+def _quadratic_forward(template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+    """Forward (Gruen) quadratic LSM: search-image gradients, additive update; starts at ``init`` and
+    ``init_quad`` (a3 a4 a5 b3 b4 b5)."""
     for k in range(N_OUT):
         out[k] = np.nan
     for k in range(N_QUAD_OUT):
@@ -221,7 +223,7 @@ def _quadratic_forward(template, search, tu, tv, init, cfg, epi, out, out_quad, 
     max_iter = int(cfg[CFG_MAX_ITER])
     det_tol = cfg[CFG_DET_TOL]
     a0, a1, a2, b0, b1, b2, rs, rt = init[0], init[1], init[2], init[3], init[4], init[5], init[6], init[7]
-    a3 = a4 = a5 = b3 = b4 = b5 = 0.0
+    a3, a4, a5, b3, b4, b5 = init_quad[0], init_quad[1], init_quad[2], init_quad[3], init_quad[4], init_quad[5]
     ok = np.isfinite(tu) and np.isfinite(tv)
     for k in range(8):
         ok = ok and np.isfinite(init[k])
@@ -603,45 +605,18 @@ def _compose_inverse(a, d, Mm, Mi):
     return True
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
-    """Inverse compositional quadratic LSM (IC-GN2): template gradients, constant Hessian, W ← W ∘ W_Δ⁻¹.
+@njit(cache=True, nogil=True)
+def _ic_views(ws, hx, hy):
+    """The IC-GN2 workspace (layout of :func:`_core_size`) as named views.
 
-    Radiometry as the affine IC kernel: g = α f + β on the template side, N = D H0 D; reported back as
-    rt = 1/α, rs = −β/α.
+    Persistent between :func:`ic_template` and :func:`ic_match`: fr, Jm (row 6 = template grey values
+    F), H0 and ``sc`` (sc[0] = Σf, sc[1] = Σf², sc[2] = 1 when prepared; sc[8:14] zero quadratic start).
     """
-    for k in range(N_OUT):
-        out[k] = np.nan
-    for k in range(N_QUAD_OUT):
-        out_quad[k] = np.nan
-    out[OUT_ITER] = 0.0
-    out[OUT_EPI_DIST] = 0.0
-    out[OUT_N_PARAMS] = 0.0
-    hx = int(cfg[CFG_HALF_X])
-    hy = int(cfg[CFG_HALF_Y])
-    mode = int(cfg[CFG_INTERP])
-    max_iter = int(cfg[CFG_MAX_ITER])
-    det_tol = cfg[CFG_DET_TOL]
-    rs = init[6]
-    rt = init[7]
-    ok = np.isfinite(tu) and np.isfinite(tv)
-    for k in range(8):
-        ok = ok and np.isfinite(init[k])
-    if not ok or rt == 0.0 or hx < 1 or hy < 1:
-        out[OUT_STATUS] = ST_INVALID
-        return ST_INVALID
-    lo, hi = interp_margin(mode)
-    if not K._patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
-        out[OUT_STATUS] = ST_TEMPLATE_BORDER
-        return ST_TEMPLATE_BORDER
     m = N_PARAMS
     nx = 2 * hx + 1
     ny = 2 * hy + 1
     n = nx * ny
     nf = (nx + 2) * (ny + 2)
-    if ws.shape[0] < _core_size(hx, hy):
-        out[OUT_STATUS] = ST_INVALID
-        return ST_INVALID
     o = 0
     fr = ws[o : o + nf].reshape((ny + 2, nx + 2))
     o += 2 * nf
@@ -657,34 +632,39 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
     o += m * m
     L = ws[o : o + m * m].reshape((m, m))
     o += m * m
-    b = ws[o : o + m]
-    o += m
-    dx = ws[o : o + m]
-    o += m
-    use = ws[o : o + m]
-    o += m
-    active = ws[o : o + m]
-    o += m
-    acc = ws[o : o + m]
-    o += m
-    e = ws[o : o + m]
-    o += m
-    y_tmp = ws[o : o + m]
-    o += m
+    vec = ws[o : o + 7 * m].reshape((7, m))  # b dx use active acc e y_tmp
+    o += 7 * m
     Mm = ws[o : o + 36].reshape((6, 6))
     o += 36
     Mi = ws[o : o + 36].reshape((6, 6))
     o += 36
     wp = ws[o : o + 12]  # warp a0..a5, b0..b5
-    wp[0] = init[0]
-    wp[1] = init[1]
-    wp[2] = init[2]
-    wp[6] = init[3]
-    wp[7] = init[4]
-    wp[8] = init[5]
-    wp[3] = wp[4] = wp[5] = wp[9] = wp[10] = wp[11] = 0.0
-    u_start = wp[0]
-    v_start = wp[6]
+    o += 12
+    sc = ws[o : o + 16]
+    return fr, Jm, gv, lv, H0, N, L, vec, Mm, Mi, wp, sc
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ic_template(template, tu, tv, cfg, ws):
+    """IC-GN2 template side of the point (tu, tv) [px]: patch, Jacobian rows and constant Hessian H0 into ``ws``.
+
+    Done once per template point and patch size; :func:`ic_match` then matches it in any number of search
+    images. Returns 0, ST_TEMPLATE_BORDER or ST_INVALID.
+    """
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    if not (np.isfinite(tu) and np.isfinite(tv)) or hx < 1 or hy < 1 or ws.shape[0] < _core_size(hx, hy):
+        return ST_INVALID
+    mode = int(cfg[CFG_INTERP])
+    lo, hi = interp_margin(mode)
+    fr, Jm, gv, lv, H0, N, L, vec, Mm, Mi, wp, sc = _ic_views(ws, hx, hy)
+    sc[2] = 0.0
+    if not K._patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
+        return ST_TEMPLATE_BORDER
+    m = N_PARAMS
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
     integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
     if integer_point:
         iu = int(tu) - hx - 1
@@ -696,7 +676,6 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
         for i in range(ny + 2):
             for j in range(nx + 2):
                 fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
-    F = Jm[6]
     sf = 0.0
     sff = 0.0
     p = 0
@@ -724,14 +703,6 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
             sf += fp
             sff += fp * fp
             p += 1
-    u_af = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
-    use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
-    for r in range(2, 6):
-        use[r] = u_af
-    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
-    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
-    for r in range(8, m):
-        use[r] = u_af
     for r in range(m):
         jr = Jm[r]
         for c in range(r, m):
@@ -741,6 +712,86 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
                 s += jr[q] * jc[q]
             H0[r, c] = s
             H0[c, r] = s
+    sc[0] = sf
+    sc[1] = sff
+    sc[2] = 1.0
+    for k in range(8, 14):
+        sc[k] = 0.0
+    return ST_ACCEPTED
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws):
+    """IC-GN2 iterations of the template prepared in ``ws`` by :func:`ic_template` (same ``cfg`` patch and
+    interpolation) against one search image: W ← W ∘ W_Δ⁻¹ from ``init`` (a0 a1 a2 b0 b1 b2 rs rt) and
+    ``init_quad`` (a3 a4 a5 b3 b4 b5). Fills ``out`` / ``out_quad``; returns the status code.
+
+    Radiometry as the affine IC kernel: g = α f + β on the template side, N = D H0 D; reported back as
+    rt = 1/α, rs = −β/α.
+    """
+    for k in range(N_OUT):
+        out[k] = np.nan
+    for k in range(N_QUAD_OUT):
+        out_quad[k] = np.nan
+    out[OUT_ITER] = 0.0
+    out[OUT_EPI_DIST] = 0.0
+    out[OUT_N_PARAMS] = 0.0
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    if hx < 1 or hy < 1 or ws.shape[0] < _core_size(hx, hy):
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    fr, Jm, gv, lv, H0, N, L, vec, Mm, Mi, wp, sc = _ic_views(ws, hx, hy)
+    mode = int(cfg[CFG_INTERP])
+    max_iter = int(cfg[CFG_MAX_ITER])
+    det_tol = cfg[CFG_DET_TOL]
+    rs = init[6]
+    rt = init[7]
+    ok = sc[2] == 1.0
+    for k in range(8):
+        ok = ok and np.isfinite(init[k])
+    for k in range(N_QUAD_OUT):
+        ok = ok and np.isfinite(init_quad[k])
+    if not ok or rt == 0.0:
+        out[OUT_STATUS] = ST_INVALID
+        return ST_INVALID
+    lo, hi = interp_margin(mode)
+    m = N_PARAMS
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
+    b = vec[0]
+    dx = vec[1]
+    use = vec[2]
+    active = vec[3]
+    acc = vec[4]
+    e = vec[5]
+    y_tmp = vec[6]
+    wp[0] = init[0]
+    wp[1] = init[1]
+    wp[2] = init[2]
+    wp[6] = init[3]
+    wp[7] = init[4]
+    wp[8] = init[5]
+    wp[3] = init_quad[0]
+    wp[4] = init_quad[1]
+    wp[5] = init_quad[2]
+    wp[9] = init_quad[3]
+    wp[10] = init_quad[4]
+    wp[11] = init_quad[5]
+    u_start = wp[0]
+    v_start = wp[6]
+    F = Jm[6]
+    sf = sc[0]
+    sff = sc[1]
+    u_af = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
+    use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
+    for r in range(2, 6):
+        use[r] = u_af
+    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
+    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
+    for r in range(8, m):
+        use[r] = u_af
     alpha = 1.0 / rt
     beta = -rs / rt
     epi_w = cfg[CFG_EPI_WEIGHT] * n
@@ -952,6 +1003,34 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
     return status
 
 
+
+
+@njit(cache=True, nogil=True)
+def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
+    """Inverse compositional quadratic LSM (IC-GN2; Gao et al. 2015): :func:`ic_template` then
+    :func:`ic_match` from zero quadratic terms."""
+    ok = np.isfinite(tu) and np.isfinite(tv)
+    for k in range(8):
+        ok = ok and np.isfinite(init[k])
+    hx = int(cfg[CFG_HALF_X])
+    hy = int(cfg[CFG_HALF_Y])
+    st = ST_INVALID
+    if ok and init[7] != 0.0:
+        st = ic_template(template, tu, tv, cfg, ws)
+    if st != ST_ACCEPTED:
+        for k in range(N_OUT):
+            out[k] = np.nan
+        for k in range(N_QUAD_OUT):
+            out_quad[k] = np.nan
+        out[OUT_ITER] = 0.0
+        out[OUT_EPI_DIST] = 0.0
+        out[OUT_N_PARAMS] = 0.0
+        out[OUT_STATUS] = st
+        return st
+    sc = _ic_views(ws, hx, hy)[11]
+    return ic_match(search, init, sc[8:14], cfg, epi, out, out_quad, ws)
+
+
 @njit(cache=True, nogil=True)
 def lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws):
     """Quadratic-warp LSM with the signature of ``lsm_kernels.lsm_point_ws`` (a3…b5 kept in ``ws``).
@@ -985,6 +1064,129 @@ def lsm_point_order_ws(template, search, tu, tv, init, cfg, epi, out, ws):
         out[k] = np.nan
     out[OUT_STATUS] = ST_INVALID
     return ST_INVALID
+
+
+# ---- compile-time choice of the kernel (only the one in use is compiled) ---------------------------
+#: kernel kinds for :func:`lsm_template` / :func:`lsm_match` (compile-time constants: the others are not compiled)
+KIND_AFFINE = 1  # lsm_kernels.lsm_point_ws (IC-GN or forward by cfg), quadratic terms 0
+KIND_QUADRATIC_IC = 2  # ic_template + ic_match (template side shared by all search images)
+KIND_QUADRATIC_FORWARD = 3  # _quadratic_forward
+
+
+def kernel_kind(warp: str = "quadratic", formulation: str = "inverse_compositional") -> int:
+    """The kernel kind of a shape function ("affine" / "quadratic") and an LSM formulation."""
+    if warp == "affine":
+        return KIND_AFFINE
+    if warp != "quadratic":
+        raise ValueError(f"warp = {warp!r}: use 'affine' or 'quadratic'")
+    return KIND_QUADRATIC_FORWARD if formulation == "forward" else KIND_QUADRATIC_IC
+
+
+def lsm_template(kind, template, tu, tv, cfg, ws):
+    """Template side of a point for kernel ``kind`` (a compile-time constant): the IC-GN2 Hessian into ``ws``
+    (:func:`ic_template`); nothing for the other kinds. Returns 0 or a status code."""
+    raise NotImplementedError("numba only")
+
+
+def lsm_match(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+    """LSM of (tu, tv) [px] against ``search`` by kernel ``kind`` (a compile-time constant), after
+    :func:`lsm_template` with the same ``ws`` and patch size. Returns the status code."""
+    raise NotImplementedError("numba only")
+
+
+def _kind_of(kind):
+    if not isinstance(kind, types.IntegerLiteral):
+        raise errors.TypingError("the kernel kind must be a compile-time constant (e.g. KIND_QUADRATIC_IC)")
+    return kind.literal_value
+
+
+@overload(lsm_template, jit_options=dict(cache=True, nogil=True), inline="always")
+def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
+    if _kind_of(kind) == KIND_QUADRATIC_IC:
+        return lambda kind, template, tu, tv, cfg, ws: ic_template(template, tu, tv, cfg, ws)
+    return lambda kind, template, tu, tv, cfg, ws: ST_ACCEPTED
+
+
+@overload(lsm_match, jit_options=dict(cache=True, nogil=True), inline="always")
+def _ol_lsm_match(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+    k = _kind_of(kind)
+    if k == KIND_QUADRATIC_IC:
+        def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+            return ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws)
+    elif k == KIND_QUADRATIC_FORWARD:
+        def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+            return _quadratic_forward(template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws)
+    elif k == KIND_AFFINE:
+        def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
+            for q in range(N_QUAD_OUT):
+                out_quad[q] = 0.0
+            return K.lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws)
+    else:
+        raise errors.TypingError(f"unknown kernel kind {k}")
+    return impl
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _match_serial(kind, template, search, tpts, init, init_quad, cfg, epi, out, out_quad):
+    n = tpts.shape[0]
+    ws = np.empty(workspace_size_quadratic(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y]))))
+    for k in range(n):
+        st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
+        if st != ST_ACCEPTED:
+            for q in range(N_OUT):
+                out[k, q] = np.nan
+            for q in range(N_QUAD_OUT):
+                out_quad[k, q] = np.nan
+            out[k, OUT_ITER] = 0.0
+            out[k, OUT_EPI_DIST] = 0.0
+            out[k, OUT_N_PARAMS] = 0.0
+            out[k, OUT_STATUS] = st
+            continue
+        lsm_match(kind, template, search, tpts[k, 0], tpts[k, 1], init[k], init_quad[k], cfg, epi[k], out[k], out_quad[k], ws)
+
+
+@njit(cache=True, nogil=True)
+def _serial_quadratic_ic(template, search, tpts, init, init_quad, cfg, epi, out, out_quad):
+    _match_serial(literally(KIND_QUADRATIC_IC), template, search, tpts, init, init_quad, cfg, epi, out, out_quad)
+
+
+@njit(cache=True, nogil=True)
+def _serial_quadratic_forward(template, search, tpts, init, init_quad, cfg, epi, out, out_quad):
+    _match_serial(literally(KIND_QUADRATIC_FORWARD), template, search, tpts, init, init_quad, cfg, epi, out, out_quad)
+
+
+@njit(cache=True, nogil=True)
+def _serial_affine(template, search, tpts, init, init_quad, cfg, epi, out, out_quad):
+    _match_serial(literally(KIND_AFFINE), template, search, tpts, init, init_quad, cfg, epi, out, out_quad)
+
+
+#: kernel kind → serial matcher (template, search, tpts, init, init_quad, cfg, epi, out, out_quad): one point
+#: after the other (few points, e.g. seeds: compiles no parallel code and shares the kernel with the growing)
+MATCH_SERIAL = {KIND_QUADRATIC_IC: _serial_quadratic_ic, KIND_QUADRATIC_FORWARD: _serial_quadratic_forward, KIND_AFFINE: _serial_affine}
+
+
+def match_points_serial(template_image, search_image, template_points, approx_points, *, params: LSMParams | None = None,
+                        interpolation: str = "bilinear", epipolar=None, warp: str = "quadratic", init_quadratic=None):
+    """LSM of a few points (seeds) with the dense matcher's kernel; returns (LSMResult, (n, 6) a3 a4 a5 b3 b4 b5).
+
+    Arguments as :func:`match_points_quadratic`; ``warp`` "affine" or "quadratic"; init_quadratic (n, 6) or None (0).
+    """
+    params = params or LSMParams()
+    cfg = params.config(interpolation)
+    cfg[CFG_WARP_ORDER] = WARP_QUADRATIC if warp == "quadratic" else WARP_AFFINE
+    kind = kernel_kind(warp, params.formulation)
+    tmpl = prepare_image(template_image, interpolation, "template_image")
+    srch = prepare_image(search_image, interpolation, "search_image")
+    tp, init, epi, use_epi = prepare_starts(template_points, approx_points, None, None, epipolar)
+    if not use_epi:
+        cfg[K.CFG_EPI_WEIGHT] = 0.0
+    n = len(tp)
+    iq = np.zeros((n, N_QUAD_OUT)) if init_quadratic is None else np.ascontiguousarray(init_quadratic, dtype=np.float64).reshape(n, N_QUAD_OUT)
+    out = np.empty((n, N_OUT))
+    quad = np.empty((n, N_QUAD_OUT))
+    if n:
+        MATCH_SERIAL[kind](tmpl, srch, tp, init, iq, cfg, epi, out, quad)
+    return LSMResult.from_kernel(out), quad
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -1062,4 +1264,14 @@ __all__ = [
     "workspace_size_quadratic",
     "quadratic_config",
     "match_points_quadratic",
+    "match_points_serial",
+    "MATCH_SERIAL",
+    "kernel_kind",
+    "lsm_template",
+    "lsm_match",
+    "ic_template",
+    "ic_match",
+    "KIND_AFFINE",
+    "KIND_QUADRATIC_IC",
+    "KIND_QUADRATIC_FORWARD",
 ]

@@ -30,6 +30,8 @@ class DenseParams:
     small") [px]: quality control. patch_size, bigger_patch_size [px] (odd). pixel_shift [px]: grid
     step of the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of
     the grid regularization and neighbourhood filter.
+    max_iterations: LSM iterations per point (default 10: started from a matched neighbour, LSM converges in
+    3-5; on the synthetic head the points that needed 11-20 were the blunders, docs/performance.md).
     warp: shape function of the dense LSM, "affine" (the thesis, Gruen 1985) or "quadratic" (second order,
     default: removes the curvature bias of affine LSM on curved surfaces, docs/lsm_quadratic.md).
     """
@@ -53,7 +55,7 @@ class DenseParams:
     voronoi: int = 5
     grid_size: int = 15
     interpolation: str = "bilinear"
-    max_iterations: int = 20
+    max_iterations: int = 10
     warp: str = "quadratic"
 
     def replace(self, **changes) -> DenseParams:

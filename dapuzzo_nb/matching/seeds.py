@@ -19,7 +19,8 @@ import numpy as np
 
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.lsm import epipolar_lines, match_points
+from dapuzzo_nb.matching.lsm import epipolar_lines
+from dapuzzo_nb.matching.lsm_quadratic import match_points_serial
 from dapuzzo_nb.matching.presets import DenseParams
 from dapuzzo_nb.matching.search import ncc_search_box, ncc_search_epipolar
 from dapuzzo_nb.matching.status import LSMStatus
@@ -32,7 +33,8 @@ class SeedMatches:
     """Matched seeds: template (n, 2) [px]; points (k, n, 2) [px] in the search images; out (n, k, N_OUT)
     LSM output (docs/lsm.md); status (k, n) LSM codes; accepted (n,) the seed is usable (≥ ``min_images``
     search images accepted and, with cameras, verified); depth_mm (n,) distance along the template ray
-    (NaN without cameras); residual_px (n,) largest reprojection residual of the verification; mode."""
+    (NaN without cameras); residual_px (n,) largest reprojection residual of the verification; mode;
+    quadratic (n, k, 6) a3 a4 a5 b3 b4 b5 of the second-order LSM (zeros with the affine one)."""
 
     template: np.ndarray
     points: np.ndarray
@@ -42,6 +44,7 @@ class SeedMatches:
     depth_mm: np.ndarray
     residual_px: np.ndarray
     mode: str
+    quadratic: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.template)
@@ -49,7 +52,7 @@ class SeedMatches:
     def subset(self, mask) -> SeedMatches:
         m = np.asarray(mask, bool)
         return SeedMatches(self.template[m], self.points[:, m], self.out[m], self.status[:, m], self.accepted[m],
-                           self.depth_mm[m], self.residual_px[m], self.mode)
+                           self.depth_mm[m], self.residual_px[m], self.mode, None if self.quadratic is None else self.quadratic[m])
 
 
 def convergence_depth_mm(template_camera, search_cameras) -> float:
@@ -82,11 +85,11 @@ def default_depth_range_mm(template_camera, search_cameras, factor: float = 0.5)
 
 def automatic_seed_candidates(template_image, *, n_seeds: int = 40, mask=None, border: int = 12, min_distance_px: float | None = None) -> np.ndarray:
     """Förstner points (m, 2) [px] spread over the template (at most one per cell of a grid of ≈ n_seeds cells)."""
-    from dapuzzo_nb.imaging.interest import forstner_points
+    from dapuzzo_nb.imaging.interest import forstner_points, refine_corners
 
     img = np.asarray(template_image, float)
     h, w = img.shape
-    ip = forstner_points(img, border=border, mask=mask)
+    ip = forstner_points(img, border=border, mask=mask, refine=False)  # only the chosen ones are refined (below)
     pts = ip.points
     if len(pts) == 0:
         return np.zeros((0, 2))
@@ -107,7 +110,8 @@ def automatic_seed_candidates(template_image, *, n_seeds: int = 40, mask=None, b
         key = (int(p[0] // cell), int(p[1] // cell))
         if key not in keys:
             keys[key] = p
-    return np.array(list(keys.values()), dtype=float).reshape(-1, 2)
+    chosen = np.array(list(keys.values()), dtype=float).reshape(-1, 2)
+    return refine_corners(img, chosen) if len(chosen) else chosen
 
 
 def _check_template_points(tp, size, roi_mask, name="seeds"):
@@ -171,6 +175,7 @@ def match_seeds(
     lsm = params.lsm_params()
     lsm_big = params.lsm_params(bigger=True)
     out = np.full((n, k, K.N_OUT), np.nan)
+    quad = np.zeros((n, k, 6))
     status = np.full((k, n), int(LSMStatus.SEARCH_FAILED), np.int32)
     box = int(box_search_px or (min(w, h) // 2)) | 1
     for j in range(k):
@@ -199,16 +204,21 @@ def match_seeds(
                 epi = epipolar_lines(template_camera, search_cameras[j], tp[idx], depth_range_mm, near_points=approx[idx])
             except InputError:
                 epi = None
-        r = match_points(tmpl, img, tp[idx], approx[idx], params=lsm, interpolation=params.interpolation, epipolar=epi)
+        # the dense matcher's own kernel (shape function params.warp), one point after the other: no other
+        # LSM kernel is compiled for the few seeds
+        r, q = match_points_serial(tmpl, img, tp[idx], approx[idx], params=lsm, interpolation=params.interpolation, epipolar=epi,
+                                   warp=params.warp)
         st = r.status.copy()
         res = _out_rows(r)
         if params.bigger_patch and (st != 0).any():
             bad = np.nonzero(st != 0)[0]
-            r2 = match_points(tmpl, img, tp[idx[bad]], approx[idx[bad]], params=lsm_big, interpolation=params.interpolation,
-                              epipolar=None if epi is None else epi[bad])
+            r2, q2 = match_points_serial(tmpl, img, tp[idx[bad]], approx[idx[bad]], params=lsm_big, interpolation=params.interpolation,
+                                         epipolar=None if epi is None else epi[bad], warp=params.warp)
             res[bad] = _out_rows(r2)
             st[bad] = r2.status
+            q[bad] = q2
         out[idx, j] = res
+        quad[idx, j] = q
         status[j, idx] = st
     n_ok = (status == 0).sum(axis=0)
     accepted = n_ok >= max(1, min(int(min_images), k))
@@ -233,7 +243,7 @@ def match_seeds(
         depth[sel] = np.where(good, d, np.nan)
         accepted[sel] = good & (d > 0)
     pts = np.transpose(out[:, :, [K.OUT_U, K.OUT_V]], (1, 0, 2)).copy()
-    return SeedMatches(tp, pts, out, status, accepted, depth, resid, mode)
+    return SeedMatches(tp, pts, out, status, accepted, depth, resid, mode, np.nan_to_num(quad))
 
 
 def _out_rows(r) -> np.ndarray:
