@@ -6,7 +6,8 @@ Same analytic speckle pair (Gaussian blobs, sub-pixel shift, optional strain, no
 8-bit), same template points, same approximations (truth + uniform ±0.7 px per axis, i.e. within
 1 px) for every method:
 - ours: dapuzzo_nb.matching.match_points, 8 parameters (affine + radiometric), 13×13, bilinear and
-  B-spline (inverse compositional), and the forward Gruen formulation (bilinear);
+  B-spline (inverse compositional), and the forward Gruen formulation (bilinear); and, as a control,
+  the same bilinear IC kernel with the shift only (LK's model);
 - OpenCV calcOpticalFlowPyrLK, no pyramid, windows 13 and 21, OPTFLOW_USE_INITIAL_FLOW;
 - OpenCV findTransformECC (MOTION_AFFINE) on 31 px subsets, one call per point (a subset of points).
 Prints points/s (median of --repeats runs), RMS error against the truth over the points each method
@@ -62,10 +63,10 @@ def rms(err, ok):
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1)) / 2)) if len(e) else float("nan")
 
 
-def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional"):
+def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional", **groups):
     T = T8.astype(np.float64)
     S = S8.astype(np.float64)
-    params = LSMParams(formulation=formulation)
+    params = LSMParams(formulation=formulation, **groups)
     res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params, interpolation=interpolation), repeats)
     ok = res.accepted
     return dict(points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
@@ -146,6 +147,9 @@ def main(argv=None):
     res["lsm_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear")
     res["lsm_bspline3_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bspline3")
     res["lsm_forward_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", "forward")
+    # the same IC kernel with LK's model (shift only): separates the model's cost from the resampling's
+    res["lsm_bilinear_2p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", use_affine=False, use_radiometric_shift=False,
+                                         use_radiometric_scale=False)
     res["opencv_lk_13"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 13)
     res["opencv_lk_21"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 21)
     k = min(a.ecc_points, a.points)

@@ -117,7 +117,8 @@ def test_epipolar_distance_check(pattern):
     epi = np.column_stack([truth + (0.0, 3.0), np.ones(len(tp)), np.zeros(len(tp))])
     r = match_points(T, S, tp, truth + 0.5, epipolar=epi, params=LSMParams(epi_weight=1.0, max_epipolar_px=1.0))
     assert (r.status == LSMStatus.EPIPOLAR_EXCEEDED).all(), r.status_names
-    assert np.allclose(np.abs(r.epipolar_distance), 3.0, atol=0.2)
+    # (the weight-1 line pulls by up to 0.2 px: a little more with matched smoothing, which lowers the gradient energy)
+    assert np.allclose(np.abs(r.epipolar_distance), 3.0, atol=0.25)
     # the weighted pseudo-observation pulls the point towards the line, more with more weight
     pulls = []
     for w in (1.0, 4.0):

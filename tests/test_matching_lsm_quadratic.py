@@ -275,15 +275,17 @@ def test_failure_statuses(plane, form):
 
 @pytest.mark.parametrize("form", FORMS)
 def test_serial_kernel_kinds_match_the_parallel_matchers(sphere, form):
-    """match_points_serial (the seeds' / grower's compile-time kernel choice) = the public matchers, bit for bit."""
+    """match_points_serial (the seeds' / grower's compile-time kernel choice) = the public matchers (to rounding:
+    fastmath lets each compiled caller order the sums its own way)."""
     s = sphere
     params = P13.replace(formulation=form)
     rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", return_quadratic=True)
     rs, qs = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
-    assert np.array_equal(rq[0].points, rs.points) and np.array_equal(rq[1], qs) and np.array_equal(rq[0].status, rs.status)
+    assert np.allclose(rq[0].points, rs.points, rtol=0, atol=1e-9) and np.allclose(rq[1], qs, rtol=0, atol=1e-9)
+    assert np.array_equal(rq[0].status, rs.status)
     ra = match_points(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
     rsa, qa = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", warp="affine")
-    assert np.array_equal(ra.points, rsa.points) and np.array_equal(ra.sigma_xy, rsa.sigma_xy) and not qa.any()
+    assert np.allclose(ra.points, rsa.points, rtol=0, atol=1e-9) and np.allclose(ra.sigma_xy, rsa.sigma_xy, rtol=1e-9) and not qa.any()
 
 
 def test_ic_template_shared_and_quadratic_start(sphere):
@@ -305,7 +307,7 @@ def test_ic_template_shared_and_quadratic_start(sphere):
         st1 = Q.ic_match(S, init, s["quad"][k].copy(), cfg, np.zeros(4), o1, q1, ws)  # same prepared template
         ref = np.empty(K.N_OUT)
         Q.lsm_point_quadratic_ws2(T, S, tu, tv, init, cfg, np.zeros(4), ref, np.empty(6), np.empty(len(ws)))
-        assert st0 == st1 == 0 and np.array_equal(o0, ref)
+        assert st0 == st1 == 0 and np.allclose(o0, ref, rtol=1e-9, atol=1e-9)
         assert np.abs(o1[[K.OUT_U, K.OUT_V]] - o0[[K.OUT_U, K.OUT_V]]).max() < 0.004
         its0.append(o0[K.OUT_ITER])
         its1.append(o1[K.OUT_ITER])

@@ -32,7 +32,10 @@ class LSMParams:
     farther from the epipolar line; conv_shift_px, conv_affine: convergence thresholds on the
     parameter changes; max_iterations; min_zncc: optional ZNCC threshold (-1 = off); det_tol:
     determinability threshold of the adaptive suppression (Cholesky pivot / diagonal);
-    formulation: "inverse_compositional" (fast, template gradients) or "forward" (Gruen).
+    formulation: "inverse_compositional" (fast, template gradients) or "forward" (Gruen);
+    matched_smoothing: with bilinear resampling and the IC formulation, a second stage from the converged
+    warp with the template patch smoothed as bilinear resampling smooths the search patch (docs/lsm.md;
+    removes most of the bilinear sub-pixel error at about 1.4x the cost; affine kernel only).
     """
 
     patch: int | tuple[int, int] = 13
@@ -51,6 +54,7 @@ class LSMParams:
     min_zncc: float = -1.0
     det_tol: float = 1e-3
     formulation: str = "inverse_compositional"
+    matched_smoothing: bool = True
 
     def replace(self, **changes) -> LSMParams:
         return replace(self, **changes)
@@ -108,6 +112,7 @@ class LSMParams:
         c[K.CFG_MIN_ZNCC] = self.min_zncc
         c[K.CFG_DET_TOL] = self.det_tol
         c[K.CFG_FORMULATION] = FORMULATIONS[self.formulation]
+        c[K.CFG_MATCHED_SMOOTHING] = float(bool(self.matched_smoothing))
         return c
 
 

@@ -45,7 +45,7 @@ CFG_MIN_ZNCC = 15  # quality: ZNCC >= this (-1 = no check)
 CFG_DET_TOL = 16  # determinability: suppress a parameter whose Cholesky pivot < tol * diagonal
 CFG_FORMULATION = 17  # FORM_INVERSE_COMPOSITIONAL or FORM_FORWARD
 CFG_RESERVED_18 = 18
-CFG_RESERVED_19 = 19
+CFG_MATCHED_SMOOTHING = 19  # 1/0: IC + bilinear: second stage with the template smoothed like the resampled search patch
 N_CFG = 20
 
 INTERP_BILINEAR = 0
@@ -275,10 +275,94 @@ def workspace_size(hx, hy):
     """Length of the float64 workspace that :func:`lsm_point_ws` needs for half sizes hx, hy [px]."""
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
-    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8
+    nr = (2 * hx + 5) * (2 * hy + 5)
+    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8 + 2 * nr
 
 # reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
 _FAST = {"reassoc", "contract", "nsz"}
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _ic_jacobian(fr, Jm, H0, hx, hy, hessian):
+    """Jacobian rows (a0 b0 a1 a2 b1 b2 scale shift) of every patch pixel from the template patch ``fr``
+    (with a one-pixel frame; central-difference gradients) into ``Jm`` (8, n) and, if ``hessian``, H0 = Jm Jmᵀ.
+    Returns (Σf, Σf²) of the patch."""
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    n = nx * ny
+    sf = 0.0
+    sff = 0.0
+    p = 0
+    for i in range(ny):
+        y = float(i - hy)
+        for j in range(nx):
+            x = float(j - hx)
+            fp = fr[i + 1, j + 1]
+            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
+            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
+            Jm[0, p] = gx
+            Jm[1, p] = gy
+            Jm[2, p] = gx * x
+            Jm[3, p] = gx * y
+            Jm[4, p] = gy * x
+            Jm[5, p] = gy * y
+            Jm[6, p] = fp
+            Jm[7, p] = 1.0
+            sf += fp
+            sff += fp * fp
+            p += 1
+    if hessian:
+        for r in range(8):
+            jr = Jm[r]
+            for c in range(r, 8):
+                jc = Jm[c]
+                acc0 = 0.0
+                for q in range(n):
+                    acc0 += jr[q] * jc[q]
+                H0[r, c] = acc0
+                H0[c, r] = acc0
+    return sf, sff
+
+
+@njit(cache=True, nogil=True)
+def _matched_smoothing(template, tu, tv, a0, a1, a2, b0, b1, b2, hx, hy, raw, tmp, fr):
+    """Template patch (one-pixel frame) into ``fr``, smoothed as bilinear resampling smooths the search
+    patch under the warp: per pixel and axis the kernel [a, 1 − 2a, a], a = f(1 − f)/2, f the fraction
+    of that pixel's search position (|H_f|² = 1 − 2f(1 − f)(1 − cos ω) for the two-tap [1 − f, f]).
+    Without it the template is sharper than the resampled search patch, by an amount that depends on f:
+    a systematic error of a few 0.01 px. Only for template points on pixel centres (an interpolated
+    template patch is smoothed by its own fraction); returns False (no smoothing) otherwise or if the
+    two-pixel frame leaves the template."""
+    h, w = template.shape
+    nxr = 2 * hx + 5
+    nyr = 2 * hy + 5
+    if not (tu == np.floor(tu) and tv == np.floor(tv)):
+        return False
+    iu = int(tu) - hx - 2
+    iv = int(tv) - hy - 2
+    if iu < 0 or iv < 0 or iu + nxr > w or iv + nyr > h:
+        return False
+    for i in range(nyr):
+        for j in range(nxr):
+            raw[i, j] = template[iv + i, iu + j]
+    # horizontal pass (rows of the two-pixel frame, columns of the one-pixel frame)
+    for i in range(nyr):
+        y = float(i - hy - 2)
+        for j in range(1, nxr - 1):
+            x = float(j - hx - 2)
+            u = a0 + a1 * x + a2 * y
+            f = u - np.floor(u)
+            a = 0.5 * f * (1.0 - f)
+            tmp[i, j] = a * (raw[i, j - 1] + raw[i, j + 1]) + (1.0 - 2.0 * a) * raw[i, j]
+    for i in range(1, nyr - 1):
+        y = float(i - hy - 2)
+        for j in range(1, nxr - 1):
+            x = float(j - hx - 2)
+            v = b0 + b1 * x + b2 * y
+            f = v - np.floor(v)
+            a = 0.5 * f * (1.0 - f)
+            fr[i - 1, j - 1] = a * (tmp[i - 1, j] + tmp[i + 1, j]) + (1.0 - 2.0 * a) * tmp[i, j]
+    return True
 
 
 @njit(cache=True, nogil=True)
@@ -354,6 +438,11 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
     active = ws[o : o + 8]
     o += 8
     cof = ws[o : o + 16]
+    o += 16
+    nr = (nx + 4) * (ny + 4)
+    raw = ws[o : o + nr].reshape((ny + 4, nx + 4))
+    o += nr
+    tmp2 = ws[o : o + nr].reshape((ny + 4, nx + 4))
     integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
     if integer_point:
         iu = int(tu) - hx - 1
@@ -367,41 +456,11 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                 fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
     # Jm[r, p]: Jacobian row r (a0 b0 a1 a2 b1 b2 scale shift) of pixel p for IC-GN (alpha = 1)
     F = Jm[6]
-    sf = 0.0
-    sff = 0.0
-    p = 0
-    for i in range(ny):
-        y = float(i - hy)
-        for j in range(nx):
-            x = float(j - hx)
-            fp = fr[i + 1, j + 1]
-            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            Jm[0, p] = gx
-            Jm[1, p] = gy
-            Jm[2, p] = gx * x
-            Jm[3, p] = gx * y
-            Jm[4, p] = gy * x
-            Jm[5, p] = gy * y
-            Jm[6, p] = fp
-            Jm[7, p] = 1.0
-            sf += fp
-            sff += fp * fp
-            p += 1
+    sf, sff = _ic_jacobian(fr, Jm, H0, hx, hy, not forward)
     use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
     use[2] = use[3] = use[4] = use[5] = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
     use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
     use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
-    if not forward:
-        for r in range(8):
-            jr = Jm[r]
-            for c in range(r, 8):
-                jc = Jm[c]
-                acc0 = 0.0
-                for q in range(n):
-                    acc0 += jr[q] * jc[q]
-                H0[r, c] = acc0
-                H0[c, r] = acc0
     # IC radiometry is g = alpha f + beta (applied to the template); Gruen's f = rs + rt g
     alpha = 1.0 / rt
     beta = -rs / rt
@@ -431,234 +490,259 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
         if n_used < 0:
             status = ST_SINGULAR
             max_iter = 0
-    while it < max_iter:
-        it += 1
-        if forward:
-            inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi)
-        else:
-            inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi)
-        if not inside:
-            status = ST_LEFT_IMAGE
-            break
-        for r in range(8):
-            acc[r] = 0.0
-            b[r] = 0.0
-            if not fixed_hessian:
-                active[r] = use[r]
-        ltl = 0.0
-        sg = 0.0
-        sgg = 0.0
-        sfg = 0.0
-        if not forward:
-            if mode == INTERP_BILINEAR:
-                p = 0
-                for i in range(ny):
-                    y = float(i - hy)
-                    u_row = a0 + a2 * y - a1 * hx
-                    v_row = b0 + b2 * y - b1 * hx
-                    for j in range(nx):
-                        u = u_row + a1 * j
-                        v = v_row + b1 * j
-                        j0 = int(u)
-                        i0 = int(v)
-                        fx = u - j0
-                        fy = v - i0
-                        g00 = search[i0, j0]
-                        g01 = search[i0, j0 + 1]
-                        g10 = search[i0 + 1, j0]
-                        g11 = search[i0 + 1, j0 + 1]
-                        r0 = g00 + fx * (g01 - g00)
-                        r1 = g10 + fx * (g11 - g10)
-                        gval = r0 + fy * (r1 - r0)
-                        gv[p] = gval
-                        lval = gval - alpha * F[p] - beta
-                        lv[p] = lval
-                        p += 1
+    # second stage (IC, bilinear): the template smoothed like the resampled search patch at the converged warp
+    smooth2 = (not forward) and mode == INTERP_BILINEAR and cfg[CFG_MATCHED_SMOOTHING] != 0.0
+    stage = 0
+    # the first stage only brings the warp near the optimum of the second (5x the convergence thresholds)
+    conv_s = cfg[CFG_CONV_SHIFT] * (5.0 if smooth2 else 1.0)
+    conv_a = cfg[CFG_CONV_AFFINE] * (5.0 if smooth2 else 1.0)
+    while True:
+        while it < max_iter:
+            it += 1
+            if forward:
+                inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi)
             else:
-                p = 0
+                inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi)
+            if not inside:
+                status = ST_LEFT_IMAGE
+                break
+            for r in range(8):
+                acc[r] = 0.0
+                b[r] = 0.0
+                if not fixed_hessian:
+                    active[r] = use[r]
+            ltl = 0.0
+            sg = 0.0
+            sgg = 0.0
+            sfg = 0.0
+            if not forward:
+                if mode == INTERP_BILINEAR:
+                    p = 0
+                    for i in range(ny):
+                        y = float(i - hy)
+                        u_row = a0 + a2 * y - a1 * hx
+                        v_row = b0 + b2 * y - b1 * hx
+                        for j in range(nx):
+                            u = u_row + a1 * j
+                            v = v_row + b1 * j
+                            j0 = int(u)
+                            i0 = int(v)
+                            fx = u - j0
+                            fy = v - i0
+                            g00 = search[i0, j0]
+                            g01 = search[i0, j0 + 1]
+                            g10 = search[i0 + 1, j0]
+                            g11 = search[i0 + 1, j0 + 1]
+                            r0 = g00 + fx * (g01 - g00)
+                            r1 = g10 + fx * (g11 - g10)
+                            gval = r0 + fy * (r1 - r0)
+                            gv[p] = gval
+                            lval = gval - alpha * F[p] - beta
+                            lv[p] = lval
+                            p += 1
+                else:
+                    p = 0
+                    for i in range(ny):
+                        y = float(i - hy)
+                        for j in range(nx):
+                            x = float(j - hx)
+                            gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                            gv[p] = gval
+                            lv[p] = gval - alpha * F[p] - beta
+                            p += 1
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                s3 = 0.0
+                s4 = 0.0
+                s5 = 0.0
+                s6 = 0.0
+                s7 = 0.0
+                s8 = 0.0
+                j0r = Jm[0]
+                j1r = Jm[1]
+                j2r = Jm[2]
+                j3r = Jm[3]
+                j4r = Jm[4]
+                j5r = Jm[5]
+                j6r = Jm[6]
+                for q in range(n):
+                    lq = lv[q]
+                    s0 += j0r[q] * lq
+                    s1 += j1r[q] * lq
+                    s2 += j2r[q] * lq
+                    s3 += j3r[q] * lq
+                    s4 += j4r[q] * lq
+                    s5 += j5r[q] * lq
+                    s6 += j6r[q] * lq
+                    s7 += lq
+                    s8 += lq * lq
+                acc[0] = s0
+                acc[1] = s1
+                acc[2] = s2
+                acc[3] = s3
+                acc[4] = s4
+                acc[5] = s5
+                acc[6] = s6
+                acc[7] = s7
+                ltl = s8
+                for r in range(8):
+                    sr = alpha if r < 6 else 1.0
+                    b[r] = sr * acc[r]
+                    if not fixed_hessian:
+                        for c in range(8):
+                            sc = alpha if c < 6 else 1.0
+                            N[r, c] = sr * sc * H0[r, c]
+                if use_epi:
+                    # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
+                    d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+                    c0 = nu_e * a1 + nv_e * b1
+                    c1 = nu_e * a2 + nv_e * b2
+                    N[0, 0] += epi_w * c0 * c0
+                    N[0, 1] += epi_w * c0 * c1
+                    N[1, 0] += epi_w * c0 * c1
+                    N[1, 1] += epi_w * c1 * c1
+                    b[0] += epi_w * c0 * d
+                    b[1] += epi_w * c1 * d
+                    ltl += epi_w * d * d
+            else:
+                # Gruen: resample the search patch (with a frame) and take its gradients
+                for i in range(ny + 2):
+                    y = float(i - hy - 1)
+                    for j in range(nx + 2):
+                        x = float(j - hx - 1)
+                        gw[i, j] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                det = a1 * b2 - a2 * b1
+                # d/du = A^-T d/dx
+                i11 = b2 / det
+                i12 = -b1 / det
+                i21 = -a2 / det
+                i22 = a1 / det
+                for r in range(8):
+                    for c in range(8):
+                        N[r, c] = 0.0
                 for i in range(ny):
                     y = float(i - hy)
                     for j in range(nx):
                         x = float(j - hx)
-                        gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
-                        gv[p] = gval
-                        lv[p] = gval - alpha * F[p] - beta
-                        p += 1
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            s3 = 0.0
-            s4 = 0.0
-            s5 = 0.0
-            s6 = 0.0
-            s7 = 0.0
-            s8 = 0.0
-            j0r = Jm[0]
-            j1r = Jm[1]
-            j2r = Jm[2]
-            j3r = Jm[3]
-            j4r = Jm[4]
-            j5r = Jm[5]
-            j6r = Jm[6]
-            for q in range(n):
-                lq = lv[q]
-                s0 += j0r[q] * lq
-                s1 += j1r[q] * lq
-                s2 += j2r[q] * lq
-                s3 += j3r[q] * lq
-                s4 += j4r[q] * lq
-                s5 += j5r[q] * lq
-                s6 += j6r[q] * lq
-                s7 += lq
-                s8 += lq * lq
-            acc[0] = s0
-            acc[1] = s1
-            acc[2] = s2
-            acc[3] = s3
-            acc[4] = s4
-            acc[5] = s5
-            acc[6] = s6
-            acc[7] = s7
-            ltl = s8
-            for r in range(8):
-                sr = alpha if r < 6 else 1.0
-                b[r] = sr * acc[r]
-                if not fixed_hessian:
-                    for c in range(8):
-                        sc = alpha if c < 6 else 1.0
-                        N[r, c] = sr * sc * H0[r, c]
-            if use_epi:
-                # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
-                d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
-                c0 = nu_e * a1 + nv_e * b1
-                c1 = nu_e * a2 + nv_e * b2
-                N[0, 0] += epi_w * c0 * c0
-                N[0, 1] += epi_w * c0 * c1
-                N[1, 0] += epi_w * c0 * c1
-                N[1, 1] += epi_w * c1 * c1
-                b[0] += epi_w * c0 * d
-                b[1] += epi_w * c1 * d
-                ltl += epi_w * d * d
-        else:
-            # Gruen: resample the search patch (with a frame) and take its gradients
-            for i in range(ny + 2):
-                y = float(i - hy - 1)
-                for j in range(nx + 2):
-                    x = float(j - hx - 1)
-                    gw[i, j] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
+                        g = gw[i + 1, j + 1]
+                        gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
+                        gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
+                        gdu = rt * (i11 * gxx + i12 * gyy)
+                        gdv = rt * (i21 * gxx + i22 * gyy)
+                        fp = F[i * nx + j]
+                        l = fp - rs - rt * g
+                        J[0] = gdu
+                        J[1] = gdv
+                        J[2] = gdu * x
+                        J[3] = gdu * y
+                        J[4] = gdv * x
+                        J[5] = gdv * y
+                        J[6] = g
+                        J[7] = 1.0
+                        for r in range(8):
+                            jr = J[r]
+                            b[r] += jr * l
+                            for c in range(r, 8):
+                                N[r, c] += jr * J[c]
+                        ltl += l * l
+                        sg += g
+                        sgg += g * g
+                        sfg += fp * g
+                for r in range(8):
+                    for c in range(r):
+                        N[r, c] = N[c, r]
+                if use_epi:
+                    d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
+                    N[0, 0] += epi_w * nu_e * nu_e
+                    N[0, 1] += epi_w * nu_e * nv_e
+                    N[1, 0] += epi_w * nu_e * nv_e
+                    N[1, 1] += epi_w * nv_e * nv_e
+                    b[0] -= epi_w * nu_e * d
+                    b[1] -= epi_w * nv_e * d
+                    ltl += epi_w * d * d
+            if fixed_hessian:
+                # H0 (D dx) = D^-1 b = acc
+                _substitute(L, active, acc, J)
+                for r in range(8):
+                    dx[r] = J[r] / alpha if r < 6 else J[r]
+            else:
+                n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
+                if n_used < 0:
+                    status = ST_SINGULAR
+                    break
+            # update
+            if not forward:
+                m11 = 1.0 + dx[2]
+                m12 = dx[3]
+                m21 = dx[4]
+                m22 = 1.0 + dx[5]
+                mdet = m11 * m22 - m12 * m21
+                if not (mdet > 0.0625):
+                    status = ST_DIVERGED
+                    break
+                w11 = m22 / mdet
+                w12 = -m12 / mdet
+                w21 = -m21 / mdet
+                w22 = m11 / mdet
+                na1 = a1 * w11 + a2 * w21
+                na2 = a1 * w12 + a2 * w22
+                nb1 = b1 * w11 + b2 * w21
+                nb2 = b1 * w12 + b2 * w22
+                du = na1 * dx[0] + na2 * dx[1]
+                dv = nb1 * dx[0] + nb2 * dx[1]
+                da = max(abs(na1 - a1), abs(na2 - a2), abs(nb1 - b1), abs(nb2 - b2))
+                a0 -= du
+                b0 -= dv
+                a1, a2, b1, b2 = na1, na2, nb1, nb2
+                alpha += dx[6]
+                beta += dx[7]
+                if not (alpha > 1e-3):
+                    status = ST_DIVERGED
+                    break
+            else:
+                du = dx[0]
+                dv = dx[1]
+                da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
+                a0 += dx[0]
+                b0 += dx[1]
+                a1 += dx[2]
+                a2 += dx[3]
+                b1 += dx[4]
+                b2 += dx[5]
+                rt += dx[6]
+                rs += dx[7]
+                if not (rt > 1e-3):
+                    status = ST_DIVERGED
+                    break
             det = a1 * b2 - a2 * b1
-            # d/du = A^-T d/dx
-            i11 = b2 / det
-            i12 = -b1 / det
-            i21 = -a2 / det
-            i22 = a1 / det
-            for r in range(8):
-                for c in range(8):
-                    N[r, c] = 0.0
-            for i in range(ny):
-                y = float(i - hy)
-                for j in range(nx):
-                    x = float(j - hx)
-                    g = gw[i + 1, j + 1]
-                    gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
-                    gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
-                    gdu = rt * (i11 * gxx + i12 * gyy)
-                    gdv = rt * (i21 * gxx + i22 * gyy)
-                    fp = F[i * nx + j]
-                    l = fp - rs - rt * g
-                    J[0] = gdu
-                    J[1] = gdv
-                    J[2] = gdu * x
-                    J[3] = gdu * y
-                    J[4] = gdv * x
-                    J[5] = gdv * y
-                    J[6] = g
-                    J[7] = 1.0
-                    for r in range(8):
-                        jr = J[r]
-                        b[r] += jr * l
-                        for c in range(r, 8):
-                            N[r, c] += jr * J[c]
-                    ltl += l * l
-                    sg += g
-                    sgg += g * g
-                    sfg += fp * g
-            for r in range(8):
-                for c in range(r):
-                    N[r, c] = N[c, r]
-            if use_epi:
-                d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
-                N[0, 0] += epi_w * nu_e * nu_e
-                N[0, 1] += epi_w * nu_e * nv_e
-                N[1, 0] += epi_w * nu_e * nv_e
-                N[1, 1] += epi_w * nv_e * nv_e
-                b[0] -= epi_w * nu_e * d
-                b[1] -= epi_w * nv_e * d
-                ltl += epi_w * d * d
-        if fixed_hessian:
-            # H0 (D dx) = D^-1 b = acc
-            _substitute(L, active, acc, J)
-            for r in range(8):
-                dx[r] = J[r] / alpha if r < 6 else J[r]
-        else:
-            n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
-            if n_used < 0:
-                status = ST_SINGULAR
-                break
-        # update
-        if not forward:
-            m11 = 1.0 + dx[2]
-            m12 = dx[3]
-            m21 = dx[4]
-            m22 = 1.0 + dx[5]
-            mdet = m11 * m22 - m12 * m21
-            if not (mdet > 0.0625):
+            if not (det > 0.0625 and det < 16.0 and np.isfinite(a0) and np.isfinite(b0)):
                 status = ST_DIVERGED
                 break
-            w11 = m22 / mdet
-            w12 = -m12 / mdet
-            w21 = -m21 / mdet
-            w22 = m11 / mdet
-            na1 = a1 * w11 + a2 * w21
-            na2 = a1 * w12 + a2 * w22
-            nb1 = b1 * w11 + b2 * w21
-            nb2 = b1 * w12 + b2 * w22
-            du = na1 * dx[0] + na2 * dx[1]
-            dv = nb1 * dx[0] + nb2 * dx[1]
-            da = max(abs(na1 - a1), abs(na2 - a2), abs(nb1 - b1), abs(nb2 - b2))
-            a0 -= du
-            b0 -= dv
-            a1, a2, b1, b2 = na1, na2, nb1, nb2
-            alpha += dx[6]
-            beta += dx[7]
-            if not (alpha > 1e-3):
-                status = ST_DIVERGED
+            if abs(a0 - u_start) > big_shift or abs(b0 - v_start) > big_shift:
+                status = ST_SHIFT
                 break
-        else:
-            du = dx[0]
-            dv = dx[1]
-            da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
-            a0 += dx[0]
-            b0 += dx[1]
-            a1 += dx[2]
-            a2 += dx[3]
-            b1 += dx[4]
-            b2 += dx[5]
-            rt += dx[6]
-            rs += dx[7]
-            if not (rt > 1e-3):
-                status = ST_DIVERGED
+            if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
+                status = ST_ACCEPTED
                 break
-        det = a1 * b2 - a2 * b1
-        if not (det > 0.0625 and det < 16.0 and np.isfinite(a0) and np.isfinite(b0)):
-            status = ST_DIVERGED
-            break
-        if abs(a0 - u_start) > big_shift or abs(b0 - v_start) > big_shift:
-            status = ST_SHIFT
-            break
-        if abs(du) < cfg[CFG_CONV_SHIFT] and abs(dv) < cfg[CFG_CONV_SHIFT] and da < cfg[CFG_CONV_AFFINE]:
-            status = ST_ACCEPTED
-            break
+        if stage == 0 and smooth2 and status == ST_ACCEPTED and _matched_smoothing(template, tu, tv, a0, a1, a2, b0, b1, b2, hx, hy,
+                                                                                 raw, tmp2, gw):
+            stage = 1
+            conv_s = cfg[CFG_CONV_SHIFT]
+            conv_a = cfg[CFG_CONV_AFFINE]
+            sf, sff = _ic_jacobian(gw, Jm, H0, hx, hy, True)
+            status = ST_NOT_CONVERGED
+            max_iter = it + 5
+            if fixed_hessian:
+                for r in range(8):
+                    active[r] = use[r]
+                    b[r] = 0.0
+                n_used = _solve_adaptive(H0, b, active, det_tol, L, dx)
+                if n_used < 0:
+                    status = ST_SINGULAR
+                    break
+            continue
+        break
     if not forward:
         rt = 1.0 / alpha
         rs = -beta / alpha
