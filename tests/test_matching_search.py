@@ -90,3 +90,30 @@ def test_epipolar_search_and_constrained_lsm_on_a_distorted_stereo_pair(stereo):
     # a depth range that excludes the surface: no correlation peak
     r = ncc_search_epipolar(TL, SC, tp, left, centre, (400.0, 600.0), min_zncc=0.8)
     assert (r.status == LSMStatus.SEARCH_FAILED).all()
+
+
+def test_serial_and_parallel_kernels_agree(pair, stereo, monkeypatch):
+    """Few points run the serial kernel, many the parallel driver (chunks of points): the same results."""
+    from dapuzzo_nb.matching import search
+
+    def both(f, *args, **kw):
+        monkeypatch.setattr(search, "PARALLEL_MIN_POINTS", 10**9)
+        a = f(*args, **kw)
+        monkeypatch.setattr(search, "PARALLEL_MIN_POINTS", 1)
+        b = f(*args, **kw)
+        for x, y in ((a.points, b.points), (a.zncc, b.zncc), (a.status, b.status)):
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
+        return a
+
+    T, S, t = pair
+    tp = np.vstack([_grid(step=8), [[3.0, 50.0], [50.0, 50.0]]])  # 170 points over 11 chunks, one at the border
+    c = tp.copy()
+    c[-1] = np.nan
+    r = both(ncc_search_box, T, S, tp, c, search_size=(15, 21), step=(2, 3), min_zncc=0.7)
+    assert {LSMStatus.ACCEPTED, LSMStatus.TEMPLATE_BORDER, LSMStatus.INVALID_INPUT} <= set(r.status.tolist())
+    left, centre, TL, SC = stereo
+    g = np.arange(60.0, 600.0, 30.0)
+    uu, vv = np.meshgrid(g, np.arange(40.0, 460.0, 60.0))
+    tp = np.vstack([np.column_stack([uu.ravel(), vv.ravel()]), [[3.0, 100.0]]])
+    r = both(ncc_search_epipolar, TL, SC, tp, left, centre, (900.0, 1300.0), min_zncc=0.6)
+    assert r.found.sum() > 100 and r.status[-1] == LSMStatus.TEMPLATE_BORDER

@@ -154,6 +154,19 @@ def test_too_few_rays_and_behind_camera(cams):
     assert rb.status[0] == S.BEHIND_CAMERA
 
 
+
+def test_behind_camera_at_the_converged_point(cams):
+    """The last Gauss-Newton step takes X behind a camera: status behind camera, the other rays' residuals,
+    σ̂0 and the covariance (last Gauss-Newton N⁻¹) are kept; that camera's residuals stay NaN."""
+    side = cams[2].replace(name="side", projection_centre_mm=[73.85244745354257, -2.3536020000722786, -50.09565977448031])
+    uv = [[307.21984614769065, 325.7848095249446], [280.3584176880305, 333.6099415737267],
+          [-19335661458.98449, -5357665922.18027]]
+    r = forward_intersection([cams[0], cams[1], side], uv, 1.0, max_iter=1)
+    assert r.status[0] == S.BEHIND_CAMERA
+    assert np.isfinite(r.residuals_px[0, :2]).all() and np.isnan(r.residuals_px[0, 2]).all()
+    assert np.isfinite(r.sigma0[0]) and np.isfinite(r.cov[0]).all() and np.isfinite(r.xyz[0]).all()
+    assert np.isnan(side.project(r.xyz)).all()  # X is behind the side camera
+
 def test_bad_input(cams):
     uv = _project(cams, _points(2))
     with pytest.raises(InputError, match="image_points_px"):

@@ -71,7 +71,7 @@ def _grid_pass(status, out, ps, min_nb, new):
 
 def grid_regularization(status, out, pixel_shift: int, *, min_neighbours: int = 2, max_passes: int = 5) -> np.ndarray:
     """New (ny, nx) status with folded / isolated grid nodes set to ``ST_FILTER_GRID`` (thesis 4.3.1)."""
-    st = np.ascontiguousarray(status, dtype=np.int64)
+    st = np.array(status, dtype=np.int64, order="C")  # a copy: the passes swap buffers, ``status`` stays untouched
     o = np.ascontiguousarray(out, dtype=np.float64)
     if o.ndim != 4 or o.shape[:2] != st.shape or o.shape[3] != K.N_OUT:
         raise InputError(f"grid_regularization: out {o.shape} does not fit status {st.shape}")
@@ -83,25 +83,67 @@ def grid_regularization(status, out, pixel_shift: int, *, min_neighbours: int = 
         st, new = new, st
         if changed == 0:
             break
-    return st.copy()
+    return st
 
 
 @njit(cache=True, nogil=True)
 def _median(buf, n):
-    s = np.sort(buf[:n])
+    """Median of buf[:n] with NaN sorted last (as np.sort), the mean of the two middle values for even n.
+
+    Sorts buf[:n] in place: NaN to the back, an insertion sort of the rest (n <= 25: no allocation, no quicksort).
+    """
+    p = 0
+    for i in range(n):
+        x = buf[i]
+        if x == x:
+            buf[p] = x
+            p += 1
+    for i in range(p, n):
+        buf[i] = np.nan
+    for i in range(1, p):
+        x = buf[i]
+        j = i - 1
+        while j >= 0 and buf[j] > x:
+            buf[j + 1] = buf[j]
+            j -= 1
+        buf[j + 1] = x
     if n % 2 == 1:
-        return s[n // 2]
-    return 0.5 * (s[n // 2 - 1] + s[n // 2])
+        return buf[n // 2]
+    return 0.5 * (buf[n // 2 - 1] + buf[n // 2])
 
 
 @njit(cache=True, nogil=True)
-def _nb_filter(status, out, ps, radius, stride, tol_px, tol_aff, new):
+def _dev_bound(o, buf, n):
+    """Upper bound of |o − median(buf[:n])| as computed in float64 by :func:`_median`; NaN when none is known.
+
+    The median (or NaN) lies in [min, max] of buf and x ↦ fl(o − x) is monotone, so |fl(o − median)| is at most
+    max(|fl(o − max)|, |fl(o − min)|): where that passes the tolerance, the sort is not needed (same decision).
+    """
+    lo = buf[0]
+    hi = buf[0]
+    for i in range(1, n):
+        x = buf[i]
+        if x < lo:
+            lo = x
+        if x > hi:
+            hi = x
+    a = o - hi
+    b = o - lo
+    if a != a or b != b:
+        return np.nan
+    a = abs(a)
+    b = abs(b)
+    return a if a > b else b
+
+
+@njit(cache=True, nogil=True)
+def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
+    """Neighbourhood filter of the grid (ny, nx): neighbours at ±h·stride nodes; fills ``new``, returns the number removed.
+
+    buf (6, (2h + 1)²): rows predicted u, v [px], a1, a2, b1, b2 of the neighbours (scratch).
+    """
     ny, nx = status.shape
     k = out.shape[2]
-    m = (2 * (radius // stride) + 1) ** 2
-    bu = np.empty(m)
-    bv = np.empty(m)
-    ba = np.empty((4, m))
     removed = 0
     for iy in range(ny):
         for ix in range(nx):
@@ -112,36 +154,47 @@ def _nb_filter(status, out, ps, radius, stride, tol_px, tol_aff, new):
             for j in range(k):
                 if out[iy, ix, j, K.OUT_STATUS] != 0:
                     continue
-                c = 0
-                for jy in range(iy - (radius // stride) * stride, iy + radius + 1, stride):
+                c = np.int64(0)  # not the literal 0: the callees would be compiled twice
+                for ty in range(-h, h + 1):
+                    jy = iy + ty * stride
                     if jy < 0 or jy >= ny:
                         continue
-                    for jx in range(ix - (radius // stride) * stride, ix + radius + 1, stride):
+                    for tx in range(-h, h + 1):
+                        jx = ix + tx * stride
                         if jx < 0 or jx >= nx:
                             continue
                         if (jx == ix and jy == iy) or status[jy, jx] != 0 or out[jy, jx, j, K.OUT_STATUS] != 0:
                             continue
                         dx = (ix - jx) * ps
                         dy = (iy - jy) * ps
-                        o = out[jy, jx, j]
-                        bu[c] = o[K.OUT_U] + o[K.OUT_A0 + 1] * dx + o[K.OUT_A0 + 2] * dy
-                        bv[c] = o[K.OUT_V] + o[K.OUT_A0 + 4] * dx + o[K.OUT_A0 + 5] * dy
-                        ba[0, c] = o[K.OUT_A0 + 1]
-                        ba[1, c] = o[K.OUT_A0 + 2]
-                        ba[2, c] = o[K.OUT_A0 + 4]
-                        ba[3, c] = o[K.OUT_A0 + 5]
+                        on = out[jy, jx, j]
+                        a1 = on[K.OUT_A0 + 1]
+                        a2 = on[K.OUT_A0 + 2]
+                        b1 = on[K.OUT_A0 + 4]
+                        b2 = on[K.OUT_A0 + 5]
+                        buf[0, c] = on[K.OUT_U] + a1 * dx + a2 * dy
+                        buf[1, c] = on[K.OUT_V] + b1 * dx + b2 * dy
+                        buf[2, c] = a1
+                        buf[3, c] = a2
+                        buf[4, c] = b1
+                        buf[5, c] = b2
                         c += 1
                 if c < 3:
                     continue
+                # position: |p − median prediction| [px]; the bound first, the medians only where it does not decide
                 o = out[iy, ix, j]
-                du = o[K.OUT_U] - _median(bu, c)
-                dv = o[K.OUT_V] - _median(bv, c)
-                if np.sqrt(du * du + dv * dv) > tol_px:
-                    bad = True
-                    break
-                for q in range(4):
-                    idx = (1, 2, 4, 5)[q]
-                    if abs(o[K.OUT_A0 + idx] - _median(ba[q], c)) > tol_aff:
+                eu = _dev_bound(o[K.OUT_U], buf[0], c)
+                ev = _dev_bound(o[K.OUT_V], buf[1], c)
+                if not (np.sqrt(eu * eu + ev * ev) <= tol_px):
+                    du = o[K.OUT_U] - _median(buf[0], c)
+                    dv = o[K.OUT_V] - _median(buf[1], c)
+                    if np.sqrt(du * du + dv * dv) > tol_px:
+                        bad = True
+                        break
+                # a1 a2 b1 b2 (out columns A0 + 1, 2, 4, 5 in buf rows 2..5)
+                for q in range(2, 6):
+                    oq = o[K.OUT_A0 + q - 1 + q // 4]
+                    if not (_dev_bound(oq, buf[q], c) <= tol_aff) and abs(oq - _median(buf[q], c)) > tol_aff:
                         bad = True
                         break
                 if bad:
@@ -166,8 +219,9 @@ def neighbourhood_filter(status, out, pixel_shift: int, grid_size_px: int, *, to
             raise InputError(f"neighbourhood_filter: {name} = {v} must be > 0")
     radius = max(1, int(round(0.5 * float(grid_size_px) / float(pixel_shift))))
     stride = max(1, radius // 2)  # at most 5 x 5 neighbours: the median needs no more
+    h = radius // stride
     new = np.empty_like(st)
-    _nb_filter(st, o, float(pixel_shift), radius, stride, float(tol_px), float(tol_affine), new)
+    _nb_filter(st, o, float(pixel_shift), h, stride, float(tol_px), float(tol_affine), new, np.empty((6, (2 * h + 1) ** 2)))
     return new
 
 

@@ -37,7 +37,11 @@ class SearchResult:
 
 @njit(cache=True, nogil=True)
 def _template_patch(tmpl, tu, tv, hx, hy, patch):
-    """Zero-mean template patch into ``patch`` (bilinear if sub-pixel); returns its norm (0: outside)."""
+    """Zero-mean template patch into ``patch`` (bilinear if sub-pixel); returns its norm (-1: outside).
+
+    ``sample(..., 0)`` with the literal 0 on purpose: its own compilation. The run-time-mode one is shared with the
+    fastmath LSM kernels, and numba compiles a shared callee with the fastmath flags of its first caller (FMA).
+    """
     h, w = tmpl.shape
     if not (tu - hx >= 0 and tv - hy >= 0 and tu + hx <= w - 1 - 1e-9 and tv + hy <= h - 1 - 1e-9):
         return -1.0
@@ -94,9 +98,17 @@ def _parabola(cm, c0, cp):
     return min(0.5, max(-0.5, d))
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _box_kernel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st):
-    for k in prange(tpts.shape[0]):
+# Points are independent: one serial kernel per search over the points lo..hi, and a parallel driver that runs
+# it in chunks of _CHUNK points. Few points (seeds) never compile the parallel driver (seconds of compilation).
+PARALLEL_MIN_POINTS = 256
+_CHUNK = 16
+
+
+@njit(cache=True, nogil=True)
+def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st, lo, hi):
+    """Box search of points lo..hi (see :func:`ncc_search_box`); fills out_pts [px], out_z, out_st."""
+    patch = np.empty((2 * hy + 1, 2 * hx + 1))
+    for k in range(lo, hi):
         out_pts[k, 0] = np.nan
         out_pts[k, 1] = np.nan
         out_z[k] = np.nan
@@ -107,7 +119,6 @@ def _box_kernel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, o
         if not (np.isfinite(tu) and np.isfinite(tv) and np.isfinite(cu) and np.isfinite(cv)):
             out_st[k] = ST_INVALID
             continue
-        patch = np.empty((2 * hy + 1, 2 * hx + 1))
         pnorm = _template_patch(tmpl, tu, tv, hx, hy, patch)
         if pnorm < 0.0:
             out_st[k] = ST_TEMPLATE_BORDER
@@ -151,21 +162,32 @@ def _box_kernel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, o
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _path_kernel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st):
+def _box_parallel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st):
+    """:func:`_box_range` over all points, chunks in parallel."""
+    n = tpts.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st,
+                   c * _CHUNK, min(n, (c + 1) * _CHUNK))
+
+
+@njit(cache=True, nogil=True)
+def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, lo, hi):
+    """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_st."""
     m = paths.shape[1]
-    for k in prange(tpts.shape[0]):
+    patch = np.empty((2 * hy + 1, 2 * hx + 1))
+    zs = np.empty(m)
+    for k in range(lo, hi):
         out_pts[k, 0] = np.nan
         out_pts[k, 1] = np.nan
         out_z[k] = np.nan
-        patch = np.empty((2 * hy + 1, 2 * hx + 1))
         pnorm = _template_patch(tmpl, tpts[k, 0], tpts[k, 1], hx, hy, patch)
         if pnorm < 0.0:
             out_st[k] = ST_TEMPLATE_BORDER
             continue
-        zs = np.full(m, -2.0)
         best = -3.0
         bi = -1
         for i in range(m):
+            zs[i] = -2.0
             u = paths[k, i, 0]
             v = paths[k, i, 1]
             if np.isfinite(u) and np.isfinite(v):
@@ -190,6 +212,14 @@ def _path_kernel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_
         out_pts[k, 1] = v
         out_z[k] = best
         out_st[k] = ST_ACCEPTED
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _path_parallel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st):
+    """:func:`_path_range` over all points, chunks in parallel."""
+    n = tpts.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, c * _CHUNK, min(n, (c + 1) * _CHUNK))
 
 
 def _image(img, name):
@@ -234,8 +264,11 @@ def ncc_search_box(
     pts = np.empty((n, 2))
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
-    if n:
-        _box_kernel(tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), pts, z, st)
+    args = (tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), pts, z, st)
+    if n >= PARALLEL_MIN_POINTS:
+        _box_parallel(*args)
+    elif n:
+        _box_range(*args, 0, n)
     return SearchResult(pts, z, st)
 
 
@@ -289,6 +322,9 @@ def ncc_search_epipolar(
     pts = np.empty((n, 2))
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
-    if n:
-        _path_kernel(tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, st)
+    args = (tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, st)
+    if n >= PARALLEL_MIN_POINTS:
+        _path_parallel(*args)
+    elif n:
+        _path_range(*args, 0, n)
     return SearchResult(pts, z, st)

@@ -104,16 +104,17 @@ def pack_cameras(cameras) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _inv3_sym(a):
-    """Inverse of a symmetric 3×3 matrix by cofactors; returns (inverse, determinant)."""
+def _inv3_sym(a, inv):
+    """Inverse of a symmetric 3×3 matrix by cofactors into ``inv`` (NaN if singular); returns the determinant."""
     c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
     c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
     c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
     det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
-    inv = np.empty((3, 3))
     if det == 0.0 or not np.isfinite(det):
-        inv[:, :] = np.nan
-        return inv, det
+        for r in range(3):
+            for c in range(3):
+                inv[r, c] = np.nan
+        return det
     inv[0, 0] = c00 / det
     inv[1, 0] = c01 / det
     inv[2, 0] = c02 / det
@@ -123,31 +124,34 @@ def _inv3_sym(a):
     inv[0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) / det
     inv[1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) / det
     inv[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) / det
-    return inv, det
+    return det
 
 
 @njit(cache=True, nogil=True)
-def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, blunder_mm, max_res_px):
+def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, blunder_mm, max_res_px,
+                      xyz, cov, res, s0, nr, status, ang, dirs, seen, mat, vec):
     """Kernel of :func:`forward_intersection`; sig (n, k, 2) σ [px]; cos_max = cos(min angle).
 
+    Fills xyz (n, 3) [mm], cov (n, 3, 3) [mm²], res (n, k, 2) [px], s0, nr, status, ang [deg] (NaN / 0 on entry);
+    scratch dirs (k, 3), seen (k,), mat (4, 3, 3), vec (3, 3). The caller allocates everything: each
+    np.full / np.zeros in a kernel is one more compilation (about 0.1 s each).
     Serial on purpose: on the 2-core project machine ``parallel=True`` + ``prange`` measured slower
     (92 216 points: 0.31 s vs 0.24 s) and doubled the compile time (11 s vs 6 s CPU); ``nogil``
     lets callers split large clouds over threads or Dask workers.
     """
     n = uv.shape[0]
     k = uv.shape[1]
-    xyz = np.full((n, 3), np.nan)
-    cov = np.full((n, 3, 3), np.nan)
-    res = np.full((n, k, 2), np.nan)
-    s0 = np.full(n, np.nan)
-    nr = np.zeros(n, dtype=np.int64)
-    status = np.zeros(n, dtype=np.int8)
-    ang = np.full(n, np.nan)
+    A = mat[0]
+    Ainv = mat[1]
+    N = mat[2]
+    Ninv = mat[3]
+    bvec = vec[0]
+    X = vec[1]
+    g = vec[2]
     for i in range(n):
-        dirs = np.empty((k, 3))
-        seen = np.zeros(k, dtype=np.bool_)
         m = 0
         for j in range(k):
+            seen[j] = False
             if np.isfinite(uv[i, j, 0]) and np.isfinite(uv[i, j, 1]):
                 d0, d1, d2 = K.pixel_to_ray_point(cams[j], uv[i, j, 0], uv[i, j, 1], 1e-7)
                 dirs[j, 0] = d0
@@ -173,8 +177,10 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
         ill = cmin > cos_max
         ang[i] = np.degrees(np.arccos(min(cmin, 1.0)))
         # midpoint of the rays: Σ (I − d dᵀ) X = Σ (I − d dᵀ) X0
-        A = np.zeros((3, 3))
-        bvec = np.zeros(3)
+        for r in range(3):
+            bvec[r] = 0.0
+            for c in range(3):
+                A[r, c] = 0.0
         for j in range(k):
             if not seen[j]:
                 continue
@@ -183,78 +189,70 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
                     e = (1.0 if r == c else 0.0) - dirs[j, r] * dirs[j, c]
                     A[r, c] += e
                     bvec[r] += e * cams[j, K.P_X0 + c]
-        Ainv, det = _inv3_sym(A)
+        det = _inv3_sym(A, Ainv)
         if not np.isfinite(det) or det <= 1e-14 * (A[0, 0] + A[1, 1] + A[2, 2]) ** 3:
             status[i] = 2
             continue
-        X = np.empty(3)
         for r in range(3):
             X[r] = Ainv[r, 0] * bvec[0] + Ainv[r, 1] * bvec[1] + Ainv[r, 2] * bvec[2]
-        # Gauss–Newton on the collinearity equations
+        # Gauss–Newton on the collinearity equations, then one final pass at the converged point for the
+        # residuals, vᵀPv and Qxx = N⁻¹: one loop, so that project_point_jac is compiled in once
         behind = False
-        N = np.zeros((3, 3))
-        Ninv = np.zeros((3, 3))
-        for _it in range(max_iter):
-            N[:, :] = 0.0
-            g = np.zeros(3)
+        final = False
+        it = 0
+        vpv = 0.0
+        maxres = 0.0
+        for r in range(3):
+            for c in range(3):
+                Ninv[r, c] = 0.0
+        while True:
+            for r in range(3):
+                g[r] = 0.0
+                for c in range(3):
+                    N[r, c] = 0.0
             for j in range(k):
                 if not seen[j]:
                     continue
                 p = K.project_point_jac(cams[j], X[0], X[1], X[2])
                 if not np.isfinite(p[0]):
                     behind = True
+                    if final:
+                        continue  # the final pass keeps the other rays' residuals
                     break
                 for q in range(2):
                     w = 1.0 / (sig[i, j, q] * sig[i, j, q])
                     lq = uv[i, j, q] - p[q]
+                    if final:
+                        res[i, j, q] = lq
+                        vpv += w * lq * lq
+                        maxres = max(maxres, abs(lq))
                     for r in range(3):
                         jr = p[2 + 3 * q + r]
                         g[r] += w * jr * lq
                         for c in range(3):
                             N[r, c] += w * jr * p[2 + 3 * q + c]
             if behind:
+                break  # Qxx of the final pass: the last Gauss–Newton N⁻¹
+            det = _inv3_sym(N, Ninv)
+            if final:
                 break
-            Ninv, det = _inv3_sym(N)
             if not np.isfinite(det) or det <= 0.0:
-                break
+                final = True
+                continue
             step = 0.0
             for r in range(3):
                 dx = Ninv[r, 0] * g[0] + Ninv[r, 1] * g[1] + Ninv[r, 2] * g[2]
                 X[r] += dx
                 step += dx * dx
-            if np.sqrt(step) < tol_mm:
-                break
-        if behind:
-            status[i] = 3
-            xyz[i, 0] = X[0]
-            xyz[i, 1] = X[1]
-            xyz[i, 2] = X[2]
-            continue
-        # residuals and normal matrix at the converged point: vᵀPv, Qxx = N⁻¹
-        vpv = 0.0
-        maxres = 0.0
-        N[:, :] = 0.0
-        for j in range(k):
-            if not seen[j]:
-                continue
-            p = K.project_point_jac(cams[j], X[0], X[1], X[2])
-            if not np.isfinite(p[0]):
-                behind = True
-                continue
-            for q in range(2):
-                w = 1.0 / (sig[i, j, q] * sig[i, j, q])
-                rq = uv[i, j, q] - p[q]
-                res[i, j, q] = rq
-                vpv += w * rq * rq
-                maxres = max(maxres, abs(rq))
-                for r in range(3):
-                    for c in range(3):
-                        N[r, c] += w * p[2 + 3 * q + r] * p[2 + 3 * q + c]
-        if not behind:
-            Ninv, det = _inv3_sym(N)
+            it += 1
+            if np.sqrt(step) < tol_mm or it >= max_iter:
+                final = True
         xyz[i, 0] = X[0]
         xyz[i, 1] = X[1]
         xyz[i, 2] = X[2]
+        if behind and not final:
+            status[i] = 3
+            continue
         red = 2 * m - 3
         s0[i] = np.sqrt(vpv / red)
         f = s0[i] * s0[i] if a_posteriori else 1.0
@@ -269,7 +267,6 @@ def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, bl
             tr = cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]
             if np.sqrt(tr) > blunder_mm or maxres > max_res_px:
                 status[i] = 4
-    return xyz, cov, res, s0, nr, status, ang
 
 
 def _sigma_array(sigma_px, n: int, k: int) -> np.ndarray:
@@ -308,6 +305,7 @@ def forward_intersection(
     """
     cams = list(cameras)
     packed = pack_cameras(cams)
+    packed.setflags(write=False)  # the type of Camera.packed(): the camera kernels compiled for it are reused
     k = packed.shape[0]
     uv = np.asarray(image_points_px, dtype=np.float64)
     if uv.ndim == 2 and uv.shape == (k, 2):
@@ -332,9 +330,17 @@ def forward_intersection(
     mr = np.inf if max_residual_px is None else float(max_residual_px)
     if not bl > 0 or not mr > 0:
         raise InputError("forward_intersection: 'blunder_mm' and 'max_residual_px' must be > 0 (or None)")
-    xyz, cov, res, s0, nr, status, ang = _intersect_kernel(
+    xyz = np.full((n, 3), np.nan)
+    cov = np.full((n, 3, 3), np.nan)
+    res = np.full((n, k, 2), np.nan)
+    s0 = np.full(n, np.nan)
+    nr = np.zeros(n, dtype=np.int64)
+    status = np.zeros(n, dtype=np.int8)
+    ang = np.full(n, np.nan)
+    _intersect_kernel(
         packed, uv, sig, float(np.cos(np.radians(min_angle_deg))), int(max_iter), float(tol_mm),
-        variance == "a-posteriori", bl, mr,
+        variance == "a-posteriori", bl, mr, xyz, cov, res, s0, nr, status, ang,
+        np.empty((k, 3)), np.empty(k, dtype=np.bool_), np.empty((4, 3, 3)), np.empty((3, 3)),
     )
     if variance == "pooled":
         # one variance factor for the whole point set (the adjustment's σ̂0², pooled over every point's
