@@ -90,7 +90,7 @@ def _stack(images, name="search_images"):
 def _grid_to_multi(grid: GrowResult) -> tuple[np.ndarray, MultiResult]:
     m = grid.matched
     tp = grid.template_points
-    out = grid.out[m].copy()  # (n, k, N_OUT)
+    out = grid.out[m]  # (n, k, N_OUT), a copy (boolean index)
     for q in (K.OUT_ITER, K.OUT_N_PARAMS):
         out[..., q] = np.nan_to_num(out[..., q], nan=0.0)
     k = grid.out.shape[2]
@@ -174,7 +174,7 @@ def match_dense(
     if has_cams and depth_range_mm is None:
         depth_range_mm = default_depth_range_mm(template_camera, search_cameras)
         if roi_mask is None:
-            broad = overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px=0.0, n_depths=7, require="any")
+            broad = overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px=0.0, n_depths=7, require="any", step_px=16)
             if not broad.any():
                 raise InputError(f"cameras do not overlap: no template pixel of {template_camera.name!r} is seen by "
                                  f"{', '.join(c.name for c in search_cameras)} for depths {depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm")
@@ -213,9 +213,10 @@ def match_dense(
             d = d[np.isfinite(d)]
             lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
             rng = (0.9 * lo, 1.1 * hi)
-            roi_mask = overlap_mask(template_camera, search_cameras, rng, margin_px=params.patch_size / 2 + 1)
             if min_images < k:  # a point seen by fewer cameras is still wanted: union over subsets is costly, use the broad mask
                 roi_mask = np.ones((h, w), bool)
+            else:
+                roi_mask = overlap_mask(template_camera, search_cameras, rng, margin_px=params.patch_size / 2 + 1)
             if not roi_mask.any():
                 raise InputError("cameras do not overlap for the seeds' depths: the automatic ROI is empty")
         else:
