@@ -622,7 +622,8 @@ def grow(
     ctrl[C_RESTRICT] = 1.0
     ctrl[C_MINZNCC] = float(geometric_start_zncc)
     sizes = np.ascontiguousarray(sizes, dtype=np.float64).reshape(k, 2)
-    cams = np.ascontiguousarray(cams_packed, dtype=np.float64)
+    cams = np.array(cams_packed, dtype=np.float64, order="C")
+    cams.setflags(write=False)  # the type of Camera.packed(): the camera kernels compiled for it are reused
     n_in = max(1, int(inroi.sum()))
     evaluations = 0
     chunk = 0

@@ -866,15 +866,33 @@ def ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws):
         if not inside:
             status = ST_LEFT_IMAGE
             break
+        # b = Jᵀ l in two fused passes over the pixels (row 7 of J is 1)
+        j0r, j1r, j2r, j3r, j4r, j5r, j6r = Jm[0], Jm[1], Jm[2], Jm[3], Jm[4], Jm[5], Jm[6]
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
         ltl = 0.0
         for q in range(n):
-            ltl += lv[q] * lv[q]
-        for r in range(m):
-            jr = Jm[r]
-            s = 0.0
-            for q in range(n):
-                s += jr[q] * lv[q]
-            acc[r] = s
+            lq = lv[q]
+            s0 += j0r[q] * lq
+            s1 += j1r[q] * lq
+            s2 += j2r[q] * lq
+            s3 += j3r[q] * lq
+            s4 += j4r[q] * lq
+            s5 += j5r[q] * lq
+            s6 += j6r[q] * lq
+            s7 += lq
+            ltl += lq * lq
+        acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7] = s0, s1, s2, s3, s4, s5, s6, s7
+        j8r, j9r, j10r, j11r, j12r, j13r = Jm[8], Jm[9], Jm[10], Jm[11], Jm[12], Jm[13]
+        s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+        for q in range(n):
+            lq = lv[q]
+            s8 += j8r[q] * lq
+            s9 += j9r[q] * lq
+            s10 += j10r[q] * lq
+            s11 += j11r[q] * lq
+            s12 += j12r[q] * lq
+            s13 += j13r[q] * lq
+        acc[8], acc[9], acc[10], acc[11], acc[12], acc[13] = s8, s9, s10, s11, s12, s13
         for r in range(m):
             sr = alpha if (r < 6 or r >= 8) else 1.0
             b[r] = sr * acc[r]
