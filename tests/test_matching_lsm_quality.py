@@ -183,3 +183,41 @@ def test_failures_get_their_status(pattern, template_exact):
         assert st in (LSMStatus.SHIFT_EXCEEDED, LSMStatus.NOT_CONVERGED, LSMStatus.LEFT_IMAGE, LSMStatus.SIGMA0_EXCEEDED, LSMStatus.SIGMA_XY_EXCEEDED, LSMStatus.DIVERGED)
     # every NaN carries a failure status
     assert not (np.isnan(r.points).any(axis=1) & r.accepted).any()
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_matched_smoothing_removes_the_bilinear_scatter(seed):
+    """With bilinear resampling the 8-parameter LSM is worse than OpenCV's LK (translation only) on a pure
+    sub-pixel translation unless the template is smoothed like the resampled search patch (docs/lsm.md)."""
+    import cv2
+
+    size = 384
+    pat = speckle_pattern(size, seed=seed)
+    shift = np.array([3.37, -2.61])
+    T0 = pat.render((size, size))
+    S0 = pat.render((size, size), warp_from_search(np.eye(2), shift))
+    rng = np.random.default_rng(seed + 1)
+    T8 = np.clip(np.rint(T0 + rng.normal(0, NOISE, T0.shape)), 0, 255).astype(np.uint8)
+    S8 = np.clip(np.rint(S0 + rng.normal(0, NOISE, S0.shape)), 0, 255).astype(np.uint8)
+    tp = rng.integers(24, size - 24, size=(6000, 2)).astype(float)
+    truth = tp + shift
+    approx = truth + rng.uniform(-0.7, 0.7, tp.shape)
+
+    def rms(e):
+        return float(np.sqrt(np.mean(e**2)))
+
+    res = {}
+    for ms in (False, True):
+        r = match_points(T8.astype(float), S8.astype(float), tp, approx, params=LSMParams(matched_smoothing=ms))
+        assert r.accepted.mean() > 0.999
+        res[ms] = rms((r.points - truth)[r.accepted])
+        # noise-free: the per-point scatter around the mean bias is what the smoothing removes
+        r0 = match_points(T0, S0, tp, approx, params=LSMParams(matched_smoothing=ms))
+        e0 = (r0.points - truth)[r0.accepted]
+        res[ms, "scatter"] = float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2)))
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(T8, S8, tp.astype(np.float32).reshape(-1, 1, 2), approx.astype(np.float32).reshape(-1, 1, 2),
+                                          winSize=(13, 13), maxLevel=0, criteria=(3, 30, 0.01), flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    ok = st.ravel() == 1
+    lk = rms(nxt.reshape(-1, 2)[ok].astype(float) - truth[ok])
+    assert res[True] < 0.95 * lk < res[False]  # measured 0.0172 < 0.0188 < 0.0250 px (bench pair, seed 0)
+    assert res[True, "scatter"] < 0.006 < 0.012 < res[False, "scatter"]

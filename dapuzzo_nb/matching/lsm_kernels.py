@@ -275,8 +275,7 @@ def workspace_size(hx, hy):
     """Length of the float64 workspace that :func:`lsm_point_ws` needs for half sizes hx, hy [px]."""
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
-    nr = (2 * hx + 5) * (2 * hy + 5)
-    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8 + 2 * nr
+    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8 + (2 * hy + 3) * (2 * hx + 1) + n
 
 # reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
 _FAST = {"reassoc", "contract", "nsz"}
@@ -325,44 +324,32 @@ def _ic_jacobian(fr, Jm, H0, hx, hy, hessian):
 
 
 @njit(cache=True, nogil=True)
-def _matched_smoothing(template, tu, tv, a0, a1, a2, b0, b1, b2, hx, hy, raw, tmp, fr):
-    """Template patch (one-pixel frame) into ``fr``, smoothed as bilinear resampling smooths the search
-    patch under the warp: per pixel and axis the kernel [a, 1 − 2a, a], a = f(1 − f)/2, f the fraction
-    of that pixel's search position (|H_f|² = 1 − 2f(1 − f)(1 − cos ω) for the two-tap [1 − f, f]).
-    Without it the template is sharper than the resampled search patch, by an amount that depends on f:
-    a systematic error of a few 0.01 px. Only for template points on pixel centres (an interpolated
-    template patch is smoothed by its own fraction); returns False (no smoothing) otherwise or if the
-    two-pixel frame leaves the template."""
-    h, w = template.shape
-    nxr = 2 * hx + 5
-    nyr = 2 * hy + 5
-    if not (tu == np.floor(tu) and tv == np.floor(tv)):
-        return False
-    iu = int(tu) - hx - 2
-    iv = int(tv) - hy - 2
-    if iu < 0 or iv < 0 or iu + nxr > w or iv + nyr > h:
-        return False
-    for i in range(nyr):
-        for j in range(nxr):
-            raw[i, j] = template[iv + i, iu + j]
-    # horizontal pass (rows of the two-pixel frame, columns of the one-pixel frame)
-    for i in range(nyr):
-        y = float(i - hy - 2)
-        for j in range(1, nxr - 1):
-            x = float(j - hx - 2)
+def _matched_smoothing(fr, hx, hy, a0, a1, a2, b0, b1, b2, tmp, out):
+    """Template patch values (n,) into ``out``, smoothed from ``fr`` (patch with a one-pixel frame) as
+    bilinear resampling smooths the search patch under the warp: per pixel and axis the kernel
+    [a, 1 − 2a, a], a = f(1 − f)/2, f the fraction of that pixel's search position (|H_f|² = 1 − 2f(1 − f)
+    (1 − cos ω) for the two-tap [1 − f, f]). Without it the template is sharper than the resampled search
+    patch by an amount that depends on f: a systematic error of a few 0.01 px."""
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    for i in range(ny + 2):
+        y = float(i - hy - 1)
+        for j in range(nx):
+            x = float(j - hx)
             u = a0 + a1 * x + a2 * y
             f = u - np.floor(u)
             a = 0.5 * f * (1.0 - f)
-            tmp[i, j] = a * (raw[i, j - 1] + raw[i, j + 1]) + (1.0 - 2.0 * a) * raw[i, j]
-    for i in range(1, nyr - 1):
-        y = float(i - hy - 2)
-        for j in range(1, nxr - 1):
-            x = float(j - hx - 2)
+            tmp[i, j] = a * (fr[i, j] + fr[i, j + 2]) + (1.0 - 2.0 * a) * fr[i, j + 1]
+    p = 0
+    for i in range(ny):
+        y = float(i - hy)
+        for j in range(nx):
+            x = float(j - hx)
             v = b0 + b1 * x + b2 * y
             f = v - np.floor(v)
             a = 0.5 * f * (1.0 - f)
-            fr[i - 1, j - 1] = a * (tmp[i - 1, j] + tmp[i + 1, j]) + (1.0 - 2.0 * a) * tmp[i, j]
-    return True
+            out[p] = a * (tmp[i, j] + tmp[i + 2, j]) + (1.0 - 2.0 * a) * tmp[i + 1, j]
+            p += 1
 
 
 @njit(cache=True, nogil=True)
@@ -439,10 +426,9 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
     o += 8
     cof = ws[o : o + 16]
     o += 16
-    nr = (nx + 4) * (ny + 4)
-    raw = ws[o : o + nr].reshape((ny + 4, nx + 4))
-    o += nr
-    tmp2 = ws[o : o + nr].reshape((ny + 4, nx + 4))
+    tmp2 = ws[o : o + (ny + 2) * nx].reshape((ny + 2, nx))
+    o += (ny + 2) * nx
+    F2 = ws[o : o + n]
     integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
     if integer_point:
         iu = int(tu) - hx - 1
@@ -491,11 +477,13 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             status = ST_SINGULAR
             max_iter = 0
     # second stage (IC, bilinear): the template smoothed like the resampled search patch at the converged warp
-    smooth2 = (not forward) and mode == INTERP_BILINEAR and cfg[CFG_MATCHED_SMOOTHING] != 0.0
+    smooth2 = (not forward) and mode == INTERP_BILINEAR and cfg[CFG_MATCHED_SMOOTHING] != 0.0 and tu == np.floor(tu) and tv == np.floor(tv)
+    Fr = F  # template values of the residuals
     stage = 0
-    # the first stage only brings the warp near the optimum of the second (5x the convergence thresholds)
-    conv_s = cfg[CFG_CONV_SHIFT] * (5.0 if smooth2 else 1.0)
-    conv_a = cfg[CFG_CONV_AFFINE] * (5.0 if smooth2 else 1.0)
+    # the first stage only brings the warp near the optimum of the second (25x the convergence thresholds:
+    # 0.05 px, 0.025 by default); the second iterates to the thresholds
+    conv_s = cfg[CFG_CONV_SHIFT] * (25.0 if smooth2 else 1.0)
+    conv_a = cfg[CFG_CONV_AFFINE] * (25.0 if smooth2 else 1.0)
     while True:
         while it < max_iter:
             it += 1
@@ -537,7 +525,7 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                             r1 = g10 + fx * (g11 - g10)
                             gval = r0 + fy * (r1 - r0)
                             gv[p] = gval
-                            lval = gval - alpha * F[p] - beta
+                            lval = gval - alpha * Fr[p] - beta
                             lv[p] = lval
                             p += 1
                 else:
@@ -548,7 +536,7 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                             x = float(j - hx)
                             gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
                             gv[p] = gval
-                            lv[p] = gval - alpha * F[p] - beta
+                            lv[p] = gval - alpha * Fr[p] - beta
                             p += 1
                 s0 = 0.0
                 s1 = 0.0
@@ -725,22 +713,21 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
                 status = ST_ACCEPTED
                 break
-        if stage == 0 and smooth2 and status == ST_ACCEPTED and _matched_smoothing(template, tu, tv, a0, a1, a2, b0, b1, b2, hx, hy,
-                                                                                 raw, tmp2, gw):
+        if stage == 0 and smooth2 and status == ST_ACCEPTED:
+            # the residuals now compare the resampled search patch with an equally smoothed template; the
+            # Jacobian and Hessian stay those of the template (second order in the smoothing)
             stage = 1
             conv_s = cfg[CFG_CONV_SHIFT]
             conv_a = cfg[CFG_CONV_AFFINE]
-            sf, sff = _ic_jacobian(gw, Jm, H0, hx, hy, True)
+            _matched_smoothing(fr, hx, hy, a0, a1, a2, b0, b1, b2, tmp2, F2)
+            Fr = F2
+            sf = 0.0
+            sff = 0.0
+            for q in range(n):
+                sf += F2[q]
+                sff += F2[q] * F2[q]
             status = ST_NOT_CONVERGED
             max_iter = it + 5
-            if fixed_hessian:
-                for r in range(8):
-                    active[r] = use[r]
-                    b[r] = 0.0
-                n_used = _solve_adaptive(H0, b, active, det_tol, L, dx)
-                if n_used < 0:
-                    status = ST_SINGULAR
-                    break
             continue
         break
     if not forward:
@@ -794,7 +781,7 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             for q in range(n):
                 sg += gv[q]
                 sgg += gv[q] * gv[q]
-                sfg += F[q] * gv[q]
+                sfg += Fr[q] * gv[q]
         dfn = sff - sf * sf / n
         dgn = sgg - sg * sg / n
         if dfn > 0.0 and dgn > 0.0:
