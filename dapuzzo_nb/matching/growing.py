@@ -191,17 +191,6 @@ def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     return (sfg - sf * sg / n) / np.sqrt(df * dg)
 
 
-@njit(cache=True, nogil=True)
-def _fail(o, oq, st):
-    for q in range(K.N_OUT):
-        o[q] = np.nan
-    for q in range(oq.shape[0]):
-        oq[q] = np.nan
-    o[K.OUT_STATUS] = st
-    o[K.OUT_ITER] = 0.0
-    o[K.OUT_N_PARAMS] = 0.0
-
-
 @njit(cache=True, nogil=True, inline="always")
 def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, dy, cfgs, ctrl, out, quad, ws, ws_big, tmp, tmpq,
                init, iq, epi):
@@ -225,7 +214,7 @@ def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, d
         oq = quad[j]
         if n_ok + (k - j) < min_ok:
             # the node cannot reach min_ok any more: the remaining images are not tried
-            _fail(o, oq, ST_NO_PARENT)
+            Q.fail_out(o, oq, ST_NO_PARENT)
             continue
         parent_ok = pout[j, K.OUT_STATUS] == 0.0
         if parent_ok:
@@ -238,10 +227,10 @@ def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, d
             zc = _prediction_zncc(tmpl, srch[j], tu, tv, init, int(cfgs[0, K.CFG_HALF_X]), int(cfgs[0, K.CFG_HALF_Y]),
                                   int(cfgs[0, K.CFG_INTERP]))
             if zc < ctrl[C_MINZNCC]:
-                _fail(o, oq, K.ST_LEFT_IMAGE if zc < -1.5 else K.ST_ZNCC)
+                Q.fail_out(o, oq, K.ST_LEFT_IMAGE if zc < -1.5 else K.ST_ZNCC)
                 continue
         else:
-            _fail(o, oq, ST_NO_PARENT)
+            Q.fail_out(o, oq, ST_NO_PARENT)
             continue
         use_epi = False
         if has_cam:
@@ -253,7 +242,7 @@ def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, d
         if st_norm < 0:
             st_norm = Q.lsm_template(kind, tmpl, tu, tv, c_norm, ws)
         if st_norm != 0:
-            _fail(o, oq, st_norm)
+            Q.fail_out(o, oq, st_norm)
             st = st_norm
         else:
             st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_norm, epi, o, oq, ws)
@@ -277,7 +266,7 @@ def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, d
             if st_big < 0:
                 st_big = Q.lsm_template(kind, tmpl, tu, tv, c_big, ws_big)
             if st_big != 0:
-                _fail(o, oq, st_big)
+                Q.fail_out(o, oq, st_big)
                 st = st_big
             else:
                 st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_big, epi, o, oq, ws_big)

@@ -284,8 +284,8 @@ _FAST = {"reassoc", "contract", "nsz"}
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _ic_jacobian(fr, Jm, H0, hx, hy, hessian):
     """Jacobian rows (a0 b0 a1 a2 b1 b2 scale shift) of every patch pixel from the template patch ``fr``
-    (with a one-pixel frame; central-difference gradients) into ``Jm`` (8, n) and, if ``hessian``, H0 = Jm Jmᵀ.
-    Returns (Σf, Σf²) of the patch."""
+    (with a one-pixel frame; central-difference gradients) into rows 0-7 of ``Jm`` (>= 8, n) and, if
+    ``hessian``, H0[:8, :8] = Jm[:8] Jm[:8]ᵀ. Returns (Σf, Σf²) of the patch."""
     nx = 2 * hx + 1
     ny = 2 * hy + 1
     n = nx * ny

@@ -210,13 +210,7 @@ def lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, out_q
 def _quadratic_forward(template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
     """Forward (Gruen) quadratic LSM: search-image gradients, additive update; starts at ``init`` and
     ``init_quad`` (a3 a4 a5 b3 b4 b5)."""
-    for k in range(N_OUT):
-        out[k] = np.nan
-    for k in range(N_QUAD_OUT):
-        out_quad[k] = np.nan
-    out[OUT_ITER] = 0.0
-    out[OUT_EPI_DIST] = 0.0
-    out[OUT_N_PARAMS] = 0.0
+    fail_out(out, out_quad, ST_NOT_CONVERGED)  # every field defined before any early exit
     hx = int(cfg[CFG_HALF_X])
     hy = int(cfg[CFG_HALF_Y])
     mode = int(cfg[CFG_INTERP])
@@ -606,6 +600,19 @@ def _compose_inverse(a, d, Mm, Mi):
 
 
 @njit(cache=True, nogil=True)
+def fail_out(out, out_quad, status):
+    """Fill ``out`` (N_OUT) and ``out_quad`` with NaN, 0 iterations / parameters / epipolar distance and ``status``."""
+    for k in range(N_OUT):
+        out[k] = np.nan
+    for k in range(out_quad.shape[0]):
+        out_quad[k] = np.nan
+    out[OUT_ITER] = 0.0
+    out[OUT_EPI_DIST] = 0.0
+    out[OUT_N_PARAMS] = 0.0
+    out[OUT_STATUS] = status
+
+
+@njit(cache=True, nogil=True)
 def _ic_views(ws, hx, hy):
     """The IC-GN2 workspace (layout of :func:`_core_size`) as named views.
 
@@ -676,32 +683,21 @@ def ic_template(template, tu, tv, cfg, ws):
         for i in range(ny + 2):
             for j in range(nx + 2):
                 fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
-    sf = 0.0
-    sff = 0.0
+    # rows 0-7 (a0 b0 a1 a2 b1 b2 scale shift) as the affine kernel, then the second-order rows
+    sf, sff = K._ic_jacobian(fr, Jm, H0, hx, hy, False)
     p = 0
     for i in range(ny):
         y = float(i - hy)
         for j in range(nx):
             x = float(j - hx)
-            fp = fr[i + 1, j + 1]
-            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            Jm[0, p] = gx
-            Jm[1, p] = gy
-            Jm[2, p] = gx * x
-            Jm[3, p] = gx * y
-            Jm[4, p] = gy * x
-            Jm[5, p] = gy * y
-            Jm[6, p] = fp
-            Jm[7, p] = 1.0
+            gx = Jm[0, p]
+            gy = Jm[1, p]
             Jm[8, p] = gx * x * x
             Jm[9, p] = gx * x * y
             Jm[10, p] = gx * y * y
             Jm[11, p] = gy * x * x
             Jm[12, p] = gy * x * y
             Jm[13, p] = gy * y * y
-            sf += fp
-            sff += fp * fp
             p += 1
     for r in range(m):
         jr = Jm[r]
@@ -729,13 +725,7 @@ def ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws):
     Radiometry as the affine IC kernel: g = α f + β on the template side, N = D H0 D; reported back as
     rt = 1/α, rs = −β/α.
     """
-    for k in range(N_OUT):
-        out[k] = np.nan
-    for k in range(N_QUAD_OUT):
-        out_quad[k] = np.nan
-    out[OUT_ITER] = 0.0
-    out[OUT_EPI_DIST] = 0.0
-    out[OUT_N_PARAMS] = 0.0
+    fail_out(out, out_quad, ST_NOT_CONVERGED)  # every field defined before any early exit
     hx = int(cfg[CFG_HALF_X])
     hy = int(cfg[CFG_HALF_Y])
     if hx < 1 or hy < 1 or ws.shape[0] < _core_size(hx, hy):
@@ -1036,14 +1026,7 @@ def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
     if ok and init[7] != 0.0:
         st = ic_template(template, tu, tv, cfg, ws)
     if st != ST_ACCEPTED:
-        for k in range(N_OUT):
-            out[k] = np.nan
-        for k in range(N_QUAD_OUT):
-            out_quad[k] = np.nan
-        out[OUT_ITER] = 0.0
-        out[OUT_EPI_DIST] = 0.0
-        out[OUT_N_PARAMS] = 0.0
-        out[OUT_STATUS] = st
+        fail_out(out, out_quad, st)
         return st
     sc = _ic_views(ws, hx, hy)[11]
     return ic_match(search, init, sc[8:14], cfg, epi, out, out_quad, ws)
@@ -1151,14 +1134,7 @@ def _match_serial(kind, template, search, tpts, init, init_quad, cfg, epi, out, 
     for k in range(n):
         st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
         if st != ST_ACCEPTED:
-            for q in range(N_OUT):
-                out[k, q] = np.nan
-            for q in range(N_QUAD_OUT):
-                out_quad[k, q] = np.nan
-            out[k, OUT_ITER] = 0.0
-            out[k, OUT_EPI_DIST] = 0.0
-            out[k, OUT_N_PARAMS] = 0.0
-            out[k, OUT_STATUS] = st
+            fail_out(out[k], out_quad[k], st)
             continue
         lsm_match(kind, template, search, tpts[k, 0], tpts[k, 1], init[k], init_quad[k], cfg, epi[k], out[k], out_quad[k], ws)
 
@@ -1283,6 +1259,7 @@ __all__ = [
     "quadratic_config",
     "match_points_quadratic",
     "match_points_serial",
+    "fail_out",
     "MATCH_SERIAL",
     "kernel_kind",
     "lsm_template",
