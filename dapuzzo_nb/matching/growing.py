@@ -629,7 +629,8 @@ def grow(
     n_threads = max(1, min(os.cpu_count() or 1, ns))
     with ThreadPoolExecutor(max_workers=n_threads) as pool:
         while hsize.sum() > 0:
-            active = [int(r) for r in np.nonzero(hsize > 0)[0]]
+            # largest regions first: the two threads finish together (longest-processing-time order)
+            active = sorted((int(r) for r in np.nonzero(hsize > 0)[0]), key=lambda r: -counts[r])
             bud = budget if callback else 1 << 60
             # regions share no node: their heaps run in parallel threads (the kernels release the GIL)
             done = pool.map(lambda r, c=chunk, b=bud: run_region(r, c, b, hc, hn, hp, hoff, hsize, hcap), active)
