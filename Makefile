@@ -7,7 +7,7 @@ export MPLBACKEND ?= Agg
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export PYVISTA_OFF_SCREEN ?= true
 
-.PHONY: demo test lint bench setup clean
+.PHONY: demo test lint bench setup clean clean-cache
 
 setup: $(STAMP)
 
@@ -27,5 +27,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/lsm.py --json bench/out/lsm.json
 
-clean:
+clean: clean-cache
 	rm -rf demo_output bench/out .pytest_cache
+
+# numba's on-disk cache (it does not notice edits to a called kernel in another file)
+clean-cache:
+	find dapuzzo_nb -name '*.nbi' -delete -o -name '*.nbc' -delete
