@@ -683,15 +683,26 @@ def ic_template(template, tu, tv, cfg, ws):
         for i in range(ny + 2):
             for j in range(nx + 2):
                 fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
-    # rows 0-7 (a0 b0 a1 a2 b1 b2 scale shift) as the affine kernel, then the second-order rows
-    sf, sff = K._ic_jacobian(fr, Jm, H0, hx, hy, False)
+    sf = 0.0
+    sff = 0.0
     p = 0
     for i in range(ny):
         y = float(i - hy)
         for j in range(nx):
             x = float(j - hx)
-            gx = Jm[0, p]
-            gy = Jm[1, p]
+            fp = fr[i + 1, j + 1]
+            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
+            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
+            Jm[0, p] = gx
+            Jm[1, p] = gy
+            Jm[2, p] = gx * x
+            Jm[3, p] = gx * y
+            Jm[4, p] = gy * x
+            Jm[5, p] = gy * y
+            Jm[6, p] = fp
+            Jm[7, p] = 1.0
+            sf += fp
+            sff += fp * fp
             Jm[8, p] = gx * x * x
             Jm[9, p] = gx * x * y
             Jm[10, p] = gx * y * y
