@@ -34,8 +34,9 @@ class LSMParams:
     determinability threshold of the adaptive suppression (Cholesky pivot / diagonal);
     formulation: "inverse_compositional" (fast, template gradients) or "forward" (Gruen);
     matched_smoothing: with bilinear resampling and the IC formulation, a second stage from the converged
-    warp with the template patch smoothed as bilinear resampling smooths the search patch (docs/lsm.md;
-    removes most of the bilinear sub-pixel error at about 1.4x the cost; affine kernel only).
+    warp in which the residuals' template values are smoothed as bilinear resampling smooths the search
+    patch (docs/lsm.md; removes most of the bilinear sub-pixel error at the same speed; affine kernel,
+    template points on pixel centres).
     """
 
     patch: int | tuple[int, int] = 13
