@@ -283,3 +283,59 @@ def affine_bound_px(image, grad_u, grad_v, points, half: int, noise: float, radi
         J = np.column_stack(cols)
         out[k] = np.sqrt(2.0 * noise**2 * np.linalg.inv(J.T @ J)[0, 0])
     return out
+
+
+def translation_study(pattern: SpecklePattern, size: int = 240, shift=(3.37, -2.61), noise: float = 2.0, n_points: int = 3000,
+                      seed: int = 0, with_lk: bool = True) -> list[dict]:
+    """Pure sub-pixel translation, bilinear resampling: 8-parameter LSM without / with matched smoothing,
+    the shift-only model, the cubic B-spline and (``with_lk``) OpenCV's LK with the same 13 × 13 window.
+
+    Analytic pair, noise σ [grey] in both images, 8-bit, starts within ±0.7 px. Rows: method, RMS of the
+    error per axis [px], mean error in u [px] and the scatter (RMS about the mean) [px] on the noise-free
+    8-bit pair (what remains is resampling error and quantization).
+    """
+    from dapuzzo_nb.matching.lsm import LSMParams, match_points
+
+    t = np.asarray(shift, float)
+    T0 = pattern.render((size, size))
+    S0 = pattern.render((size, size), warp_from_search(np.eye(2), t))
+    rng = np.random.default_rng(seed)
+    T8 = np.clip(np.rint(T0 + rng.normal(0, noise, T0.shape)), 0, 255).astype(np.uint8)
+    S8 = np.clip(np.rint(S0 + rng.normal(0, noise, S0.shape)), 0, 255).astype(np.uint8)
+    T0 = np.clip(np.rint(T0), 0, 255).astype(np.uint8)
+    S0 = np.clip(np.rint(S0), 0, 255).astype(np.uint8)
+    tp = rng.integers(24, size - 24, size=(int(n_points), 2)).astype(float)
+    truth = tp + t
+    approx = truth + rng.uniform(-0.7, 0.7, tp.shape)
+    shift_only = dict(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False)
+    methods = {
+        "LSM 8 par., bilinear": (LSMParams(matched_smoothing=False), "bilinear"),
+        "LSM 8 par., bilinear + matched smoothing": (LSMParams(), "bilinear"),
+        "LSM shift only, bilinear + matched smoothing": (LSMParams(**shift_only), "bilinear"),
+        "LSM 8 par., cubic B-spline": (LSMParams(), "bspline3"),
+    }
+    rows = []
+    for name, (p, interp) in methods.items():
+        r = match_points(T8.astype(float), S8.astype(float), tp, approx, params=p, interpolation=interp)
+        e = (r.points - truth)[r.accepted]
+        r0 = match_points(T0.astype(float), S0.astype(float), tp, approx, params=p, interpolation=interp)
+        e0 = (r0.points - truth)[r0.accepted]
+        rows.append(dict(method=name, rms_px=float(np.sqrt(np.mean(e**2))), mean_error_u_px=float(e[:, 0].mean()),
+                         noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))), accepted=float(r.accepted.mean())))
+    if with_lk:
+        import cv2
+
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+
+        def lk(a, b):
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, tp.astype(np.float32).reshape(-1, 1, 2), approx.astype(np.float32).reshape(-1, 1, 2),
+                                                  winSize=(13, 13), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+            ok = st.ravel() == 1
+            return nxt.reshape(-1, 2)[ok].astype(float) - truth[ok], ok
+
+        e, ok = lk(T8, S8)
+        e0, _ = lk(T0, S0)
+        rows.append(dict(method="OpenCV LK, 13 x 13 (shift only, bilinear)", rms_px=float(np.sqrt(np.mean(e**2))),
+                         mean_error_u_px=float(e[:, 0].mean()), noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))),
+                         accepted=float(ok.mean())))
+    return rows
