@@ -353,6 +353,31 @@ def _matched_smoothing(fr, hx, hy, a0, a1, a2, b0, b1, b2, tmp, out):
 
 
 @njit(cache=True, nogil=True)
+def quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg):
+    """ZNCC of the final patches from their sums (n pixels, Σf Σf² Σg Σg² Σfg) into ``out``, then the quality
+    control of table C.1 on an ACCEPTED point, in order: displacement from (u_start, v_start) [px] (max x,y),
+    σ0, σ of the position, epipolar distance, ZNCC. Returns the (possibly changed) status."""
+    dfn = sff - sf * sf / n
+    dgn = sgg - sg * sg / n
+    if dfn > 0.0 and dgn > 0.0:
+        out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
+    else:
+        out[OUT_ZNCC] = 0.0
+    if status == ST_ACCEPTED:
+        if abs(out[OUT_U] - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(out[OUT_V] - v_start) > cfg[CFG_MAX_SHIFT_XY]:
+            return ST_SHIFT
+        if out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
+            return ST_SIGMA0
+        if out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
+            return ST_SIGMA_XY
+        if use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
+            return ST_EPIPOLAR
+        if out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
+            return ST_ZNCC
+    return status
+
+
+@njit(cache=True, nogil=True)
 def lsm_point(template, search, tu, tv, init, cfg, epi, out):
     """Adaptive LSM of one point; fills ``out`` (layout ``OUT_*``) and returns the status code."""
     ws = np.empty(workspace_size(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y]))))
@@ -782,23 +807,7 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
                 sg += gv[q]
                 sgg += gv[q] * gv[q]
                 sfg += Fr[q] * gv[q]
-        dfn = sff - sf * sf / n
-        dgn = sgg - sg * sg / n
-        if dfn > 0.0 and dgn > 0.0:
-            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
-        else:
-            out[OUT_ZNCC] = 0.0
-        if status == ST_ACCEPTED:
-            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
-                status = ST_SHIFT
-            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
-                status = ST_SIGMA0
-            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
-                status = ST_SIGMA_XY
-            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
-                status = ST_EPIPOLAR
-            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
-                status = ST_ZNCC
+        status = quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
     out[OUT_STATUS] = status
     return status
 

@@ -40,12 +40,8 @@ from dapuzzo_nb.matching.lsm_kernels import (
     CFG_HALF_X,
     CFG_HALF_Y,
     CFG_INTERP,
-    CFG_MAX_EPI,
     CFG_MAX_ITER,
     CFG_MAX_SHIFT_XY,
-    CFG_MAX_SIGMA0,
-    CFG_MAX_SIGMA_XY,
-    CFG_MIN_ZNCC,
     CFG_USE_AFFINE,
     CFG_USE_RAD_SCALE,
     CFG_USE_RAD_SHIFT,
@@ -69,19 +65,14 @@ from dapuzzo_nb.matching.lsm_kernels import (
     OUT_STATUS,
     OUT_U,
     OUT_V,
-    OUT_ZNCC,
     ST_ACCEPTED,
     ST_DIVERGED,
-    ST_EPIPOLAR,
     ST_INVALID,
     ST_LEFT_IMAGE,
     ST_NOT_CONVERGED,
     ST_SHIFT,
-    ST_SIGMA0,
-    ST_SIGMA_XY,
     ST_SINGULAR,
     ST_TEMPLATE_BORDER,
-    ST_ZNCC,
     interp_margin,
     sample,
 )
@@ -495,23 +486,7 @@ def _quadratic_forward(template, search, tu, tv, init, init_quad, cfg, epi, out,
         out[OUT_SIGMA0] = s0
         out[OUT_SIGMA_U] = s0 * np.sqrt(max(q00, 0.0))
         out[OUT_SIGMA_V] = s0 * np.sqrt(max(q11, 0.0))
-        dfn = sff - sf * sf / n
-        dgn = sgg - sg * sg / n
-        if dfn > 0.0 and dgn > 0.0:
-            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
-        else:
-            out[OUT_ZNCC] = 0.0
-        if status == ST_ACCEPTED:
-            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
-                status = ST_SHIFT
-            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
-                status = ST_SIGMA0
-            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
-                status = ST_SIGMA_XY
-            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
-                status = ST_EPIPOLAR
-            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
-                status = ST_ZNCC
+        status = K.quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
     out[OUT_STATUS] = status
     return status
 
@@ -1001,23 +976,7 @@ def ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws):
             sg += gv[q]
             sgg += gv[q] * gv[q]
             sfg += F[q] * gv[q]
-        dfn = sff - sf * sf / n
-        dgn = sgg - sg * sg / n
-        if dfn > 0.0 and dgn > 0.0:
-            out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
-        else:
-            out[OUT_ZNCC] = 0.0
-        if status == ST_ACCEPTED:
-            if abs(a0 - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(b0 - v_start) > cfg[CFG_MAX_SHIFT_XY]:
-                status = ST_SHIFT
-            elif out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
-                status = ST_SIGMA0
-            elif out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
-                status = ST_SIGMA_XY
-            elif use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
-                status = ST_EPIPOLAR
-            elif out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
-                status = ST_ZNCC
+        status = K.quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
     out[OUT_STATUS] = status
     return status
 
