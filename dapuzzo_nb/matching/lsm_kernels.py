@@ -181,15 +181,33 @@ def _patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
 
 # ---- normal equations with suppression of non-determinable parameters ----------------------
 @njit(cache=True, nogil=True)
-def _solve_adaptive(N, b, active, det_tol, L, x):
-    """Cholesky of the active part of N (8x8) with suppression (Gruen's adaptive LSM).
+def _substitute_m(L, active, b, x, m):
+    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters)."""
+    for i in range(m):
+        if active[i] != 0.0:
+            s = b[i]
+            for k in range(i):
+                s -= L[i, k] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
+    for i in range(m - 1, -1, -1):
+        if active[i] != 0.0:
+            s = x[i]
+            for k in range(i + 1, m):
+                s -= L[k, i] * x[k]
+            x[i] = s / L[i, i]
+        else:
+            x[i] = 0.0
 
-    A parameter whose pivot falls below det_tol * N_ii (multiple correlation with the earlier ones
-    > sqrt(1 - det_tol)) is suppressed (its update fixed at 0). Parameter order: a0 b0 first, so they
-    are judged on their own. Returns the number of estimated parameters, or -1 if a0 or b0 that should
-    be estimated is not determinable.
+
+@njit(cache=True, nogil=True)
+def _solve_adaptive_m(N, b, active, det_tol, L, x, m):
+    """Cholesky of the active part of N (m × m) with suppression (Gruen's adaptive LSM).
+
+    A parameter whose Cholesky pivot < det_tol · N_ii is suppressed; returns the number estimated, or
+    −1 when a0 or b0 (indices 0, 1) should be estimated but is not determinable.
     """
-    m = 8
     for i in range(m):
         for j in range(m):
             L[i, j] = 0.0
@@ -214,59 +232,48 @@ def _solve_adaptive(N, b, active, det_tol, L, x):
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
                 L[j, i] = s / lii
-    _substitute(L, active, b, x)
+    _substitute_m(L, active, b, x, m)
     return n_used
 
 
 @njit(cache=True, nogil=True)
+def _shift_cofactors_m(L, active, e, y, m):
+    """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the full cofactor matrix)."""
+    q00 = 0.0
+    q01 = 0.0
+    q10 = 0.0
+    q11 = 0.0
+    for c in range(2):
+        for i in range(m):
+            e[i] = 1.0 if i == c else 0.0
+        _substitute_m(L, active, e, y, m)
+        if c == 0:
+            q00 = y[0]
+            q10 = y[1]
+        else:
+            q01 = y[0]
+            q11 = y[1]
+    return q00, 0.5 * (q01 + q10), q11
+
+
+@njit(cache=True, nogil=True)
+def _solve_adaptive(N, b, active, det_tol, L, x):
+    """:func:`_solve_adaptive_m` for the 8 parameters a0 b0 first (a0 and b0 are judged on their own):
+    a parameter whose pivot falls below det_tol * N_ii (multiple correlation with the earlier ones
+    > sqrt(1 - det_tol)) is suppressed (its update fixed at 0)."""
+    return _solve_adaptive_m(N, b, active, det_tol, L, x, 8)
+
+
+@njit(cache=True, nogil=True)
 def _substitute(L, active, b, x):
-    """Solve L L^T x = b on the active set (x = 0 for suppressed parameters)."""
-    m = 8
-    for i in range(m):
-        if active[i] != 0.0:
-            s = b[i]
-            for k in range(i):
-                s -= L[i, k] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
-    for i in range(m - 1, -1, -1):
-        if active[i] != 0.0:
-            s = x[i]
-            for k in range(i + 1, m):
-                s -= L[k, i] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
+    """Solve L L^T x = b on the active set of the 8 parameters (x = 0 for suppressed ones)."""
+    _substitute_m(L, active, b, x, 8)
 
 
 @njit(cache=True, nogil=True)
 def _shift_cofactors(L, active, tmp):
-    """Q = N^-1 restricted to (a0, b0): (q00, q01, q11) from the Cholesky factor of the active set."""
-    m = 8
-    q = tmp[:4].reshape((2, 2))
-    y = tmp[4:12]
-    for c in range(2):
-        # solve L L^T z = e_c
-        for i in range(m):
-            if active[i] != 0.0:
-                s = 1.0 if i == c else 0.0
-                for k in range(i):
-                    s -= L[i, k] * y[k]
-                y[i] = s / L[i, i]
-            else:
-                y[i] = 0.0
-        for i in range(m - 1, -1, -1):
-            if active[i] != 0.0:
-                s = y[i]
-                for k in range(i + 1, m):
-                    s -= L[k, i] * y[k]
-                y[i] = s / L[i, i]
-            else:
-                y[i] = 0.0
-        q[0, c] = y[0]
-        q[1, c] = y[1]
-    return q[0, 0], 0.5 * (q[0, 1] + q[1, 0]), q[1, 1]
+    """Q = N^-1 restricted to (a0, b0) of the 8 parameters: (q00, q01, q11); tmp float64[16] scratch."""
+    return _shift_cofactors_m(L, active, tmp[:8], tmp[8:16], 8)
 
 
 # ---- the single-point matcher -------------------------------------------------------------

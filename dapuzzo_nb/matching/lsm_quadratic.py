@@ -73,6 +73,9 @@ from dapuzzo_nb.matching.lsm_kernels import (
     ST_SHIFT,
     ST_SINGULAR,
     ST_TEMPLATE_BORDER,
+    _shift_cofactors_m,
+    _solve_adaptive_m,
+    _substitute_m,
     interp_margin,
     sample,
 )
@@ -89,83 +92,6 @@ PARAM_NAMES = ("a0", "b0", "a1", "a2", "b1", "b2", "rt", "rs", "a3", "a4", "a5",
 N_QUAD_OUT = 6  # out_quad: a3 a4 a5 b3 b4 b5
 
 _FAST = {"reassoc", "contract", "nsz"}
-
-
-# ---- m-parameter adaptive solver (the 8-parameter one of lsm_kernels generalised) ------------------
-@njit(cache=True, nogil=True)
-def _substitute_m(L, active, b, x, m):
-    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters)."""
-    for i in range(m):
-        if active[i] != 0.0:
-            s = b[i]
-            for k in range(i):
-                s -= L[i, k] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
-    for i in range(m - 1, -1, -1):
-        if active[i] != 0.0:
-            s = x[i]
-            for k in range(i + 1, m):
-                s -= L[k, i] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
-
-
-@njit(cache=True, nogil=True)
-def _solve_adaptive_m(N, b, active, det_tol, L, x, m):
-    """:func:`lsm_kernels._solve_adaptive` for m parameters (Gruen's adaptive suppression).
-
-    A parameter whose Cholesky pivot < det_tol · N_ii is suppressed; returns the number estimated, or
-    −1 when a0 or b0 (indices 0, 1) should be estimated but is not determinable.
-    """
-    for i in range(m):
-        for j in range(m):
-            L[i, j] = 0.0
-    n_used = 0
-    for i in range(m):
-        if active[i] == 0.0:
-            continue
-        d = N[i, i]
-        for k in range(i):
-            d -= L[i, k] * L[i, k]
-        if not (N[i, i] > 1e-12 and d > det_tol * N[i, i]):
-            if i < 2:
-                return -1
-            active[i] = 0.0
-            continue
-        lii = np.sqrt(d)
-        L[i, i] = lii
-        n_used += 1
-        for j in range(i + 1, m):
-            if active[j] != 0.0:
-                s = N[j, i]
-                for k in range(i):
-                    s -= L[j, k] * L[i, k]
-                L[j, i] = s / lii
-    _substitute_m(L, active, b, x, m)
-    return n_used
-
-
-@njit(cache=True, nogil=True)
-def _shift_cofactors_m(L, active, e, y, m):
-    """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the full cofactor matrix)."""
-    q00 = 0.0
-    q01 = 0.0
-    q10 = 0.0
-    q11 = 0.0
-    for c in range(2):
-        for i in range(m):
-            e[i] = 1.0 if i == c else 0.0
-        _substitute_m(L, active, e, y, m)
-        if c == 0:
-            q00 = y[0]
-            q10 = y[1]
-        else:
-            q01 = y[0]
-            q11 = y[1]
-    return q00, 0.5 * (q01 + q10), q11
 
 
 # ---- workspace ----------------------------------------------------------------------------------
