@@ -71,8 +71,15 @@ def sgbm(cams, imgs, head, t=0, s=1):
     r1 = cv2.remap(imgs[t], *m1, cv2.INTER_LINEAR)
     r2 = cv2.remap(imgs[s], *m2, cv2.INTER_LINEAR)
     L, Rr = (r1, r2) if P2[0, 3] < 0 else (r2, r1)  # SGBM wants the left image first
-    matcher = cv2.StereoSGBM_create(minDisparity=-128, numDisparities=256, blockSize=5, P1=8 * 25, P2=32 * 25,
-                                    uniquenessRatio=5, mode=cv2.STEREO_SGBM_MODE_HH)
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=-128,
+        numDisparities=256,
+        blockSize=5,
+        P1=8 * 25,
+        P2=32 * 25,
+        uniquenessRatio=5,
+        mode=cv2.STEREO_SGBM_MODE_HH,
+    )
     t0 = time.perf_counter()
     disp = matcher.compute(L, Rr).astype(np.float32) / 16.0
     dt = time.perf_counter() - t0
@@ -103,7 +110,9 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--shifts", type=int, nargs="*", default=[1])
     ap.add_argument("--cache", default="/tmp/dense_head.npz")
-    ap.add_argument("--min-images", type=int, default=1, help="search images a point needs (default 1, as dapuzzo measure; 0 = all)")
+    ap.add_argument(
+        "--min-images", type=int, default=1, help="search images a point needs (default 1, as dapuzzo measure; 0 = all)"
+    )
     ap.add_argument("--warp", default="quadratic", choices=["affine", "quadratic"], help="LSM shape function")
     ap.add_argument("--interpolation", default="bilinear", choices=["bilinear", "bicubic", "bspline3"])
     args = ap.parse_args(argv)
@@ -120,19 +129,31 @@ def main(argv=None):
         times = []
         for _ in range(2):
             t0 = time.perf_counter()
-            r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]],
-                            min_images=args.min_images or None,
-                            params=dense_preset("dummy", pixel_shift=ps, warp=args.warp, interpolation=args.interpolation))
+            r = match_dense(
+                imgs[1],
+                [imgs[0], imgs[2]],
+                template_camera=cams[1],
+                search_cameras=[cams[0], cams[2]],
+                min_images=args.min_images or None,
+                params=dense_preset("dummy", pixel_shift=ps, warp=args.warp, interpolation=args.interpolation),
+            )
             times.append(time.perf_counter() - t0)
         cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
         m, bl, ratio = accuracy(head, cloud.xyz, cloud.cov)
         cov = r.coverage(sees & r.roi_mask)
-        print(f"warp {args.warp}, {args.interpolation}, pixel shift {ps}: points {len(cloud)}, first run {times[0]:.2f} s, warm {times[1]:.2f} s "
-              f"({r.timings_s}), coverage {100 * cov:.1f} % of {(sees & r.roi_mask).sum()} all-see ROI pixels, "
-              f"mean|d| {m:.4f} mm, blunders {100 * bl:.3f} %, median |d|/sigma_n {ratio:.3f}, sigma mean {cloud.sigma.mean():.4f} mm")
+        print(
+            f"warp {args.warp}, {args.interpolation}, pixel shift {ps}: points {len(cloud)}, first run "
+            f"{times[0]:.2f} s, warm {times[1]:.2f} s "
+            f"({r.timings_s}), coverage {100 * cov:.1f} % of {(sees & r.roi_mask).sum()} all-see ROI pixels, "
+            f"mean|d| {m:.4f} mm, blunders {100 * bl:.3f} %, median |d|/sigma_n {ratio:.3f}, sigma mean "
+            f"{cloud.sigma.mean():.4f} mm"
+        )
     dt, n, md, med, bl = sgbm(cams, imgs, head)
-    print(f"OpenCV StereoSGBM (left/centre rectified, HH, block 5, unfiltered, points within the head's sphere): {dt:.2f} s, "
-          f"{n} points, mean|d| {md:.3f} mm, median |d| {med:.3f} mm, |d| > 1 mm {100 * bl:.2f} %")
+    print(
+        "OpenCV StereoSGBM (left/centre rectified, HH, block 5, unfiltered, points within the head's sphere): "
+        f"{dt:.2f} s, "
+        f"{n} points, mean|d| {md:.3f} mm, median |d| {med:.3f} mm, |d| > 1 mm {100 * bl:.2f} %"
+    )
 
 
 if __name__ == "__main__":

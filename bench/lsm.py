@@ -69,7 +69,9 @@ def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inv
     params = LSMParams(formulation=formulation, **groups)
     res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params, interpolation=interpolation), repeats)
     ok = res.accepted
-    return dict(points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
+    return dict(
+        points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp)
+    )
 
 
 def run_lk(T8, S8, tp, approx, truth, repeats, win):
@@ -78,11 +80,19 @@ def run_lk(T8, S8, tp, approx, truth, repeats, win):
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
 
     def call():
-        return cv2.calcOpticalFlowPyrLK(T8, S8, p0, p1.copy(), winSize=(win, win), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        return cv2.calcOpticalFlowPyrLK(
+            T8, S8, p0, p1.copy(), winSize=(win, win), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
+        )
 
     (nxt, st, _), t, ts = timed(call, repeats)
     ok = st.ravel() == 1
-    return dict(points_per_s=len(tp) / t, rms_px=rms(nxt.reshape(-1, 2).astype(np.float64) - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp))
+    return dict(
+        points_per_s=len(tp) / t,
+        rms_px=rms(nxt.reshape(-1, 2).astype(np.float64) - truth, ok),
+        accepted=float(ok.mean()),
+        times_s=ts,
+        n=len(tp),
+    )
 
 
 def run_ecc(T8, S8, tp, approx, truth, repeats, half=15, margin=6):
@@ -118,7 +128,9 @@ def first_call_seconds() -> float:
         "rng=np.random.default_rng(0);T=rng.normal(128,30,(64,64));"
         "match_points(T,T,[[32.0,32.0]],[[32.3,31.8]]);print(time.perf_counter()-t0)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ.copy())
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ.copy()
+    )
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -148,8 +160,18 @@ def main(argv=None):
     res["lsm_bspline3_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bspline3")
     res["lsm_forward_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", "forward")
     # the same IC kernel with LK's model (shift only): separates the model's cost from the resampling's
-    res["lsm_bilinear_2p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", use_affine=False, use_radiometric_shift=False,
-                                         use_radiometric_scale=False)
+    res["lsm_bilinear_2p_13"] = run_ours(
+        T8,
+        S8,
+        tp,
+        approx,
+        truth,
+        a.repeats,
+        "bilinear",
+        use_affine=False,
+        use_radiometric_shift=False,
+        use_radiometric_scale=False,
+    )
     res["opencv_lk_13"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 13)
     res["opencv_lk_21"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 21)
     k = min(a.ecc_points, a.points)
@@ -163,9 +185,19 @@ def main(argv=None):
                 speed=res[o]["points_per_s"] / res[p]["points_per_s"], rms=res[o]["rms_px"] / res[p]["rms_px"]
             )
     meta = dict(
-        size=a.size, points=a.points, ecc_points=k, repeats=a.repeats, strain=a.strain, rotation_deg=a.rotation_deg, noise_grey=a.noise, seed=a.seed,
-        shift_px=SHIFT.tolist(), approx="truth + U(-0.7, 0.7) px per axis", cpu_count=os.cpu_count(),
-        numba_threads=int(__import__("numba").get_num_threads()), opencv=cv2.__version__,
+        size=a.size,
+        points=a.points,
+        ecc_points=k,
+        repeats=a.repeats,
+        strain=a.strain,
+        rotation_deg=a.rotation_deg,
+        noise_grey=a.noise,
+        seed=a.seed,
+        shift_px=SHIFT.tolist(),
+        approx="truth + U(-0.7, 0.7) px per axis",
+        cpu_count=os.cpu_count(),
+        numba_threads=int(__import__("numba").get_num_threads()),
+        opencv=cv2.__version__,
         load_average=os.getloadavg(),
     )
     out = dict(meta=meta, results=res, ratios=ratios)

@@ -12,8 +12,20 @@ from dapuzzo_nb.errors import InputError
 def ccir_camera(h=576) -> Camera:
     centre = np.array([-800.0, -5000.0, 200.0])
     return Camera(
-        "left", (768, h), 8.0, (0.00833, 0.00833), centre, look_at_rotation(centre, (0.0, 0.0, 0.0)),
-        xh_mm=0.03, yh_mm=-0.02, k1=-2e-3, k2=1e-5, p1=1e-5, p2=-2e-5, sc=1.001, sh=2e-4,
+        "left",
+        (768, h),
+        8.0,
+        (0.00833, 0.00833),
+        centre,
+        look_at_rotation(centre, (0.0, 0.0, 0.0)),
+        xh_mm=0.03,
+        yh_mm=-0.02,
+        k1=-2e-3,
+        k2=1e-5,
+        p1=1e-5,
+        p2=-2e-5,
+        sc=1.001,
+        sh=2e-4,
     )
 
 

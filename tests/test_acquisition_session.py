@@ -212,7 +212,9 @@ def test_roi_round_trip_and_validation(tmp_path):
 def test_seeds_round_trip_and_validation(tmp_path):
     tmpl = np.array([[10.0, 12.0], [30.0, 31.5], [44.0, 20.0]])
     other = np.array([[12.5, 12.0], [np.nan, np.nan], [47.0, 21.0]])
-    p = save_seeds(tmp_path / "seeds.json", "left", {"left": tmpl, "right": other}, mode="semi-automatic", ids=[4, 7, 9])
+    p = save_seeds(
+        tmp_path / "seeds.json", "left", {"left": tmpl, "right": other}, mode="semi-automatic", ids=[4, 7, 9]
+    )
     data = json.loads(p.read_text())
     assert data["mode"] == "semi-automatic" and data["template"] == "left"
     assert data["points"][1] == {"id": 7, "left": [30.0, 31.5]}  # not-given positions are omitted
@@ -226,7 +228,11 @@ def test_seeds_round_trip_and_validation(tmp_path):
     bad = {
         "mode.json": {"mode": "guess", "template": "left", "points": [{"id": 0, "left": [1, 2]}]},
         "tmpl.json": {"mode": "manual", "template": "left", "points": [{"id": 0, "right": [1, 2]}]},
-        "dupid.json": {"mode": "manual", "template": "left", "points": [{"id": 0, "left": [1, 2]}, {"id": 0, "left": [3, 4]}]},
+        "dupid.json": {
+            "mode": "manual",
+            "template": "left",
+            "points": [{"id": 0, "left": [1, 2]}, {"id": 0, "left": [3, 4]}],
+        },
         "noid.json": {"mode": "manual", "template": "left", "points": [{"left": [1, 2]}]},
         "uv.json": {"mode": "manual", "template": "left", "points": [{"id": 0, "left": [1, 2, 3]}]},
         "empty.json": {"mode": "automatic", "template": "left", "points": []},
@@ -250,7 +256,15 @@ def test_session_roi_seeds_describe_and_cli(tmp_path, capsys):
     s = Session.open(tmp_path)
     assert s.roi().camera == "left" and len(s.seeds()) == 2 and s.seeds().mode == "manual"
     text = s.describe()
-    for piece in ("2 cameras", "frames: 4 (000000 … 000005, 2 gaps)", "right: 64x48 px", "3-vertex polygon in 'left'", "2 manual seeds", "reference/ 1 files", "truth/ none"):
+    for piece in (
+        "2 cameras",
+        "frames: 4 (000000 … 000005, 2 gaps)",
+        "right: 64x48 px",
+        "3-vertex polygon in 'left'",
+        "2 manual seeds",
+        "reference/ 1 files",
+        "truth/ none",
+    ):
         assert piece in text, piece
     assert cli_main(["info", str(tmp_path)]) == 0
     assert "3-vertex polygon" in capsys.readouterr().out

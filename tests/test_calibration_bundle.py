@@ -65,7 +65,9 @@ def test_reported_sigma_agrees_with_spread_over_noise_draws(field, triplet):
     vals, sigs = [], []
     for seed in range(10):
         rows = T.projected_observations(triplet, field.xyz_mm, field.ids, noise_px=sigma, seed=100 + seed)
-        res = calibrate_rigid(_obs(triplet, rows), _local(field), triplet[0].pixel_mm, free=("c", "xh", "yh", "k1", "k2", "p1", "p2"))
+        res = calibrate_rigid(
+            _obs(triplet, rows), _local(field), triplet[0].pixel_mm, free=("c", "xh", "yh", "k1", "k2", "p1", "p2")
+        )
         p = res.parameters[res.parameters.camera == "centre"].set_index("parameter")
         vals.append(p.loc[["c", "xh", "yh", "k1"], "value"].to_numpy(float))
         sigs.append(p.loc[["c", "xh", "yh", "k1"], "sigma"].to_numpy(float))
@@ -112,7 +114,10 @@ def test_charuco_board_sequence(triplet):
     assert (io.error_sigma.abs() < 3.0).all(), io
     # the world is the board at the reference frame: the exterior orientation agrees within 3 σ
     R0, t0 = poses[res.extras["reference_frame"]]
-    truth_board = [c.replace(projection_centre_mm=R0.T @ (c.projection_centre_mm - t0), rotation=R0.T @ c.rotation) for c in triplet]
+    truth_board = [
+        c.replace(projection_centre_mm=R0.T @ (c.projection_centre_mm - t0), rotation=R0.T @ c.rotation)
+        for c in triplet
+    ]
     eo = res.with_truth(truth_board)
     eo = eo[eo.parameter.isin(["X0", "Y0", "Z0", "omega", "phi", "kappa"])]
     assert (eo.error_sigma.abs() < 3.0).all(), eo

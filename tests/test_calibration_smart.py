@@ -46,7 +46,9 @@ def test_rotate_matches_eq_A3_with_one_angle(cam, a1, a2):
     centre = cam.projection_centre_mm + d * cam.viewing_direction
     r = rotate(cam, a1, a2, centre)
     # ΔX0 of eq. A.3, written literally
-    assert np.allclose(r.projection_centre_mm - cam.projection_centre_mm, rotate_thesis_delta(cam, a1, a2, d), atol=1e-9)
+    assert np.allclose(
+        r.projection_centre_mm - cam.projection_centre_mm, rotate_thesis_delta(cam, a1, a2, d), atol=1e-9
+    )
     # r'' of eq. A.3 (with the evident r32'' = r32 cos α2 + r33' sin α2)
     R = cam.rotation
     c1, s1, c2, s2 = np.cos(a1), np.sin(a1), np.cos(a2), np.sin(a2)

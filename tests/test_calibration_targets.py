@@ -105,7 +105,22 @@ def test_field_session_calibrates_from_rendered_images(field_session, triplet):
 def test_cli_calibrate_writes_toml_report_and_exports(field_session, tmp_path, capsys):
     out = tmp_path / "cal.toml"
     rep = tmp_path / "report.html"
-    rc = main(["calibrate", str(field_session.folder), "--target", "field:reference_field.csv", "--out", str(out), "--report", str(rep), "--opencv", str(tmp_path / "ocv"), "--openptv", str(tmp_path / "ptv")])
+    rc = main(
+        [
+            "calibrate",
+            str(field_session.folder),
+            "--target",
+            "field:reference_field.csv",
+            "--out",
+            str(out),
+            "--report",
+            str(rep),
+            "--opencv",
+            str(tmp_path / "ocv"),
+            "--openptv",
+            str(tmp_path / "ptv"),
+        ]
+    )
     assert rc == 0
     cams = read_calibration(out)
     assert [c.name for c in cams] == ["centre", "left", "right"]
@@ -126,7 +141,20 @@ def test_cli_calibrate_writes_toml_report_and_exports(field_session, tmp_path, c
 def test_cli_with_initial_calibration_and_fixed_interior(field_session, tmp_path):
     out = tmp_path / "cal.toml"
     truth = field_session.folder / "truth" / "calibration_truth.toml"
-    rc = main(["calibrate", str(field_session.folder), "--target", "field:reference_field.csv", "--initial", str(truth), "--free", "none", "--out", str(out)])
+    rc = main(
+        [
+            "calibrate",
+            str(field_session.folder),
+            "--target",
+            "field:reference_field.csv",
+            "--initial",
+            str(truth),
+            "--free",
+            "none",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     cams = {c.name: c for c in read_calibration(out)}
     for t in read_calibration(truth):
@@ -148,8 +176,15 @@ def test_cli_wrong_board_spec_is_one_line(field_session, capsys):
 
 def test_charuco_session_from_rendered_images(tmp_path, triplet):
     cams = rig("validation-triplet", scale=0.75)
-    s = T.write_charuco_session(tmp_path / "ch", cams, n_frames=6, noise_sigma=2.0, seed=2, supersample=2, tilt_deg=35.0)
-    res = calibrate_session(s.folder, "charuco:7x5,30,22,DICT_4X4_250", pixel_um=cams[0].pixel_mm[0] * 1000, free=("c", "xh", "yh", "k1", "p1", "p2"))
+    s = T.write_charuco_session(
+        tmp_path / "ch", cams, n_frames=6, noise_sigma=2.0, seed=2, supersample=2, tilt_deg=35.0
+    )
+    res = calibrate_session(
+        s.folder,
+        "charuco:7x5,30,22,DICT_4X4_250",
+        pixel_um=cams[0].pixel_mm[0] * 1000,
+        free=("c", "xh", "yh", "k1", "p1", "p2"),
+    )
     assert len(res.cameras) == 3
     assert 0.02 < res.sigma0_px < 0.3
     df = res.with_truth(cams)
@@ -160,7 +195,9 @@ def test_charuco_session_from_rendered_images(tmp_path, triplet):
 
 
 def test_bar_session_from_rendered_images_recovers_scale(tmp_path, triplet):
-    s = T.write_bar_session(tmp_path / "bar", triplet, n_frames=30, length_mm=150.0, noise_sigma=2.0, seed=4, supersample=2)
+    s = T.write_bar_session(
+        tmp_path / "bar", triplet, n_frames=30, length_mm=150.0, noise_sigma=2.0, seed=4, supersample=2
+    )
     # one frame where the bar leaves camera 'left': skipped with a reason, the rest calibrated
     img = cv2.imread(str(s.folder / "images" / "left" / "000003.png"), cv2.IMREAD_GRAYSCALE)
     cv2.imwrite(str(s.folder / "images" / "left" / "000003.png"), np.full_like(img, 25))
@@ -217,7 +254,15 @@ def test_parse_good_specs():
 
 def test_moved_field_rendered_check_points_within_1_50000(tmp_path, triplet):
     field = T.reference_field()
-    s = T.write_field_session(tmp_path / "moved", triplet, field, noise_sigma=2.0, seed=2, supersample=3, poses=T.field_poses(field, 4, seed=3))
+    s = T.write_field_session(
+        tmp_path / "moved",
+        triplet,
+        field,
+        noise_sigma=2.0,
+        seed=2,
+        supersample=3,
+        poses=T.field_poses(field, 4, seed=3),
+    )
     circles = field.ids[np.array([k == "circle" for k in field.kind])]
     res = calibrate_session(s.folder, "field:reference_field.csv", pixel_um=7.4, check_ids=circles[::8])
     assert len(res.check_points) == len(circles[::8])

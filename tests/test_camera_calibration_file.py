@@ -132,9 +132,7 @@ def test_opencv_keys_alone_reproduce_camera_without_shear(tmp_path):
     """Strip the thesis sub-table: the anipose keys alone give the same projections (sh = 0)."""
     original = cams(sh=0.0)
     path = write_calibration(tmp_path / "calibration.toml", original)
-    text = "\n".join(
-        ln for ln in _strip_tables(path.read_text(), (".thesis", ".extra")).splitlines()
-    )
+    text = "\n".join(ln for ln in _strip_tables(path.read_text(), (".thesis", ".extra")).splitlines())
     stripped = tmp_path / "stripped.toml"
     stripped.write_text(text)
     got = read_calibration(stripped)
@@ -171,7 +169,17 @@ def test_corrupt_and_missing_files_name_the_file(tmp_path):
 
 
 def test_invalid_tables_name_file_and_table(tmp_path):
-    good = _anipose_text([("a", np.diag([1500.0, 1500.0, 1.0]) + [[0, 0, 320], [0, 0, 240], [0, 0, 0]], np.zeros(5), np.zeros(3), [0, 0, 1000.0])])
+    good = _anipose_text(
+        [
+            (
+                "a",
+                np.diag([1500.0, 1500.0, 1.0]) + [[0, 0, 320], [0, 0, 240], [0, 0, 0]],
+                np.zeros(5),
+                np.zeros(3),
+                [0, 0, 1000.0],
+            )
+        ]
+    )
     cases = {
         "nokey.toml": good.replace("translation", "translatio"),
         "fisheye.toml": good.replace("[cam_0]\n", "[cam_0]\nfisheye = true\n"),

@@ -332,7 +332,9 @@ def test_replace_keeps_validation_and_bad_shapes():
     ],
 )
 def test_invalid_parameters_raise(change):
-    kw = dict(name="bad", size=(W, H), c_mm=16.0, pixel_mm=(PX, PX), projection_centre_mm=np.zeros(3), rotation=np.eye(3))
+    kw = dict(
+        name="bad", size=(W, H), c_mm=16.0, pixel_mm=(PX, PX), projection_centre_mm=np.zeros(3), rotation=np.eye(3)
+    )
     kw.update(change)
     with pytest.raises(ValueError, match="bad"):
         Camera(**kw)
@@ -343,9 +345,13 @@ def test_invalid_camera_raises_input_error():
         Camera("bad", (W, H), 16.0, (PX, PX), np.zeros(3), np.diag([1.0, 1.0, -1.0]))
 
 
-@pytest.mark.parametrize("change", [{"c_mm": float("nan")}, {"k1": float("nan")}, {"projection_centre_mm": [0, 0, np.inf]}])
+@pytest.mark.parametrize(
+    "change", [{"c_mm": float("nan")}, {"k1": float("nan")}, {"projection_centre_mm": [0, 0, np.inf]}]
+)
 def test_non_finite_parameters_raise(change):
-    kw = dict(name="bad", size=(W, H), c_mm=16.0, pixel_mm=(PX, PX), projection_centre_mm=np.zeros(3), rotation=np.eye(3))
+    kw = dict(
+        name="bad", size=(W, H), c_mm=16.0, pixel_mm=(PX, PX), projection_centre_mm=np.zeros(3), rotation=np.eye(3)
+    )
     kw.update(change)
     with pytest.raises(ValueError):
         Camera(**kw)

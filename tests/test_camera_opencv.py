@@ -65,7 +65,15 @@ def test_from_random_opencv_parameters_matches_project_points():
     for trial in range(5):
         fx, fy = rng.uniform(800, 2500), rng.uniform(800, 2500)
         Kmat = np.array([[fx, 0.0, rng.uniform(280, 360)], [0.0, fy, rng.uniform(200, 280)], [0.0, 0.0, 1.0]])
-        dist = np.array([rng.uniform(-0.3, 0.1), rng.uniform(-0.2, 0.2), rng.normal(0, 1e-3), rng.normal(0, 1e-3), rng.uniform(-0.1, 0.1)])
+        dist = np.array(
+            [
+                rng.uniform(-0.3, 0.1),
+                rng.uniform(-0.2, 0.2),
+                rng.normal(0, 1e-3),
+                rng.normal(0, 1e-3),
+                rng.uniform(-0.1, 0.1),
+            ]
+        )
         rvec = rng.normal(0, 0.6, 3)
         t = np.array([rng.normal(0, 50), rng.normal(0, 50), rng.uniform(800, 1200)])
         px = None if trial % 2 else 0.0055

@@ -58,7 +58,20 @@ def liboptv_project(calib: OpenPTVCalibration, size, pixel_mm, pts) -> np.ndarra
     ap = (calib.k1, calib.k2, calib.k3, calib.p1, calib.p2, calib.scx, calib.she)
     return np.array(
         [
-            liboptv_pixel(p, calib.projection_centre_mm, calib.omega, calib.phi, calib.kappa, calib.xh_mm, calib.yh_mm, calib.c_mm, ap, size[0], size[1], *pixel_mm)
+            liboptv_pixel(
+                p,
+                calib.projection_centre_mm,
+                calib.omega,
+                calib.phi,
+                calib.kappa,
+                calib.xh_mm,
+                calib.yh_mm,
+                calib.c_mm,
+                ap,
+                size[0],
+                size[1],
+                *pixel_mm,
+            )
             for p in pts
         ]
     )
@@ -102,7 +115,20 @@ def test_openptv_project_matches_liboptv_transcription():
     "kw,why",
     [
         ({}, "principal point at the sensor centre: full distortion, exact"),
-        ({"xh_mm": 0.08, "yh_mm": -0.05, "k1": 0.0, "k2": 0.0, "k3": 0.0, "p1": 0.0, "p2": 0.0, "sc": 1.002, "sh": 2e-3}, "affinity only"),
+        (
+            {
+                "xh_mm": 0.08,
+                "yh_mm": -0.05,
+                "k1": 0.0,
+                "k2": 0.0,
+                "k3": 0.0,
+                "p1": 0.0,
+                "p2": 0.0,
+                "sc": 1.002,
+                "sh": 2e-3,
+            },
+            "affinity only",
+        ),
     ],
 )
 def test_exact_cases_both_directions_10000_points(kw, why):
@@ -134,7 +160,23 @@ def test_fitted_case_reports_residual():
     assert rep.max_residual_px < 0.02
     assert rep.rms_residual_px < rep.max_residual_px
     # without fitting (parameters copied) the difference would be ~0.1 px: the fit is needed
-    copied = OpenPTVCalibration(calib.projection_centre_mm, calib.omega, calib.phi, calib.kappa, cam.xh_mm, cam.yh_mm, cam.c_mm, calib.glass_vector_mm, cam.k1, cam.k2, cam.k3, cam.p1, cam.p2, cam.sc, cam.sh)
+    copied = OpenPTVCalibration(
+        calib.projection_centre_mm,
+        calib.omega,
+        calib.phi,
+        calib.kappa,
+        cam.xh_mm,
+        cam.yh_mm,
+        cam.c_mm,
+        calib.glass_vector_mm,
+        cam.k1,
+        cam.k2,
+        cam.k3,
+        cam.p1,
+        cam.p2,
+        cam.sc,
+        cam.sh,
+    )
     naive = np.abs(pixels_from_openptv(liboptv_project(copied, cam.size, cam.pixel_mm, pts[:2000])) - uv[:2000]).max()
     assert naive > 10 * rep.max_residual_px
     # and back: OpenPTV → ours is fitted too, residual of the same size
@@ -156,7 +198,15 @@ def test_file_round_trip_exact(tmp_path):
     assert back.extra["openptv"]["glass_vector_mm"] == [0.0, 0.0, 1.0]
     ori = (tmp_path / "cam1.tif.ori").read_text().split()
     assert len(ori) == 21 and float(ori[15]) == 0.0 and float(ori[17]) == 12.0
-    assert [float(x) for x in (tmp_path / "cam1.tif.addpar").read_text().split()] == [-2.5e-3, 3e-5, -1e-7, 2e-5, -3e-5, 1.0008, 4e-4]
+    assert [float(x) for x in (tmp_path / "cam1.tif.addpar").read_text().split()] == [
+        -2.5e-3,
+        3e-5,
+        -1e-7,
+        2e-5,
+        -3e-5,
+        1.0008,
+        4e-4,
+    ]
 
 
 def test_file_round_trip_fitted_warns(tmp_path):
@@ -208,7 +258,9 @@ def test_bad_files_name_the_file(tmp_path):
         with pytest.raises(InputError, match=fname):
             read_openptv(tmp_path / fname, tmp_path / "ok.addpar", cam.size, cam.pixel_mm, "c")
     (tmp_path / "rot.ori").write_text(good.replace(good.split()[6], repr(float(good.split()[6]) + 0.01), 1))
-    with pytest.warns(ConversionWarning, match=r"rot.ori: the rotation matrix disagrees with ω φ κ by 0.01; the angles are used"):
+    with pytest.warns(
+        ConversionWarning, match=r"rot.ori: the rotation matrix disagrees with ω φ κ by 0.01; the angles are used"
+    ):
         rot = read_openptv(tmp_path / "rot.ori", tmp_path / "ok.addpar", cam.size, cam.pixel_mm, "c")
     assert np.abs(rot.rotation - cam.rotation).max() < 1e-14
     (tmp_path / "six.addpar").write_text("0 0 0 0 0 1")
@@ -240,10 +292,13 @@ def test_no_warning_when_exact(tmp_path):
 
 def test_values_of_liboptv_unit_tests():
     """Expected values published in liboptv's own tests (check_trafo.c, check_imgcoord.c)."""
-    # metric_to_pixel: 1024 x 1008, 10 um pixels: metric (0, 0) -> (512, 504), (1, 0) -> (612, 504), (0, -1) -> (512, 604)
+    # metric_to_pixel: 1024 x 1008, 10 um pixels: metric (0, 0) -> (512, 504), (1, 0) -> (612, 504), (0, -1) -> (512,
+    # 604)
     cam = Camera("t", (1024, 1008), 10.0, (0.010, 0.010), (0.0, 0.0, 1000.0), np.eye(3))
     calib, rep = camera_to_openptv(cam)
-    pts = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, -100.0, 0.0]])  # metric (0,0), (1,0), (0,-1) at c/Z = 1/100
+    pts = np.array(
+        [[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, -100.0, 0.0]]
+    )  # metric (0,0), (1,0), (0,-1) at c/Z = 1/100
     expected_ptv = np.array([[512.0, 504.0], [612.0, 504.0], [512.0, 604.0]])
     assert openptv_project(calib, cam.size, cam.pixel_mm, pts) == pytest.approx(expected_ptv, abs=1e-9)
     assert cam.project(pts) == pytest.approx(expected_ptv - 0.5, abs=1e-9)

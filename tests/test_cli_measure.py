@@ -30,14 +30,30 @@ def test_measure_automatic(session_dir, tmp_path, capsys):
     out = tmp_path / "cloud.ply"
     js = tmp_path / "stats.json"
     mesh = tmp_path / "mesh.obj"
-    rc = main(["measure", str(session_dir), "--step", "3", "--out", str(out), "--json", str(js), "--mesh", str(mesh), "--quiet"])
+    rc = main(
+        [
+            "measure",
+            str(session_dir),
+            "--step",
+            "3",
+            "--out",
+            str(out),
+            "--json",
+            str(js),
+            "--mesh",
+            str(mesh),
+            "--quiet",
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     cloud = read_point_cloud(out)
     d = (cloud.xyz - P0) @ NORMAL
     assert len(cloud) > 3000 and np.abs(d).mean() < 0.1 and np.isfinite(cloud.xyz).all()
     stats = json.loads(js.read_text())
-    assert stats["template"] == "centre" and stats["search"] == ["left", "right"] and stats["matched_points"] == len(cloud)
+    assert (
+        stats["template"] == "centre" and stats["search"] == ["left", "right"] and stats["matched_points"] == len(cloud)
+    )
     assert stats["pixel_shift_px"] == 3 and stats["seeds"]["mode"] == "automatic" and stats["roi_coverage"] > 0.9
     assert "table_6.1" in stats and "points" in captured.out.lower() and mesh.exists()
 

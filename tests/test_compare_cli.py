@@ -29,8 +29,12 @@ def files(tmp_path_factory):
     truth, prof = bumpy_ellipsoid_profiles(12, 40)
     ref = apply_transform(np.linalg.inv(T), truth)
     write_point_cloud(d / "cloud.ply", PointCloud(cloud))
-    pd.DataFrame({"x_mm": ref[:, 0], "y_mm": ref[:, 1], "z_mm": ref[:, 2], "profile": prof}).to_csv(d / "ref.csv", index=False)
-    pd.DataFrame({"x": ref[:, 0] / 1000, "y": ref[:, 1] / 1000, "z": ref[:, 2] / 1000}).to_csv(d / "ref_m.csv", index=False)
+    pd.DataFrame({"x_mm": ref[:, 0], "y_mm": ref[:, 1], "z_mm": ref[:, 2], "profile": prof}).to_csv(
+        d / "ref.csv", index=False
+    )
+    pd.DataFrame({"x": ref[:, 0] / 1000, "y": ref[:, 1] / 1000, "z": ref[:, 2] / 1000}).to_csv(
+        d / "ref_m.csv", index=False
+    )
     pd.DataFrame({"x": -ref[:, 0], "y": ref[:, 1], "z": ref[:, 2]}).to_csv(d / "ref_mirror.csv", index=False)
     bad = cloud[:2000].copy()
     bad[7, 2] = np.nan
@@ -40,12 +44,30 @@ def files(tmp_path_factory):
 
 def test_cli_writes_json_and_html(files, capsys):
     d, cloud, ref, truth = files
-    rc = main(["compare", str(d / "cloud.ply"), str(d / "ref.csv"), "--json", str(d / "out.json"),
-               "--report", str(d / "out.html")])
+    rc = main(
+        [
+            "compare",
+            str(d / "cloud.ply"),
+            str(d / "ref.csv"),
+            "--json",
+            str(d / "out.json"),
+            "--report",
+            str(d / "out.html"),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     out = json.loads((d / "out.json").read_text())
-    for key in ("n_reference", "alignment_rms_mm", "signed_mean_mm", "signed_std_mm", "abs_mean_mm", "abs_std_mm",
-                "min_mm", "max_mm", "transform"):
+    for key in (
+        "n_reference",
+        "alignment_rms_mm",
+        "signed_mean_mm",
+        "signed_std_mm",
+        "abs_mean_mm",
+        "abs_std_mm",
+        "min_mm",
+        "max_mm",
+        "transform",
+    ):
         assert key in out
     assert out["n_reference"] == 480
     assert out["alignment_rms_mm"] < 1e-3  # exact data
@@ -59,7 +81,7 @@ def test_cli_writes_json_and_html(files, capsys):
     html = (d / "out.html").read_text()
     assert html.count("data:image/png;base64,") >= 3
     assert "table 6.2" in html and "Tolerance bands" in html
-    assert "<script" not in html and "src=\"http" not in html  # self-contained
+    assert "<script" not in html and 'src="http' not in html  # self-contained
 
 
 def test_library_mesh_and_plane_methods_within_facet_error(files):
@@ -87,8 +109,20 @@ def test_reference_in_metres_is_refused_then_accepted(files, capsys):
     d = files[0]
     err = _run_err(capsys, d / "cloud.ply", d / "ref_m.csv")
     assert "--reference-unit m" in err
-    assert main(["compare", str(d / "cloud.ply"), str(d / "ref_m.csv"), "--reference-unit", "m",
-                 "--json", str(d / "m.json")]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                str(d / "cloud.ply"),
+                str(d / "ref_m.csv"),
+                "--reference-unit",
+                "m",
+                "--json",
+                str(d / "m.json"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((d / "m.json").read_text())["alignment_rms_mm"] < 1e-3
 
 
@@ -100,7 +134,9 @@ def test_mirrored_reference_nan_cloud_missing_file_no_overlap(files, capsys):
     eye = d / "eye.json"
     eye.write_text(json.dumps({"transform": np.eye(4).tolist()}))
     far = d / "far.csv"
-    pd.DataFrame({"x": [500.0 + 5 * i for i in range(20)], "y": [0.0] * 20, "z": [5.0 * i for i in range(20)]}).to_csv(far)
+    pd.DataFrame({"x": [500.0 + 5 * i for i in range(20)], "y": [0.0] * 20, "z": [5.0 * i for i in range(20)]}).to_csv(
+        far
+    )
     assert "overlap" in _run_err(capsys, d / "cloud.ply", far, "--initial-transform", eye, "--no-align")
     bad_t = d / "bad_t.json"
     bad_t.write_text("[[1, 0], [0, 1]]")

@@ -16,8 +16,17 @@ def _squares(size=120, sigma=1.0):
         s = np.sqrt(2) * sigma
         return 0.5 * (erf((u - lo) / s) - erf((u - hi) / s))
 
-    img = 40.0 + 150.0 * np.outer(box(20.5, 50.5), box(30.5, 70.5)) + 150.0 * np.outer(box(70.5, 100.5), box(60.5, 90.5))
-    corners = np.array([[u0, v0] for (v0s, u0s) in (((20.5, 50.5), (30.5, 70.5)), ((70.5, 100.5), (60.5, 90.5))) for v0 in v0s for u0 in u0s])
+    img = (
+        40.0 + 150.0 * np.outer(box(20.5, 50.5), box(30.5, 70.5)) + 150.0 * np.outer(box(70.5, 100.5), box(60.5, 90.5))
+    )
+    corners = np.array(
+        [
+            [u0, v0]
+            for (v0s, u0s) in (((20.5, 50.5), (30.5, 70.5)), ((70.5, 100.5), (60.5, 90.5)))
+            for v0 in v0s
+            for u0 in u0s
+        ]
+    )
     return img, corners
 
 

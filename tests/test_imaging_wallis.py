@@ -89,7 +89,7 @@ def test_dtypes_agree():
         out = wallis_filter(img)
         assert out.dtype == np.float64 and out.shape == g8.shape
         assert np.allclose(out, ref, atol=1e-6)
-    g16 = (g8.astype(np.uint16) * 257)  # full 16-bit range: same image scaled
+    g16 = g8.astype(np.uint16) * 257  # full 16-bit range: same image scaled
     out16 = wallis_filter(g16, target_mean=127 * 257, target_std=40 * 257)
     assert np.allclose(out16 / 257, ref, atol=1e-6)
 

@@ -97,8 +97,14 @@ def test_dense_plane_automatic(plane):
     cams, imgs = plane
     t, s = cams[1], [cams[0], cams[2]]
     parts = []
-    r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=t, search_cameras=s, params="dummy",
-                    callback=lambda g, f: parts.append((int(g.matched.sum()), f)))
+    r = match_dense(
+        imgs[1],
+        [imgs[0], imgs[2]],
+        template_camera=t,
+        search_cameras=s,
+        params="dummy",
+        callback=lambda g, f: parts.append((int(g.matched.sum()), f)),
+    )
     assert r.constrained and r.seeds.mode == "automatic" and r.seeds.accepted.sum() >= 5
     # partial results grow monotonically, the last report is complete
     counts = [p[0] for p in parts]
@@ -118,7 +124,16 @@ def test_dense_plane_automatic(plane):
     d = _plane_distance(cloud.xyz)
     sn = np.sqrt(np.einsum("i,nij,j->n", NORMAL, cloud.cov, NORMAL))
     ratio = np.median(np.abs(d) / sn)
-    print("points", len(cloud), "mean|d|", np.abs(d).mean(), "blunders", (np.abs(d) > 1).mean(), "median |d|/sigma_n", ratio)
+    print(
+        "points",
+        len(cloud),
+        "mean|d|",
+        np.abs(d).mean(),
+        "blunders",
+        (np.abs(d) > 1).mean(),
+        "median |d|/sigma_n",
+        ratio,
+    )
     assert np.abs(d).mean() < 0.1 and (np.abs(d) > 1.0).mean() <= 1e-3
     assert 0.55 < ratio < 0.8  # a-posteriori covariance (the thesis); measured 0.78
     assert np.isfinite(cloud.xyz).all() and np.isfinite(cloud.sigma).all()
@@ -133,12 +148,22 @@ def test_manual_and_semi_automatic_seeds(plane):
     given = np.stack([_truth_uv(t, sc, tp) + 0.4 for sc in s])
     small = dense_preset("dummy", pixel_shift=4)
     roi = [[90, 70], [230, 70], [230, 170], [90, 170]]
-    manual = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=t, search_cameras=s, params=small,
-                         seeds=tp, seeds_given=given, roi_polygon=roi)
+    manual = match_dense(
+        imgs[1],
+        [imgs[0], imgs[2]],
+        template_camera=t,
+        search_cameras=s,
+        params=small,
+        seeds=tp,
+        seeds_given=given,
+        roi_polygon=roi,
+    )
     assert manual.seeds.mode == "manual" and manual.seeds.accepted.all()
     for j, sc in enumerate(s):  # seeds refined from 0.4 px off to the truth
         assert np.abs(manual.seeds.points[j] - _truth_uv(t, sc, tp)).max() < 0.1
-    semi = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=t, search_cameras=s, params=small, seeds=tp, roi_polygon=roi)
+    semi = match_dense(
+        imgs[1], [imgs[0], imgs[2]], template_camera=t, search_cameras=s, params=small, seeds=tp, roi_polygon=roi
+    )
     assert semi.seeds.mode == "semi-automatic" and semi.seeds.accepted.all()
     inside = polygon_mask(roi, t.size)
     assert not (semi.grid.matched & ~inside[semi.grid.grid_v.astype(int)][:, semi.grid.grid_u.astype(int)]).any()
@@ -155,7 +180,9 @@ def test_unconstrained_without_cameras(plane):
         warnings.simplefilter("always")
         # a plane: the affine shape function is the exact model (the quadratic one doubles the bilinear
         # interpolation error there, docs/lsm_quadratic.md)
-        r = match_dense(imgs[1], [imgs[0], imgs[2]], params=dense_preset("dummy", pixel_shift=3, warp="affine"), roi_polygon=roi)
+        r = match_dense(
+            imgs[1], [imgs[0], imgs[2]], params=dense_preset("dummy", pixel_shift=3, warp="affine"), roi_polygon=roi
+        )
     msgs = [str(x.message) for x in w if issubclass(x.category, MatchingWarning)]
     assert len(msgs) == 1 and "unconstrained" in msgs[0]
     assert not r.constrained and r.coverage() > 0.9
@@ -174,7 +201,9 @@ def test_bad_input(plane):
     with pytest.raises(InputError, match="outside the template image"):
         match_dense(imgs[1], [imgs[0], imgs[2]], seeds=[[500.0, 10.0]], **kw)
     with pytest.raises(InputError, match="inside the ROI"):
-        match_dense(imgs[1], [imgs[0], imgs[2]], seeds=[[10.0, 10.0]], roi_polygon=[[100, 100], [150, 100], [150, 150]], **kw)
+        match_dense(
+            imgs[1], [imgs[0], imgs[2]], seeds=[[10.0, 10.0]], roi_polygon=[[100, 100], [150, 100], [150, 150]], **kw
+        )
     # a search camera turned away: no overlap
     away = s[0].replace(rotation=s[0].rotation @ np.diag([-1.0, 1.0, -1.0]))
     with pytest.raises(InputError, match="do not overlap"):
@@ -225,9 +254,14 @@ def test_any_rig_sizes_and_names():
     """Five cameras (face rig) and a stereo pair of two different image sizes, other camera names."""
     five = rig("face-five", scale=0.4)  # 256 x 192
     imgs = _plane_images(five, seed=5)
-    r = match_dense(imgs[2], [imgs[j] for j in (0, 1, 3, 4)], template_camera=five[2],
-                    search_cameras=[five[j] for j in (0, 1, 3, 4)], params=dense_preset("dummy", pixel_shift=3),
-                    min_images=None)
+    r = match_dense(
+        imgs[2],
+        [imgs[j] for j in (0, 1, 3, 4)],
+        template_camera=five[2],
+        search_cameras=[five[j] for j in (0, 1, 3, 4)],
+        params=dense_preset("dummy", pixel_shift=3),
+        min_images=None,
+    )
     assert r.search_names == ("cam1", "cam2", "cam4", "cam5") and r.n_points > 300
     assert (r.multi.status == 0).all()  # min_images=None: every point matched in all four search images
     cloud, _ = cloud_from_dense(r, five[2], [five[j] for j in (0, 1, 3, 4)])

@@ -22,8 +22,13 @@ def scene():
 
 def _measure(scene, warp):
     cams, head, imgs, truth = scene
-    r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=cams[1], search_cameras=[cams[0], cams[2]],
-                    params=dense_preset("dummy", warp=warp))
+    r = match_dense(
+        imgs[1],
+        [imgs[0], imgs[2]],
+        template_camera=cams[1],
+        search_cameras=[cams[0], cams[2]],
+        params=dense_preset("dummy", warp=warp),
+    )
     cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
     return r, cloud
 
@@ -46,8 +51,10 @@ def test_full_size_head_meets_the_targets(scene):
         all_see &= correspondences(truth[1], cams[j], head, margin_px=8)[1]
     coverage = r.coverage(all_see & r.roi_mask)
     mean_d, blunders, honesty = _accuracy(head, cloud)
-    print(f"points {len(cloud)} coverage {coverage:.3f} mean|d| {mean_d:.4f} mm blunders {100 * blunders:.3f} % "
-          f"median|d|/sigma_n {honesty:.3f}")
+    print(
+        f"points {len(cloud)} coverage {coverage:.3f} mean|d| {mean_d:.4f} mm blunders {100 * blunders:.3f} % "
+        f"median|d|/sigma_n {honesty:.3f}"
+    )
     assert coverage >= 0.95
     assert mean_d <= 0.05
     assert blunders <= 0.001

@@ -41,7 +41,16 @@ def test_head_accuracy_half_size(head_session):
     m = measure_session(s, template="centre", params="dummy", step=1, seeds="auto", roi="auto", min_images=None)
     cloud = m.cloud
     d = _distances(head, cloud.xyz)
-    print("points", len(cloud), "mean|d|", np.abs(d).mean(), "blunders", (np.abs(d) > 1).mean(), "ratio", _honesty(head, cloud))
+    print(
+        "points",
+        len(cloud),
+        "mean|d|",
+        np.abs(d).mean(),
+        "blunders",
+        (np.abs(d) > 1).mean(),
+        "ratio",
+        _honesty(head, cloud),
+    )
     # measured here (quadratic LSM, pooled variance): 10 129 points, mean |d| 0.048 mm (1 px ≈ 1 mm on the
     # head at this size), no blunders, median |d|/σ_n 0.77 (all search images required)
     assert len(cloud) > 8000

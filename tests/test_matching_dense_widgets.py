@@ -24,8 +24,16 @@ def test_growing_view_and_affine_viewer():
     imgs = _plane_images(cams)
     t, s = cams[1], [cams[0], cams[2]]
     view = GrowingView(imgs[1], show_bar=False)
-    r = match_dense(imgs[1], [imgs[0], imgs[2]], template_camera=t, search_cameras=s, params=dense_preset("dummy", pixel_shift=2),
-                    roi_polygon=[[60, 50], [260, 50], [260, 190], [60, 190]], callback=view.callback, chunk_nodes=1500)
+    r = match_dense(
+        imgs[1],
+        [imgs[0], imgs[2]],
+        template_camera=t,
+        search_cameras=s,
+        params=dense_preset("dummy", pixel_shift=2),
+        roi_polygon=[[60, 50], [260, 50], [260, 190], [60, 190]],
+        callback=view.callback,
+        chunk_nodes=1500,
+    )
     counts = [c for c, _ in view.history]
     assert len(counts) >= 3 and counts == sorted(counts) and counts[-1] >= r.n_points > 0
     assert view.history[-1][1] > 0.95

@@ -87,7 +87,9 @@ def test_neighbourhood_filter_matches_numpy_reference(seed):
     ps = int(rng.integers(1, 4))
     ny, nx, k = int(rng.integers(8, 24)), int(rng.integers(8, 24)), int(rng.integers(1, 4))
     quantum = (None, 0.05, 0.25)[seed % 3]
-    status, out = _random_grid(rng, ny, nx, k, ps, quantum=quantum, nan=0.01 if seed % 2 else 0.0, inf=0.005 if seed == 5 else 0.0)
+    status, out = _random_grid(
+        rng, ny, nx, k, ps, quantum=quantum, nan=0.01 if seed % 2 else 0.0, inf=0.005 if seed == 5 else 0.0
+    )
     counts = set()
     for grid_size in (2, 5, 9, 15, 21):  # 3 x 3 .. 5 x 5 neighbourhoods, every neighbour count incl. even ones
         for tol_px, tol_aff in ((1.0, 0.2), (0.5, 0.05), (0.25, 0.25), (3.0, 1.0)):

@@ -100,7 +100,13 @@ def test_epipolar_constraint_makes_one_dimensional_texture_determinable():
     r = match_points(T, S, tp, approx)
     assert (r.status == LSMStatus.SINGULAR).all()
     ang = np.deg2rad(35.0)
-    epi = np.column_stack([truth + 3.0 * np.array([np.cos(ang), np.sin(ang)]), np.full(len(tp), np.cos(ang)), np.full(len(tp), np.sin(ang))])
+    epi = np.column_stack(
+        [
+            truth + 3.0 * np.array([np.cos(ang), np.sin(ang)]),
+            np.full(len(tp), np.cos(ang)),
+            np.full(len(tp), np.sin(ang)),
+        ]
+    )
     r = match_points(T, S, tp, approx, epipolar=epi, params=LSMParams(max_sigma_xy=0.5), interpolation="bspline3")
     assert r.accepted.all(), r.status_names
     assert np.abs(r.points - truth).max() < 0.02
@@ -149,7 +155,12 @@ def test_presets_config_layout_and_frame(pattern):
     c = LSM_PRESETS["dummy"].config("bspline3")
     assert c.shape == (K.N_CFG,)
     assert (c[K.CFG_HALF_X], c[K.CFG_HALF_Y]) == (6, 6)
-    assert (c[K.CFG_MAX_SIGMA0], c[K.CFG_MAX_SIGMA_XY], c[K.CFG_MAX_SHIFT_XY], c[K.CFG_EPI_WEIGHT]) == (20.0, 0.15, 1.0, 4.0)
+    assert (c[K.CFG_MAX_SIGMA0], c[K.CFG_MAX_SIGMA_XY], c[K.CFG_MAX_SHIFT_XY], c[K.CFG_EPI_WEIGHT]) == (
+        20.0,
+        0.15,
+        1.0,
+        4.0,
+    )
     assert c[K.CFG_INTERP] == K.INTERP_BSPLINE3
     assert LSM_PRESETS["walking"].epi_weight == 1.0 and LSM_PRESETS["baseball"].epi_weight == 2.0
     assert LSM_PRESETS["tracking-baseball"].max_sigma_xy == 0.25

@@ -112,7 +112,14 @@ def test_affine_curvature_bias_removed_by_quadratic(sphere, interp, form):
     s = sphere
     ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"])
     rq, quad = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=P13.replace(formulation=form), interpolation=interp, init_affine=s["ia"], return_quadratic=True
+        s["T"],
+        s["S"],
+        s["tp"],
+        s["truth"],
+        params=P13.replace(formulation=form),
+        interpolation=interp,
+        init_affine=s["ia"],
+        return_quadratic=True,
     )
     assert ra.accepted.all() and rq.accepted.all()
     ea = np.median(ra.points - s["truth"], axis=0)  # bias (signed median) [px]
@@ -143,7 +150,9 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
     for patch in (7, 21):
         p = LSMParams(patch=patch, max_sigma_xy=1.0, formulation=form)
         ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
-        rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
+        rq = Q.match_points_quadratic(
+            s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"]
+        )
         assert rq.accepted.all()
         bias.append(np.median(ra.points[:, 0] - s["truth"][:, 0]))
         assert np.median(np.abs(rq.points - s["truth"])) < 0.002
@@ -152,7 +161,9 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
     # small patch + bilinear (49 pixels for 14 parameters): the forward iteration falls into a 2-cycle
     # unless reversing steps are halved; with the damping every point converges in a few iterations
     p = LSMParams(patch=7, max_sigma_xy=1.0, formulation=form)
-    rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bilinear", init_affine=s["ia"])
+    rq = Q.match_points_quadratic(
+        s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bilinear", init_affine=s["ia"]
+    )
     assert rq.accepted.all() and rq.iterations.mean() < 8
     assert np.median(np.abs(rq.points - s["truth"])) < 0.04
 
@@ -161,13 +172,17 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
 def test_sigma_honest_under_noise(sphere, form):
     s = sphere
     P = P13.replace(formulation=form)
-    r0 = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"])
+    r0 = Q.match_points_quadratic(
+        s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"]
+    )
     rng = np.random.default_rng(11)
     err, sig = [], []
     for _ in range(4):
         Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
         Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
-        r = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"])
+        r = Q.match_points_quadratic(
+            Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"]
+        )
         ok = r.accepted & r0.accepted
         err.append((r.points - r0.points)[ok])
         sig.append(r.sigma_xy[ok])
@@ -183,7 +198,14 @@ def test_plane_unbiased_and_precision_cost(plane, form):
     s = plane
     P = P13.replace(formulation=form)
     rq, quad = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bspline3", init_affine=s["ia"], return_quadratic=True
+        s["T"],
+        s["S"],
+        s["tp"],
+        s["truth"],
+        params=P,
+        interpolation="bspline3",
+        init_affine=s["ia"],
+        return_quadratic=True,
     )
     assert rq.accepted.all()
     err = np.abs(rq.points - s["truth"])
@@ -222,7 +244,9 @@ def test_dispatcher_and_workspace(sphere):
     assert len(ws) >= K.workspace_size(6, 6)
     epi = np.zeros(4)
     k = 10
-    init = np.array([s["truth"][k, 0], s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1], s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0])
+    init = np.array(
+        [s["truth"][k, 0], s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1], s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0]
+    )
     tu, tv = map(float, s["tp"][k])
     for order in (0.0, 1.0):
         o1 = np.empty(K.N_OUT)
@@ -253,7 +277,9 @@ def test_failure_statuses(plane, form):
     flat = np.full((60, 60), 100.0)
     r = Q.match_points_quadratic(flat, flat, [[30, 30]], [[30, 30]], params=P)
     assert r.status[0] == LSMStatus.SINGULAR and r.n_params[0] == 0
-    r = Q.match_points_quadratic(s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]], params=P)
+    r = Q.match_points_quadratic(
+        s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]], params=P
+    )
     assert list(r.status) == [LSMStatus.TEMPLATE_BORDER, LSMStatus.LEFT_IMAGE, LSMStatus.INVALID_INPUT]
     # a texture varying along u only: v not determinable -> SINGULAR; with a 35° epipolar line accepted
     uu, vv = np.meshgrid(np.arange(80.0), np.arange(80.0))
@@ -263,7 +289,9 @@ def test_failure_statuses(plane, form):
     assert r.status[0] == LSMStatus.SINGULAR
     a = np.deg2rad(35.0)
     epi = np.array([[40.4, 40.0, np.cos(a), np.sin(a)]])
-    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3", params=P)
+    r = Q.match_points_quadratic(
+        stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3", params=P
+    )
     assert r.status[0] == LSMStatus.ACCEPTED
     assert np.abs(r.points[0] - [40.4, 40.0]).max() < 0.02
     assert r.n_params[0] < 14  # the v-terms are suppressed
@@ -279,13 +307,21 @@ def test_serial_kernel_kinds_match_the_parallel_matchers(sphere, form):
     fastmath lets each compiled caller order the sums its own way)."""
     s = sphere
     params = P13.replace(formulation=form)
-    rq = Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", return_quadratic=True)
+    rq = Q.match_points_quadratic(
+        s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", return_quadratic=True
+    )
     rs, qs = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
     assert np.allclose(rq[0].points, rs.points, rtol=0, atol=1e-9) and np.allclose(rq[1], qs, rtol=0, atol=1e-9)
     assert np.array_equal(rq[0].status, rs.status)
     ra = match_points(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
-    rsa, qa = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", warp="affine")
-    assert np.allclose(ra.points, rsa.points, rtol=0, atol=1e-9) and np.allclose(ra.sigma_xy, rsa.sigma_xy, rtol=1e-9) and not qa.any()
+    rsa, qa = Q.match_points_serial(
+        s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", warp="affine"
+    )
+    assert (
+        np.allclose(ra.points, rsa.points, rtol=0, atol=1e-9)
+        and np.allclose(ra.sigma_xy, rsa.sigma_xy, rtol=1e-9)
+        and not qa.any()
+    )
 
 
 def test_ic_template_shared_and_quadratic_start(sphere):
@@ -300,7 +336,18 @@ def test_ic_template_shared_and_quadratic_start(sphere):
     for k in range(len(s["tp"])):
         tu, tv = map(float, s["tp"][k])
         assert Q.ic_template(T, tu, tv, cfg, ws) == 0
-        init = np.array([s["truth"][k, 0] + 0.4, s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1] - 0.3, s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0])
+        init = np.array(
+            [
+                s["truth"][k, 0] + 0.4,
+                s["ia"][k, 0],
+                s["ia"][k, 1],
+                s["truth"][k, 1] - 0.3,
+                s["ia"][k, 2],
+                s["ia"][k, 3],
+                0.0,
+                1.0,
+            ]
+        )
         o0, o1 = np.empty(K.N_OUT), np.empty(K.N_OUT)
         q0, q1 = np.empty(6), np.empty(6)
         st0 = Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o0, q0, ws)
@@ -315,7 +362,9 @@ def test_ic_template_shared_and_quadratic_start(sphere):
     # a template point too close to the border is refused before any search
     assert Q.ic_template(T, 2.0, 2.0, cfg, ws) == LSMStatus.TEMPLATE_BORDER
     o = np.empty(K.N_OUT)
-    assert Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o, np.empty(6), ws) == LSMStatus.INVALID_INPUT  # not prepared
+    assert (
+        Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o, np.empty(6), ws) == LSMStatus.INVALID_INPUT
+    )  # not prepared
 
 
 def test_grower_compiles_only_the_kernel_in_use(tmp_path):
@@ -332,7 +381,8 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
         "from dapuzzo_nb.matching.testing import speckle_pattern\n"
         "pat = speckle_pattern(200, seed=4)\n"
         "T = pat.render((120, 100)); S = np.roll(T, 2, axis=1)\n"
-        "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], [90, 30], [90, 70], [30, 70]])\n"
+        "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], "
+        "[90, 30], [90, 70], [30, 70]])\n"
         "assert r.n_points > 500, r.n_points\n"
         "print(len(K.lsm_point_ws.signatures), len(Q._quadratic_forward.signatures), len(Q.ic_match.signatures))\n"
     )

@@ -180,7 +180,14 @@ def test_failures_get_their_status(pattern, template_exact):
     assert not (r.accepted & (err > 0.05)).any()
     assert (~r.accepted).mean() > 0.9
     for st in np.unique(r.status[~r.accepted]):
-        assert st in (LSMStatus.SHIFT_EXCEEDED, LSMStatus.NOT_CONVERGED, LSMStatus.LEFT_IMAGE, LSMStatus.SIGMA0_EXCEEDED, LSMStatus.SIGMA_XY_EXCEEDED, LSMStatus.DIVERGED)
+        assert st in (
+            LSMStatus.SHIFT_EXCEEDED,
+            LSMStatus.NOT_CONVERGED,
+            LSMStatus.LEFT_IMAGE,
+            LSMStatus.SIGMA0_EXCEEDED,
+            LSMStatus.SIGMA_XY_EXCEEDED,
+            LSMStatus.DIVERGED,
+        )
     # every NaN carries a failure status
     assert not (np.isnan(r.points).any(axis=1) & r.accepted).any()
 
@@ -215,8 +222,16 @@ def test_matched_smoothing_removes_the_bilinear_scatter(seed):
         r0 = match_points(T0, S0, tp, approx, params=LSMParams(matched_smoothing=ms))
         e0 = (r0.points - truth)[r0.accepted]
         res[ms, "scatter"] = float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2)))
-    nxt, st, _ = cv2.calcOpticalFlowPyrLK(T8, S8, tp.astype(np.float32).reshape(-1, 1, 2), approx.astype(np.float32).reshape(-1, 1, 2),
-                                          winSize=(13, 13), maxLevel=0, criteria=(3, 30, 0.01), flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(
+        T8,
+        S8,
+        tp.astype(np.float32).reshape(-1, 1, 2),
+        approx.astype(np.float32).reshape(-1, 1, 2),
+        winSize=(13, 13),
+        maxLevel=0,
+        criteria=(3, 30, 0.01),
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
     ok = st.ravel() == 1
     lk = rms(nxt.reshape(-1, 2)[ok].astype(float) - truth[ok])
     assert res[True] < 0.95 * lk < res[False]  # measured 0.0172 < 0.0188 < 0.0250 px (bench pair, seed 0)

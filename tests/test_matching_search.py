@@ -82,7 +82,9 @@ def test_epipolar_search_and_constrained_lsm_on_a_distorted_stereo_pair(stereo):
     assert r.found.all(), r.status
     assert np.abs(r.points - truth).max() < 1.0, np.abs(r.points - truth).max()
     epi = epipolar_lines(left, centre, tp, (900.0, 1300.0), near_points=r.points)
-    m = match_points(TL, SC, tp, r.points, epipolar=epi, params=LSMParams(max_epipolar_px=0.2), interpolation="bspline3")
+    m = match_points(
+        TL, SC, tp, r.points, epipolar=epi, params=LSMParams(max_epipolar_px=0.2), interpolation="bspline3"
+    )
     assert m.accepted.all(), m.status_names
     # perspective of a tilted view: the affine model absorbs it; distortion included in the lines
     assert np.abs(m.points - truth).max() < 0.02, np.abs(m.points - truth).max()

@@ -82,7 +82,9 @@ def test_buttons_and_files(editor, tmp_path):
     d1 = np.linalg.norm(editor.camera.projection_centre_mm - editor.centre)
     assert d1 == pytest.approx(0.9 * d0)
     b["right"].click()
-    np.testing.assert_allclose(editor.camera.rotation, V.rotate(V.zoom(editor.home_camera, d1 - d0), 0.1, 0, editor.centre).rotation)
+    np.testing.assert_allclose(
+        editor.camera.rotation, V.rotate(V.zoom(editor.home_camera, d1 - d0), 0.1, 0, editor.centre).rotation
+    )
     b["home"].click()
     assert editor.camera is editor.home_camera
     editor._ui["stereo"].value = True

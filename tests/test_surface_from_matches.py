@@ -14,10 +14,19 @@ from dapuzzo_nb.synth.rigs import rig
 def _lsm(points, status, sigma):
     n = len(points)
     aff = np.tile([0.0, 1.0, 0.01, 0.0, -0.02, 1.0], (n, 1)) + np.arange(n)[:, None] * 1e-3
-    return LSMResult(points=points, sigma0=np.full(n, 3.0), sigma_xy=np.full((n, 2), sigma), zncc=np.linspace(0.7, 0.99, n),
-                     iterations=np.full(n, 5, np.int32), affine=aff, radiometric=np.tile([0.0, 1.0], (n, 1)),
-                     epipolar_distance=np.zeros(n), shift=np.zeros((n, 2)), n_params=np.full(n, 8, np.int32),
-                     status=np.asarray(status, np.int32))
+    return LSMResult(
+        points=points,
+        sigma0=np.full(n, 3.0),
+        sigma_xy=np.full((n, 2), sigma),
+        zncc=np.linspace(0.7, 0.99, n),
+        iterations=np.full(n, 5, np.int32),
+        affine=aff,
+        radiometric=np.tile([0.0, 1.0], (n, 1)),
+        epipolar_distance=np.zeros(n),
+        shift=np.zeros((n, 2)),
+        n_params=np.full(n, 8, np.int32),
+        status=np.asarray(status, np.int32),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +41,12 @@ def scene():
     st_r[[5]] = LSMStatus.SEARCH_FAILED
     per = (_lsm(left.project(X), st_l, 0.05), _lsm(right.project(X), st_r, 0.08))
     per[1].points[5] = np.nan  # failed search: NaN position
-    multi = MultiResult(points=np.stack([p.points for p in per]), status=np.stack([st_l, st_r]), per_image=per,
-                        search_status=np.zeros((2, 40), int))
+    multi = MultiResult(
+        points=np.stack([p.points for p in per]),
+        status=np.stack([st_l, st_r]),
+        per_image=per,
+        search_status=np.zeros((2, 40), int),
+    )
     return (left, centre, right), X, tp, multi
 
 
@@ -74,4 +87,3 @@ def test_cloud_from_matches(scene):
         cloud_from_matches(centre, [left, right], tp, multi, template_image=img[:10])
     with pytest.raises(InputError, match="search cameras"):
         cloud_from_matches(centre, [left], tp, multi)
-

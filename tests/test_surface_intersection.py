@@ -127,7 +127,9 @@ def test_near_parallel_rays_ill_conditioned(cams):
     r = forward_intersection([c, twin], uv, 0.1, variance="a-priori")
     assert (r.status == S.ILL_CONDITIONED).all()
     # baseline 1 mm at ≈ 1.1 m: ≈ 0.05°
-    np.testing.assert_allclose(r.angle_deg, np.degrees(1.0 / np.linalg.norm(X - c.projection_centre_mm, axis=1)), rtol=0.05)
+    np.testing.assert_allclose(
+        r.angle_deg, np.degrees(1.0 / np.linalg.norm(X - c.projection_centre_mm, axis=1)), rtol=0.05
+    )
     assert np.isfinite(r.xyz).all() and np.isfinite(r.sigma).all()
     assert np.abs(r.xyz - X).max() < 1e-3  # exact data: still the point, but σ is large
     good = forward_intersection(cams, _project(cams, X), 0.1, variance="a-priori")
@@ -154,18 +156,23 @@ def test_too_few_rays_and_behind_camera(cams):
     assert rb.status[0] == S.BEHIND_CAMERA
 
 
-
 def test_behind_camera_at_the_converged_point(cams):
     """The last Gauss-Newton step takes X behind a camera: status behind camera, the other rays' residuals,
     σ̂0 and the covariance (last Gauss-Newton N⁻¹) are kept; that camera's residuals stay NaN."""
-    side = cams[2].replace(name="side", projection_centre_mm=[73.85244745354257, -2.3536020000722786, -50.09565977448031])
-    uv = [[307.21984614769065, 325.7848095249446], [280.3584176880305, 333.6099415737267],
-          [-19335661458.98449, -5357665922.18027]]
+    side = cams[2].replace(
+        name="side", projection_centre_mm=[73.85244745354257, -2.3536020000722786, -50.09565977448031]
+    )
+    uv = [
+        [307.21984614769065, 325.7848095249446],
+        [280.3584176880305, 333.6099415737267],
+        [-19335661458.98449, -5357665922.18027],
+    ]
     r = forward_intersection([cams[0], cams[1], side], uv, 1.0, max_iter=1)
     assert r.status[0] == S.BEHIND_CAMERA
     assert np.isfinite(r.residuals_px[0, :2]).all() and np.isnan(r.residuals_px[0, 2]).all()
     assert np.isfinite(r.sigma0[0]) and np.isfinite(r.cov[0]).all() and np.isfinite(r.xyz[0]).all()
     assert np.isnan(side.project(r.xyz)).all()  # X is behind the side camera
+
 
 def test_bad_input(cams):
     uv = _project(cams, _points(2))

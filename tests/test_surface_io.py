@@ -62,7 +62,18 @@ def test_cloud_basics():
     idx = c.subset(np.array([3, 1]))
     np.testing.assert_array_equal(idx.xyz, c.xyz[[3, 1]])
     df = c.to_dataframe()
-    assert list(df.columns[:10]) == ["x_mm", "y_mm", "z_mm", "sigma_mm", "cov_xx", "cov_xy", "cov_xz", "cov_yy", "cov_yz", "cov_zz"]
+    assert list(df.columns[:10]) == [
+        "x_mm",
+        "y_mm",
+        "z_mm",
+        "sigma_mm",
+        "cov_xx",
+        "cov_xy",
+        "cov_xz",
+        "cov_yy",
+        "cov_yz",
+        "cov_zz",
+    ]
     assert {"red", "green", "blue", "u_left", "v_right", "zncc", "a1 right"} <= set(df.columns)
     assert df["cov_xy"].to_numpy() == pytest.approx(c.cov[:, 0, 1])
     np.testing.assert_allclose(c.sigma_xyz**2, np.diagonal(c.cov, axis1=1, axis2=2))
@@ -189,12 +200,13 @@ def test_cloud_from_intersection():
     uv = np.stack([c.project(X) for c in cams], 1)
     uv[1, 1:] = np.nan  # one ray only
     inter = forward_intersection(cams, uv, 0.1, variance="a-priori")
-    cloud = cloud_from_intersection(inter, uv, colour=np.array([10, 20, 30]), diagnostics={"zncc": np.array([0.9, 0.8, 0.7])})
+    cloud = cloud_from_intersection(
+        inter, uv, colour=np.array([10, 20, 30]), diagnostics={"zncc": np.array([0.9, 0.8, 0.7])}
+    )
     assert len(cloud) == 2 and cloud.camera_names == ("left", "centre", "right")
     np.testing.assert_allclose(cloud.xyz, X[[0, 2]], atol=1e-6)
     assert cloud.colour.tolist() == [10, 30] and cloud.diagnostics["zncc"].tolist() == [0.9, 0.7]
     np.testing.assert_array_equal(cloud.sigma, inter.sigma[[0, 2]])
-
 
 
 def test_colour_from_image():

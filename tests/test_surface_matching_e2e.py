@@ -23,7 +23,9 @@ def test_real_matcher_on_exact_plane():
     imgs = [render_plane_view(pat, c, *plane) + rng.normal(0, 2.0, (480, 640)) for c in cams]
     uu, vv = np.meshgrid(np.arange(180.0, 461.0, 40.0), np.arange(140.0, 341.0, 40.0))
     tp = np.column_stack([uu.ravel(), vv.ravel()])
-    r = match_multi_cameras(imgs[1], centre, [imgs[0], imgs[2]], [left, right], tp, (900.0, 1300.0), interpolation="bspline3")
+    r = match_multi_cameras(
+        imgs[1], centre, [imgs[0], imgs[2]], [left, right], tp, (900.0, 1300.0), interpolation="bspline3"
+    )
     assert r.accepted_all.all()
     rays = centre.rays(tp)
     C = centre.projection_centre_mm

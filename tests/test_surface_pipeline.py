@@ -56,7 +56,9 @@ def test_chain(scene, tmp_path):
     blunders = rng.choice(len(X), 5, replace=False)
     noisy[blunders, 0, 0] += 30.0
     res = forward_intersection(cams, noisy, sigma_px, variance="a-posteriori")
-    assert res.counts()["blunder"] == 5 and set(np.flatnonzero(res.status == IntersectionStatus.BLUNDER)) == set(blunders)
+    assert res.counts()["blunder"] == 5 and set(np.flatnonzero(res.status == IntersectionStatus.BLUNDER)) == set(
+        blunders
+    )
     ok = res.status == IntersectionStatus.OK
     assert ok.sum() == len(X) - 5
     err = res.xyz[ok] - X[ok]

@@ -23,7 +23,13 @@ def test_constructed_example():
     assert r["std.dev.<1.5"] == pytest.approx(np.sqrt((0.425**2 + 0.325**2 + 0.225**2 + 0.975**2) / 3))
     assert r["max σ<1.5"] == 1.5
     r2 = t.loc["2 pixels"]
-    assert (r2["points"], r2["σ̄"], r2["std.dev."], r2["max σ"], r2["- pt"]) == (4, pytest.approx(0.3), pytest.approx(np.sqrt(0.04 / 3)), 0.4, 0)
+    assert (r2["points"], r2["σ̄"], r2["std.dev."], r2["max σ"], r2["- pt"]) == (
+        4,
+        pytest.approx(0.3),
+        pytest.approx(np.sqrt(0.04 / 3)),
+        0.4,
+        0,
+    )
     assert r2["σ̄<1.5"] == r2["σ̄"]
     # a different threshold (table 7.2 uses 4 mm), rounding
     t4 = precision_table({"x": a}, blunder_mm=4.0, decimals=2)

@@ -114,12 +114,32 @@ def test_guided_rays_agree_with_plain_casting(head):
         rt = np.empty(256)
         rf = np.empty(256)
         for i in range(n):
-            _, nrec = cast_ray_record(shape, bumps, o[i, 0], o[i, 1], o[i, 2], ref_d[i, 0], ref_d[i, 1], ref_d[i, 2],
-                                      0.0, 1e9, 0.05, rt, rf)
+            _, nrec = cast_ray_record(
+                shape, bumps, o[i, 0], o[i, 1], o[i, 2], ref_d[i, 0], ref_d[i, 1], ref_d[i, 2], 0.0, 1e9, 0.05, rt, rf
+            )
             out[i, 0] = cast_ray(shape, bumps, o2[i, 0], o2[i, 1], o2[i, 2], d[i, 0], d[i, 1], d[i, 2], 0.0, 1e9, 0.05)
-            out[i, 1] = cast_ray_guided(shape, bumps, o2[i, 0], o2[i, 1], o2[i, 2], d[i, 0], d[i, 1], d[i, 2], 0.0, 1e9,
-                                        0.05, rt, rf, nrec, o[i, 0], o[i, 1], o[i, 2], ref_d[i, 0], ref_d[i, 1],
-                                        ref_d[i, 2])
+            out[i, 1] = cast_ray_guided(
+                shape,
+                bumps,
+                o2[i, 0],
+                o2[i, 1],
+                o2[i, 2],
+                d[i, 0],
+                d[i, 1],
+                d[i, 2],
+                0.0,
+                1e9,
+                0.05,
+                rt,
+                rf,
+                nrec,
+                o[i, 0],
+                o[i, 1],
+                o[i, 2],
+                ref_d[i, 0],
+                ref_d[i, 1],
+                ref_d[i, 2],
+            )
         return out
 
     cam = rig("validation-triplet", scale=0.25)[0]

@@ -198,8 +198,9 @@ def test_correspondences_are_the_truth_of_dense_matching(head, triplet):
     # B's own truth, bilinearly interpolated at uv, is the same surface point (smooth parts)
     X = res[1][1]["xyz_mm"][valid]
     p = uv[valid]
-    XB = np.stack([map_coordinates(np.nan_to_num(tr_b["xyz_mm"][..., k]), [p[:, 1], p[:, 0]], order=1)
-                   for k in range(3)], axis=1)
+    XB = np.stack(
+        [map_coordinates(np.nan_to_num(tr_b["xyz_mm"][..., k]), [p[:, 1], p[:, 0]], order=1) for k in range(3)], axis=1
+    )
     near = map_coordinates(tr_b["hit"].astype(float), [p[:, 1], p[:, 0]], order=1) > 0.999
     err = np.linalg.norm(XB[near] - X[near], axis=1)
     assert np.median(err) < 0.02 and (err < 0.5).mean() > 0.95  # mm; misses: depth edges (pixel ≈ 1 mm)

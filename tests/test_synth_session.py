@@ -113,8 +113,9 @@ def test_bad_arguments(tmp_path, session):
 
 def test_cli_writes_a_session_and_reports_errors(tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = main(["synth", "dummy-head", str(out), "--rig", "walking-pair", "--scale", "0.25", "--no-projection",
-               "--seed", "2"])
+    rc = main(
+        ["synth", "dummy-head", str(out), "--rig", "walking-pair", "--scale", "0.25", "--no-projection", "--seed", "2"]
+    )
     assert rc == 0
     assert "wrote" in capsys.readouterr().out
     cams = read_calibration(out / "calibration.toml")

@@ -61,7 +61,9 @@ def test_rotate_eq_a3(cloud):
         np.testing.assert_allclose(r.project(c[None])[0], half, atol=1e-6)
         if a1 == 0.0 or a2 == 0.0:  # the printed ΔX0 of eq. A.3 (one rotation at a time)
             np.testing.assert_allclose(
-                r.projection_centre_mm - cam.projection_centre_mm, V.position_change_a3(cam.rotation, d, a1, a2), atol=1e-9
+                r.projection_centre_mm - cam.projection_centre_mm,
+                V.position_change_a3(cam.rotation, d, a1, a2),
+                atol=1e-9,
             )
     # rotation 1 by π: looking from the other side mirrors the image horizontally about the centre
     back = V.rotate(cam, np.pi, 0.0, c)
@@ -117,12 +119,19 @@ def test_selection_and_edit(cloud):
 
 
 def test_pyvista_views(cloud, tmp_path):
-    img = V.plot_cloud(cloud, "sigma", window_size=(300, 240), point_size=12, screenshot=tmp_path / "s.png",
-                       view_vector=(0, 0, 1), view_up=(0, 1, 0))
+    img = V.plot_cloud(
+        cloud,
+        "sigma",
+        window_size=(300, 240),
+        point_size=12,
+        screenshot=tmp_path / "s.png",
+        view_vector=(0, 0, 1),
+        view_up=(0, 1, 0),
+    )
     assert img.shape == (240, 300, 3) and (tmp_path / "s.png").stat().st_size > 1000
     # σ 0.1 on the left (−X), 0.9 on the right: viridis low (dark purple) vs high (yellow)
-    purple = (np.abs(img.astype(int) - [68, 1, 84]).sum(axis=2) < 60)
-    yellow = (np.abs(img.astype(int) - [253, 231, 37]).sum(axis=2) < 60)
+    purple = np.abs(img.astype(int) - [68, 1, 84]).sum(axis=2) < 60
+    yellow = np.abs(img.astype(int) - [253, 231, 37]).sum(axis=2) < 60
     cols = np.arange(300)[None, :].repeat(240, 0)
     assert purple.sum() > 500 and yellow.sum() > 500
     assert cols[purple].mean() < 150 < cols[yellow].mean()

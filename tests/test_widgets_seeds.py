@@ -47,7 +47,9 @@ def test_click_adds_and_removes_seeds(tmp_path):
     files = p.save(tmp_path)
     assert len(files) == 2
     s = load_seeds(tmp_path / "seeds.json")
-    assert s.template == "centre" and s.mode == "semi-automatic" and np.allclose(s.points["centre"], [[50, 10]], atol=0.05)
+    assert (
+        s.template == "centre" and s.mode == "semi-automatic" and np.allclose(s.points["centre"], [[50, 10]], atol=0.05)
+    )
     r = load_roi(tmp_path / "roi.json")
     assert r.camera == "centre" and np.allclose(r.polygon, p.polygon)
     q = SeedPicker(img, "centre")

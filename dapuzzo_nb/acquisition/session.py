@@ -98,7 +98,7 @@ def load_roi(path) -> Roi:
     path = Path(path)
     data = _read_json(path, "ROI")
     if not isinstance(data, dict) or "camera" not in data or "polygon" not in data:
-        raise InputError(f"{path}: expected {{\"camera\": name, \"polygon\": [[u, v], ...]}}")
+        raise InputError(f'{path}: expected {{"camera": name, "polygon": [[u, v], ...]}}')
     return _make_roi(data["camera"], data["polygon"], str(path))
 
 
@@ -180,10 +180,10 @@ def load_seeds(path) -> Seeds:
     path = Path(path)
     data = _read_json(path, "seeds")
     if not isinstance(data, dict) or not {"mode", "template", "points"} <= set(data):
-        raise InputError(f"{path}: expected {{\"mode\", \"template\", \"points\"}} keys")
+        raise InputError(f'{path}: expected {{"mode", "template", "points"}} keys')
     raw = data["points"]
     if not isinstance(raw, list):
-        raise InputError(f"{path}: 'points' must be a list of {{\"id\": k, \"<camera>\": [u, v]}}")
+        raise InputError(f'{path}: \'points\' must be a list of {{"id": k, "<camera>": [u, v]}}')
     cams: list[str] = []
     for p in raw:
         if not isinstance(p, dict) or "id" not in p:
@@ -331,7 +331,9 @@ class Session:
                     raise InputError(f"image file {f}: name must be the frame number, e.g. 000001{f.suffix}")
                 k = int(f.stem)
                 if k in frames:
-                    raise InputError(f"image folder {images / n}: frame {k} given twice ({files[(n, k)].name}, {f.name})")
+                    raise InputError(
+                        f"image folder {images / n}: frame {k} given twice ({files[(n, k)].name}, {f.name})"
+                    )
                 frames.add(k)
                 files[(n, k)] = f
             if not frames:
@@ -342,7 +344,10 @@ class Session:
             missing = sorted(all_frames - per_cam[n])
             if missing:
                 shown = ", ".join(f"{k:06d}" for k in missing[:5]) + (" ..." if len(missing) > 5 else "")
-                raise InputError(f"image folder {images / n}: frames missing that other cameras have: {shown} ({len(missing)} in all)")
+                raise InputError(
+                    f"image folder {images / n}: frames missing that other cameras have: {shown} ({len(missing)} "
+                    "in all)"
+                )
         frames = sorted(all_frames)
         s = cls(root, cameras, names, frames, files, ignored_folders=ignored)
         if check_sizes != "none":
@@ -402,7 +407,9 @@ class Session:
             return None
         roi = load_roi(self.roi_path)
         if roi.camera not in self.camera_names:
-            raise InputError(f"{self.roi_path}: camera {roi.camera!r} is not in the session ({', '.join(self.camera_names)})")
+            raise InputError(
+                f"{self.roi_path}: camera {roi.camera!r} is not in the session ({', '.join(self.camera_names)})"
+            )
         return roi
 
     def seeds(self) -> Seeds | None:
@@ -412,7 +419,9 @@ class Session:
         seeds = load_seeds(self.seeds_path)
         unknown = [c for c in seeds.points if c not in self.camera_names]
         if unknown:
-            raise InputError(f"{self.seeds_path}: cameras {unknown} are not in the session ({', '.join(self.camera_names)})")
+            raise InputError(
+                f"{self.seeds_path}: cameras {unknown} are not in the session ({', '.join(self.camera_names)})"
+            )
         return seeds
 
     @property
@@ -442,7 +451,8 @@ class Session:
                 c = self.camera(name)
                 lines.append(
                     f"  {name}: {c.size[0]}x{c.size[1]} px, c = {c.c_mm:.3f} mm, pixel {c.pixel_mm[0] * 1000:.2f}x"
-                    f"{c.pixel_mm[1] * 1000:.2f} um, centre ({', '.join(f'{v:.1f}' for v in c.projection_centre_mm)}) mm, "
+                    f"{c.pixel_mm[1] * 1000:.2f} um, centre "
+                    f"({', '.join(f'{v:.1f}' for v in c.projection_centre_mm)}) mm, "
                     f"images {'/'.join(ext)}"
                 )
             else:
@@ -452,10 +462,15 @@ class Session:
         roi = self.roi()
         lines.append(f"roi.json: {len(roi.polygon)}-vertex polygon in {roi.camera!r}" if roi else "roi.json: none")
         seeds = self.seeds()
-        lines.append(f"seeds.json: {len(seeds)} {seeds.mode} seeds, template {seeds.template!r}" if seeds else "seeds.json: none")
+        lines.append(
+            f"seeds.json: {len(seeds)} {seeds.mode} seeds, template {seeds.template!r}" if seeds else "seeds.json: none"
+        )
         for label, d in (("reference/", self.reference_dir), ("truth/", self.truth_dir)):
             lines.append(f"{label} {sum(1 for p in d.rglob('*') if p.is_file())} files" if d else f"{label} none")
         return "\n".join(lines)
 
     def __repr__(self) -> str:
-        return f"Session({str(self.path)!r}, cameras={self.camera_names}, frames={len(self.frames)}, calibrated={self.calibrated})"
+        return (
+            f"Session({str(self.path)!r}, cameras={self.camera_names}, frames={len(self.frames)}, "
+            f"calibrated={self.calibrated})"
+        )

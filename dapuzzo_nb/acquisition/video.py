@@ -53,7 +53,9 @@ def video_to_session(
     """
     video_path = Path(video_path)
     if int(step) != step or step < 1 or int(start) != start or start < 0:
-        raise InputError(f"video_to_session: start must be >= 0 and step >= 1 (integers), got start={start}, step={step}")
+        raise InputError(
+            f"video_to_session: start must be >= 0 and step >= 1 (integers), got start={start}, step={step}"
+        )
     if stop is not None and stop <= start:
         raise InputError(f"video_to_session: stop ({stop}) must be greater than start ({start})")
     if field is not None and field not in FIELD_OFFSETS:

@@ -28,8 +28,30 @@ from dapuzzo_nb.errors import InputError
 EXTERIOR = ("X0", "Y0", "Z0", "rx", "ry", "rz")
 INTERIOR = ("c", "xh", "yh", "k1", "k2", "k3", "p1", "p2", "sc", "sh")
 CAMERA_PARAMS = EXTERIOR + INTERIOR
-_PACK_INDEX = {"c": K.P_C, "xh": K.P_XH, "yh": K.P_YH, "k1": K.P_K1, "k2": K.P_K2, "k3": K.P_K3, "p1": K.P_P1, "p2": K.P_P2, "sc": K.P_SC, "sh": K.P_SH}
-FIELD = {"c": "c_mm", "xh": "xh_mm", "yh": "yh_mm", "k1": "k1", "k2": "k2", "k3": "k3", "p1": "p1", "p2": "p2", "sc": "sc", "sh": "sh"}
+_PACK_INDEX = {
+    "c": K.P_C,
+    "xh": K.P_XH,
+    "yh": K.P_YH,
+    "k1": K.P_K1,
+    "k2": K.P_K2,
+    "k3": K.P_K3,
+    "p1": K.P_P1,
+    "p2": K.P_P2,
+    "sc": K.P_SC,
+    "sh": K.P_SH,
+}
+FIELD = {
+    "c": "c_mm",
+    "xh": "xh_mm",
+    "yh": "yh_mm",
+    "k1": "k1",
+    "k2": "k2",
+    "k3": "k3",
+    "p1": "p1",
+    "p2": "p2",
+    "sc": "sc",
+    "sh": "sh",
+}
 DEFAULT_FREE = ("c", "xh", "yh", "k1", "k2", "p1", "p2", "sc", "sh")
 
 
@@ -154,7 +176,9 @@ def _steps(cam: Camera) -> np.ndarray:
     w, h = cam.size
     r = 0.5 * np.hypot(w * cam.pixel_mm[0], h * cam.pixel_mm[1])
     d = 1e-4
-    return np.array([1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-6, d, d, d, d / r**3, d / r**5, d / r**7, d / r**2, d / r**2, d / r, d / r])
+    return np.array(
+        [1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-6, d, d, d, d / r**3, d / r**5, d / r**7, d / r**2, d / r**2, d / r, d / r]
+    )
 
 
 def _perturbed(cam: Camera, steps: np.ndarray) -> np.ndarray:
@@ -178,7 +202,9 @@ def _perturbed(cam: Camera, steps: np.ndarray) -> np.ndarray:
 
 def _apply_camera(cam: Camera, d: np.ndarray) -> Camera:
     kw = {FIELD[name]: getattr(cam, FIELD[name]) + d[6 + j] for j, name in enumerate(INTERIOR) if d[6 + j] != 0.0}
-    return cam.replace(projection_centre_mm=cam.projection_centre_mm + d[:3], rotation=rodrigues(d[3:6]) @ cam.rotation, **kw)
+    return cam.replace(
+        projection_centre_mm=cam.projection_centre_mm + d[:3], rotation=rodrigues(d[3:6]) @ cam.rotation, **kw
+    )
 
 
 def _check(problem: BundleProblem):
@@ -226,7 +252,9 @@ def adjust(
 def _with_initial(problem: BundleProblem, res: BundleResult) -> BundleProblem:
     from dataclasses import replace
 
-    return replace(problem, cameras=tuple(res.cameras), points_mm=res.points_mm, poses_R=res.poses_R, poses_t=res.poses_t)
+    return replace(
+        problem, cameras=tuple(res.cameras), points_mm=res.points_mm, poses_R=res.poses_R, poses_t=res.poses_t
+    )
 
 
 def _adjust_once(problem: BundleProblem, used: np.ndarray, max_iter: int) -> BundleResult:
@@ -426,7 +454,9 @@ def _adjust_once(problem: BundleProblem, used: np.ndarray, max_iter: int) -> Bun
     sigma0 = float(np.sqrt(cost / redundancy))
     resid = np.full((n, 2), np.nan)
     resid[sel] = r[sel]
-    camera_columns = {(c, CAMERA_PARAMS[k]): int(cam_col[c, k]) for c in range(nc) for k in range(16) if cam_col[c, k] >= 0}
+    camera_columns = {
+        (c, CAMERA_PARAMS[k]): int(cam_col[c, k]) for c in range(nc) for k in range(16) if cam_col[c, k] >= 0
+    }
     dres = dist_terms(pts)[0] * problem.distance_sigma_mm
     used_out = np.zeros(n, bool)
     used_out[sel] = True

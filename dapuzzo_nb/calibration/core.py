@@ -58,9 +58,16 @@ def parse_target(text: str, session=None) -> TargetSpec:
             path = Path(session) / path
         return TargetSpec("field", field=M.read_reference_field(path))
     if kind == "charuco":
-        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*,\s*([\d.eE+-]+)\s*,\s*([\d.eE+-]+)\s*(?:,\s*(\w+))?\s*(,\s*legacy\s*)?", arg, flags=re.IGNORECASE)
+        m = re.fullmatch(
+            r"\s*(\d+)\s*[xX]\s*(\d+)\s*,\s*([\d.eE+-]+)\s*,\s*([\d.eE+-]+)\s*(?:,\s*(\w+))?\s*(,\s*legacy\s*)?",
+            arg,
+            flags=re.IGNORECASE,
+        )
         if not m:
-            raise InputError(f"--target {text!r}: expected charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY (e.g. charuco:7x5,30,22,DICT_4X4_250)")
+            raise InputError(
+                f"--target {text!r}: expected charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY (e.g. "
+                "charuco:7x5,30,22,DICT_4X4_250)"
+            )
         cols, rows, sq, mk, d = int(m[1]), int(m[2]), float(m[3]), float(m[4]), (m[5] or "DICT_4X4_250")
         M.charuco_board(cols, rows, sq, mk, d)  # validates
         dname = d.upper() if d.upper().startswith("DICT_") else "DICT_" + d.upper()
@@ -94,7 +101,9 @@ class Observations:
 
     def subset(self, mask) -> Observations:
         m = np.asarray(mask, bool)
-        return Observations(self.camera_names, self.image_sizes, self.cam[m], self.frame[m], self.point[m], self.uv[m], self.skipped)
+        return Observations(
+            self.camera_names, self.image_sizes, self.cam[m], self.frame[m], self.point[m], self.uv[m], self.skipped
+        )
 
     @staticmethod
     def build(names, sizes, rows, skipped=()) -> Observations:
@@ -107,7 +116,15 @@ class Observations:
             uv.append(np.asarray(xy, float).reshape(-1, 2))
         cat = (lambda a, dt: np.concatenate(a).astype(dt)) if rows else (lambda a, dt: np.zeros(0, dt))
         uvs = np.concatenate(uv) if rows else np.zeros((0, 2))
-        return Observations(tuple(names), tuple(sizes), cat(cam, np.int64), cat(frame, np.int64), cat(point, np.int64), uvs, tuple(skipped))
+        return Observations(
+            tuple(names),
+            tuple(sizes),
+            cat(cam, np.int64),
+            cat(frame, np.int64),
+            cat(point, np.int64),
+            uvs,
+            tuple(skipped),
+        )
 
 
 def session_images(folder) -> tuple[list, list, dict]:
@@ -199,21 +216,32 @@ class CalibrationResult:
         """RMS residual [px] and number of targets per camera and frame."""
         r = self.residuals[self.residuals["used"]]
         g = r.groupby(["camera", "frame"])
-        return pd.DataFrame({"n": g.size(), "rms_px": g.apply(lambda d: float(np.sqrt(np.mean(d.du**2 + d.dv**2))), include_groups=False)}).reset_index()
+        return pd.DataFrame(
+            {
+                "n": g.size(),
+                "rms_px": g.apply(lambda d: float(np.sqrt(np.mean(d.du**2 + d.dv**2))), include_groups=False),
+            }
+        ).reset_index()
 
     def per_target(self) -> pd.DataFrame:
         """RMS residual [px] and number of images per target point."""
         r = self.residuals[self.residuals["used"]]
         g = r.groupby("point")
-        return pd.DataFrame({"n": g.size(), "rms_px": g.apply(lambda d: float(np.sqrt(np.mean(d.du**2 + d.dv**2))), include_groups=False)}).reset_index()
+        return pd.DataFrame(
+            {
+                "n": g.size(),
+                "rms_px": g.apply(lambda d: float(np.sqrt(np.mean(d.du**2 + d.dv**2))), include_groups=False),
+            }
+        ).reset_index()
 
     def summary(self) -> str:
         lines = [
             f"target: {self.target}",
             f"cameras: {', '.join(c.name for c in self.cameras)}",
-            f"sigma0 = {self.sigma0_px:.4f} px = {self.sigma0_um:.3f} um, redundancy {self.redundancy}, {self.iterations} iterations"
-            + ("" if self.converged else " (NOT converged)"),
-            f"observations used {int(self.residuals['used'].sum())} of {len(self.residuals)} (rest rejected by data snooping)",
+            f"sigma0 = {self.sigma0_px:.4f} px = {self.sigma0_um:.3f} um, redundancy {self.redundancy}, "
+            f"{self.iterations} iterations" + ("" if self.converged else " (NOT converged)"),
+            f"observations used {int(self.residuals['used'].sum())} of {len(self.residuals)} (rest rejected by "
+            "data snooping)",
         ]
         if self.rank_deficient:
             lines.append("WARNING: normal equations near singular: some parameters are not determinable (see sigma)")
@@ -230,7 +258,10 @@ class CalibrationResult:
     def with_truth(self, true_cameras) -> pd.DataFrame:
         """The parameter table with a truth column and the error in σ units."""
         lut = {c.name: c for c in true_cameras}
-        truth = [(_param_value(lut[r.camera], r.parameter) if r.camera in lut else np.nan) for r in self.parameters.itertuples()]
+        truth = [
+            (_param_value(lut[r.camera], r.parameter) if r.camera in lut else np.nan)
+            for r in self.parameters.itertuples()
+        ]
         df = self.parameters.copy()
         df["truth"] = truth
         df["error_sigma"] = (df["value"] - df["truth"]) / df["sigma"]
@@ -315,8 +346,13 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
     skipped = []
     views = _rigid_views(obs, local, 6)
     if not views:
-        counts = [int(((obs.cam == c) & (obs.frame == f)).sum()) for c, f in set(zip(obs.cam.tolist(), obs.frame.tolist()))]
-        raise InputError(f"too few targets seen: at most {max(counts, default=0)} identified target points in any image (need at least 6)")
+        counts = [
+            int(((obs.cam == c) & (obs.frame == f)).sum()) for c, f in set(zip(obs.cam.tolist(), obs.frame.tolist()))
+        ]
+        raise InputError(
+            f"too few targets seen: at most {max(counts, default=0)} identified target points in any image (need "
+            "at least 6)"
+        )
     cams = {}
     for c, name in enumerate(obs.camera_names):
         mine = {f: v for (cc, f), v in views.items() if cc == c}
@@ -341,7 +377,9 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
         fr = sorted(mine, key=lambda f: -len(mine[f][0]))[:25]
         try:
             if planar or guess is not None:
-                cam, rms = O.opencv_calibrate(name, size, [mine[f][0] for f in fr], [mine[f][1] for f in fr], pixel_mm, guess)
+                cam, rms = O.opencv_calibrate(
+                    name, size, [mine[f][0] for f in fr], [mine[f][1] for f in fr], pixel_mm, guess
+                )
             else:
                 raise InputError("no approximation")
         except (cv2.error, InputError, ValueError) as exc:
@@ -361,11 +399,21 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
             skipped.append((obs.camera_names[c], f, "resection failed"))
             continue
         if rms > fit_px:
-            skipped.append((obs.camera_names[c], f, f"target geometry does not fit the image (resection RMS {rms:.1f} px): wrong target spec or misidentified codes?"))
+            skipped.append(
+                (
+                    obs.camera_names[c],
+                    f,
+                    f"target geometry does not fit the image (resection RMS {rms:.1f} px): wrong target spec or "
+                    "misidentified codes?",
+                )
+            )
             continue
         res[(c, f)] = (R, t)
     if not res:
-        raise InputError("no image fits the target geometry; check the target specification (board size, dictionary, legacy layout, field file)")
+        raise InputError(
+            "no image fits the target geometry; check the target specification (board size, dictionary, legacy "
+            "layout, field file)"
+        )
     count = {}
     for _, f in res:
         count[f] = count.get(f, 0) + 1
@@ -380,7 +428,9 @@ def approximate_rigid(obs: Observations, local: dict, pixel_mm, focal_mm=None, i
     return out, frame_pose, ref, skipped
 
 
-def adjust_rigid(obs: Observations, local: dict, cams: dict, poses: dict, ref: int, free=DEFAULT_FREE, check_ids=(), skipped=(), **kw):
+def adjust_rigid(
+    obs: Observations, local: dict, cams: dict, poses: dict, ref: int, free=DEFAULT_FREE, check_ids=(), skipped=(), **kw
+):
     """Self-calibrating bundle with a rigid target: control points fixed (datum), check points and the
     target poses of all frames but the reference one estimated. Returns (BundleResult, index lists)."""
     cam_ids = sorted(cams)
@@ -390,7 +440,9 @@ def adjust_rigid(obs: Observations, local: dict, cams: dict, poses: dict, ref: i
     check_ids = {int(i) for i in check_ids}
     pids = sorted(set(int(i) for i in obs.point) & set(local))
     pmap = {i: k for k, i in enumerate(pids)}
-    m = np.array([(c in cmap) and (int(f) in fmap) and (int(i) in pmap) for c, f, i in zip(obs.cam, obs.frame, obs.point)], bool)
+    m = np.array(
+        [(c in cmap) and (int(f) in fmap) and (int(i) in pmap) for c, f, i in zip(obs.cam, obs.frame, obs.point)], bool
+    )
     o = obs.subset(m)
     pts = np.array([local[i] for i in pids], float).reshape(-1, 3)
     fixed = np.array([i not in check_ids for i in pids], bool)
@@ -472,11 +524,30 @@ def _finish(bres, o: Observations, cam_ids, pids, target: str, skipped, check_tr
         bres.converged,
         bres.rank_deficient,
         tuple(notes),
-        {"points_mm": bres.points_mm, "point_ids": pids, "poses_R": bres.poses_R, "poses_t": bres.poses_t, "bundle": bres},
+        {
+            "points_mm": bres.points_mm,
+            "point_ids": pids,
+            "poses_R": bres.poses_R,
+            "poses_t": bres.poses_t,
+            "bundle": bres,
+        },
     )
 
 
-def calibrate_rigid(obs: Observations, local: dict, pixel_mm, *, free=DEFAULT_FREE, focal_mm=None, check_ids=(), initial=None, target="rigid target", adjust_ids=None, extra_skipped=(), **kw) -> CalibrationResult:
+def calibrate_rigid(
+    obs: Observations,
+    local: dict,
+    pixel_mm,
+    *,
+    free=DEFAULT_FREE,
+    focal_mm=None,
+    check_ids=(),
+    initial=None,
+    target="rigid target",
+    adjust_ids=None,
+    extra_skipped=(),
+    **kw,
+) -> CalibrationResult:
     """Approximations + self-calibrating bundle for a rigid target (field or board) from observations.
 
     ``adjust_ids``: the point ids used in the adjustment (default all); ``check_ids``: known points
@@ -499,7 +570,17 @@ def calibrate_rigid(obs: Observations, local: dict, pixel_mm, *, free=DEFAULT_FR
 # reference bar
 
 
-def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, *, free=DEFAULT_FREE, initial=None, sigma_mm: float = 0.01, **kw) -> CalibrationResult:
+def calibrate_bar(
+    obs: Observations,
+    length_mm: float,
+    pixel_mm,
+    focal_mm=None,
+    *,
+    free=DEFAULT_FREE,
+    initial=None,
+    sigma_mm: float = 0.01,
+    **kw,
+) -> CalibrationResult:
     """Reference-bar calibration (thesis 8.1.1): obs.point is the target index (0, 1) in each image,
     in arbitrary order; exactly two targets per used image. The datum: the reference camera's
     exterior orientation (world = its OpenCV camera frame, or its ``initial`` pose) and the bar length."""
@@ -520,7 +601,9 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
         if initial is not None and names[k] in initial:
             return initial[names[k]]
         if focal_mm is None:
-            raise InputError("the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)")
+            raise InputError(
+                "the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)"
+            )
         return O.nominal_camera(names[k], obs.image_sizes[k], focal_mm, pixel_mm)
 
     cams = {}
@@ -538,11 +621,17 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
             continue
         fr = sorted(f for (c, f) in good if c == k and (ref, f) in good)
         if len(fr) < 6:
-            skipped.append((names[k], -1, f"sees the bar together with {names[ref]} in {len(fr)} frames (< 6): not calibrated"))
+            skipped.append(
+                (names[k], -1, f"sees the bar together with {names[ref]} in {len(fr)} frames (< 6): not calibrated")
+            )
             continue
         try:
             R, t, swap, inl = O.bar_relative_orientation(
-                cams[ref], approx(k), np.array([good[(ref, f)] for f in fr]), np.array([good[(k, f)] for f in fr]), length_mm
+                cams[ref],
+                approx(k),
+                np.array([good[(ref, f)] for f in fr]),
+                np.array([good[(k, f)] for f in fr]),
+                length_mm,
             )
         except (InputError, cv2.error) as exc:
             skipped.append((names[k], -1, f"no relative orientation: {exc}"))
@@ -553,7 +642,9 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
         for f, s, ok in zip(fr, swap, inl):
             swaps[(k, f)] = bool(s) if ok else None
     if len(cams) < 2:
-        why = "; ".join(f"{c}: {r}" for c, _, r in skipped if _ == -1) or "no other camera sees the bar together with it"
+        why = (
+            "; ".join(f"{c}: {r}" for c, _, r in skipped if _ == -1) or "no other camera sees the bar together with it"
+        )
         raise InputError(f"only camera {names[ref]!r} could be oriented from the bar ({why})")
     # consistent point numbering: 2·frame + end (end order of the reference camera)
     rows = []
@@ -572,7 +663,7 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
                 if s:
                     uv = uv[::-1]
             rows.append((k, f, np.array([2 * f, 2 * f + 1]), uv))
-    for (k, f) in good:
+    for k, f in good:
         if f not in frames:
             skipped.append((names[k], f, f"the reference camera {names[ref]} does not see both bar targets"))
     o = Observations.build(names, obs.image_sizes, rows)
@@ -585,7 +676,9 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
         sel = np.flatnonzero(o.point == p)
         if len(sel) >= 2:
             pts[pmap[p]] = O.triangulate([cams[int(o.cam[s])] for s in sel], o.uv[sel])
-    dist = np.array([[pmap[2 * f], pmap[2 * f + 1]] for f in frames if 2 * f in pmap and 2 * f + 1 in pmap], np.int64).reshape(-1, 2)
+    dist = np.array(
+        [[pmap[2 * f], pmap[2 * f + 1]] for f in frames if 2 * f in pmap and 2 * f + 1 in pmap], np.int64
+    ).reshape(-1, 2)
     problem = BundleProblem(
         tuple(cams[c] for c in cam_ids),
         np.array([cmap[int(c)] for c in o.cam], np.int64),
@@ -601,7 +694,10 @@ def calibrate_bar(obs: Observations, length_mm: float, pixel_mm, focal_mm=None, 
         distance_sigma_mm=sigma_mm,
     )
     bres = adjust(problem, **kw)
-    notes = [f"datum: exterior orientation of {names[ref]} held, scale from {len(dist)} bar lengths of {length_mm} mm (σ {sigma_mm} mm)"]
+    notes = [
+        f"datum: exterior orientation of {names[ref]} held, scale from {len(dist)} bar lengths of {length_mm} mm "
+        f"(σ {sigma_mm} mm)"
+    ]
     if len(bres.distance_residuals_mm):
         notes.append(f"bar length residuals: RMS {np.sqrt(np.mean(bres.distance_residuals_mm**2)):.4f} mm")
     return _finish(bres, o, cam_ids, pids, f"reference bar {length_mm} mm", skipped, notes=notes)
@@ -618,13 +714,16 @@ def measure_charuco(folder, spec: TargetSpec):
     if spec.charuco_legacy:
         board.setLegacyPattern(True)
     local = {i: np.asarray(x, float) for i, x in enumerate(board.getChessboardCorners())}
+
     def detect(img, name, f, skipped):
         ids, uv = M.detect_charuco(img, board)
         return (ids, uv) if len(ids) >= 6 else f"board not seen ({len(ids)} corners)"
 
     names, rows, skipped, sizes, _ = detect_in_session(folder, detect)
     if not rows:
-        raise InputError(f"{folder}: no ChArUco corners found in any image; check COLSxROWS, the dictionary ({d}) and the images")
+        raise InputError(
+            f"{folder}: no ChArUco corners found in any image; check COLSxROWS, the dictionary ({d}) and the images"
+        )
     return Observations.build(names, sizes, rows, skipped), local
 
 
@@ -632,6 +731,7 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
     """Coded targets, approximate orientation, then the circular targets identified by back-projection."""
     fp = spec.field
     dictionary = M.aruco_dictionary(fp.dictionary)
+
     def detect(img, name, f, skipped):
         ids, corners, dup = M.detect_markers(img, dictionary, return_duplicates=True)
         if len(dup):
@@ -661,7 +761,9 @@ def measure_field(folder, spec: TargetSpec, pixel_mm, focal_mm=None, initial=Non
         vis = cam.in_image(uvp, 3) & (cam.depth(X) > 0)
         if not vis.any():
             continue
-        uv, st, area = M.measure_circles(img, uvp[vis], max_radius_px=max(40.0, 0.08 * max(img.shape)), return_area=True)
+        uv, st, area = M.measure_circles(
+            img, uvp[vis], max_radius_px=max(40.0, 0.08 * max(img.shape)), return_area=True
+        )
         ok = st == 0
         rows2.append((c, f, fp.ids[circ][vis][ok], uv[ok]))
         areas.append(area[ok])
@@ -710,7 +812,10 @@ def _correct_eccentricity(obs: Observations, area: np.ndarray, fp: M.FieldPoints
         n_corr += 1
     med_r = float(np.median(list(radius.values())))
     obs_c = Observations(obs.camera_names, obs.image_sizes, obs.cam, obs.frame, obs.point, uv, obs.skipped)
-    return obs_c, f"eccentricity of {n_corr} circle observations corrected (median target radius from the blobs {med_r:.2f} mm)"
+    return (
+        obs_c,
+        f"eccentricity of {n_corr} circle observations corrected (median target radius from the blobs {med_r:.2f} mm)",
+    )
 
 
 def calibrate_session(
@@ -747,7 +852,9 @@ def calibrate_session(
         pixel_mm = (0.0074, 0.0074)
     if spec.kind == "charuco":
         obs, local = measure_charuco(folder, spec)
-        return calibrate_rigid(obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe())
+        return calibrate_rigid(
+            obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe()
+        )
     if spec.kind == "field":
         fp = spec.field
         if len(check_ids):
@@ -757,19 +864,45 @@ def calibrate_session(
         has_circ = (fp.kind == "circle").any() and np.isin(obs.point, fp.ids[fp.kind == "circle"]).sum() >= 20
         adjust_ids = fp.ids[fp.kind == "circle"] if has_circ else None
         checks = fp.ids[fp.role == "check"]
-        notes = ["adjusted on the circular targets; coded targets used for identification and approximations" if has_circ else "adjusted on the coded target corners"]
-        res = calibrate_rigid(obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe(), adjust_ids=adjust_ids, check_ids=checks)
+        notes = [
+            "adjusted on the circular targets; coded targets used for identification and approximations"
+            if has_circ
+            else "adjusted on the coded target corners"
+        ]
+        res = calibrate_rigid(
+            obs,
+            local,
+            pixel_mm,
+            free=free,
+            focal_mm=focal_mm,
+            initial=initial,
+            target=spec.describe(),
+            adjust_ids=adjust_ids,
+            check_ids=checks,
+        )
         if has_circ and correct_eccentricity:
             obs_c, msg = _correct_eccentricity(obs, area, fp, res)
             if obs_c is not None:
-                res = calibrate_rigid(obs_c, local, pixel_mm, free=free, initial={c.name: c for c in res.cameras}, target=spec.describe(), adjust_ids=adjust_ids, check_ids=checks)
+                res = calibrate_rigid(
+                    obs_c,
+                    local,
+                    pixel_mm,
+                    free=free,
+                    initial={c.name: c for c in res.cameras},
+                    target=spec.describe(),
+                    adjust_ids=adjust_ids,
+                    check_ids=checks,
+                )
             notes.append(msg)
         from dataclasses import replace
 
         return replace(res, notes=res.notes + tuple(notes))
     # bar
     if focal_mm is None and not initial:
-        raise InputError("the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)")
+        raise InputError(
+            "the bar method needs an approximate focal length: give --focal-mm (or an initial calibration.toml)"
+        )
+
     def detect(img, name, f, skipped):
         uv, _ = M.detect_bright_blobs(img)
         return (np.array([0, 1]), uv) if len(uv) == 2 else f"{len(uv)} bright targets found (need exactly 2)"
@@ -778,4 +911,6 @@ def calibrate_session(
     if not rows:
         raise InputError(f"{folder}: the bar targets were not found in any image")
     obs = Observations.build(names, sizes, rows, skipped)
-    return calibrate_bar(obs, spec.bar_length_mm, pixel_mm, focal_mm, free=free, initial=initial, sigma_mm=spec.bar_sigma_mm)
+    return calibrate_bar(
+        obs, spec.bar_length_mm, pixel_mm, focal_mm, free=free, initial=initial, sigma_mm=spec.bar_sigma_mm
+    )

@@ -110,12 +110,15 @@ def write_report(result, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     parts = [
         "<html><head><meta charset='utf-8'><title>dapuzzo calibration</title>",
-        "<style>body{font-family:sans-serif;font-size:13px} table{border-collapse:collapse} td,th{border:1px solid #ccc;padding:2px 6px}</style></head><body>",
+        "<style>body{font-family:sans-serif;font-size:13px} table{border-collapse:collapse} "
+        "td,th{border:1px solid #ccc;padding:2px 6px}</style></head><body>",
         "<h1>Calibration report</h1><pre>" + html.escape(result.summary()) + "</pre>",
         "<h2>Parameters (value, σ)</h2>" + result.parameters.to_html(index=False, float_format=lambda v: f"{v:.6g}"),
-        "<h2>Strongly correlated parameters (|ρ| &gt; 0.9)</h2>" + (result.correlations.to_html(index=False) if len(result.correlations) else "<p>none</p>"),
+        "<h2>Strongly correlated parameters (|ρ| &gt; 0.9)</h2>"
+        + (result.correlations.to_html(index=False) if len(result.correlations) else "<p>none</p>"),
         "<h2>Residuals per image</h2>" + result.per_image().to_html(index=False, float_format=lambda v: f"{v:.4f}"),
-        "<h2>Check points</h2>" + (result.check_points.to_html(index=False) if len(result.check_points) else "<p>none held out</p>"),
+        "<h2>Check points</h2>"
+        + (result.check_points.to_html(index=False) if len(result.check_points) else "<p>none held out</p>"),
         "<h2>Skipped images</h2>" + (result.skipped.to_html(index=False) if len(result.skipped) else "<p>none</p>"),
         f"<h2>Residual vectors</h2><img src='data:image/png;base64,{_residual_plot_png(result)}'/>",
         "</body></html>",

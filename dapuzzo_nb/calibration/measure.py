@@ -33,7 +33,8 @@ def aruco_dictionary(name: str):
 
 @dataclass(frozen=True)
 class FieldPoints:
-    """Reference field table: ids (int64), XYZ [mm], kind ('corner' | 'centre' | 'circle'), role ('control' | 'check')."""
+    """Reference field table: ids (int64), XYZ [mm], kind ('corner' | 'centre' | 'circle'), role ('control' |
+    'check')."""
 
     ids: np.ndarray
     xyz_mm: np.ndarray
@@ -89,7 +90,11 @@ def read_reference_field(path, dictionary: str = "DICT_4X4_250") -> FieldPoints:
         kind = np.where(kind == "center", "centre", kind)
     else:
         kind = np.where(ids >= CIRCLE_ID_BASE, "circle", "corner")
-    role = df[cols["role"]].astype(str).str.strip().str.lower().to_numpy() if "role" in cols else np.full(len(ids), "control")
+    role = (
+        df[cols["role"]].astype(str).str.strip().str.lower().to_numpy()
+        if "role" in cols
+        else np.full(len(ids), "control")
+    )
     if set(role) - {"control", "check"}:
         raise InputError(f"{path}: role must be control or check")
     if len(ids) < 6:
@@ -263,7 +268,9 @@ def detect_charuco(image: np.ndarray, board) -> tuple[np.ndarray, np.ndarray]:
 def charuco_board(cols: int, rows: int, square_mm: float, marker_mm: float, dictionary: str):
     """OpenCV ``CharucoBoard``; a clear InputError for an impossible spec."""
     if cols < 2 or rows < 2 or not (0 < marker_mm < square_mm):
-        raise InputError(f"ChArUco spec {cols}x{rows},{square_mm},{marker_mm}: need cols, rows >= 2 and 0 < marker < square [mm]")
+        raise InputError(
+            f"ChArUco spec {cols}x{rows},{square_mm},{marker_mm}: need cols, rows >= 2 and 0 < marker < square [mm]"
+        )
     d = aruco_dictionary(dictionary)
     n_markers = (cols * rows) // 2
     n_dict = d.bytesList.shape[0]
@@ -272,7 +279,9 @@ def charuco_board(cols: int, rows: int, square_mm: float, marker_mm: float, dict
     return cv2.aruco.CharucoBoard((int(cols), int(rows)), float(square_mm), float(marker_mm), d)
 
 
-def detect_bright_blobs(image: np.ndarray, min_area_px: float = 4.0, max_area_px: float = 5000.0, min_contrast: float = 40.0):
+def detect_bright_blobs(
+    image: np.ndarray, min_area_px: float = 4.0, max_area_px: float = 5000.0, min_contrast: float = 40.0
+):
     """Bright round blobs (bar targets): centres (k, 2) [px] by background-subtracted intensity centroid,
     sorted by decreasing area, and their areas [px²]. Threshold halfway between background and peak."""
     img = _grey(image).astype(float)

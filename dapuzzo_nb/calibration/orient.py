@@ -67,7 +67,9 @@ def nominal_camera(name: str, size, focal_mm: float, pixel_mm) -> Camera:
     return Camera(name, size, float(focal_mm), px, np.zeros(3), np.eye(3))
 
 
-def opencv_calibrate(name, size, object_points, image_points, pixel_mm, guess: Camera | None = None) -> tuple[Camera, float]:
+def opencv_calibrate(
+    name, size, object_points, image_points, pixel_mm, guess: Camera | None = None
+) -> tuple[Camera, float]:
     """Interior orientation by ``cv2.calibrateCamera`` from views of known points (k3 fixed, no skew).
 
     object_points / image_points: lists (per view) of (n, 3) [mm] / (n, 2) [px]. Non-planar views
@@ -181,7 +183,13 @@ def bar_relative_orientation(cam0: Camera, camk: Camera, uv0: np.ndarray, uvk: n
     E = None
     # the candidate set holds every target twice (both assignments); OpenCV's 5-point solver can hit a
     # degenerate sample and assert: retry with other random samples and methods
-    for method, seed in ((cv2.USAC_MAGSAC, 0), (cv2.RANSAC, 1), (cv2.RANSAC, 2), (cv2.USAC_DEFAULT, 3), (cv2.RANSAC, 4)):
+    for method, seed in (
+        (cv2.USAC_MAGSAC, 0),
+        (cv2.RANSAC, 1),
+        (cv2.RANSAC, 2),
+        (cv2.USAC_DEFAULT, 3),
+        (cv2.RANSAC, 4),
+    ):
         cv2.setRNGSeed(seed)
         try:
             E, _ = cv2.findEssentialMat(p0, pk, np.eye(3), method=method, prob=0.9999, threshold=thr)

@@ -1,4 +1,4 @@
-""""Smart change of orientation" (thesis appendix A.2.2, fig. A.5; equations A.1–A.3 of A.2.5).
+""" "Smart change of orientation" (thesis appendix A.2.2, fig. A.5; equations A.1–A.3 of A.2.5).
 
 The user moves the back-projected control points; the camera's exterior orientation follows. R
 (camera → object) has the camera axes as columns: r_·1 = image x (right), r_·2 = image y (up),
@@ -21,7 +21,9 @@ def zoom(camera: Camera, d_zoom_mm: float) -> Camera:
 def pan(camera: Camera, d_hor_mm: float, d_vert_mm: float) -> Camera:
     """Eq. A.2: move the projection centre in the image plane, ΔX0 = r_·1 Δhor + r_·2 Δvert."""
     R = camera.rotation
-    return camera.replace(projection_centre_mm=camera.projection_centre_mm + R[:, 0] * float(d_hor_mm) + R[:, 1] * float(d_vert_mm))
+    return camera.replace(
+        projection_centre_mm=camera.projection_centre_mm + R[:, 0] * float(d_hor_mm) + R[:, 1] * float(d_vert_mm)
+    )
 
 
 def rotate(camera: Camera, alpha1: float, alpha2: float, centre_mm) -> Camera:

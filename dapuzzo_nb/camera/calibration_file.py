@@ -34,7 +34,15 @@ class ConversionWarning(UserWarning):
     """A conversion between camera models that is not exact; the message gives the residual in px."""
 
 
-_UNIT_TO_MM = {"mm": 1.0, "millimeter": 1.0, "millimetre": 1.0, "cm": 10.0, "m": 1000.0, "meter": 1000.0, "metre": 1000.0}
+_UNIT_TO_MM = {
+    "mm": 1.0,
+    "millimeter": 1.0,
+    "millimetre": 1.0,
+    "cm": 10.0,
+    "m": 1000.0,
+    "meter": 1000.0,
+    "metre": 1000.0,
+}
 
 
 def _toml_value(v) -> str:
@@ -208,5 +216,12 @@ def _camera_from_table(key: str, t: dict, to_mm: float = 1.0) -> Camera:
             sh=float(th.get("sh", 0.0)),
             extra=extra,
         )
-    cam = from_opencv(name, size, t["matrix"], t.get("distortions", [0, 0, 0, 0, 0]), rvec=t["rotation"], t=np.asarray(t["translation"], float) * to_mm)
+    cam = from_opencv(
+        name,
+        size,
+        t["matrix"],
+        t.get("distortions", [0, 0, 0, 0, 0]),
+        rvec=t["rotation"],
+        t=np.asarray(t["translation"], float) * to_mm,
+    )
     return cam.replace(extra=extra) if extra else cam

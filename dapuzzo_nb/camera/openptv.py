@@ -220,7 +220,10 @@ def openptv_to_camera(calib: OpenPTVCalibration, name: str, size, pixel_mm) -> t
         q0[7] += calib.k1 * yh
         q = _fit(_openptv_metric, q_src, _ours_metric, q0, size, pixel_mm)
         exact = False
-        note = f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, the thesis model about the principal point"
+        note = (
+            f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, "
+            "the thesis model about the principal point"
+        )
     rep = _report(_openptv_metric, q_src, _ours_metric, q, size, pixel_mm, exact, note)
     extra = {"openptv": {"glass_vector_mm": [float(v) for v in calib.glass_vector_mm]}}
     if not exact:
@@ -263,7 +266,10 @@ def camera_to_openptv(cam: Camera) -> tuple[OpenPTVCalibration, ConversionReport
         q0[7] -= cam.k1 * cam.yh_mm
         q = _fit(_ours_metric, q_src, _openptv_metric, q0, cam.size, cam.pixel_mm)
         exact = False
-        note = f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, the thesis model about the principal point"
+        note = (
+            f"fitted (κ turned by {q[10]:.3g} rad): OpenPTV distorts about the sensor centre, "
+            "the thesis model about the principal point"
+        )
     rep = _report(_ours_metric, q_src, _openptv_metric, q, cam.size, cam.pixel_mm, exact, note)
     omega, phi, kappa = angles_from_rotation(cam.rotation @ _rz(q[10]))
     glass = tuple(float(v) for v in cam.extra.get("openptv", {}).get("glass_vector_mm", DEFAULT_GLASS_VECTOR_MM))
@@ -323,7 +329,10 @@ def read_openptv_files(ori_path, addpar_path=None) -> OpenPTVCalibration:
     ori_path = Path(ori_path)
     v = _numbers(ori_path, ".ori")
     if len(v) != 21:
-        raise InputError(f"OpenPTV .ori file {ori_path}: expected 21 numbers (X0 Y0 Z0, ω φ κ, 3×3 rotation, xh yh, c, glass vector), found {len(v)}")
+        raise InputError(
+            f"OpenPTV .ori file {ori_path}: expected 21 numbers (X0 Y0 Z0, ω φ κ, 3×3 rotation, xh yh, c, glass "
+            f"vector), found {len(v)}"
+        )
     X0 = np.array(v[0:3])
     omega, phi, kappa = v[3:6]
     dm = np.array(v[6:15]).reshape(3, 3)
@@ -344,7 +353,9 @@ def read_openptv_files(ori_path, addpar_path=None) -> OpenPTVCalibration:
         addpar_path = Path(addpar_path)
         ap = _numbers(addpar_path, ".addpar")
         if len(ap) != 7:
-            raise InputError(f"OpenPTV .addpar file {addpar_path}: expected 7 numbers (k1 k2 k3 p1 p2 scx she), found {len(ap)}")
+            raise InputError(
+                f"OpenPTV .addpar file {addpar_path}: expected 7 numbers (k1 k2 k3 p1 p2 scx she), found {len(ap)}"
+            )
         if ap[5] <= 0 or abs(ap[6]) >= np.pi / 2:
             raise InputError(f"OpenPTV .addpar file {addpar_path}: scx must be > 0 and |she| < π/2")
     return OpenPTVCalibration(X0, omega, phi, kappa, xh, yh, c, glass, *ap[:5], scx=ap[5], she=ap[6])

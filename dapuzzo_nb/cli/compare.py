@@ -15,16 +15,32 @@ def register(sub) -> None:
     )
     p.add_argument("cloud", help="measured point cloud, PLY or CSV [mm]")
     p.add_argument("reference", help="reference points: CSV (x,y,z or x_mm,y_mm,z_mm [,profile]) or PLY")
-    p.add_argument("--method", choices=["3nn", "mesh", "plane"], default="3nn",
-                   help="distance: plane through the 3 closest points (thesis), 2.5-D mesh, or k-neighbour plane")
-    p.add_argument("--reference-unit", choices=["mm", "cm", "m", "in", "um"], default=None,
-                   help="unit of the reference coordinates; without it mm is assumed and a reference whose extent "
-                   "differs from the cloud's by more than 7x is refused")
-    p.add_argument("--initial-transform", metavar="JSON",
-                   help="JSON file with a 4x4 matrix (reference -> cloud) as start, or a dict with key 'transform'")
+    p.add_argument(
+        "--method",
+        choices=["3nn", "mesh", "plane"],
+        default="3nn",
+        help="distance: plane through the 3 closest points (thesis), 2.5-D mesh, or k-neighbour plane",
+    )
+    p.add_argument(
+        "--reference-unit",
+        choices=["mm", "cm", "m", "in", "um"],
+        default=None,
+        help="unit of the reference coordinates; without it mm is assumed and a reference whose extent "
+        "differs from the cloud's by more than 7x is refused",
+    )
+    p.add_argument(
+        "--initial-transform",
+        metavar="JSON",
+        help="JSON file with a 4x4 matrix (reference -> cloud) as start, or a dict with key 'transform'",
+    )
     p.add_argument("--no-align", action="store_true", help="use the initial transform (or identity) as is")
-    p.add_argument("--curvature-radius", type=float, default=5.0, metavar="MM",
-                   help="smallest curvature radius for the facet error (default 5 mm, as the thesis)")
+    p.add_argument(
+        "--curvature-radius",
+        type=float,
+        default=5.0,
+        metavar="MM",
+        help="smallest curvature radius for the facet error (default 5 mm, as the thesis)",
+    )
     p.add_argument("--json", metavar="OUT", help="write the summary (and per-point distances) as JSON")
     p.add_argument("--report", metavar="OUT", help="write a self-contained HTML report")
     p.set_defaults(func=run)
@@ -73,8 +89,13 @@ def run(args) -> int:
     T0 = _read_transform(args.initial_transform) if args.initial_transform else None
     try:
         res = compare_cloud_to_reference(
-            cloud.xyz, ref, method=args.method, initial_transform=T0, align_reference=not args.no_align,
-            reference_unit=args.reference_unit or "mm", check_units=args.reference_unit is None,
+            cloud.xyz,
+            ref,
+            method=args.method,
+            initial_transform=T0,
+            align_reference=not args.no_align,
+            reference_unit=args.reference_unit or "mm",
+            check_units=args.reference_unit is None,
             curvature_radius_mm=args.curvature_radius,
         )
     except InputError as exc:

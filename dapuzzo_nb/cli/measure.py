@@ -2,7 +2,8 @@
 
 Fully automatic by default (automatic seeds, ROI where the template sees the other cameras'
 overlap); while matching, the points found so far go chunk by chunk to ``<out>.partial.csv``
-(kept if the run is interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and a JSON of statistics, prints a
+(kept if the run is interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and
+a JSON of statistics, prints a
 progress bar and the table 6.1 row. Without calibration the matching runs unconstrained and the 2-D
 correspondences are written as CSV.
 """
@@ -22,11 +23,19 @@ def register(sub) -> None:
     p.add_argument("session", help="session folder (docs/formats.md)")
     p.add_argument("--frame", type=int, default=None, help="frame number (default: the first)")
     p.add_argument("--template", default=None, help="template camera (default: the middle camera)")
-    p.add_argument("--preset", default="dummy", help="table C.1 parameter set: max, naoko, naomi, dummy, walking, baseball")
+    p.add_argument(
+        "--preset", default="dummy", help="table C.1 parameter set: max, naoko, naomi, dummy, walking, baseball"
+    )
     p.add_argument("--step", type=int, default=None, help="pixel shift [px] (default: the preset's)")
-    p.add_argument("--roi", default=None, help="roi.json (default: the session's, else automatic); 'auto' forces automatic")
-    p.add_argument("--seeds", default=None, help="seeds.json or 'auto' (default: the session's seeds.json, else automatic)")
-    p.add_argument("--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)")
+    p.add_argument(
+        "--roi", default=None, help="roi.json (default: the session's, else automatic); 'auto' forces automatic"
+    )
+    p.add_argument(
+        "--seeds", default=None, help="seeds.json or 'auto' (default: the session's seeds.json, else automatic)"
+    )
+    p.add_argument(
+        "--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)"
+    )
     p.add_argument("--out", default=None, help="point cloud .ply or .csv (default SESSION/measure/frame_NNNNNN.ply)")
     p.add_argument("--mesh", default=None, help="also write a textured 2.5-D mesh (.obj or .wrl)")
     p.add_argument("--json", default=None, help="write statistics (points, coverage, statuses, table 6.1 row, timings)")
@@ -37,7 +46,10 @@ def register(sub) -> None:
 def _matches_csv(path: Path, dense) -> Path:
     import pandas as pd
 
-    d = {"u_" + dense.template_name: dense.template_points[:, 0], "v_" + dense.template_name: dense.template_points[:, 1]}
+    d = {
+        "u_" + dense.template_name: dense.template_points[:, 0],
+        "v_" + dense.template_name: dense.template_points[:, 1],
+    }
     for j, name in enumerate(dense.search_names):
         r = dense.multi.per_image[j]
         d["u_" + name] = r.points[:, 0]
@@ -79,8 +91,18 @@ def run(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MatchingWarning)
-        m = measure_session(session, frame=args.frame, template=args.template, params=args.preset, step=args.step,
-                            roi=roi, seeds=seeds, min_images=args.min_images, callback=callback, partial_path=partial)
+        m = measure_session(
+            session,
+            frame=args.frame,
+            template=args.template,
+            params=args.preset,
+            step=args.step,
+            roi=roi,
+            seeds=seeds,
+            min_images=args.min_images,
+            callback=callback,
+            partial_path=partial,
+        )
     if state["done"] < 100:
         bar.update(100 - state["done"])
     bar.close()

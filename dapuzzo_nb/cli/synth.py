@@ -14,10 +14,16 @@ def register(sub) -> None:
     d.add_argument("out", help="output session folder (created; must not hold a session yet)")
     d.add_argument("--rig", default="validation-triplet", choices=RIG_NAMES, help="camera rig (default: %(default)s)")
     d.add_argument("--seed", type=int, default=0, help="slide pattern, texture, noise and CMM seed (default: 0)")
-    d.add_argument("--projection", dest="projection", action="store_true", default=True,
-                   help="random pattern from a slide projector (default)")
-    d.add_argument("--no-projection", dest="projection", action="store_false",
-                   help="room light and the weak skin texture only")
+    d.add_argument(
+        "--projection",
+        dest="projection",
+        action="store_true",
+        default=True,
+        help="random pattern from a slide projector (default)",
+    )
+    d.add_argument(
+        "--no-projection", dest="projection", action="store_false", help="room light and the weak skin texture only"
+    )
     d.add_argument("--scale", type=float, default=1.0, help="image size factor, e.g. 0.5 for 320x240 (default: 1)")
     d.add_argument("--frames", type=int, default=1, help="number of frames (motion + mouth opening) (default: 1)")
     d.set_defaults(func=run)
@@ -34,7 +40,14 @@ def run(args) -> int:
     from dapuzzo_nb.synth.session import write_dummy_head_session
 
     t0 = time.perf_counter()
-    out = write_dummy_head_session(args.out, rig=args.rig, seed=args.seed, projection=args.projection,
-                                   scale=args.scale, frames=args.frames, progress=args.frames > 1)
+    out = write_dummy_head_session(
+        args.out,
+        rig=args.rig,
+        seed=args.seed,
+        projection=args.projection,
+        scale=args.scale,
+        frames=args.frames,
+        progress=args.frames > 1,
+    )
     print(f"wrote {out} ({args.rig}, {args.frames} frame(s), {time.perf_counter() - t0:.1f} s)")
     return 0

@@ -79,8 +79,9 @@ def bumpy_ellipsoid(theta, phi, semi_axes_mm=(40.0, 55.0, 70.0), bump_mm=8.0) ->
     return u * (r + bump_mm * g)[:, None]
 
 
-def bumpy_ellipsoid_cloud(n: int, max_theta_rad: float = 1.2, seed: int = 0, jitter: float = 0.3,
-                          **shape) -> np.ndarray:
+def bumpy_ellipsoid_cloud(
+    n: int, max_theta_rad: float = 1.2, seed: int = 0, jitter: float = 0.3, **shape
+) -> np.ndarray:
     """About n points on the cap θ < max_theta of :func:`bumpy_ellipsoid`: a Fibonacci spiral of
     directions (quasi-regular like a matching grid) jittered by ``jitter`` spacings (random ``seed``)."""
     rng = np.random.default_rng(seed)
@@ -93,8 +94,9 @@ def bumpy_ellipsoid_cloud(n: int, max_theta_rad: float = 1.2, seed: int = 0, jit
     return bumpy_ellipsoid(np.clip(th, 0.0, max_theta_rad), ph, **shape)
 
 
-def bumpy_ellipsoid_profiles(n_profiles: int = 20, n_points: int = 60, theta_range=(0.05, 1.1),
-                             phi_range=(0.0, math.pi), **shape) -> tuple[np.ndarray, np.ndarray]:
+def bumpy_ellipsoid_profiles(
+    n_profiles: int = 20, n_points: int = 60, theta_range=(0.05, 1.1), phi_range=(0.0, math.pi), **shape
+) -> tuple[np.ndarray, np.ndarray]:
     """CMM-like profiles (constant φ) on :func:`bumpy_ellipsoid`: points (n, 3) and profile ids (n,)."""
     th = np.linspace(*theta_range, n_points)
     ph = np.linspace(*phi_range, n_profiles)

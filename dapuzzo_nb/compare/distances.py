@@ -632,7 +632,8 @@ def point_distances(
 
     ``method``: ``"3nn"`` (plane through the three closest points, the thesis), ``"mesh"``
     (closest point on the 2.5-D mesh, see :func:`mesh_25d`; ``faces`` optional) or ``"plane"``
-    (least-squares plane of the ``k`` nearest points) or ``"quadric"`` (see the module docstring). ``k`` is also the candidate-neighbour count
+    (least-squares plane of the ``k`` nearest points) or ``"quadric"`` (see the module docstring). ``k`` is also the
+    candidate-neighbour count
     for 3nn and mesh. A point whose foot lies sideways more than ``edge_factor`` × the cloud spacing
     (median nearest-neighbour distance, or ``spacing_mm``; a quarter of it plus |d|/2 for the mesh) from the
     nearest point / the neighbours' centroid / the mesh is marked :data:`STATUS_OUTSIDE`: the cloud
@@ -659,8 +660,9 @@ def point_distances(
         spacing = cloud_spacing_mm(mesh.vertices_mm, tree=mtree) if spacing_mm is None else float(spacing_mm)
         # inside the mesh the closest point lies on a facet (lateral ≈ 0) or on a crease; beyond a
         # border or over a hole it lies on a border edge: allow a quarter of the 3nn/plane margin
-        out = _mesh_kernel(ref, mesh.vertices_mm, mesh.faces, mesh.face_normals, ptr, vf, nbr,
-                           0.25 * float(edge_factor) * spacing)
+        out = _mesh_kernel(
+            ref, mesh.vertices_mm, mesh.faces, mesh.face_normals, ptr, vf, nbr, 0.25 * float(edge_factor) * spacing
+        )
     else:
         tree = tree if tree is not None else cKDTree(pts)
         if normals is None:
@@ -675,7 +677,9 @@ def point_distances(
             spacing_mm = cloud_spacing_mm(pts, tree=tree)
         max_lat = float(edge_factor) * float(spacing_mm)
         if method == "3nn":
-            out = _three_nn_kernel(ref, pts, nbr, normals, float(min_sine), math.cos(math.radians(max_tilt_deg)), max_lat)
+            out = _three_nn_kernel(
+                ref, pts, nbr, normals, float(min_sine), math.cos(math.radians(max_tilt_deg)), max_lat
+            )
         elif method == "plane":
             out = _plane_fit_kernel(ref, pts, nbr, normals, max_lat)
         else:
@@ -684,4 +688,3 @@ def point_distances(
             out = _quadric_kernel(ref, pts, nbr, normals, max_lat)
     d, foot, nrm, lat, status = out
     return PointDistances(method, d, foot, nrm, lat, status)
-

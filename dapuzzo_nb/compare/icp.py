@@ -200,8 +200,9 @@ def icp_point_to_plane(
             r = np.einsum("ij,ij->i", src - tgt, n)
             valid = np.sqrt(np.maximum(dist * dist - r * r, 0.0)) <= lat_max
         else:
-            pdist = point_distances(src, pts, method=surface, k=k, normals=nrm, edge_factor=edge_factor,
-                                    spacing_mm=spacing, tree=tree)
+            pdist = point_distances(
+                src, pts, method=surface, k=k, normals=nrm, edge_factor=edge_factor, spacing_mm=spacing, tree=tree
+            )
             valid = pdist.ok
             tgt = np.where(valid[:, None], pdist.foot_mm, src)
             n = np.where(valid[:, None], pdist.normal, 0.0)
@@ -310,7 +311,9 @@ def _quick_fit(ref, pts, T0, tree, bound, n_iter, improper=False):
         cut = np.partition(dk, int(0.8 * (len(dk) - 1)))[int(0.8 * (len(dk) - 1))]
         keep = np.flatnonzero(ok)[dk <= cut]
         # unmatched points count as far: penalise starts that leave the reference off the cloud
-        rms = float(np.sqrt(np.mean(np.minimum(d, bound)[np.argsort(np.minimum(d, bound))[: max(6, int(0.8 * len(d)))]] ** 2)))
+        rms = float(
+            np.sqrt(np.mean(np.minimum(d, bound)[np.argsort(np.minimum(d, bound))[: max(6, int(0.8 * len(d)))]] ** 2))
+        )
         if _ == n_iter:
             return T, rms
         a, b = src[keep], pts[j[keep]]
@@ -334,8 +337,15 @@ def _best_start(sub, pts_sub, tree, bound, improper=False):
     return min(fits, key=lambda f: f[1])
 
 
-def coarse_alignment(reference_xyz, cloud_xyz, *, max_points: int = 500, max_cloud_points: int = 5000,
-                     seed: int = 0, improper: bool = False) -> np.ndarray:
+def coarse_alignment(
+    reference_xyz,
+    cloud_xyz,
+    *,
+    max_points: int = 500,
+    max_cloud_points: int = 5000,
+    seed: int = 0,
+    improper: bool = False,
+) -> np.ndarray:
     """Start transform from centroids + principal axes: the 24 signed axis permutations are each
     refined by a short trimmed point-to-point ICP on subsamples, the four best longer, the best kept.
     ``improper=True`` searches reflections instead (used to diagnose a mirrored reference)."""
@@ -350,8 +360,15 @@ def coarse_alignment(reference_xyz, cloud_xyz, *, max_points: int = 500, max_clo
     return T
 
 
-def align(reference_xyz, cloud_xyz, *, initial_transform=None, check_reflection: bool = True,
-          reflection_ratio: float = 2.0, **icp_options) -> Alignment:
+def align(
+    reference_xyz,
+    cloud_xyz,
+    *,
+    initial_transform=None,
+    check_reflection: bool = True,
+    reflection_ratio: float = 2.0,
+    **icp_options,
+) -> Alignment:
     """Coarse start (or ``initial_transform``) + :func:`icp_point_to_plane` (thesis §6.3.1).
 
     Without an initial transform and with ``check_reflection``, the reference mirrored in x is
@@ -369,12 +386,16 @@ def align(reference_xyz, cloud_xyz, *, initial_transform=None, check_reflection:
     if check_reflection:
         mirrored = ref * np.array([-1.0, 1.0, 1.0])
         try:
-            imp = icp_point_to_plane(mirrored, pts, initial_transform=coarse_alignment(mirrored, pts), tree=tree,
-                                     **icp_options)
+            imp = icp_point_to_plane(
+                mirrored, pts, initial_transform=coarse_alignment(mirrored, pts), tree=tree, **icp_options
+            )
         except InputError:
             imp = None
-        if imp is not None and imp.n_inliers >= 0.5 * proper.n_inliers and \
-                imp.mean_abs_mm * reflection_ratio < proper.mean_abs_mm:
+        if (
+            imp is not None
+            and imp.n_inliers >= 0.5 * proper.n_inliers
+            and imp.mean_abs_mm * reflection_ratio < proper.mean_abs_mm
+        ):
             raise InputError(
                 f"reference: looks mirrored (one axis flipped): the best rotation leaves a mean residual of "
                 f"{proper.mean_abs_mm:.3g} mm, the reference mirrored in x fits with {imp.mean_abs_mm:.3g} mm; "

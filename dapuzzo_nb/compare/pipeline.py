@@ -152,8 +152,15 @@ def compare_cloud_to_reference(
     normals = estimate_normals(cloud, tree=tree, towards=view)
     opts = dict(icp_options or {})
     if align_reference:
-        al = align(ref, cloud, initial_transform=initial_transform, check_reflection=check_reflection,
-                   cloud_normals=normals, tree=tree, **opts)
+        al = align(
+            ref,
+            cloud,
+            initial_transform=initial_transform,
+            check_reflection=check_reflection,
+            cloud_normals=normals,
+            tree=tree,
+            **opts,
+        )
         T = al.transform
         a_rms, a_mean, a_it, a_conv = al.rms_mm, al.mean_abs_mm, al.iterations, al.converged
     else:
@@ -219,8 +226,9 @@ class SurfaceStats:
     signed_mean_mm: float
 
 
-def surface_to_surface(cloud_xyz, reference_cloud_xyz, *, method: str = "3nn", k: int = 8, towards=None,
-                       faces=None, min_overlap: int = 10) -> SurfaceStats:
+def surface_to_surface(
+    cloud_xyz, reference_cloud_xyz, *, method: str = "3nn", k: int = 8, towards=None, faces=None, min_overlap: int = 10
+) -> SurfaceStats:
     """Distance of every point of ``cloud_xyz`` to the surface of ``reference_cloud_xyz`` (same
     frame, no alignment; thesis §6.4.2, table 6.4: clouds at 2…8 px steps against the 1-px one).
     ``faces`` (with ``method="mesh"``): triangles of ``reference_cloud_xyz`` to use as its surface."""

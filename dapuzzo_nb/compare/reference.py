@@ -82,7 +82,8 @@ def read_reference(path) -> tuple[np.ndarray, np.ndarray | None]:
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         raise InputError(
-            f"{p}: {int(bad.sum())} reference rows have missing/NaN coordinates (first at data row {int(np.flatnonzero(bad)[0]) + 1})"
+            f"{p}: {int(bad.sum())} reference rows have missing/NaN coordinates (first at data row "
+            f"{int(np.flatnonzero(bad)[0]) + 1})"
         )
     if len(xyz) == 0:
         raise InputError(f"{p}: no reference points")

@@ -59,7 +59,10 @@ def summary_table(result: ComparisonResult) -> pd.DataFrame:
         (f"facet error e (r = {result.curvature_radius_mm:g} mm) [mm]", round(result.facet_error_mm, 5)),
         ("alignment RMS [mm]", round(result.alignment_rms_mm, 4)),
         ("alignment average error [mm]", round(result.alignment_mean_abs_mm, 4)),
-        ("ICP iterations (converged)", f"{result.alignment_iterations} ({'yes' if result.alignment_converged else 'no'})"),
+        (
+            "ICP iterations (converged)",
+            f"{result.alignment_iterations} ({'yes' if result.alignment_converged else 'no'})",
+        ),
     ]
     return pd.DataFrame(rows, columns=["quantity", "value"]).set_index("quantity")
 
@@ -68,12 +71,23 @@ def _img_tag(obj, alt: str) -> str:
     from dapuzzo_nb.viz.deviation import png_bytes
 
     b64 = base64.b64encode(png_bytes(obj)).decode("ascii")
-    return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}"/><figcaption>{html.escape(alt)}</figcaption></figure>'
+    return (
+        f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}"/>'
+        f"<figcaption>{html.escape(alt)}</figcaption></figure>"
+    )
 
 
-def write_report(path, result: ComparisonResult, *, title: str = "Comparison with the CMM reference",
-                 tables: dict | None = None, figures: dict | None = None, colour_map: bool = True,
-                 consistency: pd.DataFrame | None = None, cloud_xyz=None) -> Path:
+def write_report(
+    path,
+    result: ComparisonResult,
+    *,
+    title: str = "Comparison with the CMM reference",
+    tables: dict | None = None,
+    figures: dict | None = None,
+    colour_map: bool = True,
+    consistency: pd.DataFrame | None = None,
+    cloud_xyz=None,
+) -> Path:
     """Write a self-contained HTML report: summary, table 6.2, tolerance bands, ``consistency``
     (§6.5), ``tables`` ({caption: DataFrame}), figs. 6.13/6.14 histograms, the fig. 6.15 colour map
     of the deviations on the aligned reference points (over the grey ``cloud_xyz`` when given), and
@@ -106,10 +120,14 @@ def write_report(path, result: ComparisonResult, *, title: str = "Comparison wit
     parts.append("<h2>Figures</h2>")
     for absolute in (False, True):
         fig = error_histogram(d, absolute=absolute)
-        parts.append(_img_tag(fig, "Absolute error distribution (fig. 6.14)" if absolute else "Error distribution (fig. 6.13)"))
+        parts.append(
+            _img_tag(fig, "Absolute error distribution (fig. 6.14)" if absolute else "Error distribution (fig. 6.13)")
+        )
         plt.close(fig)
     if colour_map:
-        img = deviation_image(result.reference_aligned_mm[ok], d, view_direction=_view_of(result), backdrop_mm=cloud_xyz)
+        img = deviation_image(
+            result.reference_aligned_mm[ok], d, view_direction=_view_of(result), backdrop_mm=cloud_xyz
+        )
         parts.append(_img_tag(img, "Deviation of the measured surface at the reference points (fig. 6.15)"))
     for cap, obj in (figures or {}).items():
         parts.append(_img_tag(obj, str(cap)))

@@ -119,8 +119,9 @@ def table_6_4(rows: dict) -> pd.DataFrame:
     return df
 
 
-def consistency_table(alignment_error_mm: float, mean_sigma_mm: float | None, mean_abs_distance_mm: float,
-                      thesis=(0.19, 0.20, 0.20)) -> pd.DataFrame:
+def consistency_table(
+    alignment_error_mm: float, mean_sigma_mm: float | None, mean_abs_distance_mm: float, thesis=(0.19, 0.20, 0.20)
+) -> pd.DataFrame:
     """Section 6.5's consistency check side by side: alignment average error, mean theoretical
     precision σ̄ of the forward intersection and mean absolute distance to the reference [mm]."""
     ours = [alignment_error_mm, np.nan if mean_sigma_mm is None else mean_sigma_mm, mean_abs_distance_mm]
@@ -147,14 +148,30 @@ def histogram(values_mm, *, bin_width_mm: float = 0.05, range_mm=None) -> tuple[
 
 # thesis CSV columns (data/thesis/table_*.csv) → the columns of our tables
 _THESIS_COLUMNS = {
-    "6.1": ("surface", {"points": "points", "sigma_mean_mm": "sigma_mean", "sigma_std_mm": "std_dev",
-                        "sigma_max_mm": "max_sigma", "sigma_mean_lt1.5_mm": "sigma_mean_ok",
-                        "sigma_std_lt1.5_mm": "std_dev_ok", "sigma_max_lt1.5_mm": "max_sigma_ok",
-                        "blunders": "blunders"}),
+    "6.1": (
+        "surface",
+        {
+            "points": "points",
+            "sigma_mean_mm": "sigma_mean",
+            "sigma_std_mm": "std_dev",
+            "sigma_max_mm": "max_sigma",
+            "sigma_mean_lt1.5_mm": "sigma_mean_ok",
+            "sigma_std_lt1.5_mm": "std_dev_ok",
+            "sigma_max_lt1.5_mm": "max_sigma_ok",
+            "blunders": "blunders",
+        },
+    ),
     "6.2": ("quantity", {"average_mm": "average", "std_mm": "std.dev.", "min_mm": "min", "max_mm": "max"}),
     "6.3": ("quantity", {"average_mm": "average", "std_mm": "std.dev.", "min_mm": "min", "max_mm": "max"}),
-    "6.4": ("surface", {"points": "points", "average_distance_mm": "average distance", "std_mm": "std. dev.",
-                        "max_distance_mm": "maximal distance"}),
+    "6.4": (
+        "surface",
+        {
+            "points": "points",
+            "average_distance_mm": "average distance",
+            "std_mm": "std. dev.",
+            "max_distance_mm": "maximal distance",
+        },
+    ),
 }
 
 

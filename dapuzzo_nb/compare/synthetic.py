@@ -28,8 +28,16 @@ def _view_basis(view_dir):
     return v, a, np.cross(v, a)
 
 
-def truth_cloud(head, spacing_mm: float, *, noise_mm: float = 0.2, view_dir=(0.0, -1.0, 0.0),
-                max_incidence_deg: float = 70.0, extent_mm=(150.0, 200.0), seed: int = 0):
+def truth_cloud(
+    head,
+    spacing_mm: float,
+    *,
+    noise_mm: float = 0.2,
+    view_dir=(0.0, -1.0, 0.0),
+    max_incidence_deg: float = 70.0,
+    extent_mm=(150.0, 200.0),
+    seed: int = 0,
+):
     """Head surface points on a regular grid of parallel rays (spacing [mm]) cast against
     ``view_dir`` (from the cameras' side; the head's face looks towards −Y), keeping surface parts
     seen at less than ``max_incidence_deg``, plus isotropic noise of Helmert σ = ``noise_mm``
@@ -56,8 +64,9 @@ def truth_cloud(head, spacing_mm: float, *, noise_mm: float = 0.2, view_dir=(0.0
     return xyz, np.full(len(xyz), float(noise_mm)), truth
 
 
-def truth_clouds(head, steps=(1, 2, 3, 4, 6, 8), *, pixel_spacing_mm: float = 0.5, noise_mm: float = 0.2,
-                 seed: int = 0, **kw) -> dict:
+def truth_clouds(
+    head, steps=(1, 2, 3, 4, 6, 8), *, pixel_spacing_mm: float = 0.5, noise_mm: float = 0.2, seed: int = 0, **kw
+) -> dict:
     """:func:`truth_cloud` for each matching step (1, 2, … pixels at ``pixel_spacing_mm`` per pixel,
     the thesis: ≈ 0.5 mm): ``{"1 pixel": (xyz, sigma, truth), "2 pixels": …}``."""
     out = {}
@@ -67,12 +76,16 @@ def truth_clouds(head, steps=(1, 2, 3, 4, 6, 8), *, pixel_spacing_mm: float = 0.
     return out
 
 
-def _meridian_profiles(head, n_profiles, n_points, noise_mm, seed, azimuth_deg=(0.0, 70.0), elevation_deg=(-40.0, 55.0)):
+def _meridian_profiles(
+    head, n_profiles, n_points, noise_mm, seed, azimuth_deg=(0.0, 70.0), elevation_deg=(-40.0, 55.0)
+):
     per = int(math.ceil(n_points / n_profiles))
     az = np.radians(np.linspace(*azimuth_deg, n_profiles))  # from the face (−Y) towards +X: one half of the face
     el = np.radians(np.linspace(*elevation_deg, per))
     A, E = np.meshgrid(az, el, indexing="ij")
-    d = np.column_stack([np.sin(A.ravel()) * np.cos(E.ravel()), -np.cos(A.ravel()) * np.cos(E.ravel()), np.sin(E.ravel())])
+    d = np.column_stack(
+        [np.sin(A.ravel()) * np.cos(E.ravel()), -np.cos(A.ravel()) * np.cos(E.ravel()), np.sin(E.ravel())]
+    )
     ids = np.repeat(np.arange(n_profiles), per)
     pts = head.surface_points(d)[:n_points]
     ids = ids[:n_points]
@@ -80,21 +93,31 @@ def _meridian_profiles(head, n_profiles, n_points, noise_mm, seed, azimuth_deg=(
     return pts + rng.normal(0.0, noise_mm / math.sqrt(3.0), pts.shape), ids
 
 
-def cmm_reference(head, *, n_profiles: int = 37, n_points: int = 2448, noise_mm: float = 0.005, seed: int = 0,
-                  cmm_angle_deg: float = 25.0, cmm_shift_mm=(120.0, -60.0, 35.0)):
+def cmm_reference(
+    head,
+    *,
+    n_profiles: int = 37,
+    n_points: int = 2448,
+    noise_mm: float = 0.005,
+    seed: int = 0,
+    cmm_angle_deg: float = 25.0,
+    cmm_shift_mm=(120.0, -60.0, 35.0),
+):
     """CMM profiles on the head in the CMM's frame: (points (n, 3), profile ids (n,), T (4×4) CMM → object).
 
     Uses :func:`dapuzzo_nb.synth.cmm.cmm_profiles` when it exists (its transform maps object →
     reference; the inverse is returned here), otherwise
-    meridian profiles over the +X half of the face (azimuth 0–70° from −Y, elevation −40…55°) with a CMM frame turned by ``cmm_angle_deg`` and
+    meridian profiles over the +X half of the face (azimuth 0–70° from −Y, elevation −40…55°) with a CMM frame turned
+    by ``cmm_angle_deg`` and
     shifted by ``cmm_shift_mm``."""
     try:
         from dapuzzo_nb.synth.cmm import cmm_profiles
     except ImportError:
         cmm_profiles = None
     if cmm_profiles is not None:
-        pts, ids, T_obj_to_ref = cmm_profiles(head, n_profiles=n_profiles, n_points=n_points, noise_mm=noise_mm,
-                                              seed=seed)
+        pts, ids, T_obj_to_ref = cmm_profiles(
+            head, n_profiles=n_profiles, n_points=n_points, noise_mm=noise_mm, seed=seed
+        )
         return np.asarray(pts, float), np.asarray(ids), np.linalg.inv(np.asarray(T_obj_to_ref, float))
     obj, ids = _meridian_profiles(head, n_profiles, n_points, noise_mm, seed)
     T = random_rigid_transform(cmm_angle_deg, cmm_shift_mm, seed=seed + 17)  # CMM → object

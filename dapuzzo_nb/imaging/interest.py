@@ -2,7 +2,8 @@
 
 N = Σ_window [gx² gx·gy; gx·gy gy²] (gradients by central differences); weight w = det N / tr N
 [grey²/px²], roundness q = 4 det N / (tr N)² in [0, 1]. Points: q > min_roundness, w above
-weight_factor × mean w, local maxima of w (non-maximum suppression in a (2r+1)² neighbourhood). Each point is then located to sub-pixel by
+weight_factor × mean w, local maxima of w (non-maximum suppression in a (2r+1)² neighbourhood). Each point is then
+located to sub-pixel by
 Förstner's optimal point estimation: the point nearest (least squares, weights g²) to all the edge
 lines through the pixels of the window, x̂ = N⁻¹ Σ g gᵀ x (corner model).
 """

@@ -154,10 +154,14 @@ def match_dense(
         if len(search_cameras) != k:
             raise InputError(f"match_dense: {k} search images but {len(search_cameras)} search cameras")
         if tuple(template_camera.size) != (w, h):
-            raise InputError(f"template camera {template_camera.name!r}: size {template_camera.size} differs from the image {w}x{h}")
+            raise InputError(
+                f"template camera {template_camera.name!r}: size {template_camera.size} differs from the image {w}x{h}"
+            )
         for cam, img in zip(search_cameras, search_images):
             if tuple(cam.size) != (np.shape(img)[1], np.shape(img)[0]):
-                raise InputError(f"camera {cam.name!r}: size {cam.size} differs from its image {np.shape(img)[1]}x{np.shape(img)[0]}")
+                raise InputError(
+                    f"camera {cam.name!r}: size {cam.size} differs from its image {np.shape(img)[1]}x{np.shape(img)[0]}"
+                )
     else:
         if params.use_epipolar:
             _warn(messages, "no calibration: matching unconstrained (no epipolar line, no 3-D points)")
@@ -174,14 +178,21 @@ def match_dense(
     if has_cams and depth_range_mm is None:
         depth_range_mm = default_depth_range_mm(template_camera, search_cameras)
         if roi_mask is None:
-            broad = overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px=0.0, n_depths=7, require="any", step_px=16)
+            broad = overlap_mask(
+                template_camera, search_cameras, depth_range_mm, margin_px=0.0, n_depths=7, require="any", step_px=16
+            )
             if not broad.any():
-                raise InputError(f"cameras do not overlap: no template pixel of {template_camera.name!r} is seen by "
-                                 f"{', '.join(c.name for c in search_cameras)} for depths {depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm")
+                raise InputError(
+                    f"cameras do not overlap: no template pixel of {template_camera.name!r} is seen by "
+                    f"{', '.join(c.name for c in search_cameras)} for depths "
+                    f"{depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm"
+                )
     # seeds
     if seeds is None:
         mode = "automatic"
-        cand = automatic_seed_candidates(tmpl_raw, n_seeds=n_auto_seeds, mask=roi_mask, border=params.bigger_patch_size // 2 + 2)
+        cand = automatic_seed_candidates(
+            tmpl_raw, n_seeds=n_auto_seeds, mask=roi_mask, border=params.bigger_patch_size // 2 + 2
+        )
         if len(cand) == 0:
             raise InputError("automatic seeds: no interest point found in the template (untextured image?)")
         tp = cand
@@ -199,13 +210,24 @@ def match_dense(
                 _warn(messages, f"{int((~inside).sum())} of {len(tp)} seed points lie outside the ROI and are ignored")
                 tp = tp[inside]
                 given = None if given is None else given[:, inside]
-    sm = match_seeds(tmpl_raw, search_images, tp, template_camera=template_camera if has_cams else None,
-                     search_cameras=search_cameras if has_cams else None, given=given, params=params,
-                     depth_range_mm=depth_range_mm, min_images=min_images, mode=mode)
+    sm = match_seeds(
+        tmpl_raw,
+        search_images,
+        tp,
+        template_camera=template_camera if has_cams else None,
+        search_cameras=search_cameras if has_cams else None,
+        given=given,
+        params=params,
+        depth_range_mm=depth_range_mm,
+        min_images=min_images,
+        mode=mode,
+    )
     timings["seeds"] = time.perf_counter() - t0
     if not sm.accepted.any():
-        raise InputError(f"none of the {len(sm)} {mode} seed points could be matched "
-                         f"(statuses {np.unique(sm.status).tolist()}): untextured images or non-overlapping cameras?")
+        raise InputError(
+            f"none of the {len(sm)} {mode} seed points could be matched "
+            f"(statuses {np.unique(sm.status).tolist()}): untextured images or non-overlapping cameras?"
+        )
     # automatic ROI from the seeds' depth range
     if roi_mask is None:
         if has_cams:
@@ -213,7 +235,9 @@ def match_dense(
             d = d[np.isfinite(d)]
             lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
             rng = (0.9 * lo, 1.1 * hi)
-            if min_images < k:  # a point seen by fewer cameras is still wanted: union over subsets is costly, use the broad mask
+            if (
+                min_images < k
+            ):  # a point seen by fewer cameras is still wanted: union over subsets is costly, use the broad mask
                 roi_mask = np.ones((h, w), bool)
             else:
                 roi_mask = overlap_mask(template_camera, search_cameras, rng, margin_px=params.patch_size / 2 + 1)
@@ -227,26 +251,47 @@ def match_dense(
     # growing
     t1 = time.perf_counter()
     tmpl = prepare_image(tmpl_raw, params.interpolation, "template_image")
-    stack, sizes = _stack([prepare_image(s, params.interpolation, f"search_images[{j}]") for j, s in enumerate(search_images)])
+    stack, sizes = _stack(
+        [prepare_image(s, params.interpolation, f"search_images[{j}]") for j, s in enumerate(search_images)]
+    )
     cams = np.zeros((k + 1, CK.N_PACKED))
     if has_cams:
         cams[0] = template_camera.packed()
         for j, c in enumerate(search_cameras):
             cams[j + 1] = c.packed()
-    g = grow(tmpl, stack, sizes, cams, sm_ok.template, sm_ok.out, sm_ok.depth_mm, roi_mask, params,
-             has_cameras=has_cams, min_images=min_images, callback=callback, chunk_nodes=chunk_nodes, seeds_quadratic=sm_ok.quadratic)
+    g = grow(
+        tmpl,
+        stack,
+        sizes,
+        cams,
+        sm_ok.template,
+        sm_ok.out,
+        sm_ok.depth_mm,
+        roi_mask,
+        params,
+        has_cameras=has_cams,
+        min_images=min_images,
+        callback=callback,
+        chunk_nodes=chunk_nodes,
+        seeds_quadratic=sm_ok.quadratic,
+    )
     timings["growing"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     if filters:
         st = grid_regularization(g.status, g.out, params.pixel_shift)
         st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.max_shift_xy)
-        g = GrowResult(g.grid_u, g.grid_v, st.reshape(g.status.shape), g.out, g.region, g.order, g.depth_mm, g.evaluations)
+        g = GrowResult(
+            g.grid_u, g.grid_v, st.reshape(g.status.shape), g.out, g.region, g.order, g.depth_mm, g.evaluations
+        )
     timings["filters"] = time.perf_counter() - t2
     tp_m, multi = _grid_to_multi(g)
     n_roi = int((g.status != -2).sum())
     if n_roi and len(tp_m) < 0.05 * n_roi:
-        _warn(messages, f"only {len(tp_m)} of {n_roi} grid nodes in the ROI matched: untextured images or a poor ROI/seeds? "
-                        "(see the node status in the result)")
+        _warn(
+            messages,
+            f"only {len(tp_m)} of {n_roi} grid nodes in the ROI matched: untextured images or a poor ROI/seeds? "
+            "(see the node status in the result)",
+        )
     timings["total"] = time.perf_counter() - t0
     return DenseResult(
         grid=g,
@@ -255,20 +300,31 @@ def match_dense(
         seeds=sm,
         roi_mask=roi_mask,
         template_name=template_camera.name if has_cams else (names[0] if names else "template"),
-        search_names=tuple(c.name for c in search_cameras) if has_cams else (tuple(names[1]) if names else tuple(f"search{j}" for j in range(k))),
+        search_names=tuple(c.name for c in search_cameras)
+        if has_cams
+        else (tuple(names[1]) if names else tuple(f"search{j}" for j in range(k))),
         constrained=bool(has_cams and params.use_epipolar),
         messages=tuple(messages),
         timings_s=timings,
     )
 
 
-def cloud_from_dense(result: DenseResult, template_camera, search_cameras, template_image=None, *, variance: str = "pooled",
-                     blunder_mm: float | None = 1.5, max_residual_px: float | None = 0.5):
+def cloud_from_dense(
+    result: DenseResult,
+    template_camera,
+    search_cameras,
+    template_image=None,
+    *,
+    variance: str = "pooled",
+    blunder_mm: float | None = 1.5,
+    max_residual_px: float | None = 0.5,
+):
     """Forward intersection of the dense matches → (PointCloud, Intersection) (thesis 5.1.1).
 
     variance: "pooled" (default) scales Qxx by one σ̂0² pooled over all points of the set (measured honest
     on the synthetic head: median |d|/σ_n 0.59-0.77); "a-posteriori" (the thesis) by each point's own σ̂0²
-    (with 2-3 rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ of the matched positions as true (C = Qxx;
+    (with 2-3 rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ
+    of the matched positions as true (C = Qxx;
     measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89 instead of 0.674). max_residual_px: a point
     whose rays miss each other by more (any image residual, px) is a blunder (status, not in the cloud).
     """
@@ -276,9 +332,16 @@ def cloud_from_dense(result: DenseResult, template_camera, search_cameras, templ
 
     if result.n_points == 0:
         raise InputError("no matched points to intersect")
-    return cloud_from_matches(template_camera, list(search_cameras), result.template_points, result.multi,
-                              template_image=template_image, variance=variance, blunder_mm=blunder_mm,
-                              max_residual_px=max_residual_px)
+    return cloud_from_matches(
+        template_camera,
+        list(search_cameras),
+        result.template_points,
+        result.multi,
+        template_image=template_image,
+        variance=variance,
+        blunder_mm=blunder_mm,
+        max_residual_px=max_residual_px,
+    )
 
 
 def _lsm_status_name(code: int) -> str:
@@ -412,7 +475,9 @@ def measure_session(
         if unknown:
             raise InputError(f"seeds.json: cameras {unknown} are not in {session.path}")
         seed_tp = np.asarray(sd.points[template], float)
-        given = np.stack([np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others])
+        given = np.stack(
+            [np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others]
+        )
         mode = sd.mode
     writer = None
     user_callback = callback
@@ -427,8 +492,16 @@ def measure_session(
             new = grid.matched if written["mask"] is None else grid.matched & ~written["mask"]
             written["mask"] = grid.matched.copy()
             if new.any():
-                sub = GrowResult(grid.grid_u, grid.grid_v, np.where(new, 0, -2), grid.out, grid.region, grid.order,
-                                 grid.depth_mm, grid.evaluations)
+                sub = GrowResult(
+                    grid.grid_u,
+                    grid.grid_v,
+                    np.where(new, 0, -2),
+                    grid.out,
+                    grid.region,
+                    grid.order,
+                    grid.depth_mm,
+                    grid.evaluations,
+                )
                 tp_new, multi_new = _grid_to_multi(sub)
                 c, _ = cloud_from_matches(cams[0], list(cams[1:]), tp_new, multi_new, variance=variance)
                 if len(c):
@@ -436,13 +509,21 @@ def measure_session(
                 written["chunk"] += 1
             if user_callback is not None:
                 user_callback(grid, fraction)
+
     try:
         dense = match_dense(
-            tmpl, search,
+            tmpl,
+            search,
             template_camera=cams[0] if cams else None,
             search_cameras=list(cams[1:]) if cams else None,
-            params=params, seeds=seed_tp, seeds_given=given, seed_mode=mode,
-            roi_polygon=polygon, min_images=min_images, callback=callback, names=(template, others),
+            params=params,
+            seeds=seed_tp,
+            seeds_given=given,
+            seed_mode=mode,
+            roi_polygon=polygon,
+            min_images=min_images,
+            callback=callback,
+            names=(template, others),
         )
     finally:
         if writer is not None:
@@ -454,4 +535,13 @@ def measure_session(
     return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
 
 
-__all__ = ["DenseResult", "SessionMeasurement", "measure_session", "default_template", "MatchingWarning", "match_dense", "cloud_from_dense", "status_summary"]
+__all__ = [
+    "DenseResult",
+    "SessionMeasurement",
+    "measure_session",
+    "default_template",
+    "MatchingWarning",
+    "match_dense",
+    "cloud_from_dense",
+    "status_summary",
+]

@@ -51,7 +51,11 @@ def _grid_pass(status, out, ps, min_nb, new):
             bad = cnt < min_nb
             if not bad and ix + 1 < nx and iy + 1 < ny and status[iy, ix + 1] == 0 and status[iy + 1, ix] == 0:
                 for j in range(k):
-                    if out[iy, ix, j, K.OUT_STATUS] != 0 or out[iy, ix + 1, j, K.OUT_STATUS] != 0 or out[iy + 1, ix, j, K.OUT_STATUS] != 0:
+                    if (
+                        out[iy, ix, j, K.OUT_STATUS] != 0
+                        or out[iy, ix + 1, j, K.OUT_STATUS] != 0
+                        or out[iy + 1, ix, j, K.OUT_STATUS] != 0
+                    ):
                         continue
                     ux = out[iy, ix + 1, j, K.OUT_U] - out[iy, ix, j, K.OUT_U]
                     vx = out[iy, ix + 1, j, K.OUT_V] - out[iy, ix, j, K.OUT_V]
@@ -138,7 +142,8 @@ def _dev_bound(o, buf, n):
 
 @njit(cache=True, nogil=True)
 def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
-    """Neighbourhood filter of the grid (ny, nx): neighbours at ±h·stride nodes; fills ``new``, returns the number removed.
+    """Neighbourhood filter of the grid (ny, nx): neighbours at ±h·stride nodes; fills ``new``, returns the number
+    removed.
 
     buf (6, (2h + 1)²): rows predicted u, v [px], a1, a2, b1, b2 of the neighbours (scratch).
     """
@@ -205,7 +210,9 @@ def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
     return removed
 
 
-def neighbourhood_filter(status, out, pixel_shift: int, grid_size_px: int, *, tol_px: float = 0.5, tol_affine: float = 0.2) -> np.ndarray:
+def neighbourhood_filter(
+    status, out, pixel_shift: int, grid_size_px: int, *, tol_px: float = 0.5, tol_affine: float = 0.2
+) -> np.ndarray:
     """New (ny, nx) status with nodes that disagree with their neighbours set to ``ST_FILTER_NEIGHBOURHOOD`` (4.3.2).
 
     Neighbours: matched nodes within ±grid_size_px/2 [px]; tol_px [px] on the position, tol_affine on a1 a2 b1 b2.
@@ -214,15 +221,28 @@ def neighbourhood_filter(status, out, pixel_shift: int, grid_size_px: int, *, to
     o = np.ascontiguousarray(out, dtype=np.float64)
     if o.ndim != 4 or o.shape[:2] != st.shape or o.shape[3] != K.N_OUT:
         raise InputError(f"neighbourhood_filter: out {o.shape} does not fit status {st.shape}")
-    for name, v in (("tol_px", tol_px), ("tol_affine", tol_affine), ("grid_size_px", grid_size_px), ("pixel_shift", pixel_shift)):
+    for name, v in (
+        ("tol_px", tol_px),
+        ("tol_affine", tol_affine),
+        ("grid_size_px", grid_size_px),
+        ("pixel_shift", pixel_shift),
+    ):
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"neighbourhood_filter: {name} = {v} must be > 0")
     radius = max(1, int(round(0.5 * float(grid_size_px) / float(pixel_shift))))
     stride = max(1, radius // 2)  # at most 5 x 5 neighbours: the median needs no more
     h = radius // stride
     new = np.empty_like(st)
-    _nb_filter(st, o, float(pixel_shift), h, stride, float(tol_px), float(tol_affine), new, np.empty((6, (2 * h + 1) ** 2)))
+    _nb_filter(
+        st, o, float(pixel_shift), h, stride, float(tol_px), float(tol_affine), new, np.empty((6, (2 * h + 1) ** 2))
+    )
     return new
 
 
-__all__ = ["grid_regularization", "neighbourhood_filter", "ST_FILTER_GRID", "ST_FILTER_NEIGHBOURHOOD", "FILTER_STATUS_NAMES"]
+__all__ = [
+    "grid_regularization",
+    "neighbourhood_filter",
+    "ST_FILTER_GRID",
+    "ST_FILTER_NEIGHBOURHOOD",
+    "FILTER_STATUS_NAMES",
+]

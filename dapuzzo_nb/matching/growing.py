@@ -5,7 +5,8 @@ correspondences grow through its Voronoi region by horizontal and vertical shift
 starts from its matched neighbour's parameters (position predicted by the neighbour's affine, same
 a1 a2 b1 b2, rs rt; epipolar line at the neighbour's depth), and the best-quality points (smallest
 LSM σ of the matched position) are expanded first (a binary min-heap per region). The regions grow in
-parallel threads (the numba kernel releases the GIL; regions share no node). Table C.1 logic per search image (docs/matching.md):
+parallel threads (the numba kernel releases the GIL; regions share no node). Table C.1 logic per search image
+(docs/matching.md):
 
 - displacement from the prediction ≤ ``no_search_shift·pixel_shift`` [px]: accepted;
 - up to ``search_shift·pixel_shift``: verified by a second LSM with the bigger patch from the same
@@ -117,7 +118,14 @@ def _predict(pout, pq, dx, dy, init, iq):
     b1 = pout[K.OUT_A0 + 4]
     b2 = pout[K.OUT_A0 + 5]
     a3, a4, a5, b3, b4, b5 = pq[0], pq[1], pq[2], pq[3], pq[4], pq[5]
-    if not (np.isfinite(a3) and np.isfinite(a4) and np.isfinite(a5) and np.isfinite(b3) and np.isfinite(b4) and np.isfinite(b5)):
+    if not (
+        np.isfinite(a3)
+        and np.isfinite(a4)
+        and np.isfinite(a5)
+        and np.isfinite(b3)
+        and np.isfinite(b4)
+        and np.isfinite(b5)
+    ):
         a3 = a4 = a5 = b3 = b4 = b5 = 0.0
     init[0] = a0 + a1 * dx + a2 * dy + a3 * dx * dx + a4 * dx * dy + a5 * dy * dy
     init[1] = a1 + 2.0 * a3 * dx + a4 * dy
@@ -149,7 +157,14 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
     u0, v0 = CK.project_point(scam, cx + t * d0x, cy + t * d0y, cz + t * d0z)
     u1, v1 = CK.project_point(scam, cx + t * d1x, cy + t * d1y, cz + t * d1z)
     u2, v2 = CK.project_point(scam, cx + t * d2x, cy + t * d2y, cz + t * d2z)
-    if not (np.isfinite(u0) and np.isfinite(u1) and np.isfinite(u2) and np.isfinite(v0) and np.isfinite(v1) and np.isfinite(v2)):
+    if not (
+        np.isfinite(u0)
+        and np.isfinite(u1)
+        and np.isfinite(u2)
+        and np.isfinite(v0)
+        and np.isfinite(v1)
+        and np.isfinite(v2)
+    ):
         return False
     init[0] = u0
     init[1] = u1 - u0
@@ -192,8 +207,31 @@ def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, dy, cfgs, ctrl, out, quad, ws, ws_big, tmp, tmpq,
-               init, iq, epi):
+def match_node(
+    kind,
+    tmpl,
+    srch,
+    sizes,
+    cams,
+    tu,
+    tv,
+    pout,
+    pquad,
+    pdepth,
+    dx,
+    dy,
+    cfgs,
+    ctrl,
+    out,
+    quad,
+    ws,
+    ws_big,
+    tmp,
+    tmpq,
+    init,
+    iq,
+    epi,
+):
     """LSM of one template point (tu, tv) [px] in every search image with kernel ``kind`` (compile-time constant,
     :data:`dapuzzo_nb.matching.lsm_quadratic.KIND_QUADRATIC_IC` etc.), started from the parent's results
     ``pout`` (k, N_OUT) and quadratic terms ``pquad`` (k, 6) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT)
@@ -224,8 +262,16 @@ def match_node(kind, tmpl, srch, sizes, cams, tu, tv, pout, pquad, pdepth, dx, d
                 iq[q] = 0.0
             # the image was lost at the parent (occlusion, oblique view): LSM only if the geometric start
             # correlates (most such starts fail after many iterations otherwise)
-            zc = _prediction_zncc(tmpl, srch[j], tu, tv, init, int(cfgs[0, K.CFG_HALF_X]), int(cfgs[0, K.CFG_HALF_Y]),
-                                  int(cfgs[0, K.CFG_INTERP]))
+            zc = _prediction_zncc(
+                tmpl,
+                srch[j],
+                tu,
+                tv,
+                init,
+                int(cfgs[0, K.CFG_HALF_X]),
+                int(cfgs[0, K.CFG_HALF_Y]),
+                int(cfgs[0, K.CFG_INTERP]),
+            )
             if zc < ctrl[C_MINZNCC]:
                 Q.fail_out(o, oq, K.ST_LEFT_IMAGE if zc < -1.5 else K.ST_ZNCC)
                 continue
@@ -350,14 +396,42 @@ def _heap_pop(hc, hn, hp, off, size):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _grow_one(kind, r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
-              cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
+def _grow_one(
+    kind,
+    r,
+    tmpl,
+    srch,
+    sizes,
+    cams,
+    nodes_uv,
+    grid_nx,
+    grid_ny,
+    label,
+    status,
+    res,
+    quad,
+    depth,
+    tries,
+    order,
+    chunk_id,
+    cfgs,
+    ctrl,
+    hc,
+    hn,
+    hp,
+    hoff,
+    hsize,
+    hcap,
+    budget,
+):
     """Pop up to ``budget`` nodes from heap r; returns the number of LSM node evaluations."""
     k = srch.shape[0]
     hx = int(cfgs[0, K.CFG_HALF_X])
     hy = int(cfgs[0, K.CFG_HALF_Y])
     ws = np.empty(Q.workspace_size_quadratic(max(1, hx), max(1, hy)))
-    ws_big = np.empty(Q.workspace_size_quadratic(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y]))))
+    ws_big = np.empty(
+        Q.workspace_size_quadratic(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y])))
+    )
     tmp = np.empty(K.N_OUT)
     tmpq = np.empty(6)
     init = np.empty(8)
@@ -380,8 +454,31 @@ def _grow_one(kind, r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, labe
         tv = nodes_uv[node, 1]
         dx = tu - nodes_uv[parent, 0]
         dy = tv - nodes_uv[parent, 1]
-        n_ok = match_node(kind, tmpl, srch, sizes, cams, tu, tv, res[parent], quad[parent], depth[parent], dx, dy, cfgs, ctrl, res[node],
-                          quad[node], ws, ws_big, tmp, tmpq, init, iq, epi)
+        n_ok = match_node(
+            kind,
+            tmpl,
+            srch,
+            sizes,
+            cams,
+            tu,
+            tv,
+            res[parent],
+            quad[parent],
+            depth[parent],
+            dx,
+            dy,
+            cfgs,
+            ctrl,
+            res[node],
+            quad[node],
+            ws,
+            ws_big,
+            tmp,
+            tmpq,
+            init,
+            iq,
+            epi,
+        )
         done += 1
         if n_ok >= min_ok:
             status[node] = 0
@@ -418,28 +515,185 @@ def _grow_one(kind, r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, labe
 # one small entry per kernel kind, the kind a compile-time constant: only the kernel in use is compiled
 # (numba.literally of an argument would cost a dispatch retry on every call)
 @njit(cache=True, nogil=True)
-def _grow_quadratic_ic(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
-                       cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
-    return _grow_one(literally(KIND_QUADRATIC_IC), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries,
-                     order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+def _grow_quadratic_ic(
+    r,
+    tmpl,
+    srch,
+    sizes,
+    cams,
+    nodes_uv,
+    grid_nx,
+    grid_ny,
+    label,
+    status,
+    res,
+    quad,
+    depth,
+    tries,
+    order,
+    chunk_id,
+    cfgs,
+    ctrl,
+    hc,
+    hn,
+    hp,
+    hoff,
+    hsize,
+    hcap,
+    budget,
+):
+    return _grow_one(
+        literally(KIND_QUADRATIC_IC),
+        r,
+        tmpl,
+        srch,
+        sizes,
+        cams,
+        nodes_uv,
+        grid_nx,
+        grid_ny,
+        label,
+        status,
+        res,
+        quad,
+        depth,
+        tries,
+        order,
+        chunk_id,
+        cfgs,
+        ctrl,
+        hc,
+        hn,
+        hp,
+        hoff,
+        hsize,
+        hcap,
+        budget,
+    )
 
 
 @njit(cache=True, nogil=True)
-def _grow_quadratic_forward(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order,
-                            chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
-    return _grow_one(literally(KIND_QUADRATIC_FORWARD), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth,
-                     tries, order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+def _grow_quadratic_forward(
+    r,
+    tmpl,
+    srch,
+    sizes,
+    cams,
+    nodes_uv,
+    grid_nx,
+    grid_ny,
+    label,
+    status,
+    res,
+    quad,
+    depth,
+    tries,
+    order,
+    chunk_id,
+    cfgs,
+    ctrl,
+    hc,
+    hn,
+    hp,
+    hoff,
+    hsize,
+    hcap,
+    budget,
+):
+    return _grow_one(
+        literally(KIND_QUADRATIC_FORWARD),
+        r,
+        tmpl,
+        srch,
+        sizes,
+        cams,
+        nodes_uv,
+        grid_nx,
+        grid_ny,
+        label,
+        status,
+        res,
+        quad,
+        depth,
+        tries,
+        order,
+        chunk_id,
+        cfgs,
+        ctrl,
+        hc,
+        hn,
+        hp,
+        hoff,
+        hsize,
+        hcap,
+        budget,
+    )
 
 
 @njit(cache=True, nogil=True)
-def _grow_affine(r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries, order, chunk_id,
-                 cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget):
-    return _grow_one(literally(KIND_AFFINE), r, tmpl, srch, sizes, cams, nodes_uv, grid_nx, grid_ny, label, status, res, quad, depth, tries,
-                     order, chunk_id, cfgs, ctrl, hc, hn, hp, hoff, hsize, hcap, budget)
+def _grow_affine(
+    r,
+    tmpl,
+    srch,
+    sizes,
+    cams,
+    nodes_uv,
+    grid_nx,
+    grid_ny,
+    label,
+    status,
+    res,
+    quad,
+    depth,
+    tries,
+    order,
+    chunk_id,
+    cfgs,
+    ctrl,
+    hc,
+    hn,
+    hp,
+    hoff,
+    hsize,
+    hcap,
+    budget,
+):
+    return _grow_one(
+        literally(KIND_AFFINE),
+        r,
+        tmpl,
+        srch,
+        sizes,
+        cams,
+        nodes_uv,
+        grid_nx,
+        grid_ny,
+        label,
+        status,
+        res,
+        quad,
+        depth,
+        tries,
+        order,
+        chunk_id,
+        cfgs,
+        ctrl,
+        hc,
+        hn,
+        hp,
+        hoff,
+        hsize,
+        hcap,
+        budget,
+    )
 
 
 #: kernel kind → growing entry (pops up to ``budget`` nodes from heap r; returns the node evaluations)
-GROW_REGION = {KIND_QUADRATIC_IC: _grow_quadratic_ic, KIND_QUADRATIC_FORWARD: _grow_quadratic_forward, KIND_AFFINE: _grow_affine}
+GROW_REGION = {
+    KIND_QUADRATIC_IC: _grow_quadratic_ic,
+    KIND_QUADRATIC_FORWARD: _grow_quadratic_forward,
+    KIND_AFFINE: _grow_affine,
+}
 
 
 @njit(cache=True, nogil=True)
@@ -526,7 +780,8 @@ def grow(
     seeds_quadratic=None,
     geometric_start_zncc: float = 0.6,
 ) -> GrowResult:
-    """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense` wraps it).
+    """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense` wraps
+    it).
 
     template (h, w) and search (k, H, W) float64 in the kernel's representation (``prepare_image``;
     smaller search images zero-padded, their real sizes (k, 2) in ``sizes``); cams_packed (k+1,
@@ -590,8 +845,20 @@ def grow(
     hn = np.empty(total, np.int64)
     hp = np.empty(total, np.int64)
     hsize = np.zeros(ns, np.int64)
-    cost0 = np.array([float(np.mean(np.hypot(seeds_out[s, :, K.OUT_SIGMA_U], seeds_out[s, :, K.OUT_SIGMA_V])[seeds_out[s, :, K.OUT_STATUS] == 0]))
-                      if (seeds_out[s, :, K.OUT_STATUS] == 0).any() else np.inf for s in range(ns)])
+    cost0 = np.array(
+        [
+            float(
+                np.mean(
+                    np.hypot(seeds_out[s, :, K.OUT_SIGMA_U], seeds_out[s, :, K.OUT_SIGMA_V])[
+                        seeds_out[s, :, K.OUT_STATUS] == 0
+                    ]
+                )
+            )
+            if (seeds_out[s, :, K.OUT_STATUS] == 0).any()
+            else np.inf
+            for s in range(ns)
+        ]
+    )
     for s in range(ns):
         iu = int(np.clip(np.rint((seeds_uv[s, 0] - grid_u[0]) / ps), 0, nx - 1))
         iv = int(np.clip(np.rint((seeds_uv[s, 1] - grid_v[0]) / ps), 0, ny - 1))
@@ -619,12 +886,51 @@ def grow(
     budget = max(1, int(chunk_nodes) // max(1, ns))
 
     def snapshot(copy=True):
-        return _result(grid_u, grid_v, status[:n_nodes], res[:n_nodes], label[:n_nodes], order[:n_nodes], depth[:n_nodes], evaluations, nx, ny,
-                       k, copy)
+        return _result(
+            grid_u,
+            grid_v,
+            status[:n_nodes],
+            res[:n_nodes],
+            label[:n_nodes],
+            order[:n_nodes],
+            depth[:n_nodes],
+            evaluations,
+            nx,
+            ny,
+            k,
+            copy,
+        )
 
     def run_region(r, chunk_id, bud, hc_, hn_, hp_, hoff_, hsize_, hcap_):
-        return int(grow_region(r, tmpl, srch, sizes, cams, nodes_uv, nx, ny, label, status, res, quad, depth, tries, order, chunk_id,
-                               cfgs, ctrl, hc_, hn_, hp_, hoff_, hsize_, hcap_, bud))
+        return int(
+            grow_region(
+                r,
+                tmpl,
+                srch,
+                sizes,
+                cams,
+                nodes_uv,
+                nx,
+                ny,
+                label,
+                status,
+                res,
+                quad,
+                depth,
+                tries,
+                order,
+                chunk_id,
+                cfgs,
+                ctrl,
+                hc_,
+                hn_,
+                hp_,
+                hoff_,
+                hsize_,
+                hcap_,
+                bud,
+            )
+        )
 
     n_threads = max(1, min(os.cpu_count() or 1, ns))
     with ThreadPoolExecutor(max_workers=n_threads) as pool:
@@ -649,7 +955,9 @@ def grow(
         hoff2 = np.zeros(1, np.int64)
         hcap2 = np.array([cap], np.int64)
         while hs2[0] > 0:
-            evaluations += run_region(0, chunk, int(chunk_nodes) if callback else 1 << 60, hc2, hn2, hp2, hoff2, hs2, hcap2)
+            evaluations += run_region(
+                0, chunk, int(chunk_nodes) if callback else 1 << 60, hc2, hn2, hp2, hoff2, hs2, hcap2
+            )
             chunk += 1
             if callback is not None:
                 callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))

@@ -118,7 +118,9 @@ class LSMParams:
 
 
 def _preset(max_sigma0, max_sigma_xy, max_shift_xy, epi_weight, patch=13) -> LSMParams:
-    return LSMParams(patch=patch, max_sigma0=max_sigma0, max_sigma_xy=max_sigma_xy, max_shift_xy=max_shift_xy, epi_weight=epi_weight)
+    return LSMParams(
+        patch=patch, max_sigma0=max_sigma0, max_sigma_xy=max_sigma_xy, max_shift_xy=max_shift_xy, epi_weight=epi_weight
+    )
 
 
 #: table C.1 (matching) and C.2 (tracking) columns of the thesis
@@ -255,7 +257,10 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     rays = template_camera.rays(tp)
     cos_axis = rays @ template_camera.viewing_direction
     depths = np.linspace(near, far, int(n_samples))
-    pts = template_camera.projection_centre_mm[None, None, :] + (depths[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+    pts = (
+        template_camera.projection_centre_mm[None, None, :]
+        + (depths[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+    )
     curve = search_camera.project(pts.reshape(-1, 3)).reshape(n, len(depths), 2)
     ref = None if near_points is None else _points(near_points, "near_points", n)
     finite = np.isfinite(curve).all(axis=2)  # (n, m)
@@ -263,7 +268,9 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     bad = np.nonzero(n_ok < 2)[0]
     if len(bad):
         i = int(bad[0])
-        raise InputError(f"epipolar_lines: template point {i} {tp[i]} has no epipolar curve in camera {search_camera.name!r}")
+        raise InputError(
+            f"epipolar_lines: template point {i} {tp[i]} has no epipolar curve in camera {search_camera.name!r}"
+        )
     m = curve.shape[1]
     if ref is None:
         # middle finite sample
@@ -333,7 +340,13 @@ def match_points(
         order = row_band_order(tp)
         out_sorted = np.empty((n, K.N_OUT))
         K.lsm_many(
-            tmpl, srch, np.ascontiguousarray(tp[order]), np.ascontiguousarray(init[order]), cfg, np.ascontiguousarray(epi[order]), out_sorted
+            tmpl,
+            srch,
+            np.ascontiguousarray(tp[order]),
+            np.ascontiguousarray(init[order]),
+            cfg,
+            np.ascontiguousarray(epi[order]),
+            out_sorted,
         )
         out[order] = out_sorted
     return LSMResult.from_kernel(out)
@@ -414,14 +427,26 @@ def resample_patch(image, affine, half_xy, interpolation="bilinear") -> np.ndarr
     return K.resample_patch_kernel(img, a0, a1, a2, b0, b1, b2, int(hx), int(hy), INTERPOLATIONS[interpolation])
 
 
-def trace_point(template_image, search_image, template_point, approx_point, *, params=None, interpolation="bilinear", max_steps=None) -> LSMTrace:
+def trace_point(
+    template_image, search_image, template_point, approx_point, *, params=None, interpolation="bilinear", max_steps=None
+) -> LSMTrace:
     """Re-run the kernel with 1, 2, … iterations for one point and collect every state (for teaching)."""
     params = params or LSMParams()
     tu, tv = map(float, np.asarray(template_point, float).ravel())
     K_max = int(max_steps or params.max_iterations)
     px, py = params.patch_xy
     hx, hy = px // 2, py // 2
-    states = [match_points(template_image, search_image, [[tu, tv]], [approx_point], params=params.replace(max_iterations=k), interpolation=interpolation) for k in range(1, K_max + 1)]
+    states = [
+        match_points(
+            template_image,
+            search_image,
+            [[tu, tv]],
+            [approx_point],
+            params=params.replace(max_iterations=k),
+            interpolation=interpolation,
+        )
+        for k in range(1, K_max + 1)
+    ]
     # stop after the iteration that converged
     last = next((k for k, r in enumerate(states) if r.iterations[0] < k + 1), len(states) - 1)
     states = states[: last + 1] if last < len(states) - 1 else states

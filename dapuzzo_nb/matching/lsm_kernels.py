@@ -45,7 +45,9 @@ CFG_MIN_ZNCC = 15  # quality: ZNCC >= this (-1 = no check)
 CFG_DET_TOL = 16  # determinability: suppress a parameter whose Cholesky pivot < tol * diagonal
 CFG_FORMULATION = 17  # FORM_INVERSE_COMPOSITIONAL or FORM_FORWARD
 CFG_RESERVED_18 = 18
-CFG_MATCHED_SMOOTHING = 19  # 1/0: IC + bilinear: second stage with the template smoothed like the resampled search patch
+CFG_MATCHED_SMOOTHING = (
+    19  # 1/0: IC + bilinear: second stage with the template smoothed like the resampled search patch
+)
 N_CFG = 20
 
 INTERP_BILINEAR = 0
@@ -159,7 +161,12 @@ def _keys_weights(t):
 def _bspline_weights(t):
     s = 1.0 - t
     t2 = t * t
-    return s * s * s / 6.0, (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t2 * t / 6.0
+    return (
+        s * s * s / 6.0,
+        (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0,
+        (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
+        t2 * t / 6.0,
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -283,6 +290,7 @@ def workspace_size(hx, hy):
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
     return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8 + (2 * hy + 3) * (2 * hx + 1) + n
+
 
 # reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
 _FAST = {"reassoc", "contract", "nsz"}
@@ -509,7 +517,13 @@ def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             status = ST_SINGULAR
             max_iter = 0
     # second stage (IC, bilinear): the template smoothed like the resampled search patch at the converged warp
-    smooth2 = (not forward) and mode == INTERP_BILINEAR and cfg[CFG_MATCHED_SMOOTHING] != 0.0 and tu == np.floor(tu) and tv == np.floor(tv)
+    smooth2 = (
+        (not forward)
+        and mode == INTERP_BILINEAR
+        and cfg[CFG_MATCHED_SMOOTHING] != 0.0
+        and tu == np.floor(tu)
+        and tv == np.floor(tv)
+    )
     Fr = F  # template values of the residuals
     stage = 0
     # the first stage only brings the warp near the optimum of the second (25x the convergence thresholds:

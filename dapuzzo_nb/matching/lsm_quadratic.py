@@ -907,8 +907,6 @@ def ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws):
     return status
 
 
-
-
 @njit(cache=True, nogil=True)
 def _quadratic_ic(template, search, tu, tv, init, cfg, epi, out, out_quad, ws):
     """Inverse compositional quadratic LSM (IC-GN2; Gao et al. 2015): :func:`ic_template` then
@@ -943,7 +941,9 @@ def lsm_point_quadratic_ws(template, search, tu, tv, init, cfg, epi, out, ws):
             out[k] = np.nan
         out[OUT_STATUS] = ST_INVALID
         return ST_INVALID
-    return lsm_point_quadratic_ws2(template, search, tu, tv, init, cfg, epi, out, ws[core : core + N_QUAD_OUT], ws[:core])
+    return lsm_point_quadratic_ws2(
+        template, search, tu, tv, init, cfg, epi, out, ws[core : core + N_QUAD_OUT], ws[:core]
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -1008,12 +1008,15 @@ def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
 def _ol_lsm_match(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
     k = _kind_of(kind)
     if k == KIND_QUADRATIC_IC:
+
         def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
             return ic_match(search, init, init_quad, cfg, epi, out, out_quad, ws)
     elif k == KIND_QUADRATIC_FORWARD:
+
         def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
             return _quadratic_forward(template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws)
     elif k == KIND_AFFINE:
+
         def impl(kind, template, search, tu, tv, init, init_quad, cfg, epi, out, out_quad, ws):
             for q in range(N_QUAD_OUT):
                 out_quad[q] = 0.0
@@ -1032,7 +1035,9 @@ def _match_serial(kind, template, search, tpts, init, init_quad, cfg, epi, out, 
         if st != ST_ACCEPTED:
             fail_out(out[k], out_quad[k], st)
             continue
-        lsm_match(kind, template, search, tpts[k, 0], tpts[k, 1], init[k], init_quad[k], cfg, epi[k], out[k], out_quad[k], ws)
+        lsm_match(
+            kind, template, search, tpts[k, 0], tpts[k, 1], init[k], init_quad[k], cfg, epi[k], out[k], out_quad[k], ws
+        )
 
 
 @njit(cache=True, nogil=True)
@@ -1052,11 +1057,25 @@ def _serial_affine(template, search, tpts, init, init_quad, cfg, epi, out, out_q
 
 #: kernel kind → serial matcher (template, search, tpts, init, init_quad, cfg, epi, out, out_quad): one point
 #: after the other (few points, e.g. seeds: compiles no parallel code and shares the kernel with the growing)
-MATCH_SERIAL = {KIND_QUADRATIC_IC: _serial_quadratic_ic, KIND_QUADRATIC_FORWARD: _serial_quadratic_forward, KIND_AFFINE: _serial_affine}
+MATCH_SERIAL = {
+    KIND_QUADRATIC_IC: _serial_quadratic_ic,
+    KIND_QUADRATIC_FORWARD: _serial_quadratic_forward,
+    KIND_AFFINE: _serial_affine,
+}
 
 
-def match_points_serial(template_image, search_image, template_points, approx_points, *, params: LSMParams | None = None,
-                        interpolation: str = "bilinear", epipolar=None, warp: str = "quadratic", init_quadratic=None):
+def match_points_serial(
+    template_image,
+    search_image,
+    template_points,
+    approx_points,
+    *,
+    params: LSMParams | None = None,
+    interpolation: str = "bilinear",
+    epipolar=None,
+    warp: str = "quadratic",
+    init_quadratic=None,
+):
     """LSM of a few points (seeds) with the dense matcher's kernel; returns (LSMResult, (n, 6) a3 a4 a5 b3 b4 b5).
 
     Arguments as :func:`match_points_quadratic`; ``warp`` "affine" or "quadratic"; init_quadratic (n, 6) or None (0).
@@ -1071,7 +1090,11 @@ def match_points_serial(template_image, search_image, template_points, approx_po
     if not use_epi:
         cfg[K.CFG_EPI_WEIGHT] = 0.0
     n = len(tp)
-    iq = np.zeros((n, N_QUAD_OUT)) if init_quadratic is None else np.ascontiguousarray(init_quadratic, dtype=np.float64).reshape(n, N_QUAD_OUT)
+    iq = (
+        np.zeros((n, N_QUAD_OUT))
+        if init_quadratic is None
+        else np.ascontiguousarray(init_quadratic, dtype=np.float64).reshape(n, N_QUAD_OUT)
+    )
     out = np.empty((n, N_OUT))
     quad = np.empty((n, N_QUAD_OUT))
     if n:
@@ -1090,7 +1113,9 @@ def lsm_many_quadratic(template, search, tpts, init, cfg, epi, out, out_quad):
     for c in prange(n_chunks):
         ws = np.empty(size)
         for k in range(c * chunk, min(n, (c + 1) * chunk)):
-            lsm_point_quadratic_ws2(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], out_quad[k], ws)
+            lsm_point_quadratic_ws2(
+                template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], out_quad[k], ws
+            )
 
 
 # ---- Python entry point ----------------------------------------------------------------------
@@ -1135,7 +1160,14 @@ def match_points_quadratic(
         out_s = np.empty((n, N_OUT))
         quad_s = np.empty((n, N_QUAD_OUT))
         lsm_many_quadratic(
-            tmpl, srch, np.ascontiguousarray(tp[order]), np.ascontiguousarray(init[order]), cfg, np.ascontiguousarray(epi[order]), out_s, quad_s
+            tmpl,
+            srch,
+            np.ascontiguousarray(tp[order]),
+            np.ascontiguousarray(init[order]),
+            cfg,
+            np.ascontiguousarray(epi[order]),
+            out_s,
+            quad_s,
         )
         out[order] = out_s
         quad[order] = quad_s

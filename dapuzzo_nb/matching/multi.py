@@ -68,7 +68,9 @@ def match_multi(
     for i in range(k):
         ap = _points(approx_points[i], f"approx_points[{i}]", len(tp))
         results.append(
-            match_points(template_image, search_images[i], tp, ap, params=params, interpolation=interpolation, epipolar=epis[i])
+            match_points(
+                template_image, search_images[i], tp, ap, params=params, interpolation=interpolation, epipolar=epis[i]
+            )
         )
     return MultiResult(
         points=np.stack([r.points for r in results]),
@@ -104,15 +106,34 @@ def match_multi_cameras(
     results, search_status = [], []
     for i in range(k):
         s = ncc_search_epipolar(
-            template_image, search_images[i], tp, template_camera, search_cameras[i], depth_range_mm, patch=search_patch, min_zncc=min_zncc
+            template_image,
+            search_images[i],
+            tp,
+            template_camera,
+            search_cameras[i],
+            depth_range_mm,
+            patch=search_patch,
+            min_zncc=min_zncc,
         )
         search_status.append(s.status)
         ok = s.found
         out = np.full(n, int(LSMStatus.SEARCH_FAILED), dtype=np.int32)
         res = None
         if ok.any():
-            epi = epipolar_lines(template_camera, search_cameras[i], tp[ok], depth_range_mm, near_points=s.points[ok]) if use_epipolar else None
-            res = match_points(template_image, search_images[i], tp[ok], s.points[ok], params=params, interpolation=interpolation, epipolar=epi)
+            epi = (
+                epipolar_lines(template_camera, search_cameras[i], tp[ok], depth_range_mm, near_points=s.points[ok])
+                if use_epipolar
+                else None
+            )
+            res = match_points(
+                template_image,
+                search_images[i],
+                tp[ok],
+                s.points[ok],
+                params=params,
+                interpolation=interpolation,
+                epipolar=epi,
+            )
             out[ok] = res.status
         results.append(_expand(res, ok, out))
     return MultiResult(
@@ -128,7 +149,9 @@ def _expand(res: LSMResult | None, mask: np.ndarray, status: np.ndarray) -> LSMR
     n = len(mask)
     vals = {}
     for name in ("points", "sigma0", "sigma_xy", "zncc", "affine", "radiometric", "epipolar_distance", "shift"):
-        shape = {"points": (n, 2), "sigma_xy": (n, 2), "affine": (n, 6), "radiometric": (n, 2), "shift": (n, 2)}.get(name, (n,))
+        shape = {"points": (n, 2), "sigma_xy": (n, 2), "affine": (n, 6), "radiometric": (n, 2), "shift": (n, 2)}.get(
+            name, (n,)
+        )
         a = np.full(shape, np.nan)
         if res is not None:
             a[mask] = getattr(res, name)

@@ -69,12 +69,21 @@ class DenseParams:
             v = getattr(self, name)
             if int(v) != v or v < 3 or int(v) % 2 == 0:
                 raise InputError(f"DenseParams.{name} = {v}: must be an odd integer >= 3 [px]")
-        for name in ("search_shift", "no_search_shift", "max_sigma0", "max_sigma_xy", "max_shift_xy", "max_shift_small"):
+        for name in (
+            "search_shift",
+            "no_search_shift",
+            "max_sigma0",
+            "max_sigma_xy",
+            "max_shift_xy",
+            "max_shift_small",
+        ):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"DenseParams.{name} = {v}: must be a finite number > 0")
         if self.no_search_shift > self.search_shift:
-            raise InputError(f"DenseParams.no_search_shift = {self.no_search_shift} must be <= search_shift = {self.search_shift}")
+            raise InputError(
+                f"DenseParams.no_search_shift = {self.no_search_shift} must be <= search_shift = {self.search_shift}"
+            )
         for name in ("voronoi", "grid_size"):
             v = getattr(self, name)
             if int(v) != v or v < 1:

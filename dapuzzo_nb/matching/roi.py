@@ -32,12 +32,20 @@ def polygon_mask(polygon_px, size_wh) -> np.ndarray:
     return inside.reshape(h, w)
 
 
-def overlap_mask(template_camera, search_cameras, depth_range_mm, margin_px: float = 8.0, n_depths: int = 3, step_px: int = 4,
-                 require: str = "all") -> np.ndarray:
+def overlap_mask(
+    template_camera,
+    search_cameras,
+    depth_range_mm,
+    margin_px: float = 8.0,
+    n_depths: int = 3,
+    step_px: int = 4,
+    require: str = "all",
+) -> np.ndarray:
     """(h, w) bool: template pixels whose ray, at every sampled depth of ``depth_range_mm`` along the
     template viewing direction, projects inside every search image (``margin_px`` from its border).
 
-    ``require="any"``: at some sampled depth instead of at every one. Evaluated on a ``step_px`` raster and expanded to full resolution (nearest raster node).
+    ``require="any"``: at some sampled depth instead of at every one. Evaluated on a ``step_px`` raster and expanded
+    to full resolution (nearest raster node).
     """
     near, far = map(float, depth_range_mm)
     if not (0 < near < far) or not np.isfinite(far):

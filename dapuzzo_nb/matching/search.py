@@ -166,8 +166,24 @@ def _box_parallel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc,
     """:func:`_box_range` over all points, chunks in parallel."""
     n = tpts.shape[0]
     for c in prange((n + _CHUNK - 1) // _CHUNK):
-        _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st,
-                   c * _CHUNK, min(n, (c + 1) * _CHUNK))
+        _box_range(
+            tmpl,
+            srch,
+            tpts,
+            centres,
+            hx,
+            hy,
+            sx,
+            sy,
+            stx,
+            sty,
+            min_zncc,
+            out_pts,
+            out_z,
+            out_st,
+            c * _CHUNK,
+            min(n, (c + 1) * _CHUNK),
+        )
 
 
 @njit(cache=True, nogil=True)
@@ -219,7 +235,9 @@ def _path_parallel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, ou
     """:func:`_path_range` over all points, chunks in parallel."""
     n = tpts.shape[0]
     for c in prange((n + _CHUNK - 1) // _CHUNK):
-        _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, c * _CHUNK, min(n, (c + 1) * _CHUNK))
+        _path_range(
+            tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, c * _CHUNK, min(n, (c + 1) * _CHUNK)
+        )
 
 
 def _image(img, name):
@@ -288,7 +306,10 @@ def epipolar_paths(template_camera, search_camera, template_points, depth_range_
     def curves(m):
         # uniform in inverse depth: image spacing along the curve is then nearly uniform
         inv = np.linspace(1.0 / near, 1.0 / far, m)
-        pts = template_camera.projection_centre_mm[None, None, :] + ((1.0 / inv)[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+        pts = (
+            template_camera.projection_centre_mm[None, None, :]
+            + ((1.0 / inv)[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+        )
         return search_camera.project(pts.reshape(-1, 3)).reshape(len(tp), m, 2)
 
     c = curves(16)

@@ -51,8 +51,17 @@ class SeedMatches:
 
     def subset(self, mask) -> SeedMatches:
         m = np.asarray(mask, bool)
-        return SeedMatches(self.template[m], self.points[:, m], self.out[m], self.status[:, m], self.accepted[m],
-                           self.depth_mm[m], self.residual_px[m], self.mode, None if self.quadratic is None else self.quadratic[m])
+        return SeedMatches(
+            self.template[m],
+            self.points[:, m],
+            self.out[m],
+            self.status[:, m],
+            self.accepted[m],
+            self.depth_mm[m],
+            self.residual_px[m],
+            self.mode,
+            None if self.quadratic is None else self.quadratic[m],
+        )
 
 
 def convergence_depth_mm(template_camera, search_cameras) -> float:
@@ -83,7 +92,9 @@ def default_depth_range_mm(template_camera, search_cameras, factor: float = 0.5)
     return (d0 * (1.0 - factor), d0 * (1.0 + factor))
 
 
-def automatic_seed_candidates(template_image, *, n_seeds: int = 40, mask=None, border: int = 12, min_distance_px: float | None = None) -> np.ndarray:
+def automatic_seed_candidates(
+    template_image, *, n_seeds: int = 40, mask=None, border: int = 12, min_distance_px: float | None = None
+) -> np.ndarray:
     """Förstner points (m, 2) [px] spread over the template (at most one per cell of a grid of ≈ n_seeds cells)."""
     from dapuzzo_nb.imaging.interest import forstner_points, refine_corners
 
@@ -186,11 +197,20 @@ def match_seeds(
         todo = ~np.isfinite(approx).all(axis=1)
         if todo.any():
             if has_cams:
-                s = ncc_search_epipolar(tmpl, img, tp[todo], template_camera, search_cameras[j], depth_range_mm,
-                                        patch=params.patch_size, min_zncc=min_zncc)
+                s = ncc_search_epipolar(
+                    tmpl,
+                    img,
+                    tp[todo],
+                    template_camera,
+                    search_cameras[j],
+                    depth_range_mm,
+                    patch=params.patch_size,
+                    min_zncc=min_zncc,
+                )
             else:
-                s = ncc_search_box(tmpl, img, tp[todo], tp[todo], patch=params.patch_size, search_size=box,
-                                   step=2, min_zncc=min_zncc)
+                s = ncc_search_box(
+                    tmpl, img, tp[todo], tp[todo], patch=params.patch_size, search_size=box, step=2, min_zncc=min_zncc
+                )
             a = np.full((int(todo.sum()), 2), np.nan)
             a[s.found] = s.points[s.found]
             approx[todo] = a
@@ -201,19 +221,37 @@ def match_seeds(
         epi = None
         if has_cams and params.use_epipolar:
             try:
-                epi = epipolar_lines(template_camera, search_cameras[j], tp[idx], depth_range_mm, near_points=approx[idx])
+                epi = epipolar_lines(
+                    template_camera, search_cameras[j], tp[idx], depth_range_mm, near_points=approx[idx]
+                )
             except InputError:
                 epi = None
         # the dense matcher's own kernel (shape function params.warp), one point after the other: no other
         # LSM kernel is compiled for the few seeds
-        r, q = match_points_serial(tmpl, img, tp[idx], approx[idx], params=lsm, interpolation=params.interpolation, epipolar=epi,
-                                   warp=params.warp)
+        r, q = match_points_serial(
+            tmpl,
+            img,
+            tp[idx],
+            approx[idx],
+            params=lsm,
+            interpolation=params.interpolation,
+            epipolar=epi,
+            warp=params.warp,
+        )
         st = r.status.copy()
         res = _out_rows(r)
         if params.bigger_patch and (st != 0).any():
             bad = np.nonzero(st != 0)[0]
-            r2, q2 = match_points_serial(tmpl, img, tp[idx[bad]], approx[idx[bad]], params=lsm_big, interpolation=params.interpolation,
-                                         epipolar=None if epi is None else epi[bad], warp=params.warp)
+            r2, q2 = match_points_serial(
+                tmpl,
+                img,
+                tp[idx[bad]],
+                approx[idx[bad]],
+                params=lsm_big,
+                interpolation=params.interpolation,
+                epipolar=None if epi is None else epi[bad],
+                warp=params.warp,
+            )
             res[bad] = _out_rows(r2)
             st[bad] = r2.status
             q[bad] = q2
@@ -233,7 +271,9 @@ def match_seeds(
             okj = status[j] == 0
             uv[okj, j + 1] = out[okj, j][:, [K.OUT_U, K.OUT_V]]
         sel = np.nonzero(accepted)[0]
-        inter = forward_intersection([template_camera, *search_cameras], uv[sel], 1.0, variance="a-priori", blunder_mm=None)
+        inter = forward_intersection(
+            [template_camera, *search_cameras], uv[sel], 1.0, variance="a-priori", blunder_mm=None
+        )
         rmax = np.nanmax(np.abs(inter.residuals_px), axis=(1, 2))
         good = np.isfinite(inter.xyz).all(axis=1) & (inter.status == 0)
         resid[sel] = rmax
@@ -268,4 +308,11 @@ def _out_rows(r) -> np.ndarray:
     return o
 
 
-__all__ = ["SeedMatches", "SEED_MODES", "match_seeds", "automatic_seed_candidates", "default_depth_range_mm", "convergence_depth_mm"]
+__all__ = [
+    "SeedMatches",
+    "SEED_MODES",
+    "match_seeds",
+    "automatic_seed_candidates",
+    "default_depth_range_mm",
+    "convergence_depth_mm",
+]

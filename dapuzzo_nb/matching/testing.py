@@ -110,7 +110,15 @@ class SpecklePattern:
             m = np.asarray(affine[0], float).reshape(2, 2)
             t = np.asarray(affine[1], float).reshape(2)
         img, gu, gv = _render_blobs(
-            int(h), int(w), self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, m, t, self.base
+            int(h),
+            int(w),
+            self.centres[:, 0].copy(),
+            self.centres[:, 1].copy(),
+            self.amplitudes,
+            self.sigma_px,
+            m,
+            t,
+            self.base,
         )
         return (img, gu, gv) if gradients else img
 
@@ -130,8 +138,20 @@ class SpecklePattern:
         order = np.argsort(key, kind="stable")
         starts = np.searchsorted(key[order], np.arange(ncol * nrow + 1))
         return _render_at(
-            X, Y, self.centres[:, 0].copy(), self.centres[:, 1].copy(), self.amplitudes, self.sigma_px, self.base,
-            cell, order, starts, ncol, nrow, x0, y0,
+            X,
+            Y,
+            self.centres[:, 0].copy(),
+            self.centres[:, 1].copy(),
+            self.amplitudes,
+            self.sigma_px,
+            self.base,
+            cell,
+            order,
+            starts,
+            ncol,
+            nrow,
+            x0,
+            y0,
         )
 
 
@@ -170,7 +190,9 @@ def shift_bound_px(grad, points, half: int, noise: float) -> np.ndarray:
     return out
 
 
-def render_plane_view(pattern: SpecklePattern, camera, plane_point_mm, plane_u_mm, plane_v_mm, px_per_mm: float) -> np.ndarray:
+def render_plane_view(
+    pattern: SpecklePattern, camera, plane_point_mm, plane_u_mm, plane_v_mm, px_per_mm: float
+) -> np.ndarray:
     """Exact image of a speckle-textured plane seen by ``camera`` (distortion included via its rays).
 
     The plane is X = P + s·eu + t·ev [mm] (eu, ev orthonormal); the pattern coordinate of (s, t) is
@@ -200,7 +222,14 @@ def _grid_points(size: int, step: int, margin: int) -> np.ndarray:
     return np.column_stack([uu.ravel(), vv.ravel()])
 
 
-def bias_curve(pattern: SpecklePattern, size=160, fractions=None, interpolations=("bilinear", "bicubic", "bspline3"), params=None, step=16):
+def bias_curve(
+    pattern: SpecklePattern,
+    size=160,
+    fractions=None,
+    interpolations=("bilinear", "bicubic", "bspline3"),
+    params=None,
+    step=16,
+):
     """Mean matching error [px] vs sub-pixel shift (noise-free, exact pair): dict interp -> (m, 2).
 
     The search image is the pattern shifted by (2 + f, -1 + f/2) for each fraction f in ``fractions``.
@@ -222,7 +251,15 @@ def bias_curve(pattern: SpecklePattern, size=160, fractions=None, interpolations
     return fr, out
 
 
-def precision_study(pattern: SpecklePattern, noises=(0.5, 1.0, 2.0, 4.0), params_sets=None, size=160, n_real=2, seed=0, interpolation="bilinear"):
+def precision_study(
+    pattern: SpecklePattern,
+    noises=(0.5, 1.0, 2.0, 4.0),
+    params_sets=None,
+    size=160,
+    n_real=2,
+    seed=0,
+    interpolation="bilinear",
+):
     """Empirical std of u [px] vs the Cramér-Rao bound and the reported σ̂u, per noise level and parameter set.
 
     Integer shift (3, -2), approximations within ±1 px, noise in both images. Returns a list of dicts
@@ -248,7 +285,14 @@ def precision_study(pattern: SpecklePattern, noises=(0.5, 1.0, 2.0, 4.0), params
                 rng = np.random.default_rng(seed + 1000 * r + int(noise * 100))
                 T = T0 + rng.normal(0, noise, T0.shape)
                 S = S0 + rng.normal(0, noise, S0.shape)
-                res = match_points(T, S, tp, tp + t + rng.uniform(-1, 1, tp.shape), params=p.replace(max_sigma_xy=10.0), interpolation=interpolation)
+                res = match_points(
+                    T,
+                    S,
+                    tp,
+                    tp + t + rng.uniform(-1, 1, tp.shape),
+                    params=p.replace(max_sigma_xy=10.0),
+                    interpolation=interpolation,
+                )
                 ok = res.accepted
                 errs.append(res.points[ok, 0] - (tp[ok, 0] + t[0]))
                 sig.append(res.sigma_xy[ok, 0])
@@ -256,8 +300,12 @@ def precision_study(pattern: SpecklePattern, noises=(0.5, 1.0, 2.0, 4.0), params
             e = np.concatenate(errs)
             rows.append(
                 dict(
-                    noise=noise, params=name, empirical_std_px=float(e.std()), bound_px=float(np.sqrt(np.mean(crb**2))),
-                    mean_sigma_px=float(np.sqrt(np.mean(np.concatenate(sig) ** 2))), accepted=float(np.mean(acc)),
+                    noise=noise,
+                    params=name,
+                    empirical_std_px=float(e.std()),
+                    bound_px=float(np.sqrt(np.mean(crb**2))),
+                    mean_sigma_px=float(np.sqrt(np.mean(np.concatenate(sig) ** 2))),
+                    accepted=float(np.mean(acc)),
                 )
             )
     return rows
@@ -285,8 +333,15 @@ def affine_bound_px(image, grad_u, grad_v, points, half: int, noise: float, radi
     return out
 
 
-def translation_study(pattern: SpecklePattern, size: int = 240, shift=(3.37, -2.61), noise: float = 2.0, n_points: int = 3000,
-                      seed: int = 0, with_lk: bool = True) -> list[dict]:
+def translation_study(
+    pattern: SpecklePattern,
+    size: int = 240,
+    shift=(3.37, -2.61),
+    noise: float = 2.0,
+    n_points: int = 3000,
+    seed: int = 0,
+    with_lk: bool = True,
+) -> list[dict]:
     """Pure sub-pixel translation, bilinear resampling: 8-parameter LSM without / with matched smoothing,
     the shift-only model, the cubic B-spline and (``with_lk``) OpenCV's LK with the same 13 × 13 window.
 
@@ -320,22 +375,43 @@ def translation_study(pattern: SpecklePattern, size: int = 240, shift=(3.37, -2.
         e = (r.points - truth)[r.accepted]
         r0 = match_points(T0.astype(float), S0.astype(float), tp, approx, params=p, interpolation=interp)
         e0 = (r0.points - truth)[r0.accepted]
-        rows.append(dict(method=name, rms_px=float(np.sqrt(np.mean(e**2))), mean_error_u_px=float(e[:, 0].mean()),
-                         noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))), accepted=float(r.accepted.mean())))
+        rows.append(
+            dict(
+                method=name,
+                rms_px=float(np.sqrt(np.mean(e**2))),
+                mean_error_u_px=float(e[:, 0].mean()),
+                noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))),
+                accepted=float(r.accepted.mean()),
+            )
+        )
     if with_lk:
         import cv2
 
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
 
         def lk(a, b):
-            nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, tp.astype(np.float32).reshape(-1, 1, 2), approx.astype(np.float32).reshape(-1, 1, 2),
-                                                  winSize=(13, 13), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(
+                a,
+                b,
+                tp.astype(np.float32).reshape(-1, 1, 2),
+                approx.astype(np.float32).reshape(-1, 1, 2),
+                winSize=(13, 13),
+                maxLevel=0,
+                criteria=crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
             ok = st.ravel() == 1
             return nxt.reshape(-1, 2)[ok].astype(float) - truth[ok], ok
 
         e, ok = lk(T8, S8)
         e0, _ = lk(T0, S0)
-        rows.append(dict(method="OpenCV LK, 13 x 13 (shift only, bilinear)", rms_px=float(np.sqrt(np.mean(e**2))),
-                         mean_error_u_px=float(e[:, 0].mean()), noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))),
-                         accepted=float(ok.mean())))
+        rows.append(
+            dict(
+                method="OpenCV LK, 13 x 13 (shift only, bilinear)",
+                rms_px=float(np.sqrt(np.mean(e**2))),
+                mean_error_u_px=float(e[:, 0].mean()),
+                noise_free_scatter_px=float(np.sqrt(np.mean((e0 - e0.mean(axis=0)) ** 2))),
+                accepted=float(ok.mean()),
+            )
+        )
     return rows

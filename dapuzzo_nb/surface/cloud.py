@@ -206,7 +206,7 @@ def colour_from_image(image, pixels_px) -> np.ndarray:
     f = img.astype(np.float64)
     if f.ndim == 3:
         fx, fy = fx[:, None], fy[:, None]
-    val = (f[i0, j0] * (1 - fx) * (1 - fy) + f[i0, j1] * fx * (1 - fy) + f[i1, j0] * (1 - fx) * fy + f[i1, j1] * fx * fy)
+    val = f[i0, j0] * (1 - fx) * (1 - fy) + f[i0, j1] * fx * (1 - fy) + f[i1, j0] * (1 - fx) * fy + f[i1, j1] * fx * fy
     return np.clip(np.rint(val), 0, 255).astype(np.uint8)
 
 
@@ -228,7 +228,9 @@ def cloud_from_intersection(
     ip = np.asarray(image_points_px, dtype=np.float64)
     n = len(inter)
     if ip.shape != (n, len(inter.camera_names), 2):
-        raise InputError(f"cloud_from_intersection: 'image_points_px' must have shape {(n, len(inter.camera_names), 2)}")
+        raise InputError(
+            f"cloud_from_intersection: 'image_points_px' must have shape {(n, len(inter.camera_names), 2)}"
+        )
     if keep == "ok":
         mask = inter.status == IntersectionStatus.OK
     elif keep == "ok+blunder":

@@ -27,8 +27,9 @@ __all__ = ["observations_from_matches", "cloud_from_matches"]
 _ACCEPTED = 0  # dapuzzo_nb.matching.status.LSMStatus.ACCEPTED
 
 
-def observations_from_matches(template_points_px, multi, *, template_sigma_px=None, split_noise: bool = True,
-                              min_sigma_px: float = 0.005):
+def observations_from_matches(
+    template_points_px, multi, *, template_sigma_px=None, split_noise: bool = True, min_sigma_px: float = 0.005
+):
     """(image_points (n, 1+k, 2), sigma_px (n, 1+k, 2)) with the template first, NaN where not accepted.
 
     multi: a :class:`~dapuzzo_nb.matching.multi.MultiResult` (points (k, n, 2), status (k, n),
@@ -59,7 +60,9 @@ def observations_from_matches(template_points_px, multi, *, template_sigma_px=No
     if template_sigma_px is None:
         with np.errstate(invalid="ignore"):
             seen = np.isfinite(sig[:, 1:, 0])
-            mean = np.where(seen.any(axis=1), np.nansum(sig[:, 1:], axis=(1, 2)) / np.maximum(2 * seen.sum(axis=1), 1), 1.0)
+            mean = np.where(
+                seen.any(axis=1), np.nansum(sig[:, 1:], axis=(1, 2)) / np.maximum(2 * seen.sum(axis=1), 1), 1.0
+            )
         sig[:, 0] = mean[:, None]
     else:
         if not float(template_sigma_px) > 0:
@@ -93,10 +96,14 @@ def cloud_from_matches(
     names = [c.name for c in cams]
     if len(set(names)) != len(names):
         raise InputError(f"cloud_from_matches: camera names must be unique, got {names}")
-    uv, sig = observations_from_matches(template_points_px, multi, template_sigma_px=template_sigma_px,
-                                        split_noise=split_noise)
+    uv, sig = observations_from_matches(
+        template_points_px, multi, template_sigma_px=template_sigma_px, split_noise=split_noise
+    )
     if uv.shape[1] != len(cams):
-        raise InputError(f"cloud_from_matches: {uv.shape[1] - 1} search images matched but {len(search_cameras)} search cameras given")
+        raise InputError(
+            f"cloud_from_matches: {uv.shape[1] - 1} search images matched but {len(search_cameras)} search "
+            "cameras given"
+        )
     inter = forward_intersection(cams, uv, sig, variance=variance, blunder_mm=blunder_mm, **intersection_kw)
     diag = {}
     for j, cam in enumerate(search_cameras):
@@ -111,7 +118,9 @@ def cloud_from_matches(
     if template_image is not None:
         img = np.asarray(template_image)
         if (img.shape[1], img.shape[0]) != tuple(template_camera.size):
-            raise InputError(f"cloud_from_matches: template image {img.shape[1]}x{img.shape[0]} differs from camera "
-                             f"{template_camera.name!r} size {template_camera.size}")
+            raise InputError(
+                f"cloud_from_matches: template image {img.shape[1]}x{img.shape[0]} differs from camera "
+                f"{template_camera.name!r} size {template_camera.size}"
+            )
         colour = colour_from_image(img, uv[:, 0])
     return cloud_from_intersection(inter, uv, colour=colour, diagnostics=diag, keep=keep), inter

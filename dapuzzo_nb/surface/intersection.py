@@ -128,8 +128,28 @@ def _inv3_sym(a, inv):
 
 
 @njit(cache=True, nogil=True)
-def _intersect_kernel(cams, uv, sig, cos_max, max_iter, tol_mm, a_posteriori, blunder_mm, max_res_px,
-                      xyz, cov, res, s0, nr, status, ang, dirs, seen, mat, vec):
+def _intersect_kernel(
+    cams,
+    uv,
+    sig,
+    cos_max,
+    max_iter,
+    tol_mm,
+    a_posteriori,
+    blunder_mm,
+    max_res_px,
+    xyz,
+    cov,
+    res,
+    s0,
+    nr,
+    status,
+    ang,
+    dirs,
+    seen,
+    mat,
+    vec,
+):
     """Kernel of :func:`forward_intersection`; sig (n, k, 2) σ [px]; cos_max = cos(min angle).
 
     Fills xyz (n, 3) [mm], cov (n, 3, 3) [mm²], res (n, k, 2) [px], s0, nr, status, ang [deg] (NaN / 0 on entry);
@@ -276,7 +296,9 @@ def _sigma_array(sigma_px, n: int, k: int) -> np.ndarray:
     elif s.shape == (n, k):
         s = np.repeat(s[:, :, None], 2, axis=2)
     elif s.shape != (n, k, 2):
-        raise InputError(f"forward_intersection: 'sigma_px' must be a scalar, ({n}, {k}) or ({n}, {k}, 2); got {s.shape}")
+        raise InputError(
+            f"forward_intersection: 'sigma_px' must be a scalar, ({n}, {k}) or ({n}, {k}, 2); got {s.shape}"
+        )
     return np.ascontiguousarray(s)
 
 
@@ -311,7 +333,9 @@ def forward_intersection(
     if uv.ndim == 2 and uv.shape == (k, 2):
         uv = uv[None]
     if uv.ndim != 3 or uv.shape[1:] != (k, 2):
-        raise InputError(f"forward_intersection: 'image_points_px' must have shape (n, {k}, 2) for {k} cameras; got {uv.shape}")
+        raise InputError(
+            f"forward_intersection: 'image_points_px' must have shape (n, {k}, 2) for {k} cameras; got {uv.shape}"
+        )
     uv = np.ascontiguousarray(uv)
     n = uv.shape[0]
     if np.isinf(uv).any():
@@ -338,9 +362,26 @@ def forward_intersection(
     status = np.zeros(n, dtype=np.int8)
     ang = np.full(n, np.nan)
     _intersect_kernel(
-        packed, uv, sig, float(np.cos(np.radians(min_angle_deg))), int(max_iter), float(tol_mm),
-        variance == "a-posteriori", bl, mr, xyz, cov, res, s0, nr, status, ang,
-        np.empty((k, 3)), np.empty(k, dtype=np.bool_), np.empty((4, 3, 3)), np.empty((3, 3)),
+        packed,
+        uv,
+        sig,
+        float(np.cos(np.radians(min_angle_deg))),
+        int(max_iter),
+        float(tol_mm),
+        variance == "a-posteriori",
+        bl,
+        mr,
+        xyz,
+        cov,
+        res,
+        s0,
+        nr,
+        status,
+        ang,
+        np.empty((k, 3)),
+        np.empty(k, dtype=np.bool_),
+        np.empty((4, 3, 3)),
+        np.empty((3, 3)),
     )
     if variance == "pooled":
         # one variance factor for the whole point set (the adjustment's σ̂0², pooled over every point's

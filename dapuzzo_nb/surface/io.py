@@ -27,13 +27,33 @@ from dapuzzo_nb.errors import InputError
 
 from .cloud import COV_NAMES, PointCloud, cov_from_columns, cov_to_columns
 
-__all__ = ["write_point_cloud", "read_point_cloud", "write_ply", "read_ply", "write_csv", "read_csv", "PointCloudWriter"]
+__all__ = [
+    "write_point_cloud",
+    "read_point_cloud",
+    "write_ply",
+    "read_ply",
+    "write_csv",
+    "read_csv",
+    "PointCloudWriter",
+]
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 _META_TAG = "dapuzzo_nb"
 
@@ -109,8 +129,12 @@ def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
         meta["diagnostics"][pname] = {"name": key, "bool": bool(val.dtype == bool)}
         fields.append((pname, ptype, ntype, val))
     fmt = "binary_little_endian" if binary else "ascii"
-    header = ["ply", f"format {fmt} 1.0", f"comment {_META_TAG} {json.dumps(meta, ensure_ascii=True)}",
-              f"element vertex {n}"]
+    header = [
+        "ply",
+        f"format {fmt} 1.0",
+        f"comment {_META_TAG} {json.dumps(meta, ensure_ascii=True)}",
+        f"element vertex {n}",
+    ]
     header += [f"property {t} {name}" for name, t, _, _ in fields]
     header.append("end_header")
     arr = np.empty(n, dtype=[(name, "<" + nt) for name, _, nt, _ in fields])
@@ -236,7 +260,9 @@ def _cloud_from_columns(path: Path, data: dict, meta: dict) -> PointCloud:
     meta_cams = meta.get("cameras", [])
     if meta_cams and all(f"u_{j}" in data and f"v_{j}" in data for j in range(len(meta_cams))):
         cams = tuple(meta_cams)
-        image_points = np.stack([np.column_stack([data.pop(f"u_{j}"), data.pop(f"v_{j}")]) for j in range(len(cams))], 1)
+        image_points = np.stack(
+            [np.column_stack([data.pop(f"u_{j}"), data.pop(f"v_{j}")]) for j in range(len(cams))], 1
+        )
     else:
         found = [k[2:] for k in data if k.startswith("u_") and "v_" + k[2:] in data]
         if found:
@@ -255,8 +281,15 @@ def _cloud_from_columns(path: Path, data: dict, meta: dict) -> PointCloud:
         if np.issubdtype(colour.dtype, np.floating) and colour.size and np.nanmax(colour) <= 1.0:
             colour = colour * 255.0  # some tools write colours as floats in [0, 1]
     try:
-        return PointCloud(xyz=xyz, sigma=sigma, cov=cov, colour=colour, image_points=image_points,
-                          camera_names=cams, diagnostics=diagnostics)
+        return PointCloud(
+            xyz=xyz,
+            sigma=sigma,
+            cov=cov,
+            colour=colour,
+            image_points=image_points,
+            camera_names=cams,
+            diagnostics=diagnostics,
+        )
     except InputError as e:
         raise InputError(f"{path}: {e}") from None
 
@@ -296,7 +329,9 @@ def read_csv(path) -> PointCloud:
     except ValueError:
         headerless = False
     try:
-        df = pd.read_csv(path, sep=sep, comment="#", header=None if headerless else 0, engine="c" if sep != r"\s+" else "python")
+        df = pd.read_csv(
+            path, sep=sep, comment="#", header=None if headerless else 0, engine="c" if sep != r"\s+" else "python"
+        )
     except (pd.errors.ParserError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: corrupt CSV point cloud: {e}") from None
     if len(df) == 0:
@@ -360,7 +395,9 @@ class PointCloudWriter:
             cut, count = nxt + 1, count + 1
         with open(self.path, "r+b") as f:
             f.truncate(cut)
-        self.index_path.write_text("".join(json.dumps({"chunk": c, "rows": r}) + "\n" for c, r in entries), encoding="utf-8")
+        self.index_path.write_text(
+            "".join(json.dumps({"chunk": c, "rows": r}) + "\n" for c, r in entries), encoding="utf-8"
+        )
         self._done = [c for c, _ in entries]
         self._rows = total
 

@@ -156,9 +156,7 @@ def write_obj(path, mesh: Mesh, texture_image=None) -> Path:
         mtl = path.with_suffix(".mtl")
         png = path.with_name(path.stem + "_texture.png")
         _write_png(png, tex)
-        mtl.write_text(
-            "newmtl template\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\n" f"map_Kd {png.name}\n", encoding="utf-8"
-        )
+        mtl.write_text(f"newmtl template\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n", encoding="utf-8")
         lines.append(f"mtllib {mtl.name}")
     lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in mesh.vertices]
     lines += [f"vt {s:.17g} {t:.17g}" for s, t in mesh.uv]

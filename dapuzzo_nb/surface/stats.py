@@ -2,7 +2,8 @@
 
 For each cloud: number of points, mean / standard deviation / maximum of the Helmert point error σ
 [mm], the same over the points with σ ≤ ``blunder_mm`` (1.5 mm in table 6.1, 4.0 mm in table 7.2),
-and the number of blunders σ > ``blunder_mm``. Standard deviations are sample values (ddof = 1, 0 for a single point), as
+and the number of blunders σ > ``blunder_mm``. Standard deviations are sample values (ddof = 1, 0 for a single
+point), as
 ``dapuzzo_nb.compare.stats``.
 Where a cloud has no blunders the thesis prints "-"; here the numbers are given (equal to the
 all-points ones) and the blunder count is 0.
@@ -25,8 +26,16 @@ def _names(blunder_mm: float, columns: str) -> list[str]:
     if columns == "thesis":
         return ["points", "σ̄", "std.dev.", "max σ", f"σ̄<{b}", f"std.dev.<{b}", f"max σ<{b}", "- pt"]
     if columns == "data":  # as data/thesis/table_6.1.csv (dapuzzo_nb.thesis_tables)
-        return ["points", "sigma_mean_mm", "sigma_std_mm", "sigma_max_mm", f"sigma_mean_lt{b}_mm",
-                f"sigma_std_lt{b}_mm", f"sigma_max_lt{b}_mm", "blunders"]
+        return [
+            "points",
+            "sigma_mean_mm",
+            "sigma_std_mm",
+            "sigma_max_mm",
+            f"sigma_mean_lt{b}_mm",
+            f"sigma_std_lt{b}_mm",
+            f"sigma_max_lt{b}_mm",
+            "blunders",
+        ]
     raise InputError(f"precision_table: 'columns' must be 'thesis' or 'data', not {columns!r}")
 
 
@@ -43,13 +52,21 @@ def precision_row(sigma_mm, blunder_mm: float = 1.5) -> tuple:
         return float(a.std(ddof=1)) if a.size > 1 else 0.0
 
     nan = float("nan")  # every point a blunder: the "below the threshold" columns stay empty (thesis: "-")
-    return (int(s.size), float(s.mean()), sd(s), float(s.max()),
-            float(good.mean()) if good.size else nan, sd(good) if good.size else nan,
-            float(good.max()) if good.size else nan, int(s.size - good.size))
+    return (
+        int(s.size),
+        float(s.mean()),
+        sd(s),
+        float(s.max()),
+        float(good.mean()) if good.size else nan,
+        sd(good) if good.size else nan,
+        float(good.max()) if good.size else nan,
+        int(s.size - good.size),
+    )
 
 
-def precision_table(clouds_by_label: dict, blunder_mm: float = 1.5, *, columns: str = "thesis",
-                    decimals: int | None = None) -> pd.DataFrame:
+def precision_table(
+    clouds_by_label: dict, blunder_mm: float = 1.5, *, columns: str = "thesis", decimals: int | None = None
+) -> pd.DataFrame:
     """Table 6.1 for clouds by label (e.g. {"1 pixel": cloud, "2 pixels": sigma_array}), one row each.
 
     Values are :class:`PointCloud` (its ``sigma``) or arrays of σ [mm]. ``columns="thesis"`` gives the

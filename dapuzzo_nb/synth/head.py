@@ -354,8 +354,9 @@ def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, 
     t0, t1 = _sphere_entry(shape, hx, hy, hz, ex, ey, ez)
     if t1 < tmin or t0 > tmax or t1 < t0:
         return -1.0, 0
-    return _march(shape, bumps, hx, hy, hz, ex, ey, ez, max(t0, tmin), min(t1, tmax), min_step, rec_t, rec_f, 0,
-                  1e-8, any_hit)
+    return _march(
+        shape, bumps, hx, hy, hz, ex, ey, ez, max(t0, tmin), min(t1, tmax), min_step, rec_t, rec_f, 0, 1e-8, any_hit
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -371,8 +372,30 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
 
 
 @njit(cache=True, nogil=True)
-def cast_ray_guided(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f, nrec, rox, roy, roz,
-                    rdx, rdy, rdz, tol=1e-8, any_hit=False):
+def cast_ray_guided(
+    shape,
+    bumps,
+    ox,
+    oy,
+    oz,
+    dx,
+    dy,
+    dz,
+    tmin,
+    tmax,
+    min_step,
+    rec_t,
+    rec_f,
+    nrec,
+    rox,
+    roy,
+    roz,
+    rdx,
+    rdy,
+    rdz,
+    tol=1e-8,
+    any_hit=False,
+):
     """:func:`cast_ray` for a ray near a recorded reference ray (origin ro, direction rd).
 
     The reference's safe spheres, shrunk by the distance between the rays, prove the new ray free of

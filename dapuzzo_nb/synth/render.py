@@ -76,8 +76,15 @@ class RenderSettings:
 
         if not (1 <= int(self.supersampling) <= 8) or int(self.supersampling) != self.supersampling:
             bad("supersampling", "must be an integer in 1..8")
-        for name in ("blur_sigma_px", "noise_sigma_grey", "background_radiance", "projector_power",
-                     "ambient_with_projector", "ambient_without_projector", "skin_contrast"):
+        for name in (
+            "blur_sigma_px",
+            "noise_sigma_grey",
+            "background_radiance",
+            "projector_power",
+            "ambient_with_projector",
+            "ambient_without_projector",
+            "skin_contrast",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 bad(name, "must be a finite number >= 0")
@@ -161,9 +168,7 @@ def bicubic(img, u, v):
     for di in range(4):
         wy = wy0 if di == 0 else (wy1 if di == 1 else (wy2 if di == 2 else wy3))
         row = i - 1 + di
-        s += wy * (
-            wx0 * img[row, j - 1] + wx1 * img[row, j] + wx2 * img[row, j + 1] + wx3 * img[row, j + 2]
-        )
+        s += wy * (wx0 * img[row, j - 1] + wx1 * img[row, j] + wx2 * img[row, j + 1] + wx3 * img[row, j + 2])
     return s
 
 
@@ -228,8 +233,30 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, r
         ref[4] = ly
         ref[5] = lz
     elif mode == 2 and nrec > 0:
-        t = H.cast_ray_guided(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP], rec_t, rec_f, nrec,
-                              ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], 1e-8, True)
+        t = H.cast_ray_guided(
+            shape,
+            bumps,
+            ox,
+            oy,
+            oz,
+            lx,
+            ly,
+            lz,
+            0.0,
+            d,
+            q[Q_STEP],
+            rec_t,
+            rec_f,
+            nrec,
+            ref[0],
+            ref[1],
+            ref[2],
+            ref[3],
+            ref[4],
+            ref[5],
+            1e-8,
+            True,
+        )
     else:
         t = H.cast_ray(shape, bumps, ox, oy, oz, lx, ly, lz, 0.0, d, q[Q_STEP])
     if t >= 0.0:
@@ -252,8 +279,9 @@ def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rec_t, r
     lit = True
     n_out = 0
     if q[Q_HASP] > 0.5:
-        e, lit, n_out = _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, rec_f, nrec, mode,
-                                         ref)
+        e, lit, n_out = _projector_light(
+            shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, rec_f, nrec, mode, ref
+        )
         L += e
     return albedo * L, lit, nx, ny, nz, mx, my, mz, n_out
 
@@ -307,12 +335,47 @@ def _render_kernel(cam, shape, bumps, rest_bumps, proj, slide, waves, q, ns, rad
                     u = j - 0.5 + (b + 0.5) / ns
                     v = i - 0.5 + (a + 0.5) / ns
                     dx, dy, dz = CK.pixel_to_ray_point(cam, u, v, 1e-6)
-                    t = H.cast_ray_guided(shape, bumps, X0, Y0, Z0, dx, dy, dz, 0.0, 1e9, q[Q_STEP], rp_t, rp_f, npr,
-                                          X0, Y0, Z0, cdx, cdy, cdz, 1e-6, False)
+                    t = H.cast_ray_guided(
+                        shape,
+                        bumps,
+                        X0,
+                        Y0,
+                        Z0,
+                        dx,
+                        dy,
+                        dz,
+                        0.0,
+                        1e9,
+                        q[Q_STEP],
+                        rp_t,
+                        rp_f,
+                        npr,
+                        X0,
+                        Y0,
+                        Z0,
+                        cdx,
+                        cdy,
+                        cdz,
+                        1e-6,
+                        False,
+                    )
                     if t >= 0.0:
                         r, _, _, _, _, _, _, _, _ = _radiance(
-                            shape, bumps, rest_bumps, proj, slide, waves, q, X0 + t * dx, Y0 + t * dy, Z0 + t * dz,
-                            rs_t, rs_f, nsr, 2, ref
+                            shape,
+                            bumps,
+                            rest_bumps,
+                            proj,
+                            slide,
+                            waves,
+                            q,
+                            X0 + t * dx,
+                            Y0 + t * dy,
+                            Z0 + t * dz,
+                            rs_t,
+                            rs_f,
+                            nsr,
+                            2,
+                            ref,
                         )
                         acc += r
                     else:
@@ -357,7 +420,8 @@ def render_views(
     ``projector.size``; default :func:`slide_pattern` with ``seed``. seed: slide, skin texture and noise.
     frame: frame number, for the noise only (the slide and the skin stay the same through a sequence).
 
-    Returns a list of ``(image uint8 (h, w), truth)`` (float32 image if ``settings.quantize`` is False) with truth keys: ``xyz_mm`` (h, w, 3) float64, the
+    Returns a list of ``(image uint8 (h, w), truth)`` (float32 image if ``settings.quantize`` is False) with truth
+    keys: ``xyz_mm`` (h, w, 3) float64, the
     surface point seen at each pixel centre (NaN where ``hit`` is False); ``depth_mm`` (h, w) distance
     along the optical axis (NaN off the head); ``hit`` bool; ``visible`` bool (hit and lit: by the
     projector, or by room light without projection); ``normal`` (h, w, 3); ``material_mm`` (h, w, 3)
@@ -377,8 +441,10 @@ def render_views(
             pattern = slide_pattern(projector.size, settings.pattern_sigma_px, settings.pattern_contrast, seed)
         pattern = np.array(pattern, dtype=np.float64, order="C")  # writable: one numba signature
         if pattern.shape != (projector.size[1], projector.size[0]):
-            raise InputError(f"pattern shape {pattern.shape} differs from projector size (h, w) = "
-                             f"{(projector.size[1], projector.size[0])}")
+            raise InputError(
+                f"pattern shape {pattern.shape} differs from projector size (h, w) = "
+                f"{(projector.size[1], projector.size[0])}"
+            )
         if not np.isfinite(pattern).all():
             raise InputError("pattern contains non-finite values")
         proj = np.array(projector.packed())
@@ -400,8 +466,23 @@ def render_views(
         lit = np.empty((h, w), dtype=np.bool_)
         nrm = np.empty((h, w, 3))
         mat = np.empty((h, w, 3))
-        _render_kernel(np.array(cam.packed()), shape, bumps, rest_bumps, proj, pattern, waves, q,
-                       int(settings.supersampling), rad, xyz, hit, lit, nrm, mat)
+        _render_kernel(
+            np.array(cam.packed()),
+            shape,
+            bumps,
+            rest_bumps,
+            proj,
+            pattern,
+            waves,
+            q,
+            int(settings.supersampling),
+            rad,
+            xyz,
+            hit,
+            lit,
+            nrm,
+            mat,
+        )
         grey = settings.offset_grey + settings.gain_grey * rad
         if settings.blur_sigma_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), float(settings.blur_sigma_px), borderType=cv2.BORDER_REFLECT)
@@ -445,15 +526,22 @@ def view_summary(cameras, views, head: H.DummyHead):
         hit = tr["hit"]
         vv, uu = np.nonzero(hit)
         X = tr["xyz_mm"][hit]
-        row = {"camera": cam.name, "size": f"{cam.size[0]}x{cam.size[1]}", "head px": int(hit.sum()),
-               "visible px": int(tr["visible"].sum())}
+        row = {
+            "camera": cam.name,
+            "size": f"{cam.size[0]}x{cam.size[1]}",
+            "head px": int(hit.sum()),
+            "visible px": int(tr["visible"].sum()),
+        }
         if len(X):
-            row.update({
-                "depth min [mm]": float(np.nanmin(tr["depth_mm"])), "depth max [mm]": float(np.nanmax(tr["depth_mm"])),
-                "mean grey (head)": float(img[hit].mean()),
-                "max reproj. err [px]": float(np.abs(cam.project(X) - np.column_stack([uu, vv])).max()),
-                "max |d surface| [mm]": float(np.abs(head.signed_distance(X)).max()),
-            })
+            row.update(
+                {
+                    "depth min [mm]": float(np.nanmin(tr["depth_mm"])),
+                    "depth max [mm]": float(np.nanmax(tr["depth_mm"])),
+                    "mean grey (head)": float(img[hit].mean()),
+                    "max reproj. err [px]": float(np.abs(cam.project(X) - np.column_stack([uu, vv])).max()),
+                    "max |d surface| [mm]": float(np.abs(head.signed_distance(X)).max()),
+                }
+            )
         rows.append(row)
     return pd.DataFrame(rows).set_index("camera")
 

@@ -112,23 +112,40 @@ def write_dummy_head_session(
     ref, ids, T, true_pts = cmm_profiles(head.rest(), seed=seed, return_true_points=True)
     _write_csv(out / "reference" / "cmm_profiles.csv", ids, ref)
     _write_csv(truth / "cmm_profiles_object.csv", ids, true_pts)
-    (truth / "cmm_transform.json").write_text(json.dumps({
-        "reference_from_object": T.tolist(),
-        "description": "X_ref = R X_object + t as a 4x4 matrix; reference/cmm_profiles.csv is in the reference frame",
-        "noise_mm": 0.005, "n_profiles": 37, "n_points": int(len(ids)),
-    }, indent=1))
+    (truth / "cmm_transform.json").write_text(
+        json.dumps(
+            {
+                "reference_from_object": T.tolist(),
+                "description": "X_ref = R X_object + t as a 4x4 matrix; reference/cmm_profiles.csv is in the "
+                "reference frame",
+                "noise_mm": 0.005,
+                "n_profiles": 37,
+                "n_points": int(len(ids)),
+            },
+            indent=1,
+        )
+    )
     (truth / "head.json").write_text(head.rest().to_json())
-    (truth / "settings.json").write_text(json.dumps({
-        "render_settings": settings.to_dict(), **meta, "frames": frames,
-        "cameras": [c.name for c in cams],
-        "files": {
-            "xyz": "truth/<camera>/xyz_<frame>.npy float32 (h, w, 3) mm, NaN off the head",
-            "depth": "truth/<camera>/depth_<frame>.npy float32 (h, w) mm along the optical axis, NaN off the head",
-            "hit": "truth/<camera>/hit_<frame>.png 255 where the pixel centre's ray hits the head",
-            "visible": "truth/<camera>/visible_<frame>.png 255 where hit and lit",
-            "material": "truth/<camera>/material_<frame>.npy float32 (h, w, 3) rest-head point (tracking truth)",
-        },
-    }, indent=1))
+    (truth / "settings.json").write_text(
+        json.dumps(
+            {
+                "render_settings": settings.to_dict(),
+                **meta,
+                "frames": frames,
+                "cameras": [c.name for c in cams],
+                "files": {
+                    "xyz": "truth/<camera>/xyz_<frame>.npy float32 (h, w, 3) mm, NaN off the head",
+                    "depth": "truth/<camera>/depth_<frame>.npy float32 (h, w) mm along the optical axis, NaN "
+                    "off the head",
+                    "hit": "truth/<camera>/hit_<frame>.png 255 where the pixel centre's ray hits the head",
+                    "visible": "truth/<camera>/visible_<frame>.png 255 where hit and lit",
+                    "material": "truth/<camera>/material_<frame>.npy float32 (h, w, 3) rest-head point "
+                    "(tracking truth)",
+                },
+            },
+            indent=1,
+        )
+    )
 
     motions = []
     rng_frames = range(frames)
@@ -139,8 +156,14 @@ def write_dummy_head_session(
     for f in rng_frames:
         m = frame_motion(f, frames) if frames > 1 else frame_motion(0, 1)
         hf = head.rest().replace(mouth_open=m["mouth_open"]).with_pose(m["rotation"], m["translation_mm"])
-        motions.append({"frame": f, "rotation": np.asarray(m["rotation"]).tolist(),
-                        "translation_mm": np.asarray(m["translation_mm"]).tolist(), "mouth_open": m["mouth_open"]})
+        motions.append(
+            {
+                "frame": f,
+                "rotation": np.asarray(m["rotation"]).tolist(),
+                "translation_mm": np.asarray(m["translation_mm"]).tolist(),
+                "mouth_open": m["mouth_open"],
+            }
+        )
         views = render_views(cams, hf, settings, projector=proj, seed=seed, pattern=pattern, frame=f)
         for cam, (img, tr) in zip(cams, views):
             _save_png(out / "images" / cam.name / f"{f:06d}.png", img)
@@ -151,9 +174,15 @@ def write_dummy_head_session(
             _save_png(d / f"hit_{f:06d}.png", tr["hit"].astype(np.uint8) * 255)
             _save_png(d / f"visible_{f:06d}.png", tr["visible"].astype(np.uint8) * 255)
         # written after every frame: a stopped run keeps the frames done so far, described
-        (truth / "frames.json").write_text(json.dumps({
-            "description": "per frame: object point = rotation @ p_head + translation_mm; mouth_open 0..1",
-            "frames": motions}, indent=1))
+        (truth / "frames.json").write_text(
+            json.dumps(
+                {
+                    "description": "per frame: object point = rotation @ p_head + translation_mm; mouth_open 0..1",
+                    "frames": motions,
+                },
+                indent=1,
+            )
+        )
     return out
 
 

@@ -59,7 +59,13 @@ class ReferenceField:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(
-            {"id": self.ids, "X": self.xyz_mm[:, 0], "Y": self.xyz_mm[:, 1], "Z": self.xyz_mm[:, 2], "kind": list(self.kind)}
+            {
+                "id": self.ids,
+                "X": self.xyz_mm[:, 0],
+                "Y": self.xyz_mm[:, 1],
+                "Z": self.xyz_mm[:, 2],
+                "kind": list(self.kind),
+            }
         ).to_csv(path, index=False, float_format="%.6f")
         return path
 
@@ -153,7 +159,9 @@ def reference_field(
         def pattern(r, c, side=side):
             return (r + c + (side > 0)) % 2 == 0
 
-        tex, pts, next_marker = _panel_texture(n_cols, n_rows, cell_mm, px_per_mm, d, next_marker, 0.25 * cell_mm, pattern)
+        tex, pts, next_marker = _panel_texture(
+            n_cols, n_rows, cell_mm, px_per_mm, d, next_marker, 0.25 * cell_mm, pattern
+        )
         panel = Panel(origin, ex, ey, tex, px_per_mm)
         panels.append(panel)
         for x, y, pid, kind in pts:
@@ -168,7 +176,9 @@ def reference_field(
     origin = centre + np.array([-fc * cell_mm / 2.0, -depth_mm - 60.0, -n_rows * cell_mm / 2.0 + fr * cell_mm])
     ex = np.array([1.0, 0.0, 0.0])
     ey = np.array([0.0, 0.0, -1.0])
-    tex, pts, next_marker = _panel_texture(fc, fr, cell_mm, px_per_mm, d, next_marker, 0.25 * cell_mm, lambda r, c: (r + c) % 2 == 0)
+    tex, pts, next_marker = _panel_texture(
+        fc, fr, cell_mm, px_per_mm, d, next_marker, 0.25 * cell_mm, lambda r, c: (r + c) % 2 == 0
+    )
     panel = Panel(origin, ex, ey, tex, px_per_mm)
     panels.append(panel)
     for x, y, pid, kind in pts:
@@ -178,7 +188,9 @@ def reference_field(
             n_circle += 1
         pts_id.append(pid)
         pts_kind.append(kind)
-    return ReferenceField(tuple(panels), np.array(pts_id, np.int64), np.array(pts_xyz), tuple(pts_kind), dictionary, 0.25 * cell_mm)
+    return ReferenceField(
+        tuple(panels), np.array(pts_id, np.int64), np.array(pts_xyz), tuple(pts_kind), dictionary, 0.25 * cell_mm
+    )
 
 
 @dataclass(frozen=True)
@@ -194,7 +206,9 @@ class CharucoSpec:
     def board(self):
         if self.marker_mm >= self.square_mm or self.cols < 2 or self.rows < 2:
             raise InputError(f"ChArUco board spec {self}: need cols, rows >= 2 and marker < square")
-        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, aruco_dictionary(self.dictionary))
+        return cv2.aruco.CharucoBoard(
+            (self.cols, self.rows), self.square_mm, self.marker_mm, aruco_dictionary(self.dictionary)
+        )
 
     def corners_mm(self) -> np.ndarray:
         """Chessboard corners in board coordinates (x right, y down on the board, z = 0) [mm], id = row index."""
@@ -208,11 +222,18 @@ class CharucoSpec:
         img = b.generateImage((w, h), marginSize=0, borderBits=1).astype(float)
         m = int(round(margin_mm * px_per_mm))
         img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255.0)
-        return Panel(np.array([-m / px_per_mm, -m / px_per_mm, 0.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), img, px_per_mm)
+        return Panel(
+            np.array([-m / px_per_mm, -m / px_per_mm, 0.0]),
+            np.array([1.0, 0, 0]),
+            np.array([0, 1.0, 0]),
+            img,
+            px_per_mm,
+        )
 
 
 def _move_panel(p: Panel, R: np.ndarray, t: np.ndarray) -> Panel:
     return Panel(R @ p.origin_mm + t, R @ p.ex, R @ p.ey, p.texture, p.px_per_mm)
+
 
 def common_view_point(cameras) -> np.ndarray:
     """Least-squares intersection of the cameras' optical axes [mm]: the centre of their common view."""
@@ -226,8 +247,14 @@ def common_view_point(cameras) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
-
-def charuco_poses(cameras, n_frames: int, spec: CharucoSpec = CharucoSpec(), seed: int = 0, tilt_deg: float = 30.0, spread_mm: float = 60.0):
+def charuco_poses(
+    cameras,
+    n_frames: int,
+    spec: CharucoSpec = CharucoSpec(),
+    seed: int = 0,
+    tilt_deg: float = 30.0,
+    spread_mm: float = 60.0,
+):
     """Board poses (R (3, 3), t (3,) [mm]: board → object) moved through the common view of the cameras.
 
     The board faces the mean camera position, tilted up to ``tilt_deg`` and shifted up to ``spread_mm``.
@@ -262,7 +289,9 @@ def charuco_poses(cameras, n_frames: int, spec: CharucoSpec = CharucoSpec(), see
     return poses
 
 
-def bar_sequence(cameras, n_frames: int, length_mm: float = 200.0, seed: int = 0, spread_mm: float = 120.0, margin: float = 10.0):
+def bar_sequence(
+    cameras, n_frames: int, length_mm: float = 200.0, seed: int = 0, spread_mm: float = 120.0, margin: float = 10.0
+):
     """Reference bar end points (n_frames, 2, 3) [mm] moved and turned through the common view (thesis 8.1.1);
     poses are drawn until both targets are inside every image (``margin`` px)."""
     rng = np.random.default_rng(seed)
@@ -381,7 +410,16 @@ def _finish(values, cam, supersample, blur_px, noise_sigma, rng):
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-def render_panels(cam: Camera, panels, *, supersample: int = 4, blur_px: float = 0.5, noise_sigma: float = 2.0, background: float = 90.0, rng=None) -> np.ndarray:
+def render_panels(
+    cam: Camera,
+    panels,
+    *,
+    supersample: int = 4,
+    blur_px: float = 0.5,
+    noise_sigma: float = 2.0,
+    background: float = 90.0,
+    rng=None,
+) -> np.ndarray:
     """8-bit grey image of textured planes seen by ``cam`` (supersampled, blurred σ=blur_px, noise σ [grey])."""
     rng = np.random.default_rng(rng)
     rays = _subpixel_rays(cam, supersample)
@@ -406,7 +444,18 @@ def render_panels(cam: Camera, panels, *, supersample: int = 4, blur_px: float =
     return _finish(vals, cam, supersample, blur_px, noise_sigma, rng)
 
 
-def render_spheres(cam: Camera, centres_mm, radius_mm: float, *, grey: float = 240.0, background: float = 25.0, supersample: int = 4, blur_px: float = 0.5, noise_sigma: float = 2.0, rng=None) -> np.ndarray:
+def render_spheres(
+    cam: Camera,
+    centres_mm,
+    radius_mm: float,
+    *,
+    grey: float = 240.0,
+    background: float = 25.0,
+    supersample: int = 4,
+    blur_px: float = 0.5,
+    noise_sigma: float = 2.0,
+    rng=None,
+) -> np.ndarray:
     """8-bit image of bright spheres (retro-reflective bar targets) on a dark background.
 
     Only the pixels in a generous box around each projected sphere are traced (the rest is background).
@@ -435,7 +484,14 @@ def render_spheres(cam: Camera, centres_mm, radius_mm: float, *, grey: float = 2
         uu = (jj[..., None] + du).ravel()
         vv = (ii[..., None] + dv).ravel()
         rays = cam.rays(np.column_stack([uu, vv]))
-        tr = _trace_spheres(cam.projection_centre_mm, rays, c, np.full(len(c), float(radius_mm)), np.full(len(c), float(grey)), float(background))
+        tr = _trace_spheres(
+            cam.projection_centre_mm,
+            rays,
+            c,
+            np.full(len(c), float(radius_mm)),
+            np.full(len(c), float(grey)),
+            float(background),
+        )
         vals[i0:i1, j0:j1] = tr.reshape(i1 - i0, j1 - j0, s * s)
     return _finish(vals.ravel(), cam, supersample, blur_px, noise_sigma, rng)
 
@@ -463,7 +519,9 @@ def _write_truth(folder: Path, cameras, meta: dict) -> None:
     write_calibration(folder / "truth" / "calibration_truth.toml", cameras, metadata=meta)
 
 
-def field_poses(field_: ReferenceField, n_frames: int, *, seed: int = 0, max_angle_rad: float = 0.15, max_shift_mm: float = 20.0):
+def field_poses(
+    field_: ReferenceField, n_frames: int, *, seed: int = 0, max_angle_rad: float = 0.15, max_shift_mm: float = 20.0
+):
     """Rigid poses (R, t) of a moved field: frame 0 identity, then small turns about the field centre."""
     rng = np.random.default_rng(seed)
     ctr = field_.xyz_mm.mean(axis=0)
@@ -474,7 +532,16 @@ def field_poses(field_: ReferenceField, n_frames: int, *, seed: int = 0, max_ang
     return poses
 
 
-def write_field_session(folder, cameras, field_: ReferenceField | None = None, *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4, poses=None) -> SyntheticSession:
+def write_field_session(
+    folder,
+    cameras,
+    field_: ReferenceField | None = None,
+    *,
+    noise_sigma: float = 2.0,
+    seed: int = 0,
+    supersample: int = 4,
+    poses=None,
+) -> SyntheticSession:
     """The reference field seen by all cameras: images/<cam>/<frame>.png, reference_field.csv, truth/.
 
     ``poses``: optional list of (R, t) field → object per frame (a moved field, e.g. :func:`field_poses`);
@@ -487,14 +554,26 @@ def write_field_session(folder, cameras, field_: ReferenceField | None = None, *
     for f, (R, t) in enumerate(poses):
         panels = [_move_panel(p, np.asarray(R, float), np.asarray(t, float)) for p in field_.panels]
         for cam in cameras:
-            _write_images(folder, cam, f, render_panels(cam, panels, noise_sigma=noise_sigma, rng=rng, supersample=supersample))
+            _write_images(
+                folder, cam, f, render_panels(cam, panels, noise_sigma=noise_sigma, rng=rng, supersample=supersample)
+            )
     field_.write_csv(folder / "reference_field.csv")
     _write_truth(folder, cameras, {"target": "field", "noise_sigma_grey": noise_sigma})
     np.savez(folder / "truth" / "field_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses]))
     return SyntheticSession(folder, list(cameras), {"field": field_, "poses": poses})
 
 
-def write_charuco_session(folder, cameras, n_frames: int = 8, spec: CharucoSpec = CharucoSpec(), *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4, tilt_deg: float = 30.0) -> SyntheticSession:
+def write_charuco_session(
+    folder,
+    cameras,
+    n_frames: int = 8,
+    spec: CharucoSpec = CharucoSpec(),
+    *,
+    noise_sigma: float = 2.0,
+    seed: int = 0,
+    supersample: int = 4,
+    tilt_deg: float = 30.0,
+) -> SyntheticSession:
     """A ChArUco board moved through the volume: images/<cam>/<frame>.png, truth/ (cameras and board poses)."""
     folder = Path(folder)
     rng = np.random.default_rng(seed)
@@ -503,13 +582,27 @@ def write_charuco_session(folder, cameras, n_frames: int = 8, spec: CharucoSpec 
     for f, (R, t) in enumerate(poses):
         moved = _move_panel(base, R, t)
         for cam in cameras:
-            _write_images(folder, cam, f, render_panels(cam, [moved], noise_sigma=noise_sigma, rng=rng, supersample=supersample))
+            _write_images(
+                folder, cam, f, render_panels(cam, [moved], noise_sigma=noise_sigma, rng=rng, supersample=supersample)
+            )
     _write_truth(folder, cameras, {"target": "charuco", "noise_sigma_grey": noise_sigma})
-    np.savez(folder / "truth" / "charuco_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses]))
+    np.savez(
+        folder / "truth" / "charuco_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses])
+    )
     return SyntheticSession(folder, list(cameras), {"poses": poses, "spec": spec})
 
 
-def write_bar_session(folder, cameras, n_frames: int = 30, length_mm: float = 200.0, radius_mm: float = 4.0, *, noise_sigma: float = 2.0, seed: int = 0, supersample: int = 4) -> SyntheticSession:
+def write_bar_session(
+    folder,
+    cameras,
+    n_frames: int = 30,
+    length_mm: float = 200.0,
+    radius_mm: float = 4.0,
+    *,
+    noise_sigma: float = 2.0,
+    seed: int = 0,
+    supersample: int = 4,
+) -> SyntheticSession:
     """A reference bar (two bright spheres ``length_mm`` apart) moved through the volume (thesis 8.1.1)."""
     if length_mm <= 0 or radius_mm <= 0:
         raise InputError("bar length and target radius must be positive")
@@ -518,13 +611,20 @@ def write_bar_session(folder, cameras, n_frames: int = 30, length_mm: float = 20
     ends = bar_sequence(cameras, n_frames, length_mm, seed=seed)
     for f in range(n_frames):
         for cam in cameras:
-            _write_images(folder, cam, f, render_spheres(cam, ends[f], radius_mm, noise_sigma=noise_sigma, rng=rng, supersample=supersample))
+            _write_images(
+                folder,
+                cam,
+                f,
+                render_spheres(cam, ends[f], radius_mm, noise_sigma=noise_sigma, rng=rng, supersample=supersample),
+            )
     _write_truth(folder, cameras, {"target": "bar", "bar_length_mm": length_mm, "noise_sigma_grey": noise_sigma})
     np.save(folder / "truth" / "bar_ends.npy", ends)
     return SyntheticSession(folder, list(cameras), {"ends": ends, "length_mm": length_mm})
 
 
-def projected_observations(cameras, xyz_local_mm, ids, poses=None, *, noise_px: float = 0.0, margin_px: float = 2.0, seed: int = 0):
+def projected_observations(
+    cameras, xyz_local_mm, ids, poses=None, *, noise_px: float = 0.0, margin_px: float = 2.0, seed: int = 0
+):
     """Exact image coordinates of target points (plus Gaussian noise of σ = ``noise_px`` [px]).
 
     poses: list of (R, t) target → object per frame (None: one frame, the points in object space).

@@ -52,9 +52,21 @@ def error_histogram(distances_mm, *, absolute: bool = False, bin_width_mm: float
     return fig
 
 
-def deviation_image(points_mm, distances_mm, *, faces=None, clim_mm=None, window_size=(640, 480), view_up=(0, 1, 0),
-                    view_direction=None, backend: str = "auto", title: str = "deviation [mm]",
-                    backdrop_mm=None, backdrop_faces=None, point_size: float = 6.0) -> np.ndarray:
+def deviation_image(
+    points_mm,
+    distances_mm,
+    *,
+    faces=None,
+    clim_mm=None,
+    window_size=(640, 480),
+    view_up=(0, 1, 0),
+    view_direction=None,
+    backend: str = "auto",
+    title: str = "deviation [mm]",
+    backdrop_mm=None,
+    backdrop_faces=None,
+    point_size: float = 6.0,
+) -> np.ndarray:
     """Colour map of per-point deviations [mm] on the surface (fig. 6.15) as an (h, w, 3) uint8 image.
 
     ``points_mm`` (n, 3) carry ``distances_mm`` (n,); with ``faces`` (f, 3) the mesh is coloured,
@@ -80,8 +92,9 @@ def deviation_image(points_mm, distances_mm, *, faces=None, clim_mm=None, window
         raise InputError(f"backend: expected auto, pyvista or matplotlib, got {backend!r}")
     if backend in ("auto", "pyvista"):
         try:
-            return _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title, backdrop_mm, backdrop_faces,
-                                  point_size)
+            return _pyvista_image(
+                pts, d, faces, lim, window_size, view_up, vdir, title, backdrop_mm, backdrop_faces, point_size
+            )
         except Exception:
             if backend == "pyvista":
                 raise
@@ -109,8 +122,15 @@ def _pyvista_image(pts, d, faces, lim, window_size, view_up, vdir, title, backdr
             bkw = {} if backdrop_faces is not None else {"point_size": 2}
             pl.add_mesh(bd, color="lightgrey", **bkw)
         kw = {} if faces is not None else {"point_size": point_size, "render_points_as_spheres": True}
-        pl.add_mesh(mesh, scalars="deviation [mm]", cmap="RdBu_r", clim=[-lim, lim], nan_color="lightgrey",
-                    scalar_bar_args={"title": title, "color": "black", "n_labels": 5, "fmt": "%.2f"}, **kw)
+        pl.add_mesh(
+            mesh,
+            scalars="deviation [mm]",
+            cmap="RdBu_r",
+            clim=[-lim, lim],
+            nan_color="lightgrey",
+            scalar_bar_args={"title": title, "color": "black", "n_labels": 5, "fmt": "%.2f"},
+            **kw,
+        )
         c = pts.mean(axis=0)
         r = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
         pl.camera_position = [tuple(c + 1.7 * r * vdir / np.linalg.norm(vdir)), tuple(c), tuple(view_up)]

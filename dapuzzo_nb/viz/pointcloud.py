@@ -75,8 +75,15 @@ def cloud_centre(points) -> np.ndarray:
 
 
 # --- the virtual camera (appendix A.2.5) -----------------------------------------------------
-def initial_view(points, window_px=(640, 480), persp: float = PERSP, *, pixel_mm: float = 0.01,
-                 margin: float = 0.95, name: str = "virtual") -> Camera:
+def initial_view(
+    points,
+    window_px=(640, 480),
+    persp: float = PERSP,
+    *,
+    pixel_mm: float = 0.01,
+    margin: float = 0.95,
+    name: str = "virtual",
+) -> Camera:
     """Fig. A.16: ω = φ = κ = 0, projection centre at the cloud centre + (0, 0, PERSP·Δz), camera
     constant so that every point falls inside ``margin`` × the window (w, h) [px]."""
     xyz = _xyz(points)
@@ -110,7 +117,9 @@ def zoom(cam: Camera, dzoom_mm: float) -> Camera:
 def pan(cam: Camera, dhor_mm: float, dvert_mm: float) -> Camera:
     """Eq. A.2: move in the image plane, Δhor along the camera x axis, Δvert along its y axis [mm]."""
     R = cam.rotation
-    return cam.replace(projection_centre_mm=cam.projection_centre_mm + R[:, 0] * float(dhor_mm) + R[:, 1] * float(dvert_mm))
+    return cam.replace(
+        projection_centre_mm=cam.projection_centre_mm + R[:, 0] * float(dhor_mm) + R[:, 1] * float(dvert_mm)
+    )
 
 
 def rotation_a3(R: np.ndarray, alpha1: float, alpha2: float) -> np.ndarray:
@@ -132,8 +141,11 @@ def position_change_a3(R: np.ndarray, d_mm: float, alpha1: float, alpha2: float)
     R = np.asarray(R, dtype=np.float64)
     r1, r2, r3 = R[:, 0], R[:, 1], R[:, 2]
     h1, h2 = 0.5 * alpha1, 0.5 * alpha2
-    return 2.0 * d_mm * (r1 * np.sin(h1) * np.cos(h1) - r3 * np.sin(h1) ** 2
-                         - r2 * np.sin(h2) * np.cos(h2) - r3 * np.sin(h2) ** 2)
+    return (
+        2.0
+        * d_mm
+        * (r1 * np.sin(h1) * np.cos(h1) - r3 * np.sin(h1) ** 2 - r2 * np.sin(h2) * np.cos(h2) - r3 * np.sin(h2) ** 2)
+    )
 
 
 def rotate(cam: Camera, alpha1: float, alpha2: float, centre_mm) -> Camera:
@@ -302,16 +314,32 @@ def _add_cloud(pl, cloud: PointCloud, scalars, clim, cmap, point_size):
         if cloud.colour.ndim == 2:
             pl.add_mesh(poly, scalars="RGB", rgb=True, point_size=point_size, style="points")
         else:
-            pl.add_mesh(poly, scalars="grey", cmap="gray", clim=(0, 255), point_size=point_size, style="points",
-                        show_scalar_bar=False)
+            pl.add_mesh(
+                poly,
+                scalars="grey",
+                cmap="gray",
+                clim=(0, 255),
+                point_size=point_size,
+                style="points",
+                show_scalar_bar=False,
+            )
         return
     if scalars is None:
         pl.add_mesh(poly, color="grey", point_size=point_size, style="points")
         return
     if scalars not in poly.point_data:
-        raise InputError(f"plot_cloud: no per-point quantity {scalars!r}; available: {', '.join(poly.point_data.keys())}")
-    pl.add_mesh(poly, scalars=scalars, clim=clim, cmap=cmap, point_size=point_size, style="points",
-                scalar_bar_args={"title": scalars})
+        raise InputError(
+            f"plot_cloud: no per-point quantity {scalars!r}; available: {', '.join(poly.point_data.keys())}"
+        )
+    pl.add_mesh(
+        poly,
+        scalars=scalars,
+        clim=clim,
+        cmap=cmap,
+        point_size=point_size,
+        style="points",
+        scalar_bar_args={"title": scalars},
+    )
 
 
 def _set_view(pl, view_vector, view_up):
@@ -319,9 +347,20 @@ def _set_view(pl, view_vector, view_up):
     pl.reset_camera()
 
 
-def plot_cloud(cloud: PointCloud, scalars: str | None = "sigma", *, clim=None, cmap: str = "viridis",
-               point_size: float = 3.0, window_size=(800, 600), screenshot=None, background="white",
-               view_vector=(0.0, -1.0, 0.0), view_up=(0.0, 0.0, 1.0), title: str | None = None) -> np.ndarray:
+def plot_cloud(
+    cloud: PointCloud,
+    scalars: str | None = "sigma",
+    *,
+    clim=None,
+    cmap: str = "viridis",
+    point_size: float = 3.0,
+    window_size=(800, 600),
+    screenshot=None,
+    background="white",
+    view_vector=(0.0, -1.0, 0.0),
+    view_up=(0.0, 0.0, 1.0),
+    title: str | None = None,
+) -> np.ndarray:
     """Off-screen PyVista view of a cloud coloured by ``scalars`` ("sigma", "sigma_x", "colour", "z",
     any diagnostic, or None); returns the image (h, w, 3) uint8 and saves it to ``screenshot`` if given.
     The default view looks from −Y (the rigs' cameras) with Z up."""
@@ -339,9 +378,20 @@ def plot_cloud(cloud: PointCloud, scalars: str | None = "sigma", *, clim=None, c
     return img
 
 
-def plot_clouds(clouds_by_label: dict, scalars: str | None = "sigma", *, shape=None, clim=None,
-                cmap: str = "viridis", point_size: float = 2.0, panel_size=(400, 400), screenshot=None,
-                background="white", view_vector=(0.0, -1.0, 0.0), view_up=(0.0, 0.0, 1.0)) -> np.ndarray:
+def plot_clouds(
+    clouds_by_label: dict,
+    scalars: str | None = "sigma",
+    *,
+    shape=None,
+    clim=None,
+    cmap: str = "viridis",
+    point_size: float = 2.0,
+    panel_size=(400, 400),
+    screenshot=None,
+    background="white",
+    view_vector=(0.0, -1.0, 0.0),
+    view_up=(0.0, 0.0, 1.0),
+) -> np.ndarray:
     """Fig. 6.8: several clouds side by side (one panel each, same colour scale); returns the image."""
     if not clouds_by_label:
         raise InputError("plot_clouds: no clouds given")
@@ -370,8 +420,16 @@ def plot_clouds(clouds_by_label: dict, scalars: str | None = "sigma", *, shape=N
     return img
 
 
-def plot_mesh(mesh, *, window_size=(800, 600), screenshot=None, background="white",
-              view_vector=(0.0, -1.0, 0.0), view_up=(0.0, 0.0, 1.0), lighting: bool = False) -> np.ndarray:
+def plot_mesh(
+    mesh,
+    *,
+    window_size=(800, 600),
+    screenshot=None,
+    background="white",
+    view_vector=(0.0, -1.0, 0.0),
+    view_up=(0.0, 0.0, 1.0),
+    lighting: bool = False,
+) -> np.ndarray:
     """Off-screen view of a :class:`~dapuzzo_nb.surface.Mesh` with its texture (grey if it has none)."""
     from dapuzzo_nb.surface.mesh import mesh_to_polydata
 

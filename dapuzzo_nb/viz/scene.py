@@ -95,8 +95,16 @@ def profiles_polydata(points, ids):
     return poly
 
 
-def scene_image(head, cameras=(), profiles=None, *, resolution: int = 96, size_mm: float = 300.0,
-                window_size=(800, 600), camera_position=None) -> np.ndarray:
+def scene_image(
+    head,
+    cameras=(),
+    profiles=None,
+    *,
+    resolution: int = 96,
+    size_mm: float = 300.0,
+    window_size=(800, 600),
+    camera_position=None,
+) -> np.ndarray:
     """Static off-screen picture (h, w, 3) uint8 of the head, the camera frustums and CMM profiles.
 
     ``profiles``: (points (n, 3) [mm, object frame], ids (n,)) or None. ``camera_position``: a PyVista
@@ -115,8 +123,11 @@ def scene_image(head, cameras=(), profiles=None, *, resolution: int = 96, size_m
         if camera_position is None:
             c = head.centre_object_mm
             if cams:  # from the side and above: head and rig together
-                p.camera_position = [tuple(c + np.array([-2200.0, -300.0, 1400.0])), tuple(c + np.array([0, -550.0, 0])),
-                                     (0.0, 0.0, 1.0)]
+                p.camera_position = [
+                    tuple(c + np.array([-2200.0, -300.0, 1400.0])),
+                    tuple(c + np.array([0, -550.0, 0])),
+                    (0.0, 0.0, 1.0),
+                ]
                 p.reset_camera()
             else:  # the face from the front, slightly from the right (where the profiles are)
                 p.camera_position = [tuple(c + np.array([350.0, -900.0, 200.0])), tuple(c), (0.0, 0.0, 1.0)]

@@ -37,9 +37,18 @@ class CloudEditor:
 
     MODES = ("select", "rotate", "pan")
 
-    def __init__(self, cloud: PointCloud, *, window_px=(480, 360), persp: float = V.PERSP,
-                 rotate_step: float = 0.1, zoom_fraction: float = 0.1, point_size: float = 4.0,
-                 alpha_stereo: float = V.ALPHA_STEREO, dpi: int = 100):
+    def __init__(
+        self,
+        cloud: PointCloud,
+        *,
+        window_px=(480, 360),
+        persp: float = V.PERSP,
+        rotate_step: float = 0.1,
+        zoom_fraction: float = 0.1,
+        point_size: float = 4.0,
+        alpha_stereo: float = V.ALPHA_STEREO,
+        dpi: int = 100,
+    ):
         import matplotlib.pyplot as plt
         from matplotlib.widgets import LassoSelector
 
@@ -282,6 +291,7 @@ class CloudEditor:
                     fn()
                 except Exception as e:  # noqa: BLE001 - shown to the user, never lost
                     self._say(f"error: {e}")
+
             return handler
 
         s = self.rotate_step
@@ -314,15 +324,25 @@ class CloudEditor:
                 from IPython.display import display
 
                 display(self.fig)
-        box = W.VBox([
-            W.HBox([buttons[k][0] for k in ("home", "zoom_in", "zoom_out", "left", "right", "up", "down")]),
-            W.HBox([mode, stereo]),
-            canvas,
-            W.HBox([buttons[k][0] for k in ("delete", "store", "clear")] + [path, save]),
-            status,
-        ])
-        self._ui = {"box": box, "buttons": {k: b for k, (b, _) in buttons.items()}, "mode": mode,
-                    "stereo": stereo, "path": path, "save": save, "status": status, "output": out}
+        box = W.VBox(
+            [
+                W.HBox([buttons[k][0] for k in ("home", "zoom_in", "zoom_out", "left", "right", "up", "down")]),
+                W.HBox([mode, stereo]),
+                canvas,
+                W.HBox([buttons[k][0] for k in ("delete", "store", "clear")] + [path, save]),
+                status,
+            ]
+        )
+        self._ui = {
+            "box": box,
+            "buttons": {k: b for k, (b, _) in buttons.items()},
+            "mode": mode,
+            "stereo": stereo,
+            "path": path,
+            "save": save,
+            "status": status,
+            "output": out,
+        }
         return box
 
     def close(self):

@@ -32,7 +32,9 @@ class EpipolarWidget:
             raise InputError("EpipolarWidget: give at least two cameras and one image per camera")
         for im, cam in zip(imgs, cams):
             if (im.shape[1], im.shape[0]) != tuple(cam.size):
-                raise InputError(f"EpipolarWidget: image of camera {cam.name!r} has shape {im.shape[:2]}, camera size {cam.size}")
+                raise InputError(
+                    f"EpipolarWidget: image of camera {cam.name!r} has shape {im.shape[:2]}, camera size {cam.size}"
+                )
         near, far = map(float, depth_range_mm)
         if not 0 < near < far:
             raise InputError("EpipolarWidget: depth_range_mm must satisfy 0 < near < far")
@@ -41,7 +43,9 @@ class EpipolarWidget:
         self.n = int(n)
         w, h = cams[0].size
         with plt.ioff():
-            self.fig, axes = plt.subplots(1, len(cams), figsize=(len(cams) * w / dpi, h / dpi + 0.3), dpi=dpi, squeeze=False)
+            self.fig, axes = plt.subplots(
+                1, len(cams), figsize=(len(cams) * w / dpi, h / dpi + 0.3), dpi=dpi, squeeze=False
+            )
         self.axes = list(axes[0])
         self.curves = {}
         self._lines = []

@@ -48,8 +48,17 @@ class GrowingView:
         if new.any():
             vv, uu = np.nonzero(new)
             c = np.full(len(vv), float(len(self.history)))
-            self.ax.scatter(grid.grid_u[uu], grid.grid_v[vv], s=1.0, c=c, cmap=self.cmap, vmin=0, vmax=max(8, len(self.history) + 1),
-                            marker="s", linewidths=0)
+            self.ax.scatter(
+                grid.grid_u[uu],
+                grid.grid_v[vv],
+                s=1.0,
+                c=c,
+                cmap=self.cmap,
+                vmin=0,
+                vmax=max(8, len(self.history) + 1),
+                marker="s",
+                linewidths=0,
+            )
         self._drawn = m.copy()
         self.history.append((int(m.sum()), float(fraction)))
         self.ax.set_title(f"matching: {int(m.sum())} points ({100 * fraction:.0f} %)")

@@ -10,8 +10,17 @@ import numpy as np
 
 from dapuzzo_nb.errors import InputError
 
-_FIELDS = {"a1": ("affine", 1), "a2": ("affine", 2), "b1": ("affine", 4), "b2": ("affine", 5), "sigma0": ("sigma0", None),
-           "sigma_u": ("sigma_xy", 0), "sigma_v": ("sigma_xy", 1), "zncc": ("zncc", None), "iterations": ("iterations", None)}
+_FIELDS = {
+    "a1": ("affine", 1),
+    "a2": ("affine", 2),
+    "b1": ("affine", 4),
+    "b2": ("affine", 5),
+    "sigma0": ("sigma0", None),
+    "sigma_u": ("sigma_xy", 0),
+    "sigma_v": ("sigma_xy", 1),
+    "zncc": ("zncc", None),
+    "iterations": ("iterations", None),
+}
 
 
 def parameter_values(result, search: int | str = 0, name: str = "a1") -> np.ndarray:
@@ -35,7 +44,9 @@ def _search_index(result, search) -> int:
     return j
 
 
-def plot_match_parameters(result, search: int | str = 0, names=("a1", "a2", "b1", "b2"), template_image=None, *, robust: bool = True):
+def plot_match_parameters(
+    result, search: int | str = 0, names=("a1", "a2", "b1", "b2"), template_image=None, *, robust: bool = True
+):
     """Figure with one panel per parameter: template points coloured by its value (2nd-98th percentile
     colour range when ``robust``). Returns the matplotlib Figure."""
     import matplotlib.pyplot as plt
@@ -53,7 +64,7 @@ def plot_match_parameters(result, search: int | str = 0, names=("a1", "a2", "b1"
         if template_image is not None:
             ax.imshow(template_image, cmap="gray", interpolation="nearest")
         v = vals[ok]
-        lo, hi = (np.percentile(v, [2, 98]) if robust and len(v) else (None, None))
+        lo, hi = np.percentile(v, [2, 98]) if robust and len(v) else (None, None)
         sc = ax.scatter(tp[ok, 0], tp[ok, 1], c=v, s=2, marker="s", linewidths=0, cmap="coolwarm", vmin=lo, vmax=hi)
         ax.set_title(f"{name} ({result.search_names[j]})")
         if template_image is None:

@@ -27,15 +27,29 @@ log = logging.getLogger(__name__)
 class OrientationWidget:
     """Smart change of orientation of one camera over its image (thesis fig. A.5)."""
 
-    def __init__(self, image: np.ndarray, camera: Camera, control_xyz_mm, measured_uv=None, *, zoom_fraction: float = 0.05, dpi: int = 100):
+    def __init__(
+        self,
+        image: np.ndarray,
+        camera: Camera,
+        control_xyz_mm,
+        measured_uv=None,
+        *,
+        zoom_fraction: float = 0.05,
+        dpi: int = 100,
+    ):
         import matplotlib.pyplot as plt
 
         img = np.asarray(image)
         if img.ndim not in (2, 3) or (img.shape[1], img.shape[0]) != tuple(camera.size):
-            raise InputError(f"OrientationWidget: image shape {img.shape[:2]} does not match camera {camera.name!r} size {camera.size}")
+            raise InputError(
+                f"OrientationWidget: image shape {img.shape[:2]} does not match camera {camera.name!r} size "
+                f"{camera.size}"
+            )
         pts = np.asarray(control_xyz_mm, float).reshape(-1, 3)
         if len(pts) < 1 or not np.isfinite(pts).all():
-            raise InputError("OrientationWidget: control_xyz_mm must be a non-empty (n, 3) array of finite coordinates [mm]")
+            raise InputError(
+                "OrientationWidget: control_xyz_mm must be a non-empty (n, 3) array of finite coordinates [mm]"
+            )
         self.camera = camera
         self.control = pts
         self.centre = pts.mean(axis=0)

@@ -46,12 +46,14 @@ class SeedPicker:
 
     # --- actions -----------------------------------------------------------------------------
     def set_mode(self, mode: str) -> None:
-        """"seeds" (clicks add/remove seeds) or "roi" (the polygon selector draws the ROI)."""
+        """ "seeds" (clicks add/remove seeds) or "roi" (the polygon selector draws the ROI)."""
         if mode not in ("seeds", "roi"):
             raise InputError(f"SeedPicker.set_mode: {mode!r}, use 'seeds' or 'roi'")
         self.mode = mode
         self._selector.set_active(mode == "roi")
-        self.ax.set_title(f"{self.template}: " + ("draw the ROI polygon" if mode == "roi" else "click = add/remove seed"))
+        self.ax.set_title(
+            f"{self.template}: " + ("draw the ROI polygon" if mode == "roi" else "click = add/remove seed")
+        )
 
     def toggle_seed(self, u: float, v: float) -> None:
         """Remove the seed within the pick radius of (u, v) [px], else add one there."""
@@ -81,7 +83,11 @@ class SeedPicker:
         folder = Path(folder)
         written = []
         if self.seeds:
-            written.append(save_seeds(folder / seeds_name, self.template, {self.template: np.asarray(self.seeds)}, mode="semi-automatic"))
+            written.append(
+                save_seeds(
+                    folder / seeds_name, self.template, {self.template: np.asarray(self.seeds)}, mode="semi-automatic"
+                )
+            )
         if self.polygon is not None:
             written.append(save_roi(folder / roi_name, self.template, self.polygon))
         return written
