@@ -16,11 +16,18 @@ dependencies:
   - jupyterlab>=4.0,<5
   - papermill>=2.5,<3
   - tqdm>=4.66,<5
+  - pyarrow>=15
+  - av>=12
+  - dask>=2024.1
+  - distributed>=2024.1
   - pytest>=8
   - pip
   - pip:
       - opencv-python-headless>=4.8,<6   # the only OpenCV wheel: never add conda's opencv beside it
       - nbmake>=1.5
+      - c3d>=0.5
+      - pyvista[jupyter]>=0.43
+      - playwright>=1.40   # driven with Debian's chromium (make browser-setup)
       - pytest-xdist>=3.5
       - hypothesis>=6.90
       - -e ..
