@@ -48,13 +48,6 @@ def all_see(cams, xyz, vis, t=1, others=(0, 2)):
     return ok.reshape(h, w)
 
 
-def accuracy(head, xyz, cov):
-    d = head.signed_distance(xyz)
-    n = head.normals(head.closest_points(xyz))
-    sn = np.sqrt(np.einsum("ni,nij,nj->n", n, cov, n))
-    return float(np.abs(d).mean()), float((np.abs(d) > 1.0).mean()), float(np.median(np.abs(d) / sn))
-
-
 def sgbm(cams, imgs, head, t=0, s=1):
     import cv2
 
@@ -116,15 +109,18 @@ def main(argv=None):
     ap.add_argument("--warp", default="quadratic", choices=["affine", "quadratic"], help="LSM shape function")
     ap.add_argument("--interpolation", default="bilinear", choices=["bilinear", "bicubic", "bspline3"])
     args = ap.parse_args(argv)
-    from dapuzzo_nb.matching.dense import cloud_from_dense, match_dense
+    from dapuzzo_nb.matching.dense import match_dense
     from dapuzzo_nb.matching.presets import dense_preset
+    from dapuzzo_nb.surface import cloud_from_dense
     from dapuzzo_nb.synth import DummyHead
+    from dapuzzo_nb.synth.validation import truth_accuracy
 
     head = DummyHead()
     t0 = time.perf_counter()
     cams, imgs, xyz, vis = render(args.scale, Path(args.cache) if args.cache else None)
     print(f"render/load {time.perf_counter() - t0:.1f} s, images {imgs.shape}")
     sees = all_see(cams, xyz, vis)
+    lsm = dict(warp=args.warp, interpolation=args.interpolation)
     for ps in args.shifts:
         times = []
         for _ in range(2):
@@ -135,11 +131,12 @@ def main(argv=None):
                 template_camera=cams[1],
                 search_cameras=[cams[0], cams[2]],
                 min_images=args.min_images or None,
-                params=dense_preset("dummy", pixel_shift=ps, warp=args.warp, interpolation=args.interpolation),
+                params=dense_preset("dummy", pixel_shift=ps, lsm=lsm),
             )
             times.append(time.perf_counter() - t0)
         cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
-        m, bl, ratio = accuracy(head, cloud.xyz, cloud.cov)
+        acc = truth_accuracy(cloud, head)
+        m, bl, ratio = acc["mean |d| [mm]"], acc["blunders |d|>1mm [%]"] / 100, acc["median |d|/σ_n"]
         cov = r.coverage(sees & r.roi_mask)
         print(
             f"warp {args.warp}, {args.interpolation}, pixel shift {ps}: points {len(cloud)}, first run "

@@ -27,7 +27,7 @@ import time
 import cv2
 import numpy as np
 
-from dapuzzo_nb.matching import LSMParams, match_points
+from dapuzzo_nb.matching.lsm import LSMParams, match_points
 from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
 
 SHIFT = np.array([3.37, -2.61])
@@ -66,8 +66,8 @@ def rms(err, ok):
 def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional", **groups):
     T = T8.astype(np.float64)
     S = S8.astype(np.float64)
-    params = LSMParams(formulation=formulation, **groups)
-    res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params, interpolation=interpolation), repeats)
+    params = LSMParams(formulation=formulation, interpolation=interpolation, **groups)
+    res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params), repeats)
     ok = res.accepted
     return dict(
         points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp)

@@ -1,6 +1,6 @@
 """The thesis's published figures as data (tables 6.1-6.4, 7.1-7.3, C.1, C.2 of D'Apuzzo 2003).
 
-The CSV files live in ``data/thesis/table_<name>.csv`` at the repository root; each starts with a
+The CSV files live inside the package, ``dapuzzo_nb/data/thesis/table_<name>.csv``; each starts with a
 ``#`` comment line (the table caption) and carries units in its column names (``_mm``, ``_px``,
 ``_frames``). Empty cells are values the thesis does not give (NaN in the DataFrame).
 
@@ -17,7 +17,7 @@ import pandas as pd
 from dapuzzo_nb.errors import InputError
 
 TABLE_NAMES = ("6.1", "6.2", "6.3", "6.4", "7.1", "7.2", "7.3", "C.1", "C.2")
-DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "thesis"
+DATA_DIR = Path(__file__).resolve().parent / "data" / "thesis"
 
 
 def path(name: str) -> Path:

@@ -79,7 +79,7 @@ def test_measure_session_files_and_errors(session_dir, tmp_path, capsys):
     save_seeds(s / "bad_seeds.json", "centre", {"centre": np.array([[1000.0, 120.0]])})
     assert main(["measure", str(s), "--seeds", str(s / "bad_seeds.json"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "outside the template image" in err and "Traceback" not in err
+    assert "outside the image" in err and "Traceback" not in err
 
 
 def test_measure_without_calibration(session_dir, tmp_path, capsys):
@@ -98,21 +98,27 @@ def test_measure_without_calibration(session_dir, tmp_path, capsys):
 
 
 def test_partial_results_written_as_it_goes(session_dir, tmp_path):
-    from dapuzzo_nb.matching.dense import measure_session
-    from dapuzzo_nb.surface import PointCloudWriter
+    from dapuzzo_nb.fileio import read_chunk_log
+    from dapuzzo_nb.matching import lsm_core as K
+    from dapuzzo_nb.pipeline import measure_session
 
-    part = tmp_path / "partial.csv"
+    part = tmp_path / "cloud.ply.partial"
     sizes = []
 
-    def cb(grid, fraction):
+    def cb(fraction):
         sizes.append(part.stat().st_size if part.exists() else 0)
 
-    m = measure_session(session_dir, step=3, seeds="auto", roi="auto", callback=cb, partial_path=part)
+    m = measure_session(
+        session_dir, step=3, seeds="auto", roi="auto", callback=cb, partial_path=part, partial_flush_s=0.0
+    )
     assert len(sizes) >= 2 and sizes[-1] > sizes[0] >= 0
-    w = PointCloudWriter(part, resume=True)
-    got = w.read()
-    w.close()
-    # the partial file holds every matched point (before the filters), intersected chunk by chunk
-    assert len(w.chunks_done) >= 2 and len(got) >= len(m.cloud) and len(got) <= 1.2 * len(m.cloud)
-    d = (got.xyz - P0) @ NORMAL
-    assert np.abs(d).mean() < 0.1
+    header, rows = read_chunk_log(part)
+    assert header["template"] == "centre" and header["search"] == ["left", "right"]
+    # every matched grid node (before the filters) with its depth and LSM output in both search images
+    g = m.dense.grid
+    assert len(rows) >= m.dense.n_points and len(rows) <= 1.2 * m.dense.n_points
+    nodes = rows[:, 0].astype(int)
+    assert len(np.unique(nodes)) == len(nodes)
+    kept = g.matched.ravel()[nodes]
+    out = rows[:, 2:].reshape(len(rows), 2, K.N_OUT)
+    assert np.allclose(out[kept], g.out.reshape(-1, 2, K.N_OUT)[nodes[kept]], equal_nan=True)

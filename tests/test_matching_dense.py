@@ -9,17 +9,15 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.dense import MatchingWarning, cloud_from_dense, match_dense, status_summary
-from dapuzzo_nb.matching.filters import (
-    ST_FILTER_GRID,
-    ST_FILTER_NEIGHBOURHOOD,
-    grid_regularization,
-    neighbourhood_filter,
-)
-from dapuzzo_nb.matching.presets import DENSE_PRESETS, dense_preset
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching.dense import MatchingWarning, match_dense, status_summary
+from dapuzzo_nb.matching.filters import grid_regularization, neighbourhood_filter
+from dapuzzo_nb.matching.presets import dense_preset, dense_preset_names
 from dapuzzo_nb.matching.roi import overlap_mask, polygon_mask, voronoi_labels
 from dapuzzo_nb.matching.testing import render_plane_view, speckle_pattern
+from dapuzzo_nb.status import FILTER_GRID as ST_FILTER_GRID
+from dapuzzo_nb.status import FILTER_NEIGHBOURHOOD as ST_FILTER_NEIGHBOURHOOD
+from dapuzzo_nb.surface import cloud_from_dense
 from dapuzzo_nb.synth import rig
 
 P0 = np.array([-230.0, 0.0, -180.0])  # plane corner [mm]; the plane is Y = 0, facing the cameras (-Y)
@@ -60,15 +58,16 @@ def test_presets_are_table_c1():
     from dapuzzo_nb import thesis_tables
 
     t = thesis_tables.load("C.1").set_index("parameter")
+    assert dense_preset_names() == tuple(c.lower() for c in t.columns)
     for col in t.columns:
         p = dense_preset(col)
-        assert p is DENSE_PRESETS[col.lower()]
+        assert p is dense_preset(col.upper())  # built once from the table, case-insensitive
         frac = lambda s: float(eval(s)) if "/" in s else float(s)  # noqa: E731
         assert p.search_shift == pytest.approx(frac(t.loc["search shift", col]))
         assert p.no_search_shift == pytest.approx(frac(t.loc["no search shift", col]))
-        assert p.max_sigma0 == float(t.loc["max sigma 0", col])
-        assert p.max_sigma_xy == float(t.loc["max sigma x y", col])
-        assert p.max_shift_xy == float(t.loc["max x y [pixels]", col])
+        assert p.lsm.max_sigma0 == float(t.loc["max sigma 0", col])
+        assert p.lsm.max_sigma_xy == float(t.loc["max sigma x y", col])
+        assert p.lsm.max_shift_xy == float(t.loc["max x y [pixels]", col])
         assert p.max_shift_small == float(t.loc["max x y small [pixels]", col])
         assert p.patch_size == int(t.loc["patch size x y [pixels]", col])
         assert p.bigger_patch_size == int(t.loc["bigger p. size x y [pixels]", col])
@@ -76,7 +75,9 @@ def test_presets_are_table_c1():
         assert p.voronoi == int(t.loc["voronoi x y [pixels]", col])
         assert p.grid_size == int(t.loc["grid size x y [pixels]", col])
         w = t.loc["epi weight in P", col]
-        assert p.epi_weight == (1.0 if w == "n" else float(w[:-1]))
+        assert p.lsm.epi_weight == (1.0 if w == "n" else float(w[:-1]))
+        assert p.epi_patch_size == p.patch_size // 2 | 1  # "lsm/2", odd
+        assert p.bigger_patch and p.close_the_gaps and p.use_epipolar
     with pytest.raises(InputError, match="preset 'nobody'"):
         dense_preset("nobody")
     with pytest.raises(InputError, match="pixel_shift"):
@@ -103,7 +104,7 @@ def test_dense_plane_automatic(plane):
         template_camera=t,
         search_cameras=s,
         params="dummy",
-        callback=lambda g, f: parts.append((int(g.matched.sum()), f)),
+        callback=lambda f, g: parts.append((int(g.matched.sum()), f)),
     )
     assert r.constrained and r.seeds.mode == "automatic" and r.seeds.accepted.sum() >= 5
     # partial results grow monotonically, the last report is complete
@@ -181,7 +182,10 @@ def test_unconstrained_without_cameras(plane):
         # a plane: the affine shape function is the exact model (the quadratic one doubles the bilinear
         # interpolation error there, docs/lsm_quadratic.md)
         r = match_dense(
-            imgs[1], [imgs[0], imgs[2]], params=dense_preset("dummy", pixel_shift=3, warp="affine"), roi_polygon=roi
+            imgs[1],
+            [imgs[0], imgs[2]],
+            params=dense_preset("dummy", pixel_shift=3, lsm=dict(warp="affine")),
+            roi_polygon=roi,
         )
     msgs = [str(x.message) for x in w if issubclass(x.category, MatchingWarning)]
     assert len(msgs) == 1 and "unconstrained" in msgs[0]
@@ -198,7 +202,7 @@ def test_bad_input(plane):
     kw = dict(template_camera=t, search_cameras=s, params=dense_preset("dummy", pixel_shift=4))
     with pytest.raises(InputError, match="ROI is empty"):
         match_dense(imgs[1], [imgs[0], imgs[2]], roi_mask=np.zeros((240, 320), bool), **kw)
-    with pytest.raises(InputError, match="outside the template image"):
+    with pytest.raises(InputError, match="seeds: point 0 .* outside the image"):
         match_dense(imgs[1], [imgs[0], imgs[2]], seeds=[[500.0, 10.0]], **kw)
     with pytest.raises(InputError, match="inside the ROI"):
         match_dense(

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dapuzzo_nb.matching.dense import cloud_from_dense, match_dense
+from dapuzzo_nb.matching.dense import match_dense
 from dapuzzo_nb.matching.presets import dense_preset
+from dapuzzo_nb.surface import cloud_from_dense
 from dapuzzo_nb.synth import DummyHead, RenderSettings, projector, render_views, rig
 from dapuzzo_nb.synth.render import correspondences
 
@@ -27,7 +28,7 @@ def _measure(scene, warp):
         [imgs[0], imgs[2]],
         template_camera=cams[1],
         search_cameras=[cams[0], cams[2]],
-        params=dense_preset("dummy", warp=warp),
+        params=dense_preset("dummy", lsm=dict(warp=warp)),
     )
     cloud, _ = cloud_from_dense(r, cams[1], [cams[0], cams[2]])
     return r, cloud

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.acquisition.session import Session
-from dapuzzo_nb.matching.dense import measure_session
+from dapuzzo_nb.pipeline import measure_session
 from dapuzzo_nb.synth import DummyHead, RenderSettings
 from dapuzzo_nb.synth.session import write_dummy_head_session
 

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.filters import ST_FILTER_NEIGHBOURHOOD, grid_regularization, neighbourhood_filter
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching.filters import grid_regularization, neighbourhood_filter
+from dapuzzo_nb.status import FILTER_NEIGHBOURHOOD as ST_FILTER_NEIGHBOURHOOD
 
 AFF = (K.OUT_A0 + 1, K.OUT_A0 + 2, K.OUT_A0 + 4, K.OUT_A0 + 5)  # a1 a2 b1 b2
 

@@ -4,9 +4,11 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import LSMParams, LSMStatus, epipolar_lines, match_points
-from dapuzzo_nb.matching import lsm_kernels as K
+from dapuzzo_nb.matching import LSMParams, epipolar_lines, lsm_preset, match_points
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching import lsm_kernels as LK
 from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
+from dapuzzo_nb.status import Status
 
 SIZE = 120
 
@@ -42,8 +44,8 @@ def test_pure_shift_noise_free_converges_to_truth(pattern):
     # bilinear resampling of a sharp speckle (sigma 1.6 px) leaves interpolation error; B-spline not
     cases = (("bilinear", 0.03, 0.15, 0.04), ("bicubic", 0.01, 0.04, 0.01), ("bspline3", 0.003, 0.01, 0.003))
     for interp, tol_rms, tol_max, tol_aff in cases:
-        r = match_points(T, S, tp, approx, interpolation=interp)
-        assert (r.status == LSMStatus.ACCEPTED).all(), r.status_names
+        r = match_points(T, S, tp, approx, params=LSMParams(interpolation=interp))
+        assert (r.status == Status.OK).all(), r.status_names
         err = r.points - (tp + t)
         assert np.sqrt((err**2).mean()) < tol_rms, (interp, np.sqrt((err**2).mean()))
         assert np.abs(err).max() < tol_max, (interp, np.abs(err).max())
@@ -52,19 +54,27 @@ def test_pure_shift_noise_free_converges_to_truth(pattern):
         assert np.isfinite(r.sigma_xy).all() and (r.zncc > 0.99).all()
 
 
+def _init(u, v):
+    init = np.zeros(14)
+    init[[0, 1, 3, 5, 7]] = (u, 1.0, v, 1.0, 1.0)
+    return init
+
+
 def test_single_point_kernel_interface(pattern):
     t = np.array([1.2, 0.4])
     T, S = _pair(pattern, t=t)
-    cfg = LSMParams().config("bilinear")
-    cfg[K.CFG_EPI_WEIGHT] = 0.0
+    cfg = LSMParams().kernel_config(epipolar=False)
+    ws = np.empty(K.workspace_size(cfg.half_x, cfg.half_y))
     out = np.empty(K.N_OUT)
-    init = np.array([60.0 + t[0] + 0.5, 1, 0, 60.0 + t[1] - 0.5, 0, 1, 0, 1])
-    st = K.lsm_point(T, S, 60.0, 60.0, init, cfg, np.zeros(4), out)
+    init = _init(60.0 + t[0] + 0.5, 60.0 + t[1] - 0.5)
+    assert LK.ic_template_affine(T, 60.0, 60.0, cfg, ws) == 0
+    st = LK.ic_match_affine(S, init, cfg, np.zeros(4), out, ws)
     assert st == 0 and out[K.OUT_STATUS] == 0
     assert abs(out[K.OUT_U] - 61.2) < 0.05 and abs(out[K.OUT_V] - 60.4) < 0.05
     assert out[K.OUT_A0] == out[K.OUT_U] and out[K.OUT_A0 + 3] == out[K.OUT_V]
     assert abs(out[K.OUT_SHIFT_U] - (out[K.OUT_U] - init[0])) < 1e-12
     assert out[K.OUT_N_PARAMS] == 8
+    assert np.all(out[K.OUT_Q0 : K.OUT_Q0 + 6] == 0.0)  # the affine kernel keeps the (zero) second-order start
 
 
 def test_bad_input_raises(pattern):
@@ -72,13 +82,13 @@ def test_bad_input_raises(pattern):
     with pytest.raises(InputError, match="approx_points"):
         match_points(T, S, np.zeros((3, 2)), np.zeros((2, 2)))
     with pytest.raises(InputError, match="patch"):
-        match_points(T, S, np.zeros((1, 2)), np.zeros((1, 2)), patch=12)
+        match_points(T, S, np.zeros((1, 2)), np.zeros((1, 2)), params=LSMParams(patch=12))
     with pytest.raises(InputError, match="search_image"):
         match_points(T, S[..., None], np.zeros((1, 2)), np.zeros((1, 2)))
     with pytest.raises(InputError, match="interpolation"):
-        match_points(T, S, np.zeros((1, 2)), np.zeros((1, 2)), interpolation="nearest")
+        match_points(T, S, np.zeros((1, 2)), np.zeros((1, 2)), params=LSMParams(interpolation="nearest"))
     r = match_points(T, S, [[60.0, 60.0]], [[np.nan, 60.0]])
-    assert r.status[0] == LSMStatus.INVALID_INPUT
+    assert r.status[0] == Status.INVALID_INPUT
 
 
 def _stripes(t_u, seed=4):
@@ -98,7 +108,7 @@ def test_epipolar_constraint_makes_one_dimensional_texture_determinable():
     truth = tp + (0.8, 0.0)
     approx = truth + (0.4, -0.7)
     r = match_points(T, S, tp, approx)
-    assert (r.status == LSMStatus.SINGULAR).all()
+    assert (r.status == Status.SINGULAR).all()
     ang = np.deg2rad(35.0)
     epi = np.column_stack(
         [
@@ -107,7 +117,7 @@ def test_epipolar_constraint_makes_one_dimensional_texture_determinable():
             np.full(len(tp), np.sin(ang)),
         ]
     )
-    r = match_points(T, S, tp, approx, epipolar=epi, params=LSMParams(max_sigma_xy=0.5), interpolation="bspline3")
+    r = match_points(T, S, tp, approx, epipolar=epi, params=LSMParams(max_sigma_xy=0.5, interpolation="bspline3"))
     assert r.accepted.all(), r.status_names
     assert np.abs(r.points - truth).max() < 0.02
     assert np.abs(r.epipolar_distance).max() < 1e-3
@@ -122,7 +132,7 @@ def test_epipolar_distance_check(pattern):
     # a line 3 px off the truth: the texture wins and the point is rejected by max_epipolar_px
     epi = np.column_stack([truth + (0.0, 3.0), np.ones(len(tp)), np.zeros(len(tp))])
     r = match_points(T, S, tp, truth + 0.5, epipolar=epi, params=LSMParams(epi_weight=1.0, max_epipolar_px=1.0))
-    assert (r.status == LSMStatus.EPIPOLAR_EXCEEDED).all(), r.status_names
+    assert (r.status == Status.EPIPOLAR_EXCEEDED).all(), r.status_names
     # (the weight-1 line pulls by up to 0.2 px: a little more with matched smoothing, which lowers the gradient energy)
     assert np.allclose(np.abs(r.epipolar_distance), 3.0, atol=0.25)
     # the weighted pseudo-observation pulls the point towards the line, more with more weight
@@ -149,41 +159,59 @@ def test_epipolar_lines_from_camera_model_with_distortion():
         epipolar_lines(left, centre, tp, (1300.0, 900.0))
 
 
-def test_presets_config_layout_and_frame(pattern):
-    from dapuzzo_nb.matching import LSM_PRESETS
-
-    c = LSM_PRESETS["dummy"].config("bspline3")
-    assert c.shape == (K.N_CFG,)
-    assert (c[K.CFG_HALF_X], c[K.CFG_HALF_Y]) == (6, 6)
-    assert (c[K.CFG_MAX_SIGMA0], c[K.CFG_MAX_SIGMA_XY], c[K.CFG_MAX_SHIFT_XY], c[K.CFG_EPI_WEIGHT]) == (
-        20.0,
-        0.15,
-        1.0,
-        4.0,
-    )
-    assert c[K.CFG_INTERP] == K.INTERP_BSPLINE3
-    assert LSM_PRESETS["walking"].epi_weight == 1.0 and LSM_PRESETS["baseball"].epi_weight == 2.0
-    assert LSM_PRESETS["tracking-baseball"].max_sigma_xy == 0.25
-    assert LSMParams(patch=(13, 21)).config()[K.CFG_HALF_Y] == 10
+def test_presets_config_and_frame(pattern):
+    c = lsm_preset("dummy").replace(interpolation="bspline3").kernel_config()
+    assert (c.half_x, c.half_y) == (6, 6)
+    assert (c.max_sigma0, c.max_sigma_xy, c.max_shift_xy, c.epi_weight) == (20.0, 0.15, 1.0, 4.0)
+    assert c.interp == K.INTERP_BSPLINE3
+    assert lsm_preset("walking").epi_weight == 1.0 and lsm_preset("baseball").epi_weight == 2.0
+    assert lsm_preset("tracking-baseball").max_sigma_xy == 0.25
+    assert LSMParams(patch=(13, 21)).kernel_config().half_y == 10
+    assert LSMParams(epi_weight=2.0).kernel_config(epipolar=False).epi_weight == 0.0
     T, S = _pair(pattern, t=(0.5, 0.25))
     r = match_points(T, S, _grid()[:5], _grid()[:5] + 0.5, params=LSMParams(use_affine=False))
     df = r.to_frame()
-    assert len(df) == 5 and (df.status_name == "ACCEPTED").all() and (df.n_params == 4).all()
+    assert len(df) == 5 and (df.status_name == "ok").all() and (df.n_params == 4).all()
     assert np.allclose(df[["a1", "a2", "b1", "b2"]].to_numpy(), [1, 0, 0, 1])
 
 
-def test_workspace_interface_and_forward_epipolar(pattern):
+def test_forward_kernel_with_epipolar_line_and_workspace_check(pattern):
     t = np.array([0.6, -0.3])
     T, S = _pair(pattern, t=t)
-    cfg = LSMParams(formulation="forward").config("bicubic")
-    init = np.array([60.0 + t[0] - 0.4, 1, 0, 60.0 + t[1] + 0.5, 0, 1, 0, 1])
+    cfg = LSMParams(formulation="forward", interpolation="bicubic").kernel_config()
+    init = _init(60.0 + t[0] - 0.4, 60.0 + t[1] + 0.5)
     ang = np.deg2rad(60.0)
     truth = np.array([60.0, 60.0]) + t
     epi = np.array([truth[0] - np.cos(ang), truth[1] - np.sin(ang), np.cos(ang), np.sin(ang)])
     out = np.empty(K.N_OUT)
-    st = K.lsm_point_ws(T, S, 60.0, 60.0, init, cfg, epi, out, np.empty(K.workspace_size(6, 6)))
+    ws = np.empty(K.workspace_size(6, 6))
+    assert LK.forward_template(T, 60.0, 60.0, cfg, ws) == 0
+    st = LK.forward_match_affine(S, init, cfg, epi, out, ws)
     assert st == 0 and abs(out[K.OUT_U] - truth[0]) < 0.02 and abs(out[K.OUT_V] - truth[1]) < 0.02
     assert abs(out[K.OUT_EPI_DIST]) < 0.01
     # too small a workspace is refused, never overrun
-    st = K.lsm_point_ws(T, S, 60.0, 60.0, init, cfg, epi, out, np.empty(10))
-    assert st == K.ST_INVALID and out[K.OUT_STATUS] == LSMStatus.INVALID_INPUT
+    assert LK.forward_template(T, 60.0, 60.0, cfg, np.empty(10)) == Status.INVALID_INPUT
+    st = LK.forward_match_affine(S, init, cfg, epi, out, np.empty(10))
+    assert st == Status.INVALID_INPUT and out[K.OUT_STATUS] == Status.INVALID_INPUT
+    # a workspace that was never prepared by the template side is refused
+    st = LK.ic_match_affine(S, init, cfg, epi, out, np.zeros(K.workspace_size(6, 6)))
+    assert st == Status.INVALID_INPUT
+
+
+@pytest.mark.parametrize("warp", ["affine", "quadratic"])
+@pytest.mark.parametrize("formulation", ["inverse_compositional", "forward"])
+def test_every_kernel_kind_serial_equals_threaded(pattern, warp, formulation):
+    """The four kernels (shape function × formulation) through the one dispatch: one point after the other and in
+    the thread pool give the same numbers."""
+    t = np.array([0.37, -0.61])
+    T, S = _pair(pattern, t=t, noise=1.0)
+    tp = _grid(step=7)
+    approx = tp + t + 0.4
+    p = LSMParams(warp=warp, formulation=formulation)
+    a = match_points(T, S, tp, approx, params=p, serial=True)
+    b = match_points(T, S, tp, approx, params=p)
+    assert a.accepted.mean() > 0.95, a.status_names
+    assert np.array_equal(a.status, b.status)
+    assert np.allclose(a.points[a.accepted], b.points[a.accepted], atol=1e-12, rtol=0)
+    rms = np.sqrt(np.mean((a.points[a.accepted] - (tp + t)[a.accepted]) ** 2))
+    assert rms < (0.02 if warp == "affine" else 0.06), rms  # 14 parameters pay their variance on a pure shift

@@ -7,8 +7,9 @@ testing), never from interpolation. Precision is compared with the Cramér-Rao b
 import numpy as np
 import pytest
 
-from dapuzzo_nb.matching import LSMParams, LSMStatus, match_points
+from dapuzzo_nb.matching import LSMParams, match_points
 from dapuzzo_nb.matching.testing import affine_bound_px, shift_bound_px, speckle_pattern, warp_from_search
+from dapuzzo_nb.status import Status
 
 SIZE = 240
 NOISE = 2.0
@@ -55,8 +56,8 @@ def _noisy_runs(pattern, template_exact, params, n_real=4, t=(3.0, -2.0), interp
         T = T0 + rng.normal(0, NOISE, T0.shape)
         S = S0 + rng.normal(0, NOISE, S0.shape)
         approx = tp + t + rng.uniform(-1, 1, tp.shape)
-        res = match_points(T, S, tp, approx, params=params.replace(max_sigma_xy=1.0), interpolation=interpolation)
-        assert (res.status == LSMStatus.ACCEPTED).all(), res.status_names
+        res = match_points(T, S, tp, approx, params=params.replace(max_sigma_xy=1.0, interpolation=interpolation))
+        assert (res.status == Status.OK).all(), res.status_names
         errs.append(res.points - (tp + t))
         sig.append(res.sigma_xy)
         bounds.append(crb)
@@ -103,7 +104,7 @@ def test_subpixel_bias_bspline_below_3_millipixel(pattern, template_exact):
         for fr in fracs:
             t = np.array([2.0 + fr, -1.0 + fr / 2])
             S = _search(pattern, np.eye(2), t)
-            res = match_points(T, S, tp, tp + np.round(t), interpolation=interp)
+            res = match_points(T, S, tp, tp + np.round(t), params=LSMParams(interpolation=interp))
             assert res.accepted.all(), (interp, fr, res.status_names)
             curve.append((res.points - (tp + t)).mean(axis=0))
         bias[interp] = np.array(curve)
@@ -153,7 +154,7 @@ def test_radiometric_parameters_exact_with_bspline(pattern, template_exact):
     T = template_exact[0]
     tp = _grid()
     S = _search(pattern, np.eye(2), (1.3, -0.7), gain=0.7, offset=30.0)
-    r = match_points(T, S, tp, tp + (1.3, -0.7) + 0.6, interpolation="bspline3")
+    r = match_points(T, S, tp, tp + (1.3, -0.7) + 0.6, params=LSMParams(interpolation="bspline3"))
     assert r.accepted.all()
     assert np.abs(r.radiometric[:, 1] - 1 / 0.7).max() < 0.01
     assert abs(np.median(r.radiometric[:, 0]) + 30 / 0.7) < 0.5
@@ -167,10 +168,10 @@ def test_failures_get_their_status(pattern, template_exact):
     flat = T.copy()
     flat[60:100, 60:100] = 128.0
     r = match_points(flat, S, [[80.0, 80.0]], [[80.5, 80.5]])
-    assert r.status[0] == LSMStatus.SINGULAR
+    assert r.status[0] == Status.SINGULAR
     # borders
     r = match_points(T, S, [[5.0, 100.0], [100.0, 100.0]], [[100.5, 100.5], [SIZE - 4.0, 100.5]])
-    assert r.status[0] == LSMStatus.TEMPLATE_BORDER and r.status[1] == LSMStatus.LEFT_IMAGE
+    assert r.status[0] == Status.TEMPLATE_BORDER and r.status[1] == Status.LEFT_IMAGE
     # approximations far beyond the pull-in range: never a silent wrong match
     tp = _grid()
     rng = np.random.default_rng(2)
@@ -181,12 +182,12 @@ def test_failures_get_their_status(pattern, template_exact):
     assert (~r.accepted).mean() > 0.9
     for st in np.unique(r.status[~r.accepted]):
         assert st in (
-            LSMStatus.SHIFT_EXCEEDED,
-            LSMStatus.NOT_CONVERGED,
-            LSMStatus.LEFT_IMAGE,
-            LSMStatus.SIGMA0_EXCEEDED,
-            LSMStatus.SIGMA_XY_EXCEEDED,
-            LSMStatus.DIVERGED,
+            Status.SHIFT_EXCEEDED,
+            Status.NOT_CONVERGED,
+            Status.LEFT_IMAGE,
+            Status.SIGMA0_EXCEEDED,
+            Status.SIGMA_XY_EXCEEDED,
+            Status.DIVERGED,
         )
     # every NaN carries a failure status
     assert not (np.isnan(r.points).any(axis=1) & r.accepted).any()

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import LSMParams, LSMStatus, epipolar_lines, match_points
+from dapuzzo_nb.matching import LSMParams, epipolar_lines, match_points
 from dapuzzo_nb.matching.search import ncc_search_box, ncc_search_epipolar
 from dapuzzo_nb.matching.testing import render_plane_view, speckle_pattern, warp_from_search
+from dapuzzo_nb.status import Status
 
 SIZE = 160
 
@@ -45,10 +46,10 @@ def test_box_search_failures(pair):
     tp = _grid()
     # truth outside the box (half size 3 < shift 7.3): the peak is low, status SEARCH_FAILED
     r = ncc_search_box(T, S, tp, tp, search_size=7, min_zncc=0.7)
-    assert (r.status == LSMStatus.SEARCH_FAILED).mean() > 0.9  # speckle can hold a chance peak
+    assert (r.status == Status.SEARCH_FAILED).mean() > 0.9  # speckle can hold a chance peak
     assert np.isnan(r.points[~r.found]).all() and np.isfinite(r.zncc).all()
     r = ncc_search_box(T, S, [[3.0, 50.0]], [[50.0, 50.0]])
-    assert r.status[0] == LSMStatus.TEMPLATE_BORDER and np.isnan(r.points).all()
+    assert r.status[0] == Status.TEMPLATE_BORDER and np.isnan(r.points).all()
     with pytest.raises(InputError, match="search_size"):
         ncc_search_box(T, S, tp, tp, search_size=20)
     with pytest.raises(InputError, match="centres"):
@@ -83,7 +84,7 @@ def test_epipolar_search_and_constrained_lsm_on_a_distorted_stereo_pair(stereo):
     assert np.abs(r.points - truth).max() < 1.0, np.abs(r.points - truth).max()
     epi = epipolar_lines(left, centre, tp, (900.0, 1300.0), near_points=r.points)
     m = match_points(
-        TL, SC, tp, r.points, epipolar=epi, params=LSMParams(max_epipolar_px=0.2), interpolation="bspline3"
+        TL, SC, tp, r.points, epipolar=epi, params=LSMParams(max_epipolar_px=0.2, interpolation="bspline3")
     )
     assert m.accepted.all(), m.status_names
     # perspective of a tilted view: the affine model absorbs it; distortion included in the lines
@@ -91,17 +92,21 @@ def test_epipolar_search_and_constrained_lsm_on_a_distorted_stereo_pair(stereo):
     assert np.abs(m.epipolar_distance).max() < 0.02
     # a depth range that excludes the surface: no correlation peak
     r = ncc_search_epipolar(TL, SC, tp, left, centre, (400.0, 600.0), min_zncc=0.8)
-    assert (r.status == LSMStatus.SEARCH_FAILED).all()
+    assert (r.status == Status.SEARCH_FAILED).all()
 
 
-def test_serial_and_parallel_kernels_agree(pair, stereo, monkeypatch):
-    """Few points run the serial kernel, many the parallel driver (chunks of points): the same results."""
-    from dapuzzo_nb.matching import search
+def test_one_thread_and_the_thread_pool_agree(pair, stereo, monkeypatch):
+    """The searches run the same serial kernel in one thread or on chunks of points in a thread pool: the same
+    results."""
+    import numba
 
     def both(f, *args, **kw):
-        monkeypatch.setattr(search, "PARALLEL_MIN_POINTS", 10**9)
-        a = f(*args, **kw)
-        monkeypatch.setattr(search, "PARALLEL_MIN_POINTS", 1)
+        old = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            a = f(*args, **kw)
+        finally:
+            numba.set_num_threads(old)
         b = f(*args, **kw)
         for x, y in ((a.points, b.points), (a.zncc, b.zncc), (a.status, b.status)):
             assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
@@ -112,10 +117,10 @@ def test_serial_and_parallel_kernels_agree(pair, stereo, monkeypatch):
     c = tp.copy()
     c[-1] = np.nan
     r = both(ncc_search_box, T, S, tp, c, search_size=(15, 21), step=(2, 3), min_zncc=0.7)
-    assert {LSMStatus.ACCEPTED, LSMStatus.TEMPLATE_BORDER, LSMStatus.INVALID_INPUT} <= set(r.status.tolist())
+    assert {Status.OK, Status.TEMPLATE_BORDER, Status.INVALID_INPUT} <= set(r.status.tolist())
     left, centre, TL, SC = stereo
     g = np.arange(60.0, 600.0, 30.0)
     uu, vv = np.meshgrid(g, np.arange(40.0, 460.0, 60.0))
     tp = np.vstack([np.column_stack([uu.ravel(), vv.ravel()]), [[3.0, 100.0]]])
     r = both(ncc_search_epipolar, TL, SC, tp, left, centre, (900.0, 1300.0), min_zncc=0.6)
-    assert r.found.sum() > 100 and r.status[-1] == LSMStatus.TEMPLATE_BORDER
+    assert r.found.sum() > 100 and r.status[-1] == Status.TEMPLATE_BORDER

@@ -6,7 +6,7 @@ import pytest
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching.lsm import LSMResult
 from dapuzzo_nb.matching.multi import MultiResult
-from dapuzzo_nb.matching.status import LSMStatus
+from dapuzzo_nb.status import Status
 from dapuzzo_nb.surface import IntersectionStatus, cloud_from_matches, observations_from_matches
 from dapuzzo_nb.synth.rigs import rig
 
@@ -21,10 +21,12 @@ def _lsm(points, status, sigma):
         zncc=np.linspace(0.7, 0.99, n),
         iterations=np.full(n, 5, np.int32),
         affine=aff,
+        quadratic=np.zeros((n, 6)),
         radiometric=np.tile([0.0, 1.0], (n, 1)),
         epipolar_distance=np.zeros(n),
         shift=np.zeros((n, 2)),
         n_params=np.full(n, 8, np.int32),
+        excluded=np.zeros(n, np.int32),
         status=np.asarray(status, np.int32),
     )
 
@@ -37,8 +39,8 @@ def scene():
     tp = centre.project(X)
     st_l = np.zeros(40, int)
     st_r = np.zeros(40, int)
-    st_l[[3, 5]] = LSMStatus.ZNCC_LOW  # point 3: only the right image; point 5: neither
-    st_r[[5]] = LSMStatus.SEARCH_FAILED
+    st_l[[3, 5]] = Status.ZNCC_LOW  # point 3: only the right image; point 5: neither
+    st_r[[5]] = Status.SEARCH_FAILED
     per = (_lsm(left.project(X), st_l, 0.05), _lsm(right.project(X), st_r, 0.08))
     per[1].points[5] = np.nan  # failed search: NaN position
     multi = MultiResult(
@@ -78,7 +80,7 @@ def test_cloud_from_matches(scene):
     np.testing.assert_array_equal(cloud.template_pixels(), tp[keep])
     np.testing.assert_allclose(cloud.diagnostics["zncc_left"], multi.per_image[0].zncc[keep])
     np.testing.assert_allclose(cloud.diagnostics["b1_right"], multi.per_image[1].affine[keep, 4])
-    assert cloud.diagnostics["lsm_status_left"][3] == LSMStatus.ZNCC_LOW  # point 3 (only point 5 was dropped)
+    assert cloud.diagnostics["lsm_status_left"][3] == Status.ZNCC_LOW  # point 3 (only point 5 was dropped)
     assert cloud.diagnostics["n_rays"][3] == 2 and (np.delete(cloud.diagnostics["n_rays"], 3) == 3).all()
     assert cloud.colour.dtype == np.uint8 and cloud.colour.shape == (39,)
     # exact data: a-priori σ from the LSM σ only, a-posteriori σ̂0 = 0

@@ -145,8 +145,8 @@ def test_too_few_rays_and_behind_camera(cams):
     uv[1, :2] = np.nan
     r = forward_intersection(cams, uv)
     assert list(r.status) == [S.OK, S.TOO_FEW_RAYS, S.OK]
-    assert np.isnan(r.xyz[1]).all() and r.status_names()[1] == "too few rays"
-    assert r.counts() == {"ok": 2, "too few rays": 1, "ill-conditioned": 0, "behind camera": 0, "blunder": 0}
+    assert np.isnan(r.xyz[1]).all() and r.status_names()[1] == "too_few_rays"
+    assert r.counts() == {"ok": 2, "too_few_rays": 1, "ill_conditioned": 0, "behind_camera": 0, "blunder": 0}
     # a camera turned away: its ray line still passes through X, but X is behind it
     right = cams[2]
     flipped = right.replace(name="flipped", rotation=right.rotation @ np.diag([-1.0, 1.0, -1.0]))

@@ -8,7 +8,6 @@ import pytest
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.surface import (
     PointCloud,
-    PointCloudWriter,
     cloud_from_intersection,
     colour_from_image,
     forward_intersection,
@@ -168,30 +167,6 @@ def test_bad_files(tmp_path):
         read_point_cloud(tmp_path / "nan.csv")
     with pytest.raises(InputError, match="format"):
         write_point_cloud(tmp_path / "c.obj", _cloud())
-
-
-def test_writer_resumes_after_crash(tmp_path):
-    c = _cloud(n=40)
-    path = tmp_path / "run.csv"
-    with PointCloudWriter(path) as w:
-        assert w.append(c.subset(np.arange(0, 10))) == 0
-        assert w.append(c.subset(np.arange(10, 25)), chunk=1) == 1
-    # crash in the middle of chunk 2: rows on disk, index not updated, last line torn
-    text = c.subset(np.arange(25, 40)).to_dataframe().assign(chunk=2).to_csv(index=False, header=False)
-    with open(path, "a") as f:
-        f.write(text[: len(text) // 2])
-    w = PointCloudWriter(path, resume=True)
-    assert w.chunks_done == {0, 1} and w.n_points == 25
-    with pytest.raises(InputError, match="already written"):
-        w.append(c.subset(np.arange(3)), chunk=1)
-    w.append(c.subset(np.arange(25, 40)), chunk=2)
-    back = w.read()
-    _assert_same(c, back)
-    assert back.diagnostics["chunk"].tolist() == [0] * 10 + [1] * 15 + [2] * 15
-    with pytest.raises(InputError, match="columns"):
-        w.append(PointCloud(np.zeros((2, 3))))
-    fresh = PointCloudWriter(path, resume=False)
-    assert fresh.n_points == 0 and not path.exists()
 
 
 def test_cloud_from_intersection():

@@ -5,6 +5,7 @@ Kept in its own file: the matcher's numba kernels dominate its run time on a fre
 
 import numpy as np
 
+from dapuzzo_nb.matching import LSMParams
 from dapuzzo_nb.surface import IntersectionStatus, cloud_from_matches
 from dapuzzo_nb.synth.rigs import rig
 
@@ -24,7 +25,13 @@ def test_real_matcher_on_exact_plane():
     uu, vv = np.meshgrid(np.arange(180.0, 461.0, 40.0), np.arange(140.0, 341.0, 40.0))
     tp = np.column_stack([uu.ravel(), vv.ravel()])
     r = match_multi_cameras(
-        imgs[1], centre, [imgs[0], imgs[2]], [left, right], tp, (900.0, 1300.0), interpolation="bspline3"
+        imgs[1],
+        centre,
+        [imgs[0], imgs[2]],
+        [left, right],
+        tp,
+        (900.0, 1300.0),
+        params=LSMParams(interpolation="bspline3"),
     )
     assert r.accepted_all.all()
     rays = centre.rays(tp)

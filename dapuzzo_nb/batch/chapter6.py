@@ -20,7 +20,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dapuzzo_nb.acquisition.session import Session
+from dapuzzo_nb.compare import compare_cloud_to_reference, consistency_table, surface_to_surface
+from dapuzzo_nb.compare.stats import table_6_1, table_6_2, table_6_3, table_6_4, with_thesis
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.pipeline import measure_session
+from dapuzzo_nb.surface import read_point_cloud, write_point_cloud
+from dapuzzo_nb.synth.head import DummyHead
+from dapuzzo_nb.synth.session import read_cmm_reference
+from dapuzzo_nb.synth.validation import truth_accuracy
 
 THESIS_SHIFTS = (1, 2, 3, 4, 6, 8)
 
@@ -43,41 +51,10 @@ class Chapter6Result:
     files: dict = field(default_factory=dict)
 
 
-def truth_accuracy(cloud, head) -> dict:
-    """Accuracy of a cloud against the analytic surface (synthetic sessions only).
-
-    d: signed distance of each point to the surface [mm]; σ_n = √(nᵀ Σ n) the point's standard
-    deviation along the true surface normal n; for honest σ, median(|d| / σ_n) ≈ 0.674.
-    """
-    xyz = cloud.xyz
-    foot, d, far = head._closest(xyz)  # far: the closest-point search did not converge (gross blunder)
-    far = np.asarray(far, bool)
-    if far.any():  # radial distance is a safe over-estimate-free stand-in for such points
-        d = np.where(far, head.implicit_value(xyz), d)
-    row = {
-        "points": len(xyz),
-        "mean |d| [mm]": float(np.mean(np.abs(d))),
-        "median |d| [mm]": float(np.median(np.abs(d))),
-        "rms d [mm]": float(np.sqrt(np.mean(d**2))),
-        "blunders |d|>1mm [%]": float(100.0 * np.mean(np.abs(d) > 1.0)),
-        "mean |d| without blunders [mm]": float(np.mean(np.abs(d[np.abs(d) <= 1.0]))),
-    }
-    if cloud.cov is not None:
-        near = ~far
-        n = head.normals(foot[near])
-        sn = np.sqrt(np.einsum("ni,nij,nj->n", n, cloud.cov[near], n))
-        ok = sn > 0
-        row["median |d|/σ_n"] = float(np.median(np.abs(d[near][ok]) / sn[ok]))
-        row["mean σ_n [mm]"] = float(np.mean(sn[ok]))
-    return row
-
-
 def _load_head(session_dir: Path):
     p = session_dir / "truth" / "head.json"
     if not p.exists():
         return None
-    from dapuzzo_nb.synth.head import DummyHead
-
     return DummyHead.from_json(p.read_text())
 
 
@@ -99,12 +76,6 @@ def run_chapter6(
     reference: CMM points (n, 3) [mm] in their own frame; default ``reference/cmm_profiles.csv``.
     out_dir: where the clouds, ``tables.json`` and the report go (None: nothing written).
     """
-    from dapuzzo_nb.acquisition.session import Session
-    from dapuzzo_nb.compare import compare_cloud_to_reference, consistency_table, surface_to_surface
-    from dapuzzo_nb.compare.stats import table_6_1, table_6_2, table_6_3, table_6_4
-    from dapuzzo_nb.matching.dense import measure_session
-    from dapuzzo_nb.surface import read_point_cloud, write_point_cloud
-
     steps = sorted({int(s) for s in steps})
     if not steps or steps[0] < 1:
         raise InputError(f"steps: pixel shifts must be positive integers, got {steps}")
@@ -141,8 +112,6 @@ def run_chapter6(
     tables: dict = {"6.1": table_6_1({lab: c.sigma for lab, c in clouds.items()})}
     finest = clouds[shift_label(steps[0])]
     if reference is None:
-        from dapuzzo_nb.synth.session import read_cmm_reference
-
         reference, _ = read_cmm_reference(session_dir)
     t0 = time.perf_counter()
     comparison = compare_cloud_to_reference(finest.xyz, reference, method=method)
@@ -172,8 +141,6 @@ def run_chapter6(
 
 def thesis_beside(name: str, ours: pd.DataFrame) -> pd.DataFrame:
     """Our table beside the thesis's (``dapuzzo_nb.compare.stats.with_thesis``)."""
-    from dapuzzo_nb.compare.stats import with_thesis
-
     return with_thesis(name, ours)
 
 

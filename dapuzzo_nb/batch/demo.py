@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     try:
         from dapuzzo_nb.batch.chapter6 import run_chapter6, thesis_beside
-        from dapuzzo_nb.compare import write_report
+        from dapuzzo_nb.viz.report import write_report
 
         session = _session(out, args.scale, args.seed)
         steps = [int(s) for s in args.steps.split(",") if s.strip()]

@@ -73,9 +73,9 @@ def run(args) -> int:
 
     from dapuzzo_nb.compare.pipeline import compare_cloud_to_reference
     from dapuzzo_nb.compare.reference import read_reference
-    from dapuzzo_nb.compare.report import write_json, write_report
     from dapuzzo_nb.errors import InputError
     from dapuzzo_nb.surface.io import read_point_cloud
+    from dapuzzo_nb.viz.report import write_json, write_report
 
     cpath = Path(args.cloud)
     if not cpath.is_file():

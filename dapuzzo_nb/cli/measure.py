@@ -1,10 +1,9 @@
 """``dapuzzo measure SESSION``: dense multi-image matching and surface measurement of one frame.
 
 Fully automatic by default (automatic seeds, ROI where the template sees the other cameras'
-overlap); while matching, the points found so far go chunk by chunk to ``<out>.partial.csv``
-(kept if the run is interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and
-a JSON of statistics, prints a
-progress bar and the table 6.1 row. Without calibration the matching runs unconstrained and the 2-D
+overlap); while matching, the matched grid nodes go every few seconds to ``<out>.partial`` (kept if the run is
+interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and a JSON of
+statistics, prints a progress bar and the table 6.1 row. Without calibration the matching runs unconstrained and the 2-D
 correspondences are written as CSV.
 """
 
@@ -64,7 +63,8 @@ def _matches_csv(path: Path, dense) -> Path:
 
 def run(args) -> int:
     from dapuzzo_nb.acquisition.session import Session
-    from dapuzzo_nb.matching.dense import MatchingWarning, measure_session, status_summary
+    from dapuzzo_nb.matching.dense import MatchingWarning, status_summary
+    from dapuzzo_nb.pipeline import measure_session
     from dapuzzo_nb.viz.progress import progress
 
     session = Session.open(args.session)
@@ -78,7 +78,7 @@ def run(args) -> int:
     bar = progress(total=100, desc="matching", disable=args.quiet)
     state = {"done": 0}
 
-    def callback(grid, fraction):
+    def callback(fraction):
         pct = int(round(100 * fraction))
         if pct > state["done"]:
             bar.update(pct - state["done"])
@@ -87,7 +87,7 @@ def run(args) -> int:
     frame = args.frame if args.frame is not None else (session.frames[0] if session.frames else None)
     if out is None:
         out = session.path / "measure" / f"frame_{frame if frame is not None else 0:06d}.ply"
-    partial = out.parent / (out.stem + ".partial.csv")
+    partial = out.parent / (out.name + ".partial")
     out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MatchingWarning)
@@ -153,9 +153,8 @@ def run(args) -> int:
             (write_obj if mp.suffix.lower() == ".obj" else write_vrml)(mp, mesh)
             stats["mesh"] = str(mp)
             print(f"mesh written to {mp}")
-    for p in (partial, Path(str(partial) + ".chunks")):  # the complete result is written: drop the partial one
-        if p.exists():
-            p.unlink()
+    if partial.exists():  # the complete result is written: drop the partial one
+        partial.unlink()
     if args.json:
         jp = Path(args.json)
         jp.parent.mkdir(parents=True, exist_ok=True)

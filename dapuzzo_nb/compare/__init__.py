@@ -1,5 +1,5 @@
 """Validation against a CMM reference (thesis chapter 6): ICP alignment, point-to-surface
-distances, the statistics of tables 6.1–6.4 and the reports of ``dapuzzo compare``.
+distances and the statistics of tables 6.1–6.4 (the HTML/JSON reports: :mod:`dapuzzo_nb.viz.report`).
 
 See docs/compare.md. Lengths in mm; transforms map reference → cloud frame.
 """
@@ -28,7 +28,6 @@ from dapuzzo_nb.compare.icp import (
     rotation_angle_deg,
 )
 from dapuzzo_nb.compare.pipeline import ComparisonResult, SurfaceStats, compare_cloud_to_reference, surface_to_surface
-from dapuzzo_nb.compare.report import write_json, write_report
 from dapuzzo_nb.compare.stats import (
     DistanceStats,
     consistency_table,
@@ -72,6 +71,4 @@ __all__ = [
     "table_6_4",
     "tolerance_bands",
     "viewing_side",
-    "write_json",
-    "write_report",
 ]

@@ -1,10 +1,11 @@
-"""Dense multi-image matching: session → correspondences → point cloud (thesis chapter 4 strategy, 8.1.2).
+"""Dense multi-image matching: one multi-image set → correspondences (thesis chapter 4 strategy, 8.1.2).
 
 :func:`match_dense`: seeds (manual / semi-automatic / automatic) → ROI → Voronoi regions → region
 growing (:mod:`dapuzzo_nb.matching.growing`) → grid regularization and neighbourhood filter
 (:mod:`dapuzzo_nb.matching.filters`). Without cameras the whole chain runs unconstrained (no epipolar
-line, no 3-D). :func:`measure_session` adds forward intersection and the point cloud
-(:func:`dapuzzo_nb.surface.from_matches.cloud_from_matches`).
+line). Arrays, cameras and options in, a :class:`DenseResult` out; the forward intersection of the matches is
+the surface step (:func:`dapuzzo_nb.surface.cloud_from_dense`), reading sessions the pipeline layer
+(:func:`dapuzzo_nb.pipeline.measure_session`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dapuzzo_nb import status as S
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
+from dapuzzo_nb.matching import lsm_core as K
 from dapuzzo_nb.matching.filters import grid_regularization, neighbourhood_filter
 from dapuzzo_nb.matching.growing import GrowResult, grow
 from dapuzzo_nb.matching.lsm import LSMResult, prepare_image
@@ -60,7 +63,7 @@ class DenseResult:
         """Fraction of the ROI grid nodes (or of those inside ``reference_mask`` (h, w)) that were matched."""
         g = self.grid
         gu, gv = np.meshgrid(g.grid_u.astype(int), g.grid_v.astype(int))
-        inside = g.status != -2
+        inside = g.status != S.OUTSIDE_ROI
         if reference_mask is not None:
             inside &= np.asarray(reference_mask, bool)[gv, gu]
         n = int(inside.sum())
@@ -128,7 +131,8 @@ def match_dense(
     depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
     min_images: search images a point must be matched in (default 1: two rays make a 3-D point, thesis
     5.1.1; None = all, so that every point has k + 1 rays — fewer points where one view is oblique:
-    coverage 86-88 % instead of 97 % on the synthetic head). callback(grid_so_far, fraction).
+    coverage 86-88 % instead of 97 % on the synthetic head). callback(fraction, grid): see
+    :func:`~dapuzzo_nb.matching.growing.grow`.
     names: optional (template name, [search names]) for cameraless (unconstrained) runs.
     """
     t0 = time.perf_counter()
@@ -201,9 +205,7 @@ def match_dense(
         tp = np.asarray(seeds, float).reshape(-1, 2)
         given = None if seeds_given is None else np.asarray(seeds_given, float).reshape(k, len(tp), 2)
         mode = seed_mode or ("manual" if given is not None and np.isfinite(given).all() else "semi-automatic")
-        from dapuzzo_nb.matching.seeds import _check_template_points
-
-        _check_template_points(tp, (w, h), roi_mask)
+        V.points_in_image(tp, (w, h), "seeds", roi_mask)
         if roi_mask is not None:
             inside = roi_mask[np.rint(tp[:, 1]).astype(int), np.rint(tp[:, 0]).astype(int)]
             if not inside.all():
@@ -250,9 +252,9 @@ def match_dense(
     sm_ok = sm.subset(sm.accepted)
     # growing
     t1 = time.perf_counter()
-    tmpl = prepare_image(tmpl_raw, params.interpolation, "template_image")
+    tmpl = prepare_image(tmpl_raw, params.lsm.interpolation, "template_image")
     stack, sizes = _stack(
-        [prepare_image(s, params.interpolation, f"search_images[{j}]") for j, s in enumerate(search_images)]
+        [prepare_image(s, params.lsm.interpolation, f"search_images[{j}]") for j, s in enumerate(search_images)]
     )
     cams = np.zeros((k + 1, CK.N_PACKED))
     if has_cams:
@@ -273,19 +275,16 @@ def match_dense(
         min_images=min_images,
         callback=callback,
         chunk_nodes=chunk_nodes,
-        seeds_quadratic=sm_ok.quadratic,
     )
     timings["growing"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     if filters:
         st = grid_regularization(g.status, g.out, params.pixel_shift)
-        st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.max_shift_xy)
-        g = GrowResult(
-            g.grid_u, g.grid_v, st.reshape(g.status.shape), g.out, g.region, g.order, g.depth_mm, g.evaluations
-        )
+        st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.lsm.max_shift_xy)
+        g = g.replace_status(st)
     timings["filters"] = time.perf_counter() - t2
     tp_m, multi = _grid_to_multi(g)
-    n_roi = int((g.status != -2).sum())
+    n_roi = int((g.status != S.OUTSIDE_ROI).sum())
     if n_roi and len(tp_m) < 0.05 * n_roi:
         _warn(
             messages,
@@ -309,239 +308,10 @@ def match_dense(
     )
 
 
-def cloud_from_dense(
-    result: DenseResult,
-    template_camera,
-    search_cameras,
-    template_image=None,
-    *,
-    variance: str = "pooled",
-    blunder_mm: float | None = 1.5,
-    max_residual_px: float | None = 0.5,
-):
-    """Forward intersection of the dense matches → (PointCloud, Intersection) (thesis 5.1.1).
-
-    variance: "pooled" (default) scales Qxx by one σ̂0² pooled over all points of the set (measured honest
-    on the synthetic head: median |d|/σ_n 0.59-0.77); "a-posteriori" (the thesis) by each point's own σ̂0²
-    (with 2-3 rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ
-    of the matched positions as true (C = Qxx;
-    measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89 instead of 0.674). max_residual_px: a point
-    whose rays miss each other by more (any image residual, px) is a blunder (status, not in the cloud).
-    """
-    from dapuzzo_nb.surface.from_matches import cloud_from_matches
-
-    if result.n_points == 0:
-        raise InputError("no matched points to intersect")
-    return cloud_from_matches(
-        template_camera,
-        list(search_cameras),
-        result.template_points,
-        result.multi,
-        template_image=template_image,
-        variance=variance,
-        blunder_mm=blunder_mm,
-        max_residual_px=max_residual_px,
-    )
-
-
-def _lsm_status_name(code: int) -> str:
-    from dapuzzo_nb.matching.filters import FILTER_STATUS_NAMES
-    from dapuzzo_nb.matching.status import LSMStatus
-
-    if code in FILTER_STATUS_NAMES:
-        return FILTER_STATUS_NAMES[code]
-    try:
-        return LSMStatus(code).name.lower()
-    except ValueError:
-        return {-1: "not reached", -2: "outside ROI"}.get(code, str(code))
-
-
 def status_summary(result: DenseResult) -> dict:
-    """{status name: number of ROI grid nodes} (matched, each LSM failure, filters, not reached)."""
+    """{status name: number of ROI grid nodes} (ok = matched, each failure, filters, not reached)."""
     st = result.grid.status
-    vals, counts = np.unique(st[st != -2], return_counts=True)
-    return {("matched" if v == 0 else _lsm_status_name(int(v))): int(c) for v, c in zip(vals, counts)}
+    return S.status_counts(st[st != S.OUTSIDE_ROI])
 
 
-@dataclass(frozen=True)
-class SessionMeasurement:
-    """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
-    calibration), the cameras (template first), the frame and the template image (grey)."""
-
-    dense: DenseResult
-    cloud: object
-    intersection: object
-    cameras: tuple
-    frame: int
-    template_image: np.ndarray
-
-
-def default_template(session) -> str:
-    """The middle camera of the session's camera order (the thesis uses the central camera)."""
-    names = list(session.camera_names)
-    if not names:
-        raise InputError(f"{session.path}: no cameras")
-    return names[(len(names) - 1) // 2]
-
-
-def measure_session(
-    session,
-    *,
-    frame: int | None = None,
-    template: str | None = None,
-    params: DenseParams | str = "dummy",
-    step: int | None = None,
-    roi="session",
-    seeds="session",
-    min_images: int | None = 1,
-    variance: str = "pooled",
-    callback=None,
-    partial_path=None,
-) -> SessionMeasurement:
-    """Dense surface measurement of one frame of a session folder (docs/formats.md).
-
-    roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
-    seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
-    template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
-    step: pixel shift [px] overriding the preset's. partial_path: a CSV that receives the points
-    (intersected, before the filters) chunk by chunk while the growing runs, so that a long run keeps
-    what it matched (:class:`~dapuzzo_nb.surface.PointCloudWriter`). Without calibration the matching runs unconstrained
-    and ``cloud`` is None.
-    """
-    from pathlib import Path
-
-    from dapuzzo_nb.acquisition.session import Roi, Seeds, Session, load_roi, load_seeds
-
-    if not isinstance(session, Session):
-        session = Session.open(session)
-    if isinstance(params, str):
-        params = dense_preset(params)
-    if step is not None:
-        params = params.replace(pixel_shift=int(step))
-    params = params.validated()
-    names = list(session.camera_names)
-    if len(names) < 2:
-        raise InputError(f"{session.path}: {len(names)} camera(s); dense matching needs at least two")
-    if frame is None:
-        frame = session.frames[0]
-    if frame not in session.frames:
-        fr = session.frames
-        raise InputError(f"{session.path}: frame {frame} not found (frames {fr[0]}..{fr[-1]}, {len(fr)} in all)")
-    if template is None:  # the camera the session's seeds.json / roi.json were drawn in, else the middle one
-        if isinstance(seeds, str) and seeds == "session" and session.seeds() is not None:
-            template = session.seeds().template
-        elif isinstance(roi, str) and roi == "session" and session.roi() is not None:
-            template = session.roi().camera
-        template = template or default_template(session)
-    if template not in names:
-        raise InputError(f"--template {template!r}: not a camera of {session.path} ({', '.join(names)})")
-    others = [n for n in names if n != template]
-    tmpl = session.image(template, frame)
-    search = [session.image(n, frame) for n in others]
-    cams = None
-    if session.calibrated:
-        tcam = session.camera(template)
-        scams = [session.camera(n) for n in others]
-        cams = (tcam, *scams)
-    # ROI
-    polygon = None
-    if isinstance(roi, str) and roi == "session":
-        r = session.roi()
-        polygon = None if r is None else r
-    elif isinstance(roi, str) and roi == "auto" or roi is None:
-        polygon = None
-    elif isinstance(roi, (str, Path)):
-        polygon = load_roi(roi)
-    else:
-        polygon = np.asarray(roi, float)
-    if isinstance(polygon, Roi):
-        if polygon.camera != template:
-            raise InputError(f"roi.json: drawn in camera {polygon.camera!r}, but the template is {template!r}")
-        polygon = polygon.polygon
-    # seeds
-    sd = None
-    if isinstance(seeds, str) and seeds == "session":
-        sd = session.seeds()
-    elif isinstance(seeds, Seeds):
-        sd = seeds
-    elif isinstance(seeds, (str, Path)) and str(seeds) != "auto":
-        sd = load_seeds(seeds)
-    seed_tp = given = None
-    mode = None
-    if sd is not None:
-        if sd.template != template:
-            raise InputError(f"seeds.json: template {sd.template!r} differs from the template camera {template!r}")
-        unknown = [c for c in sd.points if c not in names]
-        if unknown:
-            raise InputError(f"seeds.json: cameras {unknown} are not in {session.path}")
-        seed_tp = np.asarray(sd.points[template], float)
-        given = np.stack(
-            [np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others]
-        )
-        mode = sd.mode
-    writer = None
-    user_callback = callback
-    if partial_path is not None and cams is not None:
-        from dapuzzo_nb.surface import PointCloudWriter
-        from dapuzzo_nb.surface.from_matches import cloud_from_matches
-
-        writer = PointCloudWriter(partial_path, resume=False)
-        written = {"mask": None, "chunk": 0}
-
-        def callback(grid, fraction):  # noqa: F811 - wraps the user's callback
-            new = grid.matched if written["mask"] is None else grid.matched & ~written["mask"]
-            written["mask"] = grid.matched.copy()
-            if new.any():
-                sub = GrowResult(
-                    grid.grid_u,
-                    grid.grid_v,
-                    np.where(new, 0, -2),
-                    grid.out,
-                    grid.region,
-                    grid.order,
-                    grid.depth_mm,
-                    grid.evaluations,
-                )
-                tp_new, multi_new = _grid_to_multi(sub)
-                c, _ = cloud_from_matches(cams[0], list(cams[1:]), tp_new, multi_new, variance=variance)
-                if len(c):
-                    writer.append(c, chunk=written["chunk"])
-                written["chunk"] += 1
-            if user_callback is not None:
-                user_callback(grid, fraction)
-
-    try:
-        dense = match_dense(
-            tmpl,
-            search,
-            template_camera=cams[0] if cams else None,
-            search_cameras=list(cams[1:]) if cams else None,
-            params=params,
-            seeds=seed_tp,
-            seeds_given=given,
-            seed_mode=mode,
-            roi_polygon=polygon,
-            min_images=min_images,
-            callback=callback,
-            names=(template, others),
-        )
-    finally:
-        if writer is not None:
-            writer.close()
-    cloud = inter = None
-    if cams is not None and dense.n_points:
-        colour_img = session.image(template, frame, grey=False, dtype=None)
-        cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
-    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
-
-
-__all__ = [
-    "DenseResult",
-    "SessionMeasurement",
-    "measure_session",
-    "default_template",
-    "MatchingWarning",
-    "match_dense",
-    "cloud_from_dense",
-    "status_summary",
-]
+__all__ = ["DenseResult", "MatchingWarning", "match_dense", "status_summary"]

@@ -2,7 +2,7 @@
 neighbourhood filter (4.3.2). Rebuilt as written down in docs/matching.md.
 
 Both work on the template grid of :class:`~dapuzzo_nb.matching.growing.GrowResult` and return a new
-node status array: removed nodes get ``ST_FILTER_GRID`` or ``ST_FILTER_NEIGHBOURHOOD``.
+node status array: removed nodes get ``status.FILTER_GRID`` or ``status.FILTER_NEIGHBOURHOOD``.
 
 - grid regularization: in every search image the matched points must form a regular, unfolded grid
   like the template's: a node is removed when the search-image grid folds at it (the quadrilateral to
@@ -21,12 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dapuzzo_nb import status as S
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
-
-ST_FILTER_GRID = 13  # removed by the grid regularization
-ST_FILTER_NEIGHBOURHOOD = 14  # removed by the neighbourhood filter
-FILTER_STATUS_NAMES = {ST_FILTER_GRID: "grid regularization", ST_FILTER_NEIGHBOURHOOD: "neighbourhood filter"}
+from dapuzzo_nb.matching import lsm_core as K
 
 
 @njit(cache=True, nogil=True)
@@ -68,13 +65,13 @@ def _grid_pass(status, out, ps, min_nb, new):
                         bad = True
                         break
             if bad:
-                new[iy, ix] = 13
+                new[iy, ix] = S.FILTER_GRID
                 changed += 1
     return changed
 
 
 def grid_regularization(status, out, pixel_shift: int, *, min_neighbours: int = 2, max_passes: int = 5) -> np.ndarray:
-    """New (ny, nx) status with folded / isolated grid nodes set to ``ST_FILTER_GRID`` (thesis 4.3.1)."""
+    """New (ny, nx) status with folded / isolated grid nodes set to ``status.FILTER_GRID`` (thesis 4.3.1)."""
     st = np.array(status, dtype=np.int64, order="C")  # a copy: the passes swap buffers, ``status`` stays untouched
     o = np.ascontiguousarray(out, dtype=np.float64)
     if o.ndim != 4 or o.shape[:2] != st.shape or o.shape[3] != K.N_OUT:
@@ -205,7 +202,7 @@ def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
                 if bad:
                     break
             if bad:
-                new[iy, ix] = 14
+                new[iy, ix] = S.FILTER_NEIGHBOURHOOD
                 removed += 1
     return removed
 
@@ -213,7 +210,7 @@ def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
 def neighbourhood_filter(
     status, out, pixel_shift: int, grid_size_px: int, *, tol_px: float = 0.5, tol_affine: float = 0.2
 ) -> np.ndarray:
-    """New (ny, nx) status with nodes that disagree with their neighbours set to ``ST_FILTER_NEIGHBOURHOOD`` (4.3.2).
+    """New (ny, nx) status with nodes that disagree with their neighbours set to ``FILTER_NEIGHBOURHOOD`` (4.3.2).
 
     Neighbours: matched nodes within ±grid_size_px/2 [px]; tol_px [px] on the position, tol_affine on a1 a2 b1 b2.
     """
@@ -242,7 +239,4 @@ def neighbourhood_filter(
 __all__ = [
     "grid_regularization",
     "neighbourhood_filter",
-    "ST_FILTER_GRID",
-    "ST_FILTER_NEIGHBOURHOOD",
-    "FILTER_STATUS_NAMES",
 ]

@@ -2,10 +2,10 @@
 
 The template points form a regular grid of ``pixel_shift`` pixels inside the ROI. From each seed the
 correspondences grow through its Voronoi region by horizontal and vertical shifts: a new grid node
-starts from its matched neighbour's parameters (position predicted by the neighbour's affine, same
-a1 a2 b1 b2, rs rt; epipolar line at the neighbour's depth), and the best-quality points (smallest
-LSM σ of the matched position) are expanded first (a binary min-heap per region). The regions grow in
-parallel threads (the numba kernel releases the GIL; regions share no node). Table C.1 logic per search image
+starts from its matched neighbour's parameters (position predicted by the neighbour's warp, same shape and
+radiometric parameters; epipolar line at the neighbour's depth), and the best-quality points (smallest LSM σ
+of the matched position) are expanded first (a binary min-heap per region). The regions grow in parallel
+threads (the numba kernel releases the GIL; regions share no node). Table C.1 logic per search image
 (docs/matching.md):
 
 - displacement from the prediction ≤ ``no_search_shift·pixel_shift`` [px]: accepted;
@@ -18,32 +18,42 @@ template ray at the neighbour's depth projected into it), so an image lost in on
 
 ``close the gaps``: afterwards one sequential heap, seeded with every matched node next to an
 unmatched one, grows across region borders (each node gets ``max_tries`` attempts in all).
-The work is done in chunks so that a callback can draw partial results (real-time view).
+The work is done in chunks so that a callback can follow the progress (real-time view).
 """
 
 from __future__ import annotations
 
-import os
+from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 from numba import literally, njit
 
+from dapuzzo_nb import status as S
 from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching import lsm_quadratic as Q
-from dapuzzo_nb.matching.lsm_quadratic import KIND_AFFINE, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
+from dapuzzo_nb.matching import lsm_core as C
+from dapuzzo_nb.matching.lsm_core import KIND_AFFINE_FORWARD, KIND_AFFINE_IC, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
+from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template
+from dapuzzo_nb.matching.roi import voronoi_labels
+from dapuzzo_nb.threads import thread_count
 
-#: node states of :attr:`GrowResult.node_status` besides the LSM status codes (0 = matched)
-NODE_OUTSIDE = -2  # not a grid node of the ROI
-NODE_UNTRIED = -1  # in the ROI, never reached
-ST_NO_PARENT = 12  # (SEARCH_FAILED) the neighbour was not matched in this search image
-
-# per-node flags in the control vector
-C_NS, C_S, C_SMALL, C_BIG, C_MINOK, C_MAXTRY, C_HASCAM, C_RESTRICT, C_MINZNCC = 0, 1, 2, 3, 4, 5, 6, 7, 8
-N_CTRL = 9
+#: control of the growing (numba named tuple): ns / s: "no search shift" / "search shift" [px]; small: "max x,y
+#: small" [px]; bigger: retry with the bigger patch; min_ok: search images a node needs; max_try: attempts per
+#: node; has_cam: cameras given (epipolar lines, depths, geometric restarts); restrict: stay inside the Voronoi
+#: region; min_zncc: ZNCC a geometric restart needs before LSM
+GrowControl = namedtuple(
+    "GrowControl", ["ns", "s", "small", "bigger", "min_ok", "max_try", "has_cam", "restrict", "min_zncc"]
+)
+#: the images of one multi-image set: template (h, w), search (k, H, W), sizes (k, 2) real (w, h) of the
+#: zero-padded search images, cams (k+1, N_PACKED) template first
+Images = namedtuple("Images", ["template", "search", "sizes", "cams"])
+#: the grid (arrays shared with Python): nodes_uv (nodes, 2) [px], nx, ny, label (Voronoi region), status,
+#: res (nodes, k, N_OUT), depth [mm], tries, order (chunk of the match)
+Grid = namedtuple("Grid", ["nodes_uv", "nx", "ny", "label", "status", "res", "depth", "tries", "order"])
+#: the region heaps: cost, node, parent (flat arrays), off / size / cap per region
+Heaps = namedtuple("Heaps", ["cost", "node", "parent", "off", "size", "cap"])
 
 
 @njit(cache=True, nogil=True)
@@ -95,29 +105,30 @@ def _epi_line(tcam, scam, tu, tv, t, epi):
 
 @njit(cache=True, nogil=True)
 def _inside_real(out, w, h, hx, hy):
-    """The matched (affine) search patch lies inside the real image size (w, h) (padded stacks)."""
-    a0 = out[K.OUT_A0]
-    a1 = out[K.OUT_A0 + 1]
-    a2 = out[K.OUT_A0 + 2]
-    b0 = out[K.OUT_A0 + 3]
-    b1 = out[K.OUT_A0 + 4]
-    b2 = out[K.OUT_A0 + 5]
+    """The matched (affine part of the) search patch lies inside the real image size (w, h) (padded stacks)."""
+    a0 = out[C.OUT_A0]
+    a1 = out[C.OUT_A0 + 1]
+    a2 = out[C.OUT_A0 + 2]
+    b0 = out[C.OUT_A0 + 3]
+    b1 = out[C.OUT_A0 + 4]
+    b2 = out[C.OUT_A0 + 5]
     ru = abs(a1) * hx + abs(a2) * hy + 1.0
     rv = abs(b1) * hx + abs(b2) * hy + 1.0
     return a0 - ru >= 0.0 and b0 - rv >= 0.0 and a0 + ru <= w - 1.0 and b0 + rv <= h - 1.0
 
 
 @njit(cache=True, nogil=True)
-def _predict(pout, pq, dx, dy, init, iq):
-    """The parent's warp (affine ``pout``, quadratic terms ``pq`` a3 a4 a5 b3 b4 b5) re-centred on the
-    child at template offset (dx, dy) [px]: start ``init`` (a0 a1 a2 b0 b1 b2 rs rt) and ``iq``."""
-    a0 = pout[K.OUT_A0]
-    a1 = pout[K.OUT_A0 + 1]
-    a2 = pout[K.OUT_A0 + 2]
-    b0 = pout[K.OUT_A0 + 3]
-    b1 = pout[K.OUT_A0 + 4]
-    b2 = pout[K.OUT_A0 + 5]
-    a3, a4, a5, b3, b4, b5 = pq[0], pq[1], pq[2], pq[3], pq[4], pq[5]
+def predict(pout, dx, dy, init):
+    """The parent's warp (kernel output ``pout``) re-centred on the child at template offset (dx, dy) [px]:
+    the start ``init`` (14: a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5 b3 b4 b5)."""
+    a0 = pout[C.OUT_A0]
+    a1 = pout[C.OUT_A0 + 1]
+    a2 = pout[C.OUT_A0 + 2]
+    b0 = pout[C.OUT_A0 + 3]
+    b1 = pout[C.OUT_A0 + 4]
+    b2 = pout[C.OUT_A0 + 5]
+    a3, a4, a5 = pout[C.OUT_Q0], pout[C.OUT_Q0 + 1], pout[C.OUT_Q0 + 2]
+    b3, b4, b5 = pout[C.OUT_Q0 + 3], pout[C.OUT_Q0 + 4], pout[C.OUT_Q0 + 5]
     if not (
         np.isfinite(a3)
         and np.isfinite(a4)
@@ -133,21 +144,16 @@ def _predict(pout, pq, dx, dy, init, iq):
     init[3] = b0 + b1 * dx + b2 * dy + b3 * dx * dx + b4 * dx * dy + b5 * dy * dy
     init[4] = b1 + 2.0 * b3 * dx + b4 * dy
     init[5] = b2 + b4 * dx + 2.0 * b5 * dy
-    init[6] = pout[K.OUT_RS]
-    init[7] = pout[K.OUT_RT]
-    iq[0] = a3
-    iq[1] = a4
-    iq[2] = a5
-    iq[3] = b3
-    iq[4] = b4
-    iq[5] = b5
+    init[6] = pout[C.OUT_RS]
+    init[7] = pout[C.OUT_RT]
+    init[8], init[9], init[10], init[11], init[12], init[13] = a3, a4, a5, b3, b4, b5
 
 
 @njit(cache=True, nogil=True)
 def _predict_depth(tcam, scam, tu, tv, t, init):
     """Start from the geometry when the neighbour was not matched in this image: the template ray at
     the neighbour's depth t [mm] projected into the search camera, affine from the projections of the
-    rays through (tu+1, tv) and (tu, tv+1) at the same distance; rs = 0, rt = 1."""
+    rays through (tu+1, tv) and (tu, tv+1) at the same distance; rs = 0, rt = 1, second order 0."""
     if not np.isfinite(t):
         return False
     cx, cy, cz = tcam[CK.P_X0], tcam[CK.P_X0 + 1], tcam[CK.P_X0 + 2]
@@ -174,6 +180,8 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
     init[5] = v2 - v0
     init[6] = 0.0
     init[7] = 1.0
+    for q in range(8, 14):
+        init[q] = 0.0
     return True
 
 
@@ -181,8 +189,8 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
 def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     """ZNCC of the template patch at (tu, tv) [px] and the search patch under the affine start ``init``
     (−2 if that patch leaves the search image): a cheap check of a geometric start before LSM."""
-    lo, hi = K.interp_margin(mode)
-    if not K._patch_inside(srch, init[0], init[1], init[2], init[3], init[4], init[5], hx, hy, lo, hi):
+    lo, hi = C.interp_margin(mode)
+    if not C.patch_inside(srch, init[0], init[1], init[2], init[3], init[4], init[5], hx, hy, lo, hi):
         return -2.0
     n = (2 * hx + 1) * (2 * hy + 1)
     sf = 0.0
@@ -192,8 +200,8 @@ def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     sfg = 0.0
     for i in range(-hy, hy + 1):
         for j in range(-hx, hx + 1):
-            f = K.sample(tmpl, tu + j, tv + i, mode)
-            g = K.sample(srch, init[0] + init[1] * j + init[2] * i, init[3] + init[4] * j + init[5] * i, mode)
+            f = C.sample(tmpl, tu + j, tv + i, mode)
+            g = C.sample(srch, init[0] + init[1] * j + init[2] * i, init[3] + init[4] * j + init[5] * i, mode)
             sf += f
             sg += g
             sff += f * f
@@ -206,121 +214,83 @@ def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     return (sfg - sf * sg / n) / np.sqrt(df * dg)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def match_node(
-    kind,
-    tmpl,
-    srch,
-    sizes,
-    cams,
-    tu,
-    tv,
-    pout,
-    pquad,
-    pdepth,
-    dx,
-    dy,
-    cfgs,
-    ctrl,
-    out,
-    quad,
-    ws,
-    ws_big,
-    tmp,
-    tmpq,
-    init,
-    iq,
-    epi,
-):
-    """LSM of one template point (tu, tv) [px] in every search image with kernel ``kind`` (compile-time constant,
-    :data:`dapuzzo_nb.matching.lsm_quadratic.KIND_QUADRATIC_IC` etc.), started from the parent's results
-    ``pout`` (k, N_OUT) and quadratic terms ``pquad`` (k, 6) at offset (dx, dy) [px]; fills ``out`` (k, N_OUT)
-    and ``quad`` (k, 6); returns the number of accepted search images (images after a failure that leaves
-    fewer than ctrl[C_MINOK] reachable are not tried: status SEARCH_FAILED). The template side (patch,
-    Hessian) is computed once per patch size and shared by all search images. cfgs (4, N_CFG): normal,
-    bigger, normal without / bigger without epipolar line."""
-    k = srch.shape[0]
+@njit(nogil=True, inline="always")
+def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_big, tmp, init, epi):
+    """LSM of one template point (tu, tv) [px] in every search image with kernel ``kind`` (a compile-time
+    constant ``lsm_core.KIND_*``), started from the parent's results ``pout`` (k, N_OUT) at offset (dx, dy)
+    [px]; fills ``out`` (k, N_OUT); returns the number of accepted search images (images after a failure that
+    leaves fewer than ctrl.min_ok reachable are not tried: NOT_TRIED). The template side is computed once per
+    patch size and shared by all search images. cfgs: the LSM options (normal, bigger, normal / bigger
+    without the epipolar line)."""
+    k = im.search.shape[0]
     n_ok = 0
-    has_cam = ctrl[C_HASCAM] > 0.5
-    hxb = cfgs[1, K.CFG_HALF_X]
-    hyb = cfgs[1, K.CFG_HALF_Y]
-    min_ok = int(ctrl[C_MINOK])
+    hxb = cfgs[1].half_x
+    hyb = cfgs[1].half_y
     st_norm = -1  # template side of the normal / bigger patch: -1 = not prepared yet
     st_big = -1
     for j in range(k):
         o = out[j]
-        oq = quad[j]
-        if n_ok + (k - j) < min_ok:
-            # the node cannot reach min_ok any more: the remaining images are not tried
-            Q.fail_out(o, oq, ST_NO_PARENT)
+        if n_ok + (k - j) < ctrl.min_ok:
+            C.fail_out(o, S.NOT_TRIED)  # the node cannot reach min_ok any more
             continue
-        parent_ok = pout[j, K.OUT_STATUS] == 0.0
+        parent_ok = pout[j, C.OUT_STATUS] == 0.0
         if parent_ok:
-            _predict(pout[j], pquad[j], dx, dy, init, iq)
-        elif has_cam and _predict_depth(cams[0], cams[j + 1], tu, tv, pdepth, init):
-            for q in range(6):
-                iq[q] = 0.0
+            predict(pout[j], dx, dy, init)
+        elif ctrl.has_cam and _predict_depth(im.cams[0], im.cams[j + 1], tu, tv, pdepth, init):
             # the image was lost at the parent (occlusion, oblique view): LSM only if the geometric start
             # correlates (most such starts fail after many iterations otherwise)
             zc = _prediction_zncc(
-                tmpl,
-                srch[j],
-                tu,
-                tv,
-                init,
-                int(cfgs[0, K.CFG_HALF_X]),
-                int(cfgs[0, K.CFG_HALF_Y]),
-                int(cfgs[0, K.CFG_INTERP]),
+                im.template, im.search[j], tu, tv, init, cfgs[0].half_x, cfgs[0].half_y, cfgs[0].interp
             )
-            if zc < ctrl[C_MINZNCC]:
-                Q.fail_out(o, oq, K.ST_LEFT_IMAGE if zc < -1.5 else K.ST_ZNCC)
+            if zc < ctrl.min_zncc:
+                C.fail_out(o, S.LEFT_IMAGE if zc < -1.5 else S.ZNCC_LOW)
                 continue
         else:
-            Q.fail_out(o, oq, ST_NO_PARENT)
+            C.fail_out(o, S.NO_PARENT)
             continue
         use_epi = False
-        if has_cam:
-            use_epi = _epi_line(cams[0], cams[j + 1], tu, tv, pdepth, epi)
+        if ctrl.has_cam:
+            use_epi = _epi_line(im.cams[0], im.cams[j + 1], tu, tv, pdepth, epi)
         c_norm = cfgs[0] if use_epi else cfgs[2]
         c_big = cfgs[1] if use_epi else cfgs[3]
-        w = sizes[j, 0]
-        h = sizes[j, 1]
+        w = im.sizes[j, 0]
+        h = im.sizes[j, 1]
         if st_norm < 0:
-            st_norm = Q.lsm_template(kind, tmpl, tu, tv, c_norm, ws)
+            st_norm = lsm_template(kind, im.template, tu, tv, c_norm, ws)
         if st_norm != 0:
-            Q.fail_out(o, oq, st_norm)
+            C.fail_out(o, st_norm)
             st = st_norm
         else:
-            st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_norm, epi, o, oq, ws)
+            st = lsm_match(kind, im.search[j], init, c_norm, epi, o, ws)
         if st == 0 and not _inside_real(o, w, h, hxb, hyb):
-            st = K.ST_LEFT_IMAGE
+            st = S.LEFT_IMAGE
         if st == 0:
-            d = max(abs(o[K.OUT_SHIFT_U]), abs(o[K.OUT_SHIFT_V]))
-            if d > ctrl[C_S]:
-                st = K.ST_SHIFT
-            elif d > ctrl[C_NS]:
+            d = max(abs(o[C.OUT_SHIFT_U]), abs(o[C.OUT_SHIFT_V]))
+            if d > ctrl.s:
+                st = S.SHIFT_EXCEEDED
+            elif d > ctrl.ns:
                 # verification with the bigger patch from the same start
                 if st_big < 0:
-                    st_big = Q.lsm_template(kind, tmpl, tu, tv, c_big, ws_big)
+                    st_big = lsm_template(kind, im.template, tu, tv, c_big, ws_big)
                 st2 = st_big
                 if st2 == 0:
-                    st2 = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_big, epi, tmp, tmpq, ws_big)
-                if st2 != 0 or max(abs(tmp[K.OUT_U] - o[K.OUT_U]), abs(tmp[K.OUT_V] - o[K.OUT_V])) > ctrl[C_SMALL]:
-                    st = K.ST_SHIFT
+                    st2 = lsm_match(kind, im.search[j], init, c_big, epi, tmp, ws_big)
+                if st2 != 0 or max(abs(tmp[C.OUT_U] - o[C.OUT_U]), abs(tmp[C.OUT_V] - o[C.OUT_V])) > ctrl.small:
+                    st = S.SHIFT_EXCEEDED
         # bigger-patch retry only where the parent matched this image (not in its occluded / failed areas)
-        if st != 0 and ctrl[C_BIG] > 0.5 and parent_ok:
+        if st != 0 and ctrl.bigger and parent_ok:
             if st_big < 0:
-                st_big = Q.lsm_template(kind, tmpl, tu, tv, c_big, ws_big)
+                st_big = lsm_template(kind, im.template, tu, tv, c_big, ws_big)
             if st_big != 0:
-                Q.fail_out(o, oq, st_big)
+                C.fail_out(o, st_big)
                 st = st_big
             else:
-                st = Q.lsm_match(kind, tmpl, srch[j], tu, tv, init, iq, c_big, epi, o, oq, ws_big)
+                st = lsm_match(kind, im.search[j], init, c_big, epi, o, ws_big)
             if st == 0 and not _inside_real(o, w, h, hxb, hyb):
-                st = K.ST_LEFT_IMAGE
-            if st == 0 and max(abs(o[K.OUT_SHIFT_U]), abs(o[K.OUT_SHIFT_V])) > ctrl[C_S]:
-                st = K.ST_SHIFT
-        o[K.OUT_STATUS] = st
+                st = S.LEFT_IMAGE
+            if st == 0 and max(abs(o[C.OUT_SHIFT_U]), abs(o[C.OUT_SHIFT_V])) > ctrl.s:
+                st = S.SHIFT_EXCEEDED
+        o[C.OUT_STATUS] = st
         if st == 0:
             n_ok += 1
     return n_ok
@@ -332,8 +302,8 @@ def node_cost(out):
     s = 0.0
     m = 0
     for j in range(out.shape[0]):
-        if out[j, K.OUT_STATUS] == 0.0:
-            s += np.sqrt(out[j, K.OUT_SIGMA_U] ** 2 + out[j, K.OUT_SIGMA_V] ** 2)
+        if out[j, C.OUT_STATUS] == 0.0:
+            s += np.sqrt(out[j, C.OUT_SIGMA_U] ** 2 + out[j, C.OUT_SIGMA_V] ** 2)
             m += 1
     return s / m if m > 0 else np.inf
 
@@ -341,8 +311,8 @@ def node_cost(out):
 @njit(cache=True, nogil=True)
 def node_depth(cams, tu, tv, out):
     for j in range(out.shape[0]):
-        if out[j, K.OUT_STATUS] == 0.0:
-            return _depth(cams[0], cams[j + 1], tu, tv, out[j, K.OUT_U], out[j, K.OUT_V])
+        if out[j, C.OUT_STATUS] == 0.0:
+            return _depth(cams[0], cams[j + 1], tu, tv, out[j, C.OUT_U], out[j, C.OUT_V])
     return np.nan
 
 
@@ -367,7 +337,7 @@ def _heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
 
 @njit(cache=True, nogil=True)
 def _heap_pop(hc, hn, hp, off, size):
-    """Remove the minimum (returned by the caller from index off before the call); returns the new size."""
+    """Remove the minimum (read by the caller at index off before the call); returns the new size."""
     size -= 1
     if size <= 0:
         return 0
@@ -395,304 +365,104 @@ def _heap_pop(hc, hn, hp, off, size):
     return size
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _grow_one(
-    kind,
-    r,
-    tmpl,
-    srch,
-    sizes,
-    cams,
-    nodes_uv,
-    grid_nx,
-    grid_ny,
-    label,
-    status,
-    res,
-    quad,
-    depth,
-    tries,
-    order,
-    chunk_id,
-    cfgs,
-    ctrl,
-    hc,
-    hn,
-    hp,
-    hoff,
-    hsize,
-    hcap,
-    budget,
-):
+@njit(nogil=True, inline="always")
+def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     """Pop up to ``budget`` nodes from heap r; returns the number of LSM node evaluations."""
-    k = srch.shape[0]
-    hx = int(cfgs[0, K.CFG_HALF_X])
-    hy = int(cfgs[0, K.CFG_HALF_Y])
-    ws = np.empty(Q.workspace_size_quadratic(max(1, hx), max(1, hy)))
-    ws_big = np.empty(
-        Q.workspace_size_quadratic(max(1, int(cfgs[1, K.CFG_HALF_X])), max(1, int(cfgs[1, K.CFG_HALF_Y])))
-    )
-    tmp = np.empty(K.N_OUT)
-    tmpq = np.empty(6)
-    init = np.empty(8)
-    iq = np.zeros(6)
+    k = im.search.shape[0]
+    ws = np.empty(C.workspace_size(max(1, cfgs[0].half_x), max(1, cfgs[0].half_y)))
+    ws_big = np.empty(C.workspace_size(max(1, cfgs[1].half_x), max(1, cfgs[1].half_y)))
+    tmp = np.empty(C.N_OUT)
+    init = np.empty(14)
     epi = np.zeros(4)
-    n_nodes = grid_nx * grid_ny
     done = 0
-    off = hoff[r]
-    restrict = ctrl[C_RESTRICT] > 0.5
-    min_ok = int(ctrl[C_MINOK])
-    max_try = int(ctrl[C_MAXTRY])
-    while hsize[r] > 0 and done < budget:
-        node = hn[off]
-        parent = hp[off]
-        hsize[r] = _heap_pop(hc, hn, hp, off, hsize[r])
-        if status[node] == 0 or status[node] == NODE_OUTSIDE or tries[node] >= max_try:
+    off = hp.off[r]
+    while hp.size[r] > 0 and done < budget:
+        node = hp.node[off]
+        parent = hp.parent[off]
+        hp.size[r] = _heap_pop(hp.cost, hp.node, hp.parent, off, hp.size[r])
+        if g.status[node] == 0 or g.status[node] == S.OUTSIDE_ROI or g.tries[node] >= ctrl.max_try:
             continue
-        tries[node] += 1
-        tu = nodes_uv[node, 0]
-        tv = nodes_uv[node, 1]
-        dx = tu - nodes_uv[parent, 0]
-        dy = tv - nodes_uv[parent, 1]
+        g.tries[node] += 1
+        tu = g.nodes_uv[node, 0]
+        tv = g.nodes_uv[node, 1]
+        dx = tu - g.nodes_uv[parent, 0]
+        dy = tv - g.nodes_uv[parent, 1]
         n_ok = match_node(
             kind,
-            tmpl,
-            srch,
-            sizes,
-            cams,
+            im,
             tu,
             tv,
-            res[parent],
-            quad[parent],
-            depth[parent],
+            g.res[parent],
+            g.depth[parent],
             dx,
             dy,
             cfgs,
             ctrl,
-            res[node],
-            quad[node],
+            g.res[node],
             ws,
             ws_big,
             tmp,
-            tmpq,
             init,
-            iq,
             epi,
         )
         done += 1
-        if n_ok >= min_ok:
-            status[node] = 0
-            order[node] = chunk_id
-            if ctrl[C_HASCAM] > 0.5:
-                depth[node] = node_depth(cams, tu, tv, res[node])
-            cost = node_cost(res[node])
-            iy = node // grid_nx
-            ix = node - iy * grid_nx
+        if n_ok >= ctrl.min_ok:
+            g.status[node] = 0
+            g.order[node] = chunk_id
+            if ctrl.has_cam:
+                g.depth[node] = node_depth(im.cams, tu, tv, g.res[node])
+            cost = node_cost(g.res[node])
+            iy = node // g.nx
+            ix = node - iy * g.nx
             for q in range(4):
                 jx = ix + (1 if q == 0 else (-1 if q == 1 else 0))
                 jy = iy + (1 if q == 2 else (-1 if q == 3 else 0))
-                if jx < 0 or jy < 0 or jx >= grid_nx or jy >= grid_ny:
+                if jx < 0 or jy < 0 or jx >= g.nx or jy >= g.ny:
                     continue
-                child = jy * grid_nx + jx
-                if status[child] == 0 or status[child] == NODE_OUTSIDE or tries[child] >= max_try:
+                child = jy * g.nx + jx
+                if g.status[child] == 0 or g.status[child] == S.OUTSIDE_ROI or g.tries[child] >= ctrl.max_try:
                     continue
-                if restrict and label[child] != label[node]:
+                if ctrl.restrict and g.label[child] != g.label[node]:
                     continue
-                hsize[r] = _heap_push(hc, hn, hp, off, hsize[r], hcap[r], cost, child, node)
+                hp.size[r] = _heap_push(hp.cost, hp.node, hp.parent, off, hp.size[r], hp.cap[r], cost, child, node)
         else:
             # keep the first failing image's status as the node's status
             st = -1
             for j in range(k):
-                s = int(res[node, j, K.OUT_STATUS])
+                s = int(g.res[node, j, C.OUT_STATUS])
                 if s != 0 and st < 0:
                     st = s
-            status[node] = st if st > 0 else 1
-    if n_nodes < 0:
-        return -1
+            g.status[node] = st if st > 0 else S.NOT_CONVERGED
     return done
 
 
 # one small entry per kernel kind, the kind a compile-time constant: only the kernel in use is compiled
-# (numba.literally of an argument would cost a dispatch retry on every call)
 @njit(cache=True, nogil=True)
-def _grow_quadratic_ic(
-    r,
-    tmpl,
-    srch,
-    sizes,
-    cams,
-    nodes_uv,
-    grid_nx,
-    grid_ny,
-    label,
-    status,
-    res,
-    quad,
-    depth,
-    tries,
-    order,
-    chunk_id,
-    cfgs,
-    ctrl,
-    hc,
-    hn,
-    hp,
-    hoff,
-    hsize,
-    hcap,
-    budget,
-):
-    return _grow_one(
-        literally(KIND_QUADRATIC_IC),
-        r,
-        tmpl,
-        srch,
-        sizes,
-        cams,
-        nodes_uv,
-        grid_nx,
-        grid_ny,
-        label,
-        status,
-        res,
-        quad,
-        depth,
-        tries,
-        order,
-        chunk_id,
-        cfgs,
-        ctrl,
-        hc,
-        hn,
-        hp,
-        hoff,
-        hsize,
-        hcap,
-        budget,
-    )
+def _grow_quadratic_ic(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
+    return _grow_one(literally(KIND_QUADRATIC_IC), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
 @njit(cache=True, nogil=True)
-def _grow_quadratic_forward(
-    r,
-    tmpl,
-    srch,
-    sizes,
-    cams,
-    nodes_uv,
-    grid_nx,
-    grid_ny,
-    label,
-    status,
-    res,
-    quad,
-    depth,
-    tries,
-    order,
-    chunk_id,
-    cfgs,
-    ctrl,
-    hc,
-    hn,
-    hp,
-    hoff,
-    hsize,
-    hcap,
-    budget,
-):
-    return _grow_one(
-        literally(KIND_QUADRATIC_FORWARD),
-        r,
-        tmpl,
-        srch,
-        sizes,
-        cams,
-        nodes_uv,
-        grid_nx,
-        grid_ny,
-        label,
-        status,
-        res,
-        quad,
-        depth,
-        tries,
-        order,
-        chunk_id,
-        cfgs,
-        ctrl,
-        hc,
-        hn,
-        hp,
-        hoff,
-        hsize,
-        hcap,
-        budget,
-    )
+def _grow_quadratic_forward(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
+    return _grow_one(literally(KIND_QUADRATIC_FORWARD), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
 @njit(cache=True, nogil=True)
-def _grow_affine(
-    r,
-    tmpl,
-    srch,
-    sizes,
-    cams,
-    nodes_uv,
-    grid_nx,
-    grid_ny,
-    label,
-    status,
-    res,
-    quad,
-    depth,
-    tries,
-    order,
-    chunk_id,
-    cfgs,
-    ctrl,
-    hc,
-    hn,
-    hp,
-    hoff,
-    hsize,
-    hcap,
-    budget,
-):
-    return _grow_one(
-        literally(KIND_AFFINE),
-        r,
-        tmpl,
-        srch,
-        sizes,
-        cams,
-        nodes_uv,
-        grid_nx,
-        grid_ny,
-        label,
-        status,
-        res,
-        quad,
-        depth,
-        tries,
-        order,
-        chunk_id,
-        cfgs,
-        ctrl,
-        hc,
-        hn,
-        hp,
-        hoff,
-        hsize,
-        hcap,
-        budget,
-    )
+def _grow_affine_ic(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
+    return _grow_one(literally(KIND_AFFINE_IC), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
+
+
+@njit(cache=True, nogil=True)
+def _grow_affine_forward(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
+    return _grow_one(literally(KIND_AFFINE_FORWARD), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
 #: kernel kind → growing entry (pops up to ``budget`` nodes from heap r; returns the node evaluations)
 GROW_REGION = {
     KIND_QUADRATIC_IC: _grow_quadratic_ic,
     KIND_QUADRATIC_FORWARD: _grow_quadratic_forward,
-    KIND_AFFINE: _grow_affine,
+    KIND_AFFINE_IC: _grow_affine_ic,
+    KIND_AFFINE_FORWARD: _grow_affine_forward,
 }
 
 
@@ -701,7 +471,7 @@ def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
     """Push (node ← matched neighbour) for every unmatched ROI node next to a matched one."""
     size = 0
     for node in range(grid_nx * grid_ny):
-        if status[node] == 0 or status[node] == NODE_OUTSIDE or tries[node] >= max_try:
+        if status[node] == 0 or status[node] == S.OUTSIDE_ROI or tries[node] >= max_try:
             continue
         iy = node // grid_nx
         ix = node - iy * grid_nx
@@ -721,10 +491,10 @@ class GrowResult:
     """The dense grid after growing.
 
     grid_u (nx,), grid_v (ny,) template pixel coordinates of the grid columns / rows [px];
-    status (ny, nx) int: 0 matched, ``NODE_OUTSIDE`` (-2), ``NODE_UNTRIED`` (-1), else the LSM status
-    code that failed; out (ny, nx, k, N_OUT) the LSM output per search image (layout docs/lsm.md);
-    region (ny, nx) Voronoi label (seed index); order (ny, nx) chunk in which the node was matched
-    (-1: never); depth_mm (ny, nx) distance along the template ray (NaN without cameras);
+    status (ny, nx) int: 0 matched, ``OUTSIDE_ROI`` (-2), ``NOT_REACHED`` (-1), else the status code
+    (:mod:`dapuzzo_nb.status`) that failed; out (ny, nx, k, N_OUT) the LSM output per search image (layout
+    ``lsm_core.OUT_*``); region (ny, nx) Voronoi label (seed index); order (ny, nx) chunk in which the node
+    was matched (-1: never); depth_mm (ny, nx) distance along the template ray (NaN without cameras);
     evaluations: number of node evaluations (each: one LSM per search image, plus retries).
     """
 
@@ -747,18 +517,34 @@ class GrowResult:
         vv, uu = np.nonzero(self.matched)
         return np.c_[self.grid_u[uu], self.grid_v[vv]]
 
+    def replace_status(self, status) -> GrowResult:
+        """The same grid with a new node status (ny, nx) (the filters' result)."""
+        st = np.asarray(status).reshape(self.status.shape)
+        return GrowResult(
+            self.grid_u, self.grid_v, st, self.out, self.region, self.order, self.depth_mm, self.evaluations
+        )
 
-def _cfgs(params, interpolation_code=None) -> np.ndarray:
-    interp = params.interpolation
-    c = np.zeros((4, K.N_CFG))
-    c[0] = params.lsm_params(False).config(interp)
-    c[1] = params.lsm_params(True).config(interp)
-    c[:2, Q.CFG_WARP_ORDER] = 2.0 if params.warp == "quadratic" else 1.0
-    c[2] = c[0]
-    c[3] = c[1]
-    c[2, K.CFG_EPI_WEIGHT] = 0.0
-    c[3, K.CFG_EPI_WEIGHT] = 0.0
-    return c
+
+def grid_nodes(size, params) -> tuple[np.ndarray, np.ndarray]:
+    """The template grid (grid_u (nx,), grid_v (ny,)) [px] of ``params.pixel_shift`` inside the border that the
+    bigger patch needs, for an image of size (w, h)."""
+    w, h = size
+    ps = int(params.pixel_shift)
+    hb = max(params.patch_size, params.bigger_patch_size) // 2 + 2
+    return np.arange(hb, w - hb, ps, dtype=np.float64), np.arange(hb, h - hb, ps, dtype=np.float64)
+
+
+def _configs(params):
+    """The four LSM option sets of the growing: normal, bigger, normal / bigger without the epipolar line."""
+    normal = params.lsm_params(False)
+    bigger = params.lsm_params(True)
+    epi = bool(params.use_epipolar)
+    return (
+        normal.kernel_config(epi),
+        bigger.kernel_config(epi),
+        normal.kernel_config(False),
+        bigger.kernel_config(False),
+    )
 
 
 def grow(
@@ -777,22 +563,21 @@ def grow(
     max_tries: int = 2,
     chunk_nodes: int = 4000,
     callback=None,
-    seeds_quadratic=None,
     geometric_start_zncc: float = 0.6,
 ) -> GrowResult:
-    """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense` wraps
-    it).
+    """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense`
+    wraps it).
 
     template (h, w) and search (k, H, W) float64 in the kernel's representation (``prepare_image``;
     smaller search images zero-padded, their real sizes (k, 2) in ``sizes``); cams_packed (k+1,
     N_PACKED) template first (zeros without cameras); seeds_uv (ns, 2) template pixels, seeds_out
-    (ns, k, N_OUT) their LSM results, seeds_depth (ns,) [mm]; roi_mask (h, w) bool;
-    params: :class:`~dapuzzo_nb.matching.presets.DenseParams`. callback(result_so_far, fraction) is
-    called after each chunk of about ``chunk_nodes`` evaluations. seeds_quadratic: optional (ns, k, 6)
-    quadratic terms a3 a4 a5 b3 b4 b5 of the seeds' LSM (default 0). geometric_start_zncc: a search image
-    lost at the parent is tried again from the geometry (parent's depth) only where the ZNCC of that start
-    reaches this value (else status ZNCC_LOW).
-    """
+    (ns, k, N_OUT) their LSM results (second-order terms included), seeds_depth (ns,) [mm]; roi_mask (h, w)
+    bool; params: :class:`~dapuzzo_nb.matching.presets.DenseParams`. callback(fraction, grid) is called after
+    each chunk of about ``chunk_nodes`` evaluations with the fraction of the ROI's nodes decided so far and the
+    grid as it stands (views of the live arrays, not a copy: read it in the callback, keep nothing; the nodes
+    matched in the last chunk have ``grid.order == chunk``). geometric_start_zncc: a search image lost at the
+    parent is tried again from the geometry (parent's depth) only where the ZNCC of that start reaches this value
+    (else status ZNCC_LOW)."""
     params = params.validated()
     tmpl = np.ascontiguousarray(template, dtype=np.float64)
     srch = np.ascontiguousarray(search, dtype=np.float64)
@@ -805,11 +590,9 @@ def grow(
         raise InputError(f"grow: ROI mask shape {mask.shape} differs from the template image {(h, w)}")
     seeds_uv = np.asarray(seeds_uv, float).reshape(-1, 2)
     ns = len(seeds_uv)
-    seeds_out = np.ascontiguousarray(seeds_out, dtype=np.float64).reshape(ns, k, K.N_OUT)
+    seeds_out = np.ascontiguousarray(seeds_out, dtype=np.float64).reshape(ns, k, C.N_OUT)
     ps = int(params.pixel_shift)
-    hb = max(params.patch_size, params.bigger_patch_size) // 2 + 2
-    grid_u = np.arange(hb, w - hb, ps, dtype=np.float64)
-    grid_v = np.arange(hb, h - hb, ps, dtype=np.float64)
+    grid_u, grid_v = grid_nodes((w, h), params)
     nx, ny = len(grid_u), len(grid_v)
     if nx == 0 or ny == 0:
         raise InputError(f"grow: template image {w}x{h} too small for patch {params.bigger_patch_size} px")
@@ -820,44 +603,28 @@ def grow(
     nodes_uv[:n_nodes, 0] = gu.ravel()
     nodes_uv[:n_nodes, 1] = gv.ravel()
     nodes_uv[n_nodes:] = seeds_uv
-    status = np.where(inroi, NODE_UNTRIED, NODE_OUTSIDE).astype(np.int64)
+    status = np.where(inroi, S.NOT_REACHED, S.OUTSIDE_ROI).astype(np.int64)
     status = np.concatenate([status, np.zeros(ns, np.int64)])  # seeds: matched
-    res = np.full((n_nodes + ns, k, K.N_OUT), np.nan)
+    res = np.full((n_nodes + ns, k, C.N_OUT), np.nan)
     res[n_nodes:] = seeds_out
-    quad = np.zeros((n_nodes + ns, k, 6))
-    if seeds_quadratic is not None:
-        quad[n_nodes:] = np.nan_to_num(np.asarray(seeds_quadratic, dtype=np.float64).reshape(ns, k, 6))
-    grow_region = GROW_REGION[Q.kernel_kind(params.warp)]
     depth = np.full(n_nodes + ns, np.nan)
     depth[n_nodes:] = np.asarray(seeds_depth, float).reshape(ns)
     tries = np.zeros(n_nodes + ns, np.int64)
     order = np.full(n_nodes + ns, -1, np.int64)
     # Voronoi labels of the nodes (nearest seed on the voronoi raster)
-    from dapuzzo_nb.matching.roi import voronoi_labels
-
     lab_img = voronoi_labels(seeds_uv, (w, h), params.voronoi)
     label = np.concatenate([lab_img[gv.astype(int), gu.astype(int)].ravel(), np.arange(ns)]).astype(np.int64)
     counts = np.bincount(label[:n_nodes][inroi], minlength=ns)
-    hcap = 4 * counts + 8
+    hcap = (4 * counts + 8).astype(np.int64)
     hoff = np.concatenate([[0], np.cumsum(hcap)[:-1]]).astype(np.int64)
     total = int(hcap.sum())
-    hc = np.empty(total)
-    hn = np.empty(total, np.int64)
-    hp = np.empty(total, np.int64)
-    hsize = np.zeros(ns, np.int64)
-    cost0 = np.array(
-        [
-            float(
-                np.mean(
-                    np.hypot(seeds_out[s, :, K.OUT_SIGMA_U], seeds_out[s, :, K.OUT_SIGMA_V])[
-                        seeds_out[s, :, K.OUT_STATUS] == 0
-                    ]
-                )
-            )
-            if (seeds_out[s, :, K.OUT_STATUS] == 0).any()
-            else np.inf
-            for s in range(ns)
-        ]
+    heaps = Heaps(
+        np.empty(total), np.empty(total, np.int64), np.empty(total, np.int64), hoff, np.zeros(ns, np.int64), hcap
+    )
+    ok_seed = seeds_out[:, :, C.OUT_STATUS] == 0
+    sig = np.hypot(seeds_out[:, :, C.OUT_SIGMA_U], seeds_out[:, :, C.OUT_SIGMA_V])
+    cost0 = np.where(
+        ok_seed.any(axis=1), np.where(ok_seed, sig, 0.0).sum(axis=1) / np.maximum(ok_seed.sum(1), 1), np.inf
     )
     for s in range(ns):
         iu = int(np.clip(np.rint((seeds_uv[s, 0] - grid_u[0]) / ps), 0, nx - 1))
@@ -865,125 +632,78 @@ def grow(
         node = iv * nx + iu
         if not np.isfinite(cost0[s]) or not inroi[node] or label[node] != s:
             continue
-        hsize[s] = _heap_push_py(hc, hn, hp, hoff[s], hsize[s], hcap[s], cost0[s], node, n_nodes + s)
-    cfgs = _cfgs(params)
-    ctrl = np.zeros(N_CTRL)
-    ctrl[C_NS] = params.no_search_shift * ps
-    ctrl[C_S] = params.search_shift * ps
-    ctrl[C_SMALL] = params.max_shift_small
-    ctrl[C_BIG] = 1.0 if params.bigger_patch else 0.0
-    ctrl[C_MINOK] = max(1, min(int(min_images), k))
-    ctrl[C_MAXTRY] = int(max_tries)
-    ctrl[C_HASCAM] = 1.0 if has_cameras else 0.0
-    ctrl[C_RESTRICT] = 1.0
-    ctrl[C_MINZNCC] = float(geometric_start_zncc)
-    sizes = np.ascontiguousarray(sizes, dtype=np.float64).reshape(k, 2)
+        heaps.size[s] = _heap_push(
+            heaps.cost,
+            heaps.node,
+            heaps.parent,
+            int(hoff[s]),
+            int(heaps.size[s]),
+            int(hcap[s]),
+            float(cost0[s]),
+            int(node),
+            int(n_nodes + s),
+        )
+    cfgs = _configs(params)
+    ctrl = GrowControl(
+        ns=float(params.no_search_shift * ps),
+        s=float(params.search_shift * ps),
+        small=float(params.max_shift_small),
+        bigger=bool(params.bigger_patch),
+        min_ok=int(max(1, min(int(min_images), k))),
+        max_try=int(max_tries),
+        has_cam=bool(has_cameras),
+        restrict=True,
+        min_zncc=float(geometric_start_zncc),
+    )
     cams = np.array(cams_packed, dtype=np.float64, order="C")
     cams.setflags(write=False)  # the type of Camera.packed(): the camera kernels compiled for it are reused
+    im = Images(tmpl, srch, np.ascontiguousarray(sizes, dtype=np.float64).reshape(k, 2), cams)
+    g = Grid(nodes_uv, nx, ny, label, status, res, depth, tries, order)
+    grow_region = GROW_REGION[params.lsm.kind]
     n_in = max(1, int(inroi.sum()))
     evaluations = 0
     chunk = 0
     budget = max(1, int(chunk_nodes) // max(1, ns))
 
-    def snapshot(copy=True):
-        return _result(
+    def view() -> GrowResult:
+        """The grid as it stands, as views of the growing's arrays (no copy)."""
+        return GrowResult(
             grid_u,
             grid_v,
-            status[:n_nodes],
-            res[:n_nodes],
-            label[:n_nodes],
-            order[:n_nodes],
-            depth[:n_nodes],
-            evaluations,
-            nx,
-            ny,
-            k,
-            copy,
+            status[:n_nodes].reshape(ny, nx),
+            res[:n_nodes].reshape(ny, nx, k, C.N_OUT),
+            label[:n_nodes].reshape(ny, nx),
+            order[:n_nodes].reshape(ny, nx),
+            depth[:n_nodes].reshape(ny, nx),
+            int(evaluations),
         )
 
-    def run_region(r, chunk_id, bud, hc_, hn_, hp_, hoff_, hsize_, hcap_):
-        return int(
-            grow_region(
-                r,
-                tmpl,
-                srch,
-                sizes,
-                cams,
-                nodes_uv,
-                nx,
-                ny,
-                label,
-                status,
-                res,
-                quad,
-                depth,
-                tries,
-                order,
-                chunk_id,
-                cfgs,
-                ctrl,
-                hc_,
-                hn_,
-                hp_,
-                hoff_,
-                hsize_,
-                hcap_,
-                bud,
-            )
-        )
+    def report():
+        if callback is not None:
+            callback(min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in), view())
 
-    n_threads = max(1, min(os.cpu_count() or 1, ns))
+    n_threads = max(1, min(thread_count(), ns))
     with ThreadPoolExecutor(max_workers=n_threads) as pool:
-        while hsize.sum() > 0:
-            # largest regions first: the two threads finish together (longest-processing-time order)
-            active = sorted((int(r) for r in np.nonzero(hsize > 0)[0]), key=lambda r: -counts[r])
+        while heaps.size.sum() > 0:
+            # largest regions first: the threads finish together (longest-processing-time order)
+            active = sorted((int(r) for r in np.nonzero(heaps.size > 0)[0]), key=lambda r: -counts[r])
             bud = budget if callback else 1 << 60
             # regions share no node: their heaps run in parallel threads (the kernels release the GIL)
-            done = pool.map(lambda r, c=chunk, b=bud: run_region(r, c, b, hc, hn, hp, hoff, hsize, hcap), active)
+            done = pool.map(lambda r, c=chunk, b=bud: int(grow_region(r, im, g, heaps, cfgs, ctrl, c, b)), active)
             evaluations += sum(done)
             chunk += 1
-            if callback is not None:
-                callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))
+            report()
     if params.close_the_gaps:
-        ctrl[C_RESTRICT] = 0.0
-        ctrl[C_MAXTRY] = int(max_tries) + 1
+        ctrl = ctrl._replace(restrict=False, max_try=int(max_tries) + 1)
         cap = 5 * n_nodes + 8
-        hc2 = np.empty(cap)
-        hn2 = np.empty(cap, np.int64)
-        hp2 = np.empty(cap, np.int64)
-        hs2 = np.array([_gap_heap(status, tries, res, nx, ny, int(ctrl[C_MAXTRY]), hc2, hn2, hp2, cap)], np.int64)
-        hoff2 = np.zeros(1, np.int64)
-        hcap2 = np.array([cap], np.int64)
-        while hs2[0] > 0:
-            evaluations += run_region(
-                0, chunk, int(chunk_nodes) if callback else 1 << 60, hc2, hn2, hp2, hoff2, hs2, hcap2
-            )
+        hc2, hn2, hp2 = np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
+        size2 = _gap_heap(status, tries, res, nx, ny, int(ctrl.max_try), hc2, hn2, hp2, cap)
+        gap = Heaps(hc2, hn2, hp2, np.zeros(1, np.int64), np.array([size2], np.int64), np.array([cap], np.int64))
+        while gap.size[0] > 0:
+            evaluations += int(grow_region(0, im, g, gap, cfgs, ctrl, chunk, int(chunk_nodes) if callback else 1 << 60))
             chunk += 1
-            if callback is not None:
-                callback(snapshot(), min(1.0, float((status[:n_nodes] >= 0).sum()) / n_in))
-    return snapshot(copy=False)
+            report()
+    return view()
 
 
-def _heap_push_py(hc, hn, hp, off, size, cap, cost, node, parent):
-    return int(_heap_push(hc, hn, hp, int(off), int(size), int(cap), float(cost), int(node), int(parent)))
-
-
-def _result(grid_u, grid_v, status, res, label, order, depth, evaluations, nx, ny, k, copy=True) -> GrowResult:
-    """The grid arrays as a GrowResult (``copy=False``: views of the growing's arrays, for the final result)."""
-
-    def c(a):
-        return a.copy() if copy else a
-
-    return GrowResult(
-        grid_u=grid_u,
-        grid_v=grid_v,
-        status=c(status.reshape(ny, nx)),
-        out=c(res.reshape(ny, nx, k, K.N_OUT)),
-        region=c(label.reshape(ny, nx)),
-        order=c(order.reshape(ny, nx)),
-        depth_mm=c(depth.reshape(ny, nx)),
-        evaluations=int(evaluations),
-    )
-
-
-__all__ = ["GrowResult", "grow", "match_node", "NODE_OUTSIDE", "NODE_UNTRIED"]
+__all__ = ["GrowResult", "grow", "grid_nodes", "match_node", "predict", "GrowControl"]

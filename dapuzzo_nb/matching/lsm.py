@@ -1,8 +1,10 @@
-"""Adaptive least squares matching of many points (Gruen 1985; thesis 4.2.3, 7.5.2, tables C.1/C.2).
+"""Adaptive least squares matching of many points (Gruen 1985; thesis 4.1, 4.2.3, 7.5.2, tables C.1/C.2).
 
-``match_points`` validates its input, packs the parameters into the kernel's configuration vector
-(:mod:`dapuzzo_nb.matching.lsm_kernels`, layout in docs/lsm.md) and runs the kernel in parallel over
-points. Every point gets a status code (:class:`LSMStatus`); only status 0 is accepted.
+:class:`LSMParams` holds every option of one LSM (checked by :meth:`LSMParams.validated`) and builds the
+kernel's :class:`~dapuzzo_nb.matching.lsm_core.LSMConfig`. :func:`match_points` validates its input and runs
+the kernel of the chosen shape function and formulation (:mod:`dapuzzo_nb.matching.lsm_kernels`) over all
+points, in parallel or one after the other. Every point gets a status code (:mod:`dapuzzo_nb.status`); only
+0 is accepted.
 """
 
 from __future__ import annotations
@@ -12,12 +14,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.status import LSMStatus, status_names
+from dapuzzo_nb.matching import lsm_core as C
+from dapuzzo_nb.matching.lsm_kernels import MATCH_SERIAL
+from dapuzzo_nb.status import OK, status_names
+from dapuzzo_nb.threads import run_chunks
 
-INTERPOLATIONS = {"bilinear": K.INTERP_BILINEAR, "bicubic": K.INTERP_BICUBIC, "bspline3": K.INTERP_BSPLINE3}
-FORMULATIONS = {"inverse_compositional": K.FORM_INVERSE_COMPOSITIONAL, "forward": K.FORM_FORWARD}
+INTERPOLATIONS = {"bilinear": C.INTERP_BILINEAR, "bicubic": C.INTERP_BICUBIC, "bspline3": C.INTERP_BSPLINE3}
+FORMULATIONS = {"inverse_compositional": C.FORM_INVERSE_COMPOSITIONAL, "forward": C.FORM_FORWARD}
+WARPS = {"affine": C.ORDER_AFFINE, "quadratic": C.ORDER_QUADRATIC}
 
 
 @dataclass(frozen=True)
@@ -25,18 +31,22 @@ class LSMParams:
     """LSM options named after thesis 4.2.3.2 / 7.5.2 and table C.1 ("used LSM parameters" etc.).
 
     patch: patch size x, y [px] (odd); use_shift / use_affine / use_radiometric_shift /
-    use_radiometric_scale: the "used LSM parameters" groups (a0 b0 / a1 a2 b1 b2 / rs / rt);
-    max_sigma0 [grey levels], max_sigma_xy [px], max_shift_xy [px] ("max x,y": displacement from the
-    start): quality control; epi_weight: "epi weight in P" as a multiple of the n patch pixels
-    (1, 2, 4 for n, 2n, 4n; used only when epipolar lines are given); max_epipolar_px: reject points
-    farther from the epipolar line; conv_shift_px, conv_affine: convergence thresholds on the
-    parameter changes; max_iterations; min_zncc: optional ZNCC threshold (-1 = off); det_tol:
-    determinability threshold of the adaptive suppression (Cholesky pivot / diagonal);
-    formulation: "inverse_compositional" (fast, template gradients) or "forward" (Gruen);
+    use_radiometric_scale: the "used LSM parameters" groups (a0 b0 / a1 a2 b1 b2 and, for the second order,
+    a3…b5 / rs / rt); max_sigma0 [grey levels of the template], max_sigma_xy [px], max_shift_xy [px]
+    ("max x,y": displacement from the start): quality control; epi_weight: "epi weight in P" as a multiple
+    of the n patch pixels (1, 2, 4 for n, 2n, 4n; used only when epipolar lines are given);
+    max_epipolar_px: reject points farther from the epipolar line; conv_shift_px, conv_affine: convergence
+    thresholds on the parameter changes; max_iterations; min_zncc: optional ZNCC threshold (-1 = off);
+    det_tol: determinability threshold of the suppression (Cholesky pivot / diagonal).
+    warp: shape function, "affine" (Gruen 1985, the thesis) or "quadratic" (second order, Lu & Cary 2000;
+    docs/lsm_quadratic.md); formulation: "inverse_compositional" (fast, template gradients) or "forward"
+    (Gruen); interpolation: "bilinear" (the thesis), "bicubic" (Keys) or "bspline3" (cubic B-spline).
     matched_smoothing: with bilinear resampling and the IC formulation, a second stage from the converged
     warp in which the residuals' template values are smoothed as bilinear resampling smooths the search
-    patch (docs/lsm.md; removes most of the bilinear sub-pixel error at the same speed; affine kernel,
-    template points on pixel centres).
+    patch (docs/lsm.md; template points on pixel centres).
+    adaptive: Gruen's adaptive parameter selection — after a first convergence every shape and radiometric
+    parameter whose change from its start is not significant (|Δp| < significance · σ_p) is excluded and
+    the point is adjusted again without it (docs/lsm.md "Adaptive LSM").
     """
 
     patch: int | tuple[int, int] = 13
@@ -54,8 +64,12 @@ class LSMParams:
     max_iterations: int = 20
     min_zncc: float = -1.0
     det_tol: float = 1e-3
+    warp: str = "affine"
     formulation: str = "inverse_compositional"
+    interpolation: str = "bilinear"
     matched_smoothing: bool = True
+    adaptive: bool = False
+    significance: float = 2.0
 
     def replace(self, **changes) -> LSMParams:
         return replace(self, **changes)
@@ -66,74 +80,54 @@ class LSMParams:
         px, py = (p, p) if np.isscalar(p) else tuple(p)
         return int(px), int(py)
 
+    @property
+    def kind(self) -> int:
+        """The kernel kind (``lsm_core.KIND_*``) of the warp order and formulation."""
+        return C.KINDS[(WARPS[self.warp], FORMULATIONS[self.formulation])]
+
     def validated(self) -> LSMParams:
         """Raise InputError naming the parameter if a value is impossible."""
         px, py = self.patch_xy
-        for name, v in (("patch x", px), ("patch y", py)):
-            if v < 3 or v % 2 == 0:
-                raise InputError(f"LSMParams.patch: {name} = {v} must be odd and >= 3")
+        V.integer(px, "LSMParams.patch (x)", minimum=3, odd=True)
+        V.integer(py, "LSMParams.patch (y)", minimum=3, odd=True)
         for name in ("max_sigma0", "max_sigma_xy", "max_shift_xy", "conv_shift_px", "conv_affine", "det_tol"):
-            v = float(getattr(self, name))
-            if not (v > 0):
-                raise InputError(f"LSMParams.{name} = {v} must be > 0")
-        if not (self.epi_weight >= 0 and np.isfinite(self.epi_weight)):
-            raise InputError(f"LSMParams.epi_weight = {self.epi_weight} must be finite and >= 0")
-        if not (self.max_epipolar_px > 0):
-            raise InputError(f"LSMParams.max_epipolar_px = {self.max_epipolar_px} must be > 0")
-        if int(self.max_iterations) < 1:
-            raise InputError(f"LSMParams.max_iterations = {self.max_iterations} must be >= 1")
-        if self.formulation not in FORMULATIONS:
-            raise InputError(f"LSMParams.formulation = {self.formulation!r}: use one of {sorted(FORMULATIONS)}")
+            V.positive(getattr(self, name), f"LSMParams.{name}")
+        V.number(self.epi_weight, "LSMParams.epi_weight", minimum=0.0, strict=False)
+        V.number(self.max_epipolar_px, "LSMParams.max_epipolar_px", minimum=0.0, finite=False)
+        V.integer(self.max_iterations, "LSMParams.max_iterations", minimum=1)
+        V.choice(self.warp, "LSMParams.warp", tuple(WARPS))
+        V.choice(self.formulation, "LSMParams.formulation", tuple(FORMULATIONS))
+        V.choice(self.interpolation, "LSMParams.interpolation", tuple(INTERPOLATIONS))
+        V.positive(self.significance, "LSMParams.significance")
         if not self.use_shift:
             raise InputError("LSMParams.use_shift = False: the shift a0, b0 is always estimated")
         return self
 
-    def config(self, interpolation: str = "bilinear") -> np.ndarray:
-        """The kernel configuration vector (float64[N_CFG], layout CFG_* in lsm_kernels)."""
+    def kernel_config(self, epipolar: bool = True) -> C.LSMConfig:
+        """The kernel's options (``epipolar=False``: the epipolar weight set to 0)."""
         self.validated()
-        if interpolation not in INTERPOLATIONS:
-            raise InputError(f"interpolation = {interpolation!r}: use one of {sorted(INTERPOLATIONS)}")
         px, py = self.patch_xy
-        c = np.zeros(K.N_CFG)
-        c[K.CFG_HALF_X] = px // 2
-        c[K.CFG_HALF_Y] = py // 2
-        c[K.CFG_USE_SHIFT] = float(self.use_shift)
-        c[K.CFG_USE_AFFINE] = float(self.use_affine)
-        c[K.CFG_USE_RAD_SHIFT] = float(self.use_radiometric_shift)
-        c[K.CFG_USE_RAD_SCALE] = float(self.use_radiometric_scale)
-        c[K.CFG_MAX_ITER] = int(self.max_iterations)
-        c[K.CFG_CONV_SHIFT] = self.conv_shift_px
-        c[K.CFG_CONV_AFFINE] = self.conv_affine
-        c[K.CFG_MAX_SIGMA0] = self.max_sigma0
-        c[K.CFG_MAX_SIGMA_XY] = self.max_sigma_xy
-        c[K.CFG_MAX_SHIFT_XY] = self.max_shift_xy
-        c[K.CFG_EPI_WEIGHT] = self.epi_weight
-        c[K.CFG_MAX_EPI] = self.max_epipolar_px
-        c[K.CFG_INTERP] = INTERPOLATIONS[interpolation]
-        c[K.CFG_MIN_ZNCC] = self.min_zncc
-        c[K.CFG_DET_TOL] = self.det_tol
-        c[K.CFG_FORMULATION] = FORMULATIONS[self.formulation]
-        c[K.CFG_MATCHED_SMOOTHING] = float(bool(self.matched_smoothing))
-        return c
-
-
-def _preset(max_sigma0, max_sigma_xy, max_shift_xy, epi_weight, patch=13) -> LSMParams:
-    return LSMParams(
-        patch=patch, max_sigma0=max_sigma0, max_sigma_xy=max_sigma_xy, max_shift_xy=max_shift_xy, epi_weight=epi_weight
-    )
-
-
-#: table C.1 (matching) and C.2 (tracking) columns of the thesis
-LSM_PRESETS: dict[str, LSMParams] = {
-    "max": _preset(20.0, 0.18, 2.0, 4.0),
-    "naoko": _preset(20.0, 0.18, 2.0, 4.0),
-    "naomi": _preset(25.0, 0.20, 1.5, 4.0),
-    "dummy": _preset(20.0, 0.15, 1.0, 4.0),
-    "walking": _preset(25.0, 0.18, 2.0, 1.0),
-    "baseball": _preset(25.0, 0.18, 2.0, 2.0),
-    "tracking-walking": _preset(25.0, 0.25, 5.0, 0.0),
-    "tracking-baseball": _preset(25.0, 0.25, 5.0, 0.0),
-}
+        return C.LSMConfig(
+            half_x=int(px // 2),
+            half_y=int(py // 2),
+            use_shift=bool(self.use_shift),
+            use_affine=bool(self.use_affine),
+            use_rad_shift=bool(self.use_radiometric_shift),
+            use_rad_scale=bool(self.use_radiometric_scale),
+            max_iter=int(self.max_iterations),
+            conv_shift=float(self.conv_shift_px),
+            conv_affine=float(self.conv_affine),
+            max_sigma0=float(self.max_sigma0),
+            max_sigma_xy=float(self.max_sigma_xy),
+            max_shift_xy=float(self.max_shift_xy),
+            epi_weight=float(self.epi_weight) if epipolar else 0.0,
+            max_epi=float(self.max_epipolar_px),
+            interp=int(INTERPOLATIONS[self.interpolation]),
+            min_zncc=float(self.min_zncc),
+            det_tol=float(self.det_tol),
+            matched_smoothing=bool(self.matched_smoothing),
+            adaptive_t=float(self.significance) if self.adaptive else 0.0,
+        )
 
 
 @dataclass(frozen=True)
@@ -142,8 +136,10 @@ class LSMResult:
 
     points (n, 2) [px]; sigma0 (n,) [grey levels]; sigma_xy (n, 2) [px]; zncc (n,); iterations (n,);
     affine (n, 6) a0 a1 a2 b0 b1 b2 (u = a0 + a1 x + a2 y, v = b0 + b1 x + b2 y, x, y template offsets);
-    radiometric (n, 2) rs, rt (f = rs + rt g); epipolar_distance (n,) [px] (0 without constraint);
-    shift (n, 2) displacement from the approximation [px]; n_params (n,); status (n,) LSMStatus codes.
+    quadratic (n, 6) a3 a4 a5 b3 b4 b5 [px⁻¹] (0 for the affine warp); radiometric (n, 2) rs, rt
+    (f = rs + rt g); epipolar_distance (n,) [px] (0 without constraint); shift (n, 2) displacement from the
+    approximation [px]; n_params (n,); excluded (n,) bit mask of the parameters the adaptive selection
+    excluded (bit i = ``lsm_core.PARAM_NAMES[i]``); status (n,) codes of :mod:`dapuzzo_nb.status`.
     """
 
     points: np.ndarray
@@ -152,15 +148,17 @@ class LSMResult:
     zncc: np.ndarray
     iterations: np.ndarray
     affine: np.ndarray
+    quadratic: np.ndarray
     radiometric: np.ndarray
     epipolar_distance: np.ndarray
     shift: np.ndarray
     n_params: np.ndarray
+    excluded: np.ndarray
     status: np.ndarray
 
     @property
     def accepted(self) -> np.ndarray:
-        return self.status == LSMStatus.ACCEPTED
+        return self.status == OK
 
     @property
     def status_names(self) -> list[str]:
@@ -173,17 +171,19 @@ class LSMResult:
     def from_kernel(cls, out: np.ndarray) -> LSMResult:
         """Build from the kernel output array (n, N_OUT)."""
         return cls(
-            points=out[:, [K.OUT_U, K.OUT_V]].copy(),
-            sigma0=out[:, K.OUT_SIGMA0].copy(),
-            sigma_xy=out[:, [K.OUT_SIGMA_U, K.OUT_SIGMA_V]].copy(),
-            zncc=out[:, K.OUT_ZNCC].copy(),
-            iterations=np.nan_to_num(out[:, K.OUT_ITER]).astype(np.int32),
-            affine=out[:, K.OUT_A0 : K.OUT_A0 + 6].copy(),
-            radiometric=out[:, [K.OUT_RS, K.OUT_RT]].copy(),
-            epipolar_distance=out[:, K.OUT_EPI_DIST].copy(),
-            shift=out[:, [K.OUT_SHIFT_U, K.OUT_SHIFT_V]].copy(),
-            n_params=np.nan_to_num(out[:, K.OUT_N_PARAMS]).astype(np.int32),
-            status=out[:, K.OUT_STATUS].astype(np.int32),
+            points=out[:, [C.OUT_U, C.OUT_V]].copy(),
+            sigma0=out[:, C.OUT_SIGMA0].copy(),
+            sigma_xy=out[:, [C.OUT_SIGMA_U, C.OUT_SIGMA_V]].copy(),
+            zncc=out[:, C.OUT_ZNCC].copy(),
+            iterations=np.nan_to_num(out[:, C.OUT_ITER]).astype(np.int32),
+            affine=out[:, C.OUT_A0 : C.OUT_A0 + 6].copy(),
+            quadratic=out[:, C.OUT_Q0 : C.OUT_Q0 + 6].copy(),
+            radiometric=out[:, [C.OUT_RS, C.OUT_RT]].copy(),
+            epipolar_distance=out[:, C.OUT_EPI_DIST].copy(),
+            shift=out[:, [C.OUT_SHIFT_U, C.OUT_SHIFT_V]].copy(),
+            n_params=np.nan_to_num(out[:, C.OUT_N_PARAMS]).astype(np.int32),
+            excluded=np.nan_to_num(out[:, C.OUT_EXCLUDED]).astype(np.int32),
+            status=out[:, C.OUT_STATUS].astype(np.int32),
         )
 
     def to_frame(self):
@@ -201,6 +201,8 @@ class LSMResult:
         }
         for k, name in enumerate(("a0", "a1", "a2", "b0", "b1", "b2")):
             d[name] = self.affine[:, k]
+        for k, name in enumerate(("a3", "a4", "a5", "b3", "b4", "b5")):
+            d[name] = self.quadratic[:, k]
         d.update(
             rs=self.radiometric[:, 0],
             rt=self.radiometric[:, 1],
@@ -208,6 +210,7 @@ class LSMResult:
             shift_u=self.shift[:, 0],
             shift_v=self.shift[:, 1],
             n_params=self.n_params,
+            excluded=self.excluded,
             status=self.status,
             status_name=self.status_names,
         )
@@ -216,30 +219,11 @@ class LSMResult:
 
 def prepare_image(image, interpolation: str = "bilinear", name: str = "image") -> np.ndarray:
     """The kernel's image representation: float64 grey values, or cubic B-spline coefficients."""
-    img = np.asarray(image)
-    if img.ndim != 2:
-        raise InputError(f"{name}: expected a 2-D grey image, got shape {img.shape}")
-    if min(img.shape) < 4:
-        raise InputError(f"{name}: image of shape {img.shape} is too small")
-    img = np.ascontiguousarray(img, dtype=np.float64)
-    if not np.isfinite(img).all():
-        raise InputError(f"{name}: contains NaN or inf grey values")
-    if interpolation not in INTERPOLATIONS:
-        raise InputError(f"interpolation = {interpolation!r}: use one of {sorted(INTERPOLATIONS)}")
+    img = V.image(image, name)
+    V.choice(interpolation, "interpolation", tuple(INTERPOLATIONS))
     if interpolation == "bspline3":
         img = np.ascontiguousarray(ndimage.spline_filter(img, order=3, mode="mirror"))
     return img
-
-
-def _points(a, name: str, n: int | None = None) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim == 1 and arr.shape[0] == 2:
-        arr = arr.reshape(1, 2)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise InputError(f"{name}: expected an (n, 2) array of pixels (u, v), got shape {arr.shape}")
-    if n is not None and arr.shape[0] != n:
-        raise InputError(f"{name}: {arr.shape[0]} rows, expected {n} (one per template point)")
-    return np.ascontiguousarray(arr)
 
 
 def epipolar_lines(template_camera, search_camera, template_points, depth_range_mm, near_points=None, n_samples=64):
@@ -249,7 +233,7 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     template viewing direction in ``depth_range_mm``) is sampled; the line is the curve's local tangent
     at the sample nearest to ``near_points`` (n, 2) (e.g. the approximations; default: curve middle).
     """
-    tp = _points(template_points, "template_points")
+    tp = V.points(template_points, "template_points")
     near, far = map(float, depth_range_mm)
     if not (0 < near < far):
         raise InputError(f"depth_range_mm = {depth_range_mm}: must satisfy 0 < near < far")
@@ -257,12 +241,11 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     rays = template_camera.rays(tp)
     cos_axis = rays @ template_camera.viewing_direction
     depths = np.linspace(near, far, int(n_samples))
-    pts = (
-        template_camera.projection_centre_mm[None, None, :]
-        + (depths[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+    pts = template_camera.projection_centre_mm[None, None, :] + (
+        (depths[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
     )
     curve = search_camera.project(pts.reshape(-1, 3)).reshape(n, len(depths), 2)
-    ref = None if near_points is None else _points(near_points, "near_points", n)
+    ref = None if near_points is None else V.points(near_points, "near_points", n=n)
     finite = np.isfinite(curve).all(axis=2)  # (n, m)
     n_ok = finite.sum(axis=1)
     bad = np.nonzero(n_ok < 2)[0]
@@ -273,8 +256,7 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
         )
     m = curve.shape[1]
     if ref is None:
-        # middle finite sample
-        cum = np.cumsum(finite, axis=1)
+        cum = np.cumsum(finite, axis=1)  # middle finite sample
         k = np.argmax(cum >= (n_ok[:, None] + 1) // 2, axis=1)
     else:
         d2 = ((curve - ref[:, None, :]) ** 2).sum(axis=2)
@@ -285,18 +267,13 @@ def epipolar_lines(template_camera, search_camera, template_points, depth_range_
     k1 = np.where((k < m - 1) & finite[rows, np.minimum(k + 1, m - 1)], k + 1, k)
     d = curve[rows, k1] - curve[rows, k0]
     d /= np.linalg.norm(d, axis=1)[:, None]
-    out = np.column_stack([curve[rows, k], d])
-    return out
+    return np.column_stack([curve[rows, k], d])
 
 
 def _epipolar_array(epipolar, n: int) -> tuple[np.ndarray, bool]:
     if epipolar is None:
         return np.zeros((n, 4)), False
-    e = np.asarray(epipolar, dtype=np.float64)
-    if e.shape != (n, 4):
-        raise InputError(f"epipolar: expected an ({n}, 4) array (u_e, v_e, du, dv) per point, got shape {e.shape}")
-    if not np.isfinite(e).all():
-        raise InputError("epipolar: contains NaN or inf")
+    e = V.points(epipolar, "epipolar", dim=4, n=n, finite=True)
     norm = np.hypot(e[:, 2], e[:, 3])
     if (norm < 1e-12).any():
         raise InputError("epipolar: zero direction vector")
@@ -305,77 +282,21 @@ def _epipolar_array(epipolar, n: int) -> tuple[np.ndarray, bool]:
     return np.ascontiguousarray(e), True
 
 
-def match_points(
-    template_image,
-    search_image,
-    template_points,
-    approx_points,
-    *,
-    patch=None,
-    params: LSMParams | None = None,
-    interpolation: str = "bilinear",
-    epipolar=None,
-    init_affine=None,
-    init_radiometric=None,
-) -> LSMResult:
-    """Adaptive LSM of every template point against the search image (thesis 4.2.3; Gruen 1985).
-
-    template_points, approx_points: (n, 2) pixels (u, v) in the template and search images.
-    patch: patch size (odd int or (x, y)), overrides ``params.patch``. interpolation: "bilinear"
-    (the thesis), "bicubic" (Keys) or "bspline3" (cubic B-spline, least sub-pixel bias).
-    epipolar: None or (n, 4) local epipolar lines (u_e, v_e, du, dv) (see :func:`epipolar_lines`),
-    added as one pseudo-observation of weight ``params.epi_weight * n_pixels``.
-    init_affine: optional (n, 4) start a1 a2 b1 b2 (e.g. a neighbour's); init_radiometric: (n, 2) rs rt.
-    """
-    params = (params or LSMParams()) if patch is None else (params or LSMParams()).replace(patch=patch)
-    cfg = params.config(interpolation)
-    tmpl = prepare_image(template_image, interpolation, "template_image")
-    srch = prepare_image(search_image, interpolation, "search_image")
-    tp, init, epi, use_epi = prepare_starts(template_points, approx_points, init_affine, init_radiometric, epipolar)
-    if not use_epi:
-        cfg[K.CFG_EPI_WEIGHT] = 0.0
+def prepare_starts(
+    template_points, approx_points, init_affine=None, init_radiometric=None, init_quadratic=None, epipolar=None
+):
+    """Validated kernel inputs: template points (n, 2), start vectors (n, 14) a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5
+    b3 b4 b5, epipolar lines (n, 4) and whether any is given."""
+    tp = V.points(template_points, "template_points")
     n = len(tp)
-    out = np.empty((n, K.N_OUT))
-    if n:
-        order = row_band_order(tp)
-        out_sorted = np.empty((n, K.N_OUT))
-        K.lsm_many(
-            tmpl,
-            srch,
-            np.ascontiguousarray(tp[order]),
-            np.ascontiguousarray(init[order]),
-            cfg,
-            np.ascontiguousarray(epi[order]),
-            out_sorted,
-        )
-        out[order] = out_sorted
-    return LSMResult.from_kernel(out)
-
-
-def prepare_starts(template_points, approx_points, init_affine=None, init_radiometric=None, epipolar=None):
-    """Validated kernel inputs: template points (n, 2), start vectors (n, 8) a0 a1 a2 b0 b1 b2 rs rt,
-    epipolar lines (n, 4) and whether any is given (shared by the affine and second-order matchers)."""
-    tp = _points(template_points, "template_points")
-    n = len(tp)
-    ap = _points(approx_points, "approx_points", n)
-    init = np.zeros((n, 8))
+    ap = V.points(approx_points, "approx_points", n=n)
+    init = np.zeros((n, 14))
     init[:, 0] = ap[:, 0]
     init[:, 3] = ap[:, 1]
-    if init_affine is None:
-        init[:, 1] = 1.0
-        init[:, 5] = 1.0
-    else:
-        ia = np.asarray(init_affine, float)
-        if ia.shape != (n, 4):
-            raise InputError(f"init_affine: expected ({n}, 4) a1 a2 b1 b2, got shape {ia.shape}")
-        init[:, [1, 2, 4, 5]] = ia
-    if init_radiometric is None:
-        init[:, 7] = 1.0
-    else:
-        ir = np.asarray(init_radiometric, float)
-        if ir.shape != (n, 2):
-            raise InputError(f"init_radiometric: expected ({n}, 2) rs rt, got shape {ir.shape}")
-        init[:, 6:8] = ir
+    init[:, [1, 2, 4, 5]] = (1.0, 0.0, 0.0, 1.0) if init_affine is None else V.points(init_affine, "init_affine", 4, n)
+    init[:, 6:8] = (0.0, 1.0) if init_radiometric is None else V.points(init_radiometric, "init_radiometric", 2, n)
+    if init_quadratic is not None:
+        init[:, 8:14] = V.points(init_quadratic, "init_quadratic", 6, n)
     epi, use_epi = _epipolar_array(epipolar, n)
     return tp, init, epi, use_epi
 
@@ -388,81 +309,76 @@ def row_band_order(tp) -> np.ndarray:
     return np.lexsort((key_u, key_v))
 
 
+def lsm_rows(
+    template_image,
+    search_image,
+    template_points,
+    approx_points,
+    *,
+    params: LSMParams | None = None,
+    epipolar=None,
+    init_affine=None,
+    init_radiometric=None,
+    init_quadratic=None,
+    serial: bool = False,
+) -> np.ndarray:
+    """:func:`match_points` returning the kernel's output rows (n, N_OUT) (layout ``lsm_core.OUT_*``)."""
+    params = (params or LSMParams()).validated()
+    tmpl = prepare_image(template_image, params.interpolation, "template_image")
+    srch = prepare_image(search_image, params.interpolation, "search_image")
+    tp, init, epi, use_epi = prepare_starts(
+        template_points, approx_points, init_affine, init_radiometric, init_quadratic, epipolar
+    )
+    cfg = params.kernel_config(epipolar=use_epi)
+    n = len(tp)
+    out = np.empty((n, C.N_OUT))
+    if n:
+        kernel = MATCH_SERIAL[params.kind]
+        if serial:
+            kernel(tmpl, srch, tp, init, cfg, epi, out)
+        else:
+            order = row_band_order(tp)
+            tp_s, init_s, epi_s = (np.ascontiguousarray(a[order]) for a in (tp, init, epi))
+            out_s = np.empty((n, C.N_OUT))
+            run_chunks(
+                lambda lo, hi: kernel(tmpl, srch, tp_s[lo:hi], init_s[lo:hi], cfg, epi_s[lo:hi], out_s[lo:hi]), n
+            )
+            out[order] = out_s
+    return out
+
+
+def failed_rows(n: int, status) -> np.ndarray:
+    """Kernel output rows (n, N_OUT) of points that were not matched: NaN, 0 iterations, the given status."""
+    out = np.full((n, C.N_OUT), np.nan)
+    out[:, [C.OUT_ITER, C.OUT_EPI_DIST, C.OUT_N_PARAMS, C.OUT_EXCLUDED]] = 0.0
+    out[:, C.OUT_STATUS] = status
+    return out
+
+
+def match_points(template_image, search_image, template_points, approx_points, **options) -> LSMResult:
+    """Adaptive LSM of every template point against the search image (thesis 4.1, 4.2.3; Gruen 1985).
+
+    template_points, approx_points: (n, 2) pixels (u, v) in the template and search images. Options:
+    params: :class:`LSMParams` (shape function, formulation, interpolation, quality control);
+    epipolar: None or (n, 4) local epipolar lines (u_e, v_e, du, dv) (see :func:`epipolar_lines`), added as
+    one pseudo-observation of weight ``params.epi_weight * n_pixels``; init_affine: optional (n, 4) start
+    a1 a2 b1 b2 (e.g. a neighbour's); init_radiometric (n, 2) rs rt; init_quadratic (n, 6) a3 … b5;
+    serial: one point after the other in this thread (few points: no thread pool is started).
+    """
+    return LSMResult.from_kernel(lsm_rows(template_image, search_image, template_points, approx_points, **options))
+
+
 __all__ = [
     "LSMParams",
     "LSMResult",
-    "LSM_PRESETS",
     "match_points",
+    "lsm_rows",
+    "failed_rows",
     "prepare_image",
+    "prepare_starts",
     "epipolar_lines",
+    "row_band_order",
     "INTERPOLATIONS",
     "FORMULATIONS",
+    "WARPS",
 ]
-
-
-@dataclass(frozen=True)
-class LSMTrace:
-    """The iterations of one point: states k = 0 (start) … K (final).
-
-    positions (K+1, 2) [px]; affine (K+1, 6); radiometric (K+1, 2) rs rt; sigma0 (K+1,) (NaN at k=0);
-    template_patch (h, w); search_patches (K+1, h, w) resampled at each state; residuals (K+1, h, w)
-    = template − (rs + rt · search patch) [grey]; status (K+1,) status after k iterations.
-    """
-
-    positions: np.ndarray
-    affine: np.ndarray
-    radiometric: np.ndarray
-    sigma0: np.ndarray
-    template_patch: np.ndarray
-    search_patches: np.ndarray
-    residuals: np.ndarray
-    status: np.ndarray
-
-
-def resample_patch(image, affine, half_xy, interpolation="bilinear") -> np.ndarray:
-    """Search patch (2hy+1, 2hx+1) resampled at u = a0 + a1 x + a2 y, v = b0 + b1 x + b2 y (NaN outside)."""
-    img = prepare_image(image, interpolation, "image")
-    a0, a1, a2, b0, b1, b2 = map(float, affine)
-    hx, hy = half_xy
-    return K.resample_patch_kernel(img, a0, a1, a2, b0, b1, b2, int(hx), int(hy), INTERPOLATIONS[interpolation])
-
-
-def trace_point(
-    template_image, search_image, template_point, approx_point, *, params=None, interpolation="bilinear", max_steps=None
-) -> LSMTrace:
-    """Re-run the kernel with 1, 2, … iterations for one point and collect every state (for teaching)."""
-    params = params or LSMParams()
-    tu, tv = map(float, np.asarray(template_point, float).ravel())
-    K_max = int(max_steps or params.max_iterations)
-    px, py = params.patch_xy
-    hx, hy = px // 2, py // 2
-    states = [
-        match_points(
-            template_image,
-            search_image,
-            [[tu, tv]],
-            [approx_point],
-            params=params.replace(max_iterations=k),
-            interpolation=interpolation,
-        )
-        for k in range(1, K_max + 1)
-    ]
-    # stop after the iteration that converged
-    last = next((k for k, r in enumerate(states) if r.iterations[0] < k + 1), len(states) - 1)
-    states = states[: last + 1] if last < len(states) - 1 else states
-    a_start = np.array([approx_point[0], 1.0, 0.0, approx_point[1], 0.0, 1.0])
-    affine = np.vstack([a_start] + [r.affine[0] for r in states])
-    rad = np.vstack([[0.0, 1.0]] + [r.radiometric[0] for r in states])
-    tpatch = resample_patch(template_image, (tu, 1, 0, tv, 0, 1), (hx, hy), interpolation)
-    spatches = np.stack([resample_patch(search_image, a, (hx, hy), interpolation) for a in affine])
-    resid = tpatch[None] - (rad[:, 0, None, None] + rad[:, 1, None, None] * spatches)
-    return LSMTrace(
-        positions=affine[:, [0, 3]],
-        affine=affine,
-        radiometric=rad,
-        sigma0=np.concatenate([[np.nan], [r.sigma0[0] for r in states]]),
-        template_patch=tpatch,
-        search_patches=spatches,
-        residuals=resid,
-        status=np.concatenate([[int(LSMStatus.NOT_CONVERGED)], [r.status[0] for r in states]]).astype(int),
-    )

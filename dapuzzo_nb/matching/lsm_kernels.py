@@ -1,866 +1,822 @@
-"""Numba kernels of adaptive least squares matching (Gruen 1985; thesis 4.2.3, 7.5.2; anchors.md §3).
+"""The least squares matching kernels: one skeleton, one kernel per warp order × formulation (docs/lsm.md).
 
-The numba-callable interface (stable; documented in docs/lsm.md) is :func:`lsm_point`::
+Numba-callable interface (``kind`` a compile-time constant ``lsm_core.KIND_*``; only the kernel of that
+kind is compiled)::
 
-    status = lsm_point(template, search, tu, tv, init, cfg, epi, out)
+    status = lsm_template(kind, template, tu, tv, cfg, ws)       # template side of the point (tu, tv) [px]
+    status = lsm_match(kind, search, init, cfg, epi, out, ws)    # after lsm_template with the same ws
 
-- ``template``, ``search``: 2-D float64 images indexed [v, u] (integers are pixel centres), both in the
-  representation named by ``cfg[CFG_INTERP]`` (raw grey values for bilinear / bicubic, cubic B-spline
-  coefficients for ``INTERP_BSPLINE3``; see :func:`dapuzzo_nb.matching.lsm.prepare_image`).
-- ``tu``, ``tv``: template point [px]. ``init`` float64[8]: a0 a1 a2 b0 b1 b2 rs rt, the start of the
-  affine map u = a0 + a1 x + a2 y, v = b0 + b1 x + b2 y (x, y: template pixel offsets from (tu, tv)) and
-  of the radiometric model f = rs + rt g (identity: a1 = b2 = rt = 1, others 0; a0, b0 the approximation).
-- ``cfg`` float64[N_CFG] (indices ``CFG_*``), ``epi`` float64[4]: (u_e, v_e, du, dv) point on the
-  epipolar line and unit direction in the search image [px] (ignored when cfg[CFG_EPI_WEIGHT] == 0).
-- ``out`` float64[N_OUT] (indices ``OUT_*``) is filled; the status code (:class:`LSMStatus`) is also
-  returned.
+- ``template``, ``search``: 2-D float64 images indexed [v, u] (integers are pixel centres), in the
+  representation of ``cfg.interp`` (raw grey values for bilinear / bicubic, B-spline coefficients for
+  ``INTERP_BSPLINE3``; :func:`dapuzzo_nb.matching.lsm.prepare_image`).
+- ``cfg``: :class:`~dapuzzo_nb.matching.lsm_core.LSMConfig`; ``ws``: float64 workspace of length
+  ``lsm_core.workspace_size(hx, hy)``. The template side (patch, Jacobian rows and, for IC, the constant
+  Hessian) stays in ``ws``, so one template point is matched in any number of search images.
+- ``init`` float64[14]: the start a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5 b3 b4 b5 (identity: a1 = b2 = rt = 1,
+  others 0; a0, b0 the approximation; the second-order terms are ignored by the affine kernels).
+- ``epi`` float64[4]: (u_e, v_e, du, dv) point on the local epipolar line and its unit direction in the
+  search image [px], used when ``cfg.epi_weight > 0`` (one pseudo-observation of weight epi_weight · n).
+- ``out`` float64[N_OUT] (``lsm_core.OUT_*``) is filled; the status code is also returned.
 
-Two formulations share the helpers: inverse compositional Gauss-Newton (IC-GN, template gradients,
-constant Hessian; Baker & Matthews 2004, Pan 2010 for DIC) and the forward Gruen formulation
-(search-image gradients re-computed every iteration, additive update).
+Every kernel is the same sequence (thesis 4.1; Gruen 1985): resample the search patch under the warp,
+solve the normal equations with the suppression of non-determinable parameters, update, check divergence
+and convergence; optionally a second stage (matched smoothing of the template for bilinear IC, and the
+adaptive selection that excludes the parameters that are not significant, Gruen's adaptive LSM); then σ0,
+the position's covariance and the quality control of table C.1.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import errors, literally, njit, types
+from numba.extending import overload
 
-# ---- configuration vector ------------------------------------------------------------------
-CFG_HALF_X = 0  # half patch width [px]: patch width = 2 * half + 1
-CFG_HALF_Y = 1  # half patch height [px]
-CFG_USE_SHIFT = 2  # 1/0: estimate a0, b0
-CFG_USE_AFFINE = 3  # 1/0: estimate a1 a2 b1 b2
-CFG_USE_RAD_SHIFT = 4  # 1/0: estimate rs (radiometric shift)
-CFG_USE_RAD_SCALE = 5  # 1/0: estimate rt (radiometric scale)
-CFG_MAX_ITER = 6  # maximum iterations
-CFG_CONV_SHIFT = 7  # convergence: |change of a0, b0| < this [px]
-CFG_CONV_AFFINE = 8  # convergence: |change of a1 a2 b1 b2| < this [1]
-CFG_MAX_SIGMA0 = 9  # quality: sigma0 <= this [grey levels of the template]
-CFG_MAX_SIGMA_XY = 10  # quality: sigma_u, sigma_v <= this [px]
-CFG_MAX_SHIFT_XY = 11  # quality: |displacement from the start| <= this in u and v [px]
-CFG_EPI_WEIGHT = 12  # epipolar pseudo-observation weight as a multiple of n patch pixels (0 = off)
-CFG_MAX_EPI = 13  # quality: |distance to the epipolar line| <= this [px] (inf = no check)
-CFG_INTERP = 14  # INTERP_BILINEAR, INTERP_BICUBIC or INTERP_BSPLINE3
-CFG_MIN_ZNCC = 15  # quality: ZNCC >= this (-1 = no check)
-CFG_DET_TOL = 16  # determinability: suppress a parameter whose Cholesky pivot < tol * diagonal
-CFG_FORMULATION = 17  # FORM_INVERSE_COMPOSITIONAL or FORM_FORWARD
-CFG_RESERVED_18 = 18
-CFG_MATCHED_SMOOTHING = (
-    19  # 1/0: IC + bilinear: second stage with the template smoothed like the resampled search patch
+from dapuzzo_nb import status as S
+from dapuzzo_nb.matching import lsm_core as C
+from dapuzzo_nb.matching.lsm_core import (
+    _FAST,
+    FORM_FORWARD,
+    INTERP_BILINEAR,
+    KIND_AFFINE_FORWARD,
+    KIND_AFFINE_IC,
+    KIND_QUADRATIC_FORWARD,
+    KIND_QUADRATIC_IC,
+    KINDS,
+    N_OUT,
+    OUT_EPI_DIST,
+    OUT_EXCLUDED,
+    OUT_N_PARAMS,
+    OUT_SIGMA0,
+    OUT_SIGMA_U,
+    OUT_SIGMA_V,
+    OUT_STATUS,
 )
-N_CFG = 20
-
-INTERP_BILINEAR = 0
-INTERP_BICUBIC = 1  # Keys cubic convolution, a = -0.5, on raw grey values
-INTERP_BSPLINE3 = 2  # cubic B-spline on prefiltered coefficients (scipy.ndimage.spline_filter)
-
-FORM_INVERSE_COMPOSITIONAL = 0
-FORM_FORWARD = 1
-
-# ---- output vector -------------------------------------------------------------------------
-OUT_U = 0  # matched position u [px] (= a0)
-OUT_V = 1  # matched position v [px] (= b0)
-OUT_SIGMA0 = 2  # a-posteriori sigma0 [grey levels of the template]
-OUT_SIGMA_U = 3  # standard deviation of u [px]
-OUT_SIGMA_V = 4  # standard deviation of v [px]
-OUT_ZNCC = 5  # ZNCC between template patch and final resampled search patch
-OUT_ITER = 6  # iterations done
-OUT_A0 = 7  # a0 a1 a2 b0 b1 b2 at 7..12
-OUT_RS = 13  # radiometric shift rs (f = rs + rt g) [grey levels]
-OUT_RT = 14  # radiometric scale rt [1]
-OUT_EPI_DIST = 15  # signed distance to the epipolar line [px] (0 when no epipolar constraint)
-OUT_STATUS = 16  # status code (LSMStatus) as float
-OUT_SHIFT_U = 17  # displacement from the start approximation u [px]
-OUT_SHIFT_V = 18  # displacement from the start approximation v [px]
-OUT_N_PARAMS = 19  # parameters estimated in the last iteration (after suppression)
-N_OUT = 20
-
-# status codes (mirror of status.LSMStatus; numba cannot use IntEnum members cheaply)
-ST_ACCEPTED = 0
-ST_NOT_CONVERGED = 1
-ST_SINGULAR = 2
-ST_LEFT_IMAGE = 3
-ST_TEMPLATE_BORDER = 4
-ST_SIGMA0 = 5
-ST_SIGMA_XY = 6
-ST_SHIFT = 7
-ST_EPIPOLAR = 8
-ST_ZNCC = 9
-ST_DIVERGED = 10
-ST_INVALID = 11
 
 
-# ---- interpolation ------------------------------------------------------------------------
+# ---- epipolar pseudo-observation -----------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def interp_margin(mode):
-    """(low, high) margins [px] of the valid sample region: u in [low, w - 1 - high]."""
-    if mode == INTERP_BILINEAR:
-        return 0.0, 1e-9
-    return 1.0, 2.0 + 1e-9
+def _epi_rows(N, b, epi_w, c0, c1, d):
+    """Add the epipolar pseudo-observation c·Δ = −d (weight epi_w) to N (shift block) and b; returns w d²."""
+    N[0, 0] += epi_w * c0 * c0
+    N[0, 1] += epi_w * c0 * c1
+    N[1, 0] += epi_w * c0 * c1
+    N[1, 1] += epi_w * c1 * c1
+    b[0] += epi_w * c0 * d
+    b[1] += epi_w * c1 * d
+    return epi_w * d * d
 
 
 @njit(cache=True, nogil=True)
-def sample(img, u, v, mode):
-    """Grey value at (u, v) [px] by ``mode``; the caller guarantees (u, v) is inside the valid region."""
-    h, w = img.shape
-    j0 = int(np.floor(u))
-    i0 = int(np.floor(v))
-    fx = u - j0
-    fy = v - i0
-    if mode == INTERP_BILINEAR:
-        if j0 >= w - 1:
-            j0 = w - 2
-            fx = u - j0
-        if i0 >= h - 1:
-            i0 = h - 2
-            fy = v - i0
-        r0 = img[i0, j0] + fx * (img[i0, j0 + 1] - img[i0, j0])
-        r1 = img[i0 + 1, j0] + fx * (img[i0 + 1, j0 + 1] - img[i0 + 1, j0])
-        return r0 + fy * (r1 - r0)
-    if j0 >= w - 2:
-        j0 = w - 3
-        fx = u - j0
-    if i0 >= h - 2:
-        i0 = h - 3
-        fy = v - i0
-    if mode == INTERP_BICUBIC:
-        wx0, wx1, wx2, wx3 = _keys_weights(fx)
-        wy0, wy1, wy2, wy3 = _keys_weights(fy)
-    else:
-        wx0, wx1, wx2, wx3 = _bspline_weights(fx)
-        wy0, wy1, wy2, wy3 = _bspline_weights(fy)
-    acc = 0.0
-    for k in range(4):
-        i = i0 - 1 + k
-        row = wx0 * img[i, j0 - 1] + wx1 * img[i, j0] + wx2 * img[i, j0 + 1] + wx3 * img[i, j0 + 2]
-        if k == 0:
-            acc += wy0 * row
-        elif k == 1:
-            acc += wy1 * row
-        elif k == 2:
-            acc += wy2 * row
-        else:
-            acc += wy3 * row
-    return acc
+def _sigma0(ltl, xtb, n_obs, n_used):
+    vtv = ltl - xtb
+    if vtv < 0.0:
+        vtv = 0.0
+    redundancy = n_obs - n_used
+    return np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
 
 
 @njit(cache=True, nogil=True)
-def _keys_weights(t):
-    a = -0.5
-    t1 = 1.0 + t
-    t2 = 1.0 - t
-    t3 = 2.0 - t
-    w0 = ((a * t1 - 5.0 * a) * t1 + 8.0 * a) * t1 - 4.0 * a
-    w1 = ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0
-    w2 = ((a + 2.0) * t2 - (a + 3.0)) * t2 * t2 + 1.0
-    w3 = ((a * t3 - 5.0 * a) * t3 + 8.0 * a) * t3 - 4.0 * a
-    return w0, w1, w2, w3
+def _halve_reversal(dx, du_prev, dv_prev, m):
+    """Halve a step that reverses the previous shift step (2-cycles of Gauss-Newton on bilinear resampling)."""
+    if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
+        for r in range(m):
+            dx[r] *= 0.5
 
 
-@njit(cache=True, nogil=True)
-def _bspline_weights(t):
-    s = 1.0 - t
-    t2 = t * t
-    return (
-        s * s * s / 6.0,
-        (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0,
-        (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
-        t2 * t / 6.0,
-    )
-
-
-@njit(cache=True, nogil=True)
-def _patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
-    """True if the four corners of the warped (2hx+1)x(2hy+1) patch lie in the valid sample region."""
-    h, w = img.shape
-    umax = w - 1.0 - hi
-    vmax = h - 1.0 - hi
-    for sx in (-1.0, 1.0):
-        for sy in (-1.0, 1.0):
-            x = sx * hx
-            y = sy * hy
-            u = a0 + a1 * x + a2 * y
-            v = b0 + b1 * x + b2 * y
-            if not (u >= lo and u <= umax and v >= lo and v <= vmax):
-                return False
-    return True
-
-
-# ---- normal equations with suppression of non-determinable parameters ----------------------
-@njit(cache=True, nogil=True)
-def _substitute_m(L, active, b, x, m):
-    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters)."""
-    for i in range(m):
-        if active[i] != 0.0:
-            s = b[i]
-            for k in range(i):
-                s -= L[i, k] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
-    for i in range(m - 1, -1, -1):
-        if active[i] != 0.0:
-            s = x[i]
-            for k in range(i + 1, m):
-                s -= L[k, i] * x[k]
-            x[i] = s / L[i, i]
-        else:
-            x[i] = 0.0
-
-
-@njit(cache=True, nogil=True)
-def _solve_adaptive_m(N, b, active, det_tol, L, x, m):
-    """Cholesky of the active part of N (m × m) with suppression (Gruen's adaptive LSM).
-
-    A parameter whose Cholesky pivot < det_tol · N_ii is suppressed; returns the number estimated, or
-    −1 when a0 or b0 (indices 0, 1) should be estimated but is not determinable.
-    """
-    for i in range(m):
-        for j in range(m):
-            L[i, j] = 0.0
-    n_used = 0
-    for i in range(m):
-        if active[i] == 0.0:
-            continue
-        d = N[i, i]
-        for k in range(i):
-            d -= L[i, k] * L[i, k]
-        if not (N[i, i] > 1e-12 and d > det_tol * N[i, i]):
-            if i < 2:
-                return -1
-            active[i] = 0.0
-            continue
-        lii = np.sqrt(d)
-        L[i, i] = lii
-        n_used += 1
-        for j in range(i + 1, m):
-            if active[j] != 0.0:
-                s = N[j, i]
-                for k in range(i):
-                    s -= L[j, k] * L[i, k]
-                L[j, i] = s / lii
-    _substitute_m(L, active, b, x, m)
-    return n_used
-
-
-@njit(cache=True, nogil=True)
-def _shift_cofactors_m(L, active, e, y, m):
-    """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the full cofactor matrix)."""
-    q00 = 0.0
-    q01 = 0.0
-    q10 = 0.0
-    q11 = 0.0
-    for c in range(2):
-        for i in range(m):
-            e[i] = 1.0 if i == c else 0.0
-        _substitute_m(L, active, e, y, m)
-        if c == 0:
-            q00 = y[0]
-            q10 = y[1]
-        else:
-            q01 = y[0]
-            q11 = y[1]
-    return q00, 0.5 * (q01 + q10), q11
-
-
-@njit(cache=True, nogil=True)
-def _solve_adaptive(N, b, active, det_tol, L, x):
-    """:func:`_solve_adaptive_m` for the 8 parameters a0 b0 first (a0 and b0 are judged on their own):
-    a parameter whose pivot falls below det_tol * N_ii (multiple correlation with the earlier ones
-    > sqrt(1 - det_tol)) is suppressed (its update fixed at 0)."""
-    return _solve_adaptive_m(N, b, active, det_tol, L, x, 8)
-
-
-@njit(cache=True, nogil=True)
-def _substitute(L, active, b, x):
-    """Solve L L^T x = b on the active set of the 8 parameters (x = 0 for suppressed ones)."""
-    _substitute_m(L, active, b, x, 8)
-
-
-@njit(cache=True, nogil=True)
-def _shift_cofactors(L, active, tmp):
-    """Q = N^-1 restricted to (a0, b0) of the 8 parameters: (q00, q01, q11); tmp float64[16] scratch."""
-    return _shift_cofactors_m(L, active, tmp[:8], tmp[8:16], 8)
-
-
-# ---- the single-point matcher -------------------------------------------------------------
-@njit(cache=True, nogil=True)
-def workspace_size(hx, hy):
-    """Length of the float64 workspace that :func:`lsm_point_ws` needs for half sizes hx, hy [px]."""
+# ---- template side -------------------------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _template(quad, ic, template, tu, tv, cfg, ws):
+    """Template patch (with frame), Jacobian rows and, for IC, the constant Hessian H0 into ``ws``."""
+    hx = cfg.half_x
+    hy = cfg.half_y
+    if hx < 1 or hy < 1 or ws.shape[0] < C.workspace_size(hx, hy):
+        return S.INVALID_INPUT
+    fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp = C.workspace_views(ws, hx, hy)
+    sc[2] = 0.0
+    st = C.fill_template_patch(template, tu, tv, hx, hy, cfg.interp, fr)
+    if st != S.OK:
+        return st
+    m = C.n_params(quad)
     n = (2 * hx + 1) * (2 * hy + 1)
-    nf = (2 * hx + 3) * (2 * hy + 3)
-    return 2 * nf + 10 * n + 5 * 64 + 6 * 8 + 2 * 8 + (2 * hy + 3) * (2 * hx + 1) + n
-
-
-# reassociation lets LLVM vectorise the dot products; no 'nnan'/'ninf' so NaN checks stay valid
-_FAST = {"reassoc", "contract", "nsz"}
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _ic_jacobian(fr, Jm, H0, hx, hy, hessian):
-    """Jacobian rows (a0 b0 a1 a2 b1 b2 scale shift) of every patch pixel from the template patch ``fr``
-    (with a one-pixel frame; central-difference gradients) into rows 0-7 of ``Jm`` (>= 8, n) and, if
-    ``hessian``, H0[:8, :8] = Jm[:8] Jm[:8]ᵀ. Returns (Σf, Σf²) of the patch."""
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    n = nx * ny
-    sf = 0.0
-    sff = 0.0
-    p = 0
-    for i in range(ny):
-        y = float(i - hy)
-        for j in range(nx):
-            x = float(j - hx)
-            fp = fr[i + 1, j + 1]
-            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            Jm[0, p] = gx
-            Jm[1, p] = gy
-            Jm[2, p] = gx * x
-            Jm[3, p] = gx * y
-            Jm[4, p] = gy * x
-            Jm[5, p] = gy * y
-            Jm[6, p] = fp
-            Jm[7, p] = 1.0
-            sf += fp
-            sff += fp * fp
-            p += 1
-    if hessian:
-        for r in range(8):
+    sf, sff = C.template_rows(quad, fr, Jm, hx, hy)
+    if ic:
+        for r in range(m):
             jr = Jm[r]
-            for c in range(r, 8):
+            for c in range(r, m):
                 jc = Jm[c]
-                acc0 = 0.0
+                s = 0.0
                 for q in range(n):
-                    acc0 += jr[q] * jc[q]
-                H0[r, c] = acc0
-                H0[c, r] = acc0
-    return sf, sff
-
-
-@njit(cache=True, nogil=True)
-def _matched_smoothing(fr, hx, hy, a0, a1, a2, b0, b1, b2, tmp, out):
-    """Template patch values (n,) into ``out``, smoothed from ``fr`` (patch with a one-pixel frame) as
-    bilinear resampling smooths the search patch under the warp: per pixel and axis the kernel
-    [a, 1 − 2a, a], a = f(1 − f)/2, f the fraction of that pixel's search position (|H_f|² = 1 − 2f(1 − f)
-    (1 − cos ω) for the two-tap [1 − f, f]). Without it the template is sharper than the resampled search
-    patch by an amount that depends on f: a systematic error of a few 0.01 px."""
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    for i in range(ny + 2):
-        y = float(i - hy - 1)
-        for j in range(nx):
-            x = float(j - hx)
-            u = a0 + a1 * x + a2 * y
-            f = u - np.floor(u)
-            a = 0.5 * f * (1.0 - f)
-            tmp[i, j] = a * (fr[i, j] + fr[i, j + 2]) + (1.0 - 2.0 * a) * fr[i, j + 1]
-    p = 0
-    for i in range(ny):
-        y = float(i - hy)
-        for j in range(nx):
-            x = float(j - hx)
-            v = b0 + b1 * x + b2 * y
-            f = v - np.floor(v)
-            a = 0.5 * f * (1.0 - f)
-            out[p] = a * (tmp[i, j] + tmp[i + 2, j]) + (1.0 - 2.0 * a) * tmp[i + 1, j]
-            p += 1
-
-
-@njit(cache=True, nogil=True)
-def quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg):
-    """ZNCC of the final patches from their sums (n pixels, Σf Σf² Σg Σg² Σfg) into ``out``, then the quality
-    control of table C.1 on an ACCEPTED point, in order: displacement from (u_start, v_start) [px] (max x,y),
-    σ0, σ of the position, epipolar distance, ZNCC. Returns the (possibly changed) status."""
-    dfn = sff - sf * sf / n
-    dgn = sgg - sg * sg / n
-    if dfn > 0.0 and dgn > 0.0:
-        out[OUT_ZNCC] = (sfg - sf * sg / n) / np.sqrt(dfn * dgn)
+                    s += jr[q] * jc[q]
+                H0[r, c] = s
+                H0[c, r] = s
     else:
-        out[OUT_ZNCC] = 0.0
-    if status == ST_ACCEPTED:
-        if abs(out[OUT_U] - u_start) > cfg[CFG_MAX_SHIFT_XY] or abs(out[OUT_V] - v_start) > cfg[CFG_MAX_SHIFT_XY]:
-            return ST_SHIFT
-        if out[OUT_SIGMA0] > cfg[CFG_MAX_SIGMA0]:
-            return ST_SIGMA0
-        if out[OUT_SIGMA_U] > cfg[CFG_MAX_SIGMA_XY] or out[OUT_SIGMA_V] > cfg[CFG_MAX_SIGMA_XY]:
-            return ST_SIGMA_XY
-        if use_epi and abs(out[OUT_EPI_DIST]) > cfg[CFG_MAX_EPI]:
-            return ST_EPIPOLAR
-        if out[OUT_ZNCC] < cfg[CFG_MIN_ZNCC]:
-            return ST_ZNCC
-    return status
-
-
-@njit(cache=True, nogil=True)
-def lsm_point(template, search, tu, tv, init, cfg, epi, out):
-    """Adaptive LSM of one point; fills ``out`` (layout ``OUT_*``) and returns the status code."""
-    ws = np.empty(workspace_size(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y]))))
-    return lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws)
+        for q in range(n):
+            F2[q] = Jm[6, q]  # the forward kernel overwrites Jm with search-image rows
+    sc[0] = sf
+    sc[1] = sff
+    sc[2] = 1.0
+    sc[3] = 1.0 if (tu == np.floor(tu) and tv == np.floor(tv)) else 0.0
+    return S.OK
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def lsm_point_ws(template, search, tu, tv, init, cfg, epi, out, ws):
-    """:func:`lsm_point` with a caller-owned float64 workspace of length >= workspace_size(hx, hy)."""
-    for k in range(N_OUT):
-        out[k] = np.nan
-    out[OUT_ITER] = 0.0
-    out[OUT_EPI_DIST] = 0.0
-    out[OUT_N_PARAMS] = 0.0
-    hx = int(cfg[CFG_HALF_X])
-    hy = int(cfg[CFG_HALF_Y])
-    mode = int(cfg[CFG_INTERP])
-    forward = int(cfg[CFG_FORMULATION]) == FORM_FORWARD
-    max_iter = int(cfg[CFG_MAX_ITER])
-    det_tol = cfg[CFG_DET_TOL]
-    a0, a1, a2, b0, b1, b2, rs, rt = init[0], init[1], init[2], init[3], init[4], init[5], init[6], init[7]
-    ok = np.isfinite(tu) and np.isfinite(tv)
-    for k in range(8):
-        ok = ok and np.isfinite(init[k])
-    if not ok or rt == 0.0 or hx < 1 or hy < 1:
-        out[OUT_STATUS] = ST_INVALID
-        return ST_INVALID
-    u_start = a0
-    v_start = b0
-    lo, hi = interp_margin(mode)
-    # template patch with a one-pixel frame for the central-difference gradients
-    if not _patch_inside(template, tu, 1.0, 0.0, tv, 0.0, 1.0, hx + 1, hy + 1, lo, hi):
-        out[OUT_STATUS] = ST_TEMPLATE_BORDER
-        return ST_TEMPLATE_BORDER
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    n = nx * ny
-    nf = (nx + 2) * (ny + 2)
-    if ws.shape[0] < workspace_size(hx, hy):
-        out[OUT_STATUS] = ST_INVALID
-        return ST_INVALID
-    o = 0
-    fr = ws[o : o + nf].reshape((ny + 2, nx + 2))
-    o += nf
-    gw = ws[o : o + nf].reshape((ny + 2, nx + 2))
-    o += nf
-    Jm = ws[o : o + 8 * n].reshape((8, n))
-    o += 8 * n
-    gv = ws[o : o + n]
-    o += n
-    lv = ws[o : o + n]
-    o += n
-    H0 = ws[o : o + 64].reshape((8, 8))
-    o += 64
-    N = ws[o : o + 64].reshape((8, 8))
-    o += 64
-    L = ws[o : o + 64].reshape((8, 8))
-    o += 64
-    o += 128  # spare
-    b = ws[o : o + 8]
-    o += 8
-    dx = ws[o : o + 8]
-    o += 8
-    acc = ws[o : o + 8]
-    o += 8
-    J = ws[o : o + 8]
-    o += 8
-    use = ws[o : o + 8]
-    o += 8
-    active = ws[o : o + 8]
-    o += 8
-    cof = ws[o : o + 16]
-    o += 16
-    tmp2 = ws[o : o + (ny + 2) * nx].reshape((ny + 2, nx))
-    o += (ny + 2) * nx
-    F2 = ws[o : o + n]
-    integer_point = tu == np.floor(tu) and tv == np.floor(tv) and mode != INTERP_BSPLINE3
-    if integer_point:
-        iu = int(tu) - hx - 1
-        iv = int(tv) - hy - 1
-        for i in range(ny + 2):
-            for j in range(nx + 2):
-                fr[i, j] = template[iv + i, iu + j]
-    else:
-        for i in range(ny + 2):
-            for j in range(nx + 2):
-                fr[i, j] = sample(template, tu + (j - hx - 1), tv + (i - hy - 1), mode)
-    # Jm[r, p]: Jacobian row r (a0 b0 a1 a2 b1 b2 scale shift) of pixel p for IC-GN (alpha = 1)
+def ic_template_affine(template, tu, tv, cfg, ws):
+    return _template(False, True, template, tu, tv, cfg, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ic_template_quadratic(template, tu, tv, cfg, ws):
+    return _template(True, True, template, tu, tv, cfg, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def forward_template(template, tu, tv, cfg, ws):
+    return _template(False, False, template, tu, tv, cfg, ws)
+
+
+# ---- the adaptive parameter selection (both formulations) -----------------------------------------
+@njit(cache=True, nogil=True)
+def _ic_deviations(wp, init, alpha, beta, alpha0, beta0, dev):
+    """Change of every parameter from its start, in the IC increment frame: A_s⁻¹ A − I for the affine part,
+    A_s⁻¹ (q − q_s) for the second-order terms, α − α_s and β − β_s for the radiometry."""
+    a1, a2, b1, b2 = init[1], init[2], init[4], init[5]
+    det = a1 * b2 - a2 * b1
+    i11, i12, i21, i22 = b2 / det, -a2 / det, -b1 / det, a1 / det
+    dev[0] = dev[1] = 0.0
+    dev[2] = i11 * wp[1] + i12 * wp[7] - 1.0
+    dev[3] = i11 * wp[2] + i12 * wp[8]
+    dev[4] = i21 * wp[1] + i22 * wp[7]
+    dev[5] = i21 * wp[2] + i22 * wp[8] - 1.0
+    dev[6] = alpha - alpha0
+    dev[7] = beta - beta0
+    for q in range(3):
+        du = wp[3 + q] - init[8 + q]
+        dv = wp[9 + q] - init[11 + q]
+        dev[8 + q] = i11 * du + i12 * dv
+        dev[11 + q] = i21 * du + i22 * dv
+
+
+@njit(cache=True, nogil=True)
+def _ic_reset(wp, init, mask):
+    """Put the excluded parameters (bit mask) back to their start, as seen in the IC increment frame."""
+    a1, a2, b1, b2 = init[1], init[2], init[4], init[5]
+    det = a1 * b2 - a2 * b1
+    i11, i12, i21, i22 = b2 / det, -a2 / det, -b1 / det, a1 / det
+    # M = A_s⁻¹ A (template frame); reset the excluded entries to the identity, then A = A_s M
+    m11 = i11 * wp[1] + i12 * wp[7]
+    m12 = i11 * wp[2] + i12 * wp[8]
+    m21 = i21 * wp[1] + i22 * wp[7]
+    m22 = i21 * wp[2] + i22 * wp[8]
+    if mask & (1 << 2):
+        m11 = 1.0
+    if mask & (1 << 3):
+        m12 = 0.0
+    if mask & (1 << 4):
+        m21 = 0.0
+    if mask & (1 << 5):
+        m22 = 1.0
+    wp[1] = a1 * m11 + a2 * m21
+    wp[2] = a1 * m12 + a2 * m22
+    wp[7] = b1 * m11 + b2 * m21
+    wp[8] = b1 * m12 + b2 * m22
+    for q in range(3):
+        du = wp[3 + q] - init[8 + q]
+        dv = wp[9 + q] - init[11 + q]
+        tu = i11 * du + i12 * dv
+        tv = i21 * du + i22 * dv
+        if mask & (1 << (8 + q)):
+            tu = 0.0
+        if mask & (1 << (11 + q)):
+            tv = 0.0
+        wp[3 + q] = init[8 + q] + a1 * tu + a2 * tv
+        wp[9 + q] = init[11 + q] + b1 * tu + b2 * tv
+
+
+@njit(cache=True, nogil=True)
+def _ic_second_stage(
+    cfg,
+    m,
+    n,
+    use_epi,
+    fixed_hessian,
+    smooth2,
+    ltl,
+    xtb,
+    n_used,
+    alpha,
+    beta,
+    alpha0,
+    beta0,
+    sf,
+    sff,
+    init,
+    wp,
+    fr,
+    H0,
+    L,
+    vec,
+    tmp,
+    F2,
+    hx,
+    hy,
+):
+    """The switch to the second IC stage after a first convergence: the adaptive selection (the parameters that
+    are not significant excluded, put back to their start, the fixed Hessian refactored) and the matched
+    smoothing of the template values (into F2). Returns (excluded mask, α, β, n_used, Σf, Σf²)."""
+    b, dx, use, active, e, y_tmp, qd, dev = vec[0], vec[1], vec[2], vec[3], vec[5], vec[6], vec[7], vec[8]
+    excluded = 0
+    if cfg.adaptive_t > 0.0:
+        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        C.cofactor_diagonal(L, active, e, y_tmp, qd, m)
+        if fixed_hessian:
+            for r in range(m):
+                if r != 6 and r != 7:
+                    qd[r] /= alpha * alpha
+        _ic_deviations(wp, init, alpha, beta, alpha0, beta0, dev)
+        excluded = C.select_parameters(dev, qd, s0, active, use, cfg.adaptive_t, m)
+        if excluded != 0:
+            _ic_reset(wp, init, excluded)
+            if excluded & (1 << 6):
+                alpha = alpha0
+            if excluded & (1 << 7):
+                beta = beta0
+            if fixed_hessian:
+                for r in range(m):
+                    active[r] = use[r]
+                n_used = C.solve_adaptive(H0, b, active, cfg.det_tol, L, dx, m)
+    if smooth2:
+        # the residuals now compare the resampled search patch with an equally smoothed template; the Jacobian
+        # and Hessian stay those of the template (second order in the smoothing)
+        C.matched_smoothing(fr, hx, hy, wp, tmp, F2)
+        sf = 0.0
+        sff = 0.0
+        for q in range(n):
+            sf += F2[q]
+            sff += F2[q] * F2[q]
+    return excluded, alpha, beta, n_used, sf, sff
+
+
+# ---- inverse compositional match -----------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _ic_match(quad, search, init, cfg, epi, out, ws):
+    C.fail_out(out, S.NOT_CONVERGED)  # every field defined before any early exit
+    hx = cfg.half_x
+    hy = cfg.half_y
+    if hx < 1 or hy < 1 or ws.shape[0] < C.workspace_size(hx, hy):
+        out[OUT_STATUS] = S.INVALID_INPUT
+        return S.INVALID_INPUT
+    fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp = C.workspace_views(ws, hx, hy)
+    if not (sc[2] == 1.0 and C.init_ok(0.0, 0.0, init)):
+        out[OUT_STATUS] = S.INVALID_INPUT
+        return S.INVALID_INPUT
+    m = C.n_params(quad)
+    mode = cfg.interp
+    max_iter = cfg.max_iter
+    n = (2 * hx + 1) * (2 * hy + 1)
+    b, dx, use, active, acc, e, y_tmp = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6]
+    C.warp_from_init(init, wp)
+    u_start = wp[0]
+    v_start = wp[6]
     F = Jm[6]
-    sf, sff = _ic_jacobian(fr, Jm, H0, hx, hy, not forward)
-    use[0] = use[1] = 1.0 if cfg[CFG_USE_SHIFT] != 0.0 else 0.0
-    use[2] = use[3] = use[4] = use[5] = 1.0 if cfg[CFG_USE_AFFINE] != 0.0 else 0.0
-    use[6] = 1.0 if cfg[CFG_USE_RAD_SCALE] != 0.0 else 0.0
-    use[7] = 1.0 if cfg[CFG_USE_RAD_SHIFT] != 0.0 else 0.0
+    sf = sc[0]
+    sff = sc[1]
+    C.used_parameters(cfg, use, m)
     # IC radiometry is g = alpha f + beta (applied to the template); Gruen's f = rs + rt g
-    alpha = 1.0 / rt
-    beta = -rs / rt
-    epi_w = cfg[CFG_EPI_WEIGHT] * n
+    alpha = 1.0 / init[7]
+    beta = -init[6] / init[7]
+    alpha0 = alpha
+    beta0 = beta
+    epi_w = cfg.epi_weight * n
     use_epi = epi_w > 0.0
     nu_e = -epi[3]
     nv_e = epi[2]
-    for r in range(8):
+    for r in range(m):
         dx[r] = 0.0
         b[r] = 0.0
         active[r] = 0.0
-    status = ST_NOT_CONVERGED
+    hs = float(max(hx, hy))
+    status = S.NOT_CONVERGED
     ltl = 0.0
+    xtb = 0.0
+    n_used = 0
+    it = 0
+    big_shift = 3.0 * cfg.max_shift_xy + 2.0
+    du_prev = 0.0
+    dv_prev = 0.0
+    # without the epipolar row N = D H0 D, D = diag(alpha for the geometric, 1 for the radiometric
+    # parameters): the determinability (pivot / diagonal ratios are invariant to D) and the factor are fixed
+    fixed_hessian = not use_epi
+    if fixed_hessian:
+        for r in range(m):
+            active[r] = use[r]
+        n_used = C.solve_adaptive(H0, b, active, cfg.det_tol, L, dx, m)
+        if n_used < 0:
+            status = S.SINGULAR
+            max_iter = 0
+    # second stage: the template smoothed like the resampled search patch (bilinear, template on pixel
+    # centres) and/or the parameters that are not significant excluded (adaptive LSM)
+    smooth2 = cfg.matched_smoothing and mode == INTERP_BILINEAR and sc[3] == 1.0
+    adapt = cfg.adaptive_t > 0.0
+    two_stage = smooth2 or adapt
+    Fr = F
+    stage = 0
+    excluded = 0
+    # a first stage followed by a second only brings the warp near the optimum (25x the thresholds)
+    coarse = 25.0 if two_stage else 1.0
+    conv_s = cfg.conv_shift * coarse
+    conv_a = cfg.conv_affine * coarse
+    while True:
+        while it < max_iter:
+            it += 1
+            for q in range(12):
+                wp_prev[q] = wp[q]
+            if not C.resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
+                status = S.LEFT_IMAGE
+                break
+            ltl = C.jtl(quad, Jm, lv, acc, n)
+            for r in range(m):
+                sr = 1.0 if (r == 6 or r == 7) else alpha
+                b[r] = sr * acc[r]
+                if not fixed_hessian:
+                    active[r] = use[r]
+                    for c in range(m):
+                        sc_ = 1.0 if (c == 6 or c == 7) else alpha
+                        N[r, c] = sr * sc_ * H0[r, c]
+            if use_epi:
+                # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
+                d = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
+                ltl += _epi_rows(N, b, epi_w, nu_e * wp[1] + nv_e * wp[7], nu_e * wp[2] + nv_e * wp[8], d)
+            if fixed_hessian:
+                C.substitute(L, active, acc, e, m)  # H0 (D dx) = D⁻¹ b = acc
+                for r in range(m):
+                    dx[r] = e[r] if (r == 6 or r == 7) else e[r] / alpha
+            else:
+                n_used = C.solve_adaptive(N, b, active, cfg.det_tol, L, dx, m)
+                if n_used < 0:
+                    status = S.SINGULAR
+                    break
+            xtb = 0.0
+            for r in range(m):
+                xtb += dx[r] * b[r]
+            _halve_reversal(dx, du_prev, dv_prev, m)
+            du_prev = dx[0]
+            dv_prev = dx[1]
+            if not C.compose_inverse(quad, wp, dx, Mm, Mi):
+                status = S.DIVERGED
+                break
+            du = wp[0] - wp_prev[0]
+            dv = wp[6] - wp_prev[6]
+            da = max(abs(wp[1] - wp_prev[1]), abs(wp[2] - wp_prev[2]), abs(wp[7] - wp_prev[7]), abs(wp[8] - wp_prev[8]))
+            da = max(da, C.quad_change(quad, wp, wp_prev, hs))
+            alpha += dx[6]
+            beta += dx[7]
+            if not (alpha > 1e-3):
+                status = S.DIVERGED
+                break
+            det = wp[1] * wp[8] - wp[2] * wp[7]
+            if not (det > 0.0625 and det < 16.0 and np.isfinite(wp[0]) and np.isfinite(wp[6])):
+                status = S.DIVERGED
+                break
+            if abs(wp[0] - u_start) > big_shift or abs(wp[6] - v_start) > big_shift:
+                status = S.SHIFT_EXCEEDED
+                break
+            if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
+                status = S.OK
+                break
+        if stage == 0 and two_stage and status == S.OK:
+            stage = 1
+            conv_s = cfg.conv_shift
+            conv_a = cfg.conv_affine
+            excluded, alpha, beta, n_used, sf, sff = _ic_second_stage(
+                cfg,
+                m,
+                n,
+                use_epi,
+                fixed_hessian,
+                smooth2,
+                ltl,
+                xtb,
+                n_used,
+                alpha,
+                beta,
+                alpha0,
+                beta0,
+                sf,
+                sff,
+                init,
+                wp,
+                fr,
+                H0,
+                L,
+                vec,
+                tmp,
+                F2,
+                hx,
+                hy,
+            )
+            if smooth2:
+                Fr = F2
+            if smooth2 or excluded != 0:
+                status = S.NOT_CONVERGED
+                max_iter = it + cfg.max_iter  # a fresh budget for the second stage
+                du_prev = 0.0
+                dv_prev = 0.0
+                continue
+        break
+    C.write_warp(out, wp, -beta / alpha, 1.0 / alpha, u_start, v_start, it)
+    out[OUT_EXCLUDED] = excluded
+    if use_epi:
+        out[OUT_EPI_DIST] = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
+    if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
+        out[OUT_N_PARAMS] = n_used
+        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
+        if fixed_hessian:
+            q00 /= alpha * alpha
+            q01 /= alpha * alpha
+            q11 /= alpha * alpha
+        # position covariance in the search image: A Q Aᵀ (IC shifts live in template coordinates)
+        a1, a2, b1, b2 = wp[1], wp[2], wp[7], wp[8]
+        cuu = a1 * a1 * q00 + 2.0 * a1 * a2 * q01 + a2 * a2 * q11
+        cvv = b1 * b1 * q00 + 2.0 * b1 * b2 * q01 + b2 * b2 * q11
+        out[OUT_SIGMA0] = s0 / alpha
+        out[OUT_SIGMA_U] = s0 * np.sqrt(max(cuu, 0.0))
+        out[OUT_SIGMA_V] = s0 * np.sqrt(max(cvv, 0.0))
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        for q in range(n):
+            sg += gv[q]
+            sgg += gv[q] * gv[q]
+            sfg += Fr[q] * gv[q]
+        status = C.quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
+    out[OUT_STATUS] = status
+    return status
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ic_match_affine(search, init, cfg, epi, out, ws):
+    return _ic_match(False, search, init, cfg, epi, out, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ic_match_quadratic(search, init, cfg, epi, out, ws):
+    return _ic_match(True, search, init, cfg, epi, out, ws)
+
+
+# ---- forward (Gruen) match -------------------------------------------------------------------------
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _frame_rows(quad, search, wp, rt, rs, Ft, gw, Jm, lv, hx, hy, mode):
+    """Forward formulation: resample the search patch with a one-pixel frame into gw, then per pixel the
+    Jacobian rows (search-image gradients through the warp's inverse Jacobian) into Jm and the residuals
+    l = f − rs − rt g into lv. Returns (status, Σl², Σg, Σg², Σfg): LEFT_IMAGE, DIVERGED (degenerate warp)."""
+    a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
+    b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
+    lo, hi = C.interp_margin(mode)
+    h, w = search.shape
+    umax = w - 1.0 - hi
+    vmax = h - 1.0 - hi
+    nx = 2 * hx + 1
+    ny = 2 * hy + 1
+    if not quad and not C.patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi):
+        return S.LEFT_IMAGE, 0.0, 0.0, 0.0, 0.0
+    for i in range(ny + 2):
+        y = float(i - hy - 1)
+        for j in range(nx + 2):
+            x = float(j - hx - 1)
+            u = a0 + a1 * x + a2 * y
+            v = b0 + b1 * x + b2 * y
+            if quad:
+                u += (a3 * x + a4 * y) * x + a5 * y * y
+                v += (b3 * x + b4 * y) * x + b5 * y * y
+                if not (u >= lo and u <= umax and v >= lo and v <= vmax):
+                    return S.LEFT_IMAGE, 0.0, 0.0, 0.0, 0.0
+            gw[i, j] = C.sample(search, u, v, mode)
+    ltl = 0.0
+    sg = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    p = 0
+    for i in range(ny):
+        y = float(i - hy)
+        for j in range(nx):
+            x = float(j - hx)
+            g = gw[i + 1, j + 1]
+            gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
+            gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
+            # local Jacobian d(u, v)/d(x, y) of the warp; d/du = J⁻ᵀ d/dx
+            j11 = a1 + (2.0 * a3 * x + a4 * y if quad else 0.0)
+            j12 = a2 + (a4 * x + 2.0 * a5 * y if quad else 0.0)
+            j21 = b1 + (2.0 * b3 * x + b4 * y if quad else 0.0)
+            j22 = b2 + (b4 * x + 2.0 * b5 * y if quad else 0.0)
+            det = j11 * j22 - j12 * j21
+            if not (det > 0.0625 and det < 16.0):
+                return S.DIVERGED, 0.0, 0.0, 0.0, 0.0
+            s = rt / det
+            gdu = s * (j22 * gxx - j21 * gyy)
+            gdv = s * (j11 * gyy - j12 * gxx)
+            fp = Ft[p]
+            l = fp - rs - rt * g
+            Jm[0, p] = gdu
+            Jm[1, p] = gdv
+            Jm[2, p] = gdu * x
+            Jm[3, p] = gdu * y
+            Jm[4, p] = gdv * x
+            Jm[5, p] = gdv * y
+            Jm[6, p] = g
+            Jm[7, p] = 1.0
+            if quad:
+                Jm[8, p] = gdu * x * x
+                Jm[9, p] = gdu * x * y
+                Jm[10, p] = gdu * y * y
+                Jm[11, p] = gdv * x * x
+                Jm[12, p] = gdv * x * y
+                Jm[13, p] = gdv * y * y
+            lv[p] = l
+            ltl += l * l
+            sg += g
+            sgg += g * g
+            sfg += fp * g
+            p += 1
+    return S.OK, ltl, sg, sgg, sfg
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _forward_match(quad, search, init, cfg, epi, out, ws):
+    C.fail_out(out, S.NOT_CONVERGED)
+    hx = cfg.half_x
+    hy = cfg.half_y
+    if hx < 1 or hy < 1 or ws.shape[0] < C.workspace_size(hx, hy):
+        out[OUT_STATUS] = S.INVALID_INPUT
+        return S.INVALID_INPUT
+    fr, gw, Jm, gv, lv, Ft, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp = C.workspace_views(ws, hx, hy)
+    if not (sc[2] == 1.0 and C.init_ok(0.0, 0.0, init)):
+        out[OUT_STATUS] = S.INVALID_INPUT
+        return S.INVALID_INPUT
+    m = C.n_params(quad)
+    mode = cfg.interp
+    max_iter = cfg.max_iter
+    n = (2 * hx + 1) * (2 * hy + 1)
+    b, dx, use, active, e, y_tmp, qd, dev = vec[0], vec[1], vec[2], vec[3], vec[5], vec[6], vec[7], vec[8]
+    C.warp_from_init(init, wp)
+    rs = init[6]
+    rt = init[7]
+    u_start = wp[0]
+    v_start = wp[6]
+    sf = sc[0]
+    sff = sc[1]
+    C.used_parameters(cfg, use, m)
+    epi_w = cfg.epi_weight * n
+    use_epi = epi_w > 0.0
+    nu_e = -epi[3]
+    nv_e = epi[2]
+    for r in range(m):
+        dx[r] = 0.0
+        b[r] = 0.0
+        active[r] = 0.0
+    hs = float(max(hx, hy))
+    status = S.NOT_CONVERGED
+    ltl = 0.0
+    xtb = 0.0
     sg = 0.0
     sgg = 0.0
     sfg = 0.0
     n_used = 0
     it = 0
-    big_shift = 3.0 * cfg[CFG_MAX_SHIFT_XY] + 2.0
-    # IC without the epipolar row: N = D H0 D with D = diag(alpha x6, 1, 1), so the determinability
-    # (pivot / diagonal ratios are invariant to D) and the factor of H0 are fixed: factor once
-    fixed_hessian = (not forward) and (not use_epi)
-    if fixed_hessian:
-        for r in range(8):
-            active[r] = use[r]
-        n_used = _solve_adaptive(H0, b, active, det_tol, L, dx)
-        if n_used < 0:
-            status = ST_SINGULAR
-            max_iter = 0
-    # second stage (IC, bilinear): the template smoothed like the resampled search patch at the converged warp
-    smooth2 = (
-        (not forward)
-        and mode == INTERP_BILINEAR
-        and cfg[CFG_MATCHED_SMOOTHING] != 0.0
-        and tu == np.floor(tu)
-        and tv == np.floor(tv)
-    )
-    Fr = F  # template values of the residuals
+    big_shift = 3.0 * cfg.max_shift_xy + 2.0
+    du_prev = 0.0
+    dv_prev = 0.0
+    adapt = cfg.adaptive_t > 0.0
     stage = 0
-    # the first stage only brings the warp near the optimum of the second (25x the convergence thresholds:
-    # 0.05 px, 0.025 by default); the second iterates to the thresholds
-    conv_s = cfg[CFG_CONV_SHIFT] * (25.0 if smooth2 else 1.0)
-    conv_a = cfg[CFG_CONV_AFFINE] * (25.0 if smooth2 else 1.0)
+    excluded = 0
+    conv_s = cfg.conv_shift * (25.0 if adapt else 1.0)
+    conv_a = cfg.conv_affine * (25.0 if adapt else 1.0)
     while True:
         while it < max_iter:
             it += 1
-            if forward:
-                inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi)
-            else:
-                inside = _patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi)
-            if not inside:
-                status = ST_LEFT_IMAGE
+            st, ltl, sg, sgg, sfg = _frame_rows(quad, search, wp, rt, rs, Ft, gw, Jm, lv, hx, hy, mode)
+            if st != S.OK:
+                status = st
                 break
-            for r in range(8):
-                acc[r] = 0.0
-                b[r] = 0.0
-                if not fixed_hessian:
-                    active[r] = use[r]
-            ltl = 0.0
-            sg = 0.0
-            sgg = 0.0
-            sfg = 0.0
-            if not forward:
-                if mode == INTERP_BILINEAR:
-                    p = 0
-                    for i in range(ny):
-                        y = float(i - hy)
-                        u_row = a0 + a2 * y - a1 * hx
-                        v_row = b0 + b2 * y - b1 * hx
-                        for j in range(nx):
-                            u = u_row + a1 * j
-                            v = v_row + b1 * j
-                            j0 = int(u)
-                            i0 = int(v)
-                            fx = u - j0
-                            fy = v - i0
-                            g00 = search[i0, j0]
-                            g01 = search[i0, j0 + 1]
-                            g10 = search[i0 + 1, j0]
-                            g11 = search[i0 + 1, j0 + 1]
-                            r0 = g00 + fx * (g01 - g00)
-                            r1 = g10 + fx * (g11 - g10)
-                            gval = r0 + fy * (r1 - r0)
-                            gv[p] = gval
-                            lval = gval - alpha * Fr[p] - beta
-                            lv[p] = lval
-                            p += 1
-                else:
-                    p = 0
-                    for i in range(ny):
-                        y = float(i - hy)
-                        for j in range(nx):
-                            x = float(j - hx)
-                            gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
-                            gv[p] = gval
-                            lv[p] = gval - alpha * Fr[p] - beta
-                            p += 1
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
-                s3 = 0.0
-                s4 = 0.0
-                s5 = 0.0
-                s6 = 0.0
-                s7 = 0.0
-                s8 = 0.0
-                j0r = Jm[0]
-                j1r = Jm[1]
-                j2r = Jm[2]
-                j3r = Jm[3]
-                j4r = Jm[4]
-                j5r = Jm[5]
-                j6r = Jm[6]
+            for r in range(m):
+                active[r] = use[r]
+                jr = Jm[r]
+                s = 0.0
                 for q in range(n):
-                    lq = lv[q]
-                    s0 += j0r[q] * lq
-                    s1 += j1r[q] * lq
-                    s2 += j2r[q] * lq
-                    s3 += j3r[q] * lq
-                    s4 += j4r[q] * lq
-                    s5 += j5r[q] * lq
-                    s6 += j6r[q] * lq
-                    s7 += lq
-                    s8 += lq * lq
-                acc[0] = s0
-                acc[1] = s1
-                acc[2] = s2
-                acc[3] = s3
-                acc[4] = s4
-                acc[5] = s5
-                acc[6] = s6
-                acc[7] = s7
-                ltl = s8
-                for r in range(8):
-                    sr = alpha if r < 6 else 1.0
-                    b[r] = sr * acc[r]
-                    if not fixed_hessian:
-                        for c in range(8):
-                            sc = alpha if c < 6 else 1.0
-                            N[r, c] = sr * sc * H0[r, c]
-                if use_epi:
-                    # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
-                    d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
-                    c0 = nu_e * a1 + nv_e * b1
-                    c1 = nu_e * a2 + nv_e * b2
-                    N[0, 0] += epi_w * c0 * c0
-                    N[0, 1] += epi_w * c0 * c1
-                    N[1, 0] += epi_w * c0 * c1
-                    N[1, 1] += epi_w * c1 * c1
-                    b[0] += epi_w * c0 * d
-                    b[1] += epi_w * c1 * d
-                    ltl += epi_w * d * d
-            else:
-                # Gruen: resample the search patch (with a frame) and take its gradients
-                for i in range(ny + 2):
-                    y = float(i - hy - 1)
-                    for j in range(nx + 2):
-                        x = float(j - hx - 1)
-                        gw[i, j] = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
-                det = a1 * b2 - a2 * b1
-                # d/du = A^-T d/dx
-                i11 = b2 / det
-                i12 = -b1 / det
-                i21 = -a2 / det
-                i22 = a1 / det
-                for r in range(8):
-                    for c in range(8):
+                    s += jr[q] * lv[q]
+                b[r] = s
+                if use[r] == 0.0:
+                    for c in range(r, m):
                         N[r, c] = 0.0
-                for i in range(ny):
-                    y = float(i - hy)
-                    for j in range(nx):
-                        x = float(j - hx)
-                        g = gw[i + 1, j + 1]
-                        gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
-                        gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
-                        gdu = rt * (i11 * gxx + i12 * gyy)
-                        gdv = rt * (i21 * gxx + i22 * gyy)
-                        fp = F[i * nx + j]
-                        l = fp - rs - rt * g
-                        J[0] = gdu
-                        J[1] = gdv
-                        J[2] = gdu * x
-                        J[3] = gdu * y
-                        J[4] = gdv * x
-                        J[5] = gdv * y
-                        J[6] = g
-                        J[7] = 1.0
-                        for r in range(8):
-                            jr = J[r]
-                            b[r] += jr * l
-                            for c in range(r, 8):
-                                N[r, c] += jr * J[c]
-                        ltl += l * l
-                        sg += g
-                        sgg += g * g
-                        sfg += fp * g
-                for r in range(8):
-                    for c in range(r):
-                        N[r, c] = N[c, r]
-                if use_epi:
-                    d = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
-                    N[0, 0] += epi_w * nu_e * nu_e
-                    N[0, 1] += epi_w * nu_e * nv_e
-                    N[1, 0] += epi_w * nu_e * nv_e
-                    N[1, 1] += epi_w * nv_e * nv_e
-                    b[0] -= epi_w * nu_e * d
-                    b[1] -= epi_w * nv_e * d
-                    ltl += epi_w * d * d
-            if fixed_hessian:
-                # H0 (D dx) = D^-1 b = acc
-                _substitute(L, active, acc, J)
-                for r in range(8):
-                    dx[r] = J[r] / alpha if r < 6 else J[r]
-            else:
-                n_used = _solve_adaptive(N, b, active, det_tol, L, dx)
-                if n_used < 0:
-                    status = ST_SINGULAR
-                    break
-            # update
-            if not forward:
-                m11 = 1.0 + dx[2]
-                m12 = dx[3]
-                m21 = dx[4]
-                m22 = 1.0 + dx[5]
-                mdet = m11 * m22 - m12 * m21
-                if not (mdet > 0.0625):
-                    status = ST_DIVERGED
-                    break
-                w11 = m22 / mdet
-                w12 = -m12 / mdet
-                w21 = -m21 / mdet
-                w22 = m11 / mdet
-                na1 = a1 * w11 + a2 * w21
-                na2 = a1 * w12 + a2 * w22
-                nb1 = b1 * w11 + b2 * w21
-                nb2 = b1 * w12 + b2 * w22
-                du = na1 * dx[0] + na2 * dx[1]
-                dv = nb1 * dx[0] + nb2 * dx[1]
-                da = max(abs(na1 - a1), abs(na2 - a2), abs(nb1 - b1), abs(nb2 - b2))
-                a0 -= du
-                b0 -= dv
-                a1, a2, b1, b2 = na1, na2, nb1, nb2
-                alpha += dx[6]
-                beta += dx[7]
-                if not (alpha > 1e-3):
-                    status = ST_DIVERGED
-                    break
-            else:
-                du = dx[0]
-                dv = dx[1]
-                da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
-                a0 += dx[0]
-                b0 += dx[1]
-                a1 += dx[2]
-                a2 += dx[3]
-                b1 += dx[4]
-                b2 += dx[5]
-                rt += dx[6]
-                rs += dx[7]
-                if not (rt > 1e-3):
-                    status = ST_DIVERGED
-                    break
-            det = a1 * b2 - a2 * b1
-            if not (det > 0.0625 and det < 16.0 and np.isfinite(a0) and np.isfinite(b0)):
-                status = ST_DIVERGED
+                        N[c, r] = 0.0
+                    continue
+                for c in range(r, m):
+                    if use[c] == 0.0:
+                        N[r, c] = 0.0
+                        N[c, r] = 0.0
+                        continue
+                    jc = Jm[c]
+                    s = 0.0
+                    for q in range(n):
+                        s += jr[q] * jc[q]
+                    N[r, c] = s
+                    N[c, r] = s
+            if use_epi:
+                d = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
+                ltl += _epi_rows(N, b, epi_w, -nu_e, -nv_e, d)
+            n_used = C.solve_adaptive(N, b, active, cfg.det_tol, L, dx, m)
+            if n_used < 0:
+                status = S.SINGULAR
                 break
-            if abs(a0 - u_start) > big_shift or abs(b0 - v_start) > big_shift:
-                status = ST_SHIFT
+            xtb = 0.0
+            for r in range(m):
+                xtb += dx[r] * b[r]
+            _halve_reversal(dx, du_prev, dv_prev, m)
+            du_prev = dx[0]
+            dv_prev = dx[1]
+            da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
+            wp[0] += dx[0]
+            wp[6] += dx[1]
+            wp[1] += dx[2]
+            wp[2] += dx[3]
+            wp[7] += dx[4]
+            wp[8] += dx[5]
+            rt += dx[6]
+            rs += dx[7]
+            for q in range(m - 8):
+                da = max(da, hs * abs(dx[8 + q]))
+                if q < 3:
+                    wp[3 + q] += dx[8 + q]
+                else:
+                    wp[6 + q] += dx[8 + q]
+            if not (rt > 1e-3):
+                status = S.DIVERGED
                 break
-            if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
-                status = ST_ACCEPTED
+            det = wp[1] * wp[8] - wp[2] * wp[7]
+            if not (det > 0.0625 and det < 16.0 and np.isfinite(wp[0]) and np.isfinite(wp[6])):
+                status = S.DIVERGED
                 break
-        if stage == 0 and smooth2 and status == ST_ACCEPTED:
-            # the residuals now compare the resampled search patch with an equally smoothed template; the
-            # Jacobian and Hessian stay those of the template (second order in the smoothing)
+            if abs(wp[0] - u_start) > big_shift or abs(wp[6] - v_start) > big_shift:
+                status = S.SHIFT_EXCEEDED
+                break
+            if abs(dx[0]) < conv_s and abs(dx[1]) < conv_s and da < conv_a:
+                status = S.OK
+                break
+        if stage == 0 and adapt and status == S.OK:
             stage = 1
-            conv_s = cfg[CFG_CONV_SHIFT]
-            conv_a = cfg[CFG_CONV_AFFINE]
-            _matched_smoothing(fr, hx, hy, a0, a1, a2, b0, b1, b2, tmp2, F2)
-            Fr = F2
-            sf = 0.0
-            sff = 0.0
-            for q in range(n):
-                sf += F2[q]
-                sff += F2[q] * F2[q]
-            status = ST_NOT_CONVERGED
-            max_iter = it + 5
-            continue
+            conv_s = cfg.conv_shift
+            conv_a = cfg.conv_affine
+            s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+            C.cofactor_diagonal(L, active, e, y_tmp, qd, m)
+            dev[0] = dev[1] = 0.0
+            dev[2], dev[3], dev[4], dev[5] = wp[1] - init[1], wp[2] - init[2], wp[7] - init[4], wp[8] - init[5]
+            dev[6] = rt - init[7]
+            dev[7] = rs - init[6]
+            for q in range(3):
+                dev[8 + q] = wp[3 + q] - init[8 + q]
+                dev[11 + q] = wp[9 + q] - init[11 + q]
+            excluded = C.select_parameters(dev, qd, s0, active, use, cfg.adaptive_t, m)
+            if excluded != 0:
+                _forward_reset(wp, init, excluded)
+                if excluded & (1 << 6):
+                    rt = init[7]
+                if excluded & (1 << 7):
+                    rs = init[6]
+                status = S.NOT_CONVERGED
+                max_iter = it + cfg.max_iter  # a fresh budget for the second stage
+                du_prev = 0.0
+                dv_prev = 0.0
+                continue
         break
-    if not forward:
-        rt = 1.0 / alpha
-        rs = -beta / alpha
-    out[OUT_ITER] = it
-    out[OUT_U] = a0
-    out[OUT_V] = b0
-    out[OUT_A0] = a0
-    out[OUT_A0 + 1] = a1
-    out[OUT_A0 + 2] = a2
-    out[OUT_A0 + 3] = b0
-    out[OUT_A0 + 4] = b1
-    out[OUT_A0 + 5] = b2
-    out[OUT_RS] = rs
-    out[OUT_RT] = rt
-    out[OUT_SHIFT_U] = a0 - u_start
-    out[OUT_SHIFT_V] = b0 - v_start
+    C.write_warp(out, wp, rs, rt, u_start, v_start, it)
+    out[OUT_EXCLUDED] = excluded
     if use_epi:
-        out[OUT_EPI_DIST] = nu_e * (a0 - epi[0]) + nv_e * (b0 - epi[1])
-    if status == ST_ACCEPTED or status == ST_NOT_CONVERGED or status == ST_SHIFT:
+        out[OUT_EPI_DIST] = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
+    if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
         out[OUT_N_PARAMS] = n_used
-        # a-posteriori sigma0 from v'Pv = l'Pl - x'A'Pl (last iteration)
-        vtv = ltl
-        for r in range(8):
-            vtv -= dx[r] * b[r]
-        redundancy = n + (1 if use_epi else 0) - n_used
-        if vtv < 0.0:
-            vtv = 0.0
-        s0 = np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
-        q00, q01, q11 = _shift_cofactors(L, active, cof)
-        if fixed_hessian:
-            q00 /= alpha * alpha
-            q01 /= alpha * alpha
-            q11 /= alpha * alpha
-        if forward:
-            cuu = q00
-            cvv = q11
-            out[OUT_SIGMA0] = s0
-        else:
-            # position covariance in the search image: A Q A^T (IC shifts live in template coords)
-            cuu = a1 * a1 * q00 + 2.0 * a1 * a2 * q01 + a2 * a2 * q11
-            cvv = b1 * b1 * q00 + 2.0 * b1 * b2 * q01 + b2 * b2 * q11
-            out[OUT_SIGMA0] = s0 / alpha
-        out[OUT_SIGMA_U] = s0 * np.sqrt(max(cuu, 0.0))
-        out[OUT_SIGMA_V] = s0 * np.sqrt(max(cvv, 0.0))
-        if not forward:
-            sg = 0.0
-            sgg = 0.0
-            sfg = 0.0
-            for q in range(n):
-                sg += gv[q]
-                sgg += gv[q] * gv[q]
-                sfg += Fr[q] * gv[q]
-        status = quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
+        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
+        out[OUT_SIGMA0] = s0
+        out[OUT_SIGMA_U] = s0 * np.sqrt(max(q00, 0.0))
+        out[OUT_SIGMA_V] = s0 * np.sqrt(max(q11, 0.0))
+        status = C.quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
     out[OUT_STATUS] = status
     return status
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def lsm_many(template, search, tpts, init, cfg, epi, out):
-    """:func:`lsm_point` for every row: tpts (n, 2) [px], init (n, 8), epi (n, 4), out (n, N_OUT).
+@njit(cache=True, nogil=True)
+def _forward_reset(wp, init, mask):
+    """The excluded parameters (bit mask, normal-equation order) back to their start values."""
+    # (normal-equation index, warp index, init index)
+    for r, k, s in (
+        (2, 1, 1),
+        (3, 2, 2),
+        (4, 7, 4),
+        (5, 8, 5),
+        (8, 3, 8),
+        (9, 4, 9),
+        (10, 5, 10),
+        (11, 9, 11),
+        (12, 10, 12),
+        (13, 11, 13),
+    ):
+        if mask & (1 << r):
+            wp[k] = init[s]
 
-    Points are processed in chunks of 64, one workspace per chunk.
-    """
-    n = tpts.shape[0]
-    size = workspace_size(max(1, int(cfg[CFG_HALF_X])), max(1, int(cfg[CFG_HALF_Y])))
-    chunk = 64
-    n_chunks = (n + chunk - 1) // chunk
-    for c in prange(n_chunks):
-        ws = np.empty(size)
-        for k in range(c * chunk, min(n, (c + 1) * chunk)):
-            lsm_point_ws(template, search, tpts[k, 0], tpts[k, 1], init[k], cfg, epi[k], out[k], ws)
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def forward_match_affine(search, init, cfg, epi, out, ws):
+    return _forward_match(False, search, init, cfg, epi, out, ws)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def forward_match_quadratic(search, init, cfg, epi, out, ws):
+    return _forward_match(True, search, init, cfg, epi, out, ws)
+
+
+# ---- the one compile-time dispatch ---------------------------------------------------------------
+def _kind_of(kind):
+    if not isinstance(kind, types.IntegerLiteral):
+        raise errors.TypingError("the kernel kind must be a compile-time constant (lsm_core.KIND_*)")
+    k = kind.literal_value
+    if k not in KINDS.values():
+        raise errors.TypingError(f"unknown kernel kind {k}")
+    return k
+
+
+def lsm_template(kind, template, tu, tv, cfg, ws):
+    """Template side of the point (tu, tv) [px] for kernel ``kind`` into ``ws``; returns 0 or a status code."""
+    raise NotImplementedError("numba only")
+
+
+def lsm_match(kind, search, init, cfg, epi, out, ws):
+    """LSM against ``search`` by kernel ``kind`` after :func:`lsm_template` with the same ``ws``; returns the status."""
+    raise NotImplementedError("numba only")
+
+
+@overload(lsm_template, inline="always")
+def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
+    k = _kind_of(kind)
+    fn = {KIND_AFFINE_IC: ic_template_affine, KIND_QUADRATIC_IC: ic_template_quadratic}.get(k, forward_template)
+    return lambda kind, template, tu, tv, cfg, ws: fn(template, tu, tv, cfg, ws)
+
+
+@overload(lsm_match, inline="always")
+def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
+    fn = {
+        KIND_AFFINE_IC: ic_match_affine,
+        KIND_QUADRATIC_IC: ic_match_quadratic,
+        KIND_AFFINE_FORWARD: forward_match_affine,
+        KIND_QUADRATIC_FORWARD: forward_match_quadratic,
+    }[_kind_of(kind)]
+    return lambda kind, search, init, cfg, epi, out, ws: fn(search, init, cfg, epi, out, ws)
+
+
+# ---- many points: one small entry per kind -------------------------------------------------------
+@njit(nogil=True, inline="always")
+def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
+    for k in range(lo, hi):
+        st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
+        if st != S.OK:
+            C.fail_out(out[k], st)
+            continue
+        lsm_match(kind, search, init[k], cfg, epi[k], out[k], ws)
+
+
+@njit(nogil=True, inline="always")
+def _serial(kind, template, search, tpts, init, cfg, epi, out):
+    ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
+    _match_range(kind, template, search, tpts, init, cfg, epi, out, 0, tpts.shape[0], ws)
 
 
 @njit(cache=True, nogil=True)
-def resample_patch_kernel(img, a0, a1, a2, b0, b1, b2, hx, hy, mode):
-    """Patch (2hy+1, 2hx+1) at the affine positions; NaN where outside the valid sample region."""
-    out = np.full((2 * hy + 1, 2 * hx + 1), np.nan)
-    lo, hi = interp_margin(mode)
-    h, w = img.shape
-    for i in range(2 * hy + 1):
-        y = float(i - hy)
-        for j in range(2 * hx + 1):
-            x = float(j - hx)
-            u = a0 + a1 * x + a2 * y
-            v = b0 + b1 * x + b2 * y
-            if u >= lo and v >= lo and u <= w - 1.0 - hi and v <= h - 1.0 - hi:
-                out[i, j] = sample(img, u, v, mode)
-    return out
+def serial_affine_ic(template, search, tpts, init, cfg, epi, out):
+    _serial(literally(KIND_AFFINE_IC), template, search, tpts, init, cfg, epi, out)
+
+
+@njit(cache=True, nogil=True)
+def serial_affine_forward(template, search, tpts, init, cfg, epi, out):
+    _serial(literally(KIND_AFFINE_FORWARD), template, search, tpts, init, cfg, epi, out)
+
+
+@njit(cache=True, nogil=True)
+def serial_quadratic_ic(template, search, tpts, init, cfg, epi, out):
+    _serial(literally(KIND_QUADRATIC_IC), template, search, tpts, init, cfg, epi, out)
+
+
+@njit(cache=True, nogil=True)
+def serial_quadratic_forward(template, search, tpts, init, cfg, epi, out):
+    _serial(literally(KIND_QUADRATIC_FORWARD), template, search, tpts, init, cfg, epi, out)
+
+
+#: kernel kind → entry (template, search, tpts (n, 2), init (n, 14), cfg, epi (n, 4), out (n, N_OUT)): the points
+#: one after the other in one thread (the GIL released); :func:`dapuzzo_nb.matching.lsm.match_points` runs
+#: chunks of points in a thread pool (no parallel numba code to compile)
+MATCH_SERIAL = {
+    KIND_AFFINE_IC: serial_affine_ic,
+    KIND_AFFINE_FORWARD: serial_affine_forward,
+    KIND_QUADRATIC_IC: serial_quadratic_ic,
+    KIND_QUADRATIC_FORWARD: serial_quadratic_forward,
+}
+
+__all__ = ["lsm_template", "lsm_match", "MATCH_SERIAL", "N_OUT", "FORM_FORWARD"]

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dapuzzo_nb import status as S
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, _points, epipolar_lines, match_points
+from dapuzzo_nb.matching.lsm import LSMParams, LSMResult, epipolar_lines, failed_rows, lsm_rows, match_points
 from dapuzzo_nb.matching.search import ncc_search_epipolar
-from dapuzzo_nb.matching.status import LSMStatus
 
 
 @dataclass(frozen=True)
@@ -33,12 +34,12 @@ class MultiResult:
     @property
     def accepted_all(self) -> np.ndarray:
         """(n,) True where the point was accepted in every search image."""
-        return (self.status == LSMStatus.ACCEPTED).all(axis=0)
+        return (self.status == S.OK).all(axis=0)
 
     @property
     def n_accepted(self) -> np.ndarray:
         """(n,) number of search images in which the point was accepted."""
-        return (self.status == LSMStatus.ACCEPTED).sum(axis=0)
+        return (self.status == S.OK).sum(axis=0)
 
 
 def match_multi(
@@ -48,7 +49,6 @@ def match_multi(
     approx_points,
     *,
     params: LSMParams | None = None,
-    interpolation: str = "bilinear",
     epipolar=None,
 ) -> MultiResult:
     """LSM of the template points in each of k search images (approx_points: k arrays (n, 2)).
@@ -58,7 +58,7 @@ def match_multi(
     k = len(search_images)
     if k == 0:
         raise InputError("match_multi: search_images is empty")
-    tp = _points(template_points, "template_points")
+    tp = V.points(template_points, "template_points")
     if len(approx_points) != k:
         raise InputError(f"match_multi: {len(approx_points)} approximation arrays for {k} search images")
     epis = [None] * k if epipolar is None else list(epipolar)
@@ -66,12 +66,8 @@ def match_multi(
         raise InputError(f"match_multi: {len(epis)} epipolar arrays for {k} search images")
     results = []
     for i in range(k):
-        ap = _points(approx_points[i], f"approx_points[{i}]", len(tp))
-        results.append(
-            match_points(
-                template_image, search_images[i], tp, ap, params=params, interpolation=interpolation, epipolar=epis[i]
-            )
-        )
+        ap = V.points(approx_points[i], f"approx_points[{i}]", n=len(tp))
+        results.append(match_points(template_image, search_images[i], tp, ap, params=params, epipolar=epis[i]))
     return MultiResult(
         points=np.stack([r.points for r in results]),
         status=np.stack([r.status for r in results]),
@@ -89,7 +85,6 @@ def match_multi_cameras(
     depth_range_mm,
     *,
     params: LSMParams | None = None,
-    interpolation: str = "bilinear",
     search_patch=13,
     min_zncc: float = 0.6,
     use_epipolar: bool = True,
@@ -101,7 +96,7 @@ def match_multi_cameras(
     k = len(search_images)
     if k == 0 or len(search_cameras) != k:
         raise InputError(f"match_multi_cameras: {k} search images and {len(search_cameras)} search cameras")
-    tp = _points(template_points, "template_points")
+    tp = V.points(template_points, "template_points")
     n = len(tp)
     results, search_status = [], []
     for i in range(k):
@@ -117,48 +112,18 @@ def match_multi_cameras(
         )
         search_status.append(s.status)
         ok = s.found
-        out = np.full(n, int(LSMStatus.SEARCH_FAILED), dtype=np.int32)
-        res = None
+        rows = failed_rows(n, S.SEARCH_FAILED)
         if ok.any():
             epi = (
                 epipolar_lines(template_camera, search_cameras[i], tp[ok], depth_range_mm, near_points=s.points[ok])
                 if use_epipolar
                 else None
             )
-            res = match_points(
-                template_image,
-                search_images[i],
-                tp[ok],
-                s.points[ok],
-                params=params,
-                interpolation=interpolation,
-                epipolar=epi,
-            )
-            out[ok] = res.status
-        results.append(_expand(res, ok, out))
+            rows[ok] = lsm_rows(template_image, search_images[i], tp[ok], s.points[ok], params=params, epipolar=epi)
+        results.append(LSMResult.from_kernel(rows))
     return MultiResult(
         points=np.stack([r.points for r in results]),
         status=np.stack([r.status for r in results]),
         per_image=tuple(results),
         search_status=np.stack(search_status),
     )
-
-
-def _expand(res: LSMResult | None, mask: np.ndarray, status: np.ndarray) -> LSMResult:
-    """Full-length LSMResult with NaN diagnostics where the search failed (status says why)."""
-    n = len(mask)
-    vals = {}
-    for name in ("points", "sigma0", "sigma_xy", "zncc", "affine", "radiometric", "epipolar_distance", "shift"):
-        shape = {"points": (n, 2), "sigma_xy": (n, 2), "affine": (n, 6), "radiometric": (n, 2), "shift": (n, 2)}.get(
-            name, (n,)
-        )
-        a = np.full(shape, np.nan)
-        if res is not None:
-            a[mask] = getattr(res, name)
-        vals[name] = a
-    it = np.zeros(n, dtype=np.int32)
-    npar = np.zeros(n, dtype=np.int32)
-    if res is not None:
-        it[mask] = res.iterations
-        npar[mask] = res.n_params
-    return LSMResult(iterations=it, n_params=npar, status=status, **vals)

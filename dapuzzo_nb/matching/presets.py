@@ -1,148 +1,217 @@
-"""Parameter sets of the dense matching strategy (thesis table C.1, section 4.2.3.2 as rebuilt in docs/matching.md).
+"""Options of the dense matching strategy and the thesis's parameter sets (tables C.1 and C.2).
 
-:class:`DenseParams` holds every parameter of table C.1 under its thesis name; :data:`DENSE_PRESETS`
-are the six columns (Max, Naoko, Naomi, Dummy, Walking, Baseball), selectable by name
-(:func:`dense_preset`, case-insensitive).
+:class:`DenseParams` holds the strategy's parameters under their thesis names and, nested, the
+:class:`~dapuzzo_nb.matching.lsm.LSMParams` of its least squares matching. The presets are built from the
+thesis tables shipped with the package (``dapuzzo_nb/data/thesis/table_C.1.csv`` and ``table_C.2.csv``, read
+by :mod:`dapuzzo_nb.thesis_tables`): one source of truth. :func:`dense_preset` (table C.1 columns Max, Naoko,
+Naomi, Dummy, Walking, Baseball) and :func:`lsm_preset` (the LSM rows of C.1, and of C.2 as "tracking-walking"
+and "tracking-baseball") select them by name, case-insensitively.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import cache
 
-import numpy as np
-
+from dapuzzo_nb import thesis_tables
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching.lsm import LSMParams
+
+#: what the dense strategy changes in the LSM defaults: the second-order shape function (no curvature bias on
+#: curved surfaces, docs/lsm_quadratic.md), 10 iterations (started from a matched neighbour LSM converges in 3-5;
+#: on the synthetic head the points that needed 11-20 were the blunders, docs/performance.md), and no matched
+#: smoothing (measured on the head: 25 % more iterations, 1 % fewer points, mean |d| 0.0221 → 0.0213 mm)
+DENSE_LSM = LSMParams(warp="quadratic", max_iterations=10, matched_smoothing=False)
 
 
 @dataclass(frozen=True)
 class DenseParams:
     """Table C.1 parameters (names of the thesis; see docs/matching.md for their interpretation).
 
-    search_shift, no_search_shift: fractions of ``pixel_shift`` — a grown point whose LSM result moved
-    more than ``no_search_shift·pixel_shift`` [px] from its neighbour's prediction is verified by a
-    second LSM; more than ``search_shift·pixel_shift`` [px] is rejected (a jump). bigger_patch: retry
-    a failed point with ``bigger_patch_size``. close_the_gaps: after the growing, retry unmatched
-    grid nodes from every matched neighbour, across Voronoi borders. use_affine / use_radiometric:
-    "used LSM par." ("all" = both). use_epipolar, epi_weight ("epi weight in P" as a multiple of the
-    n patch pixels), epi_patch_size (ZNCC patch [px] of the epipolar search of the seeds, "lsm/2").
-    max_sigma0 [grey], max_sigma_xy [px], max_shift_xy ("max x,y") [px], max_shift_small ("max x,y
-    small") [px]: quality control. patch_size, bigger_patch_size [px] (odd). pixel_shift [px]: grid
-    step of the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of
-    the grid regularization and neighbourhood filter.
-    max_iterations: LSM iterations per point (default 10: started from a matched neighbour, LSM converges in
-    3-5; on the synthetic head the points that needed 11-20 were the blunders, docs/performance.md).
-    warp: shape function of the dense LSM, "affine" (the thesis, Gruen 1985) or "quadratic" (second order,
-    default: removes the curvature bias of affine LSM on curved surfaces, docs/lsm_quadratic.md).
+    lsm: the least squares matching of every point (:class:`LSMParams`: "used LSM par.", "epi weight in P",
+    "max sigma 0", "max sigma x,y", "max x,y", "patch size x,y", shape function, interpolation, iterations).
+    search_shift, no_search_shift: fractions of ``pixel_shift`` — a grown point whose LSM result moved more
+    than ``no_search_shift·pixel_shift`` [px] from its neighbour's prediction is verified by a second LSM;
+    more than ``search_shift·pixel_shift`` [px] is rejected (a jump). bigger_patch: retry a failed point with
+    ``bigger_patch_size``. close_the_gaps: after the growing, retry unmatched grid nodes from every matched
+    neighbour, across Voronoi borders. use_epipolar: the epipolar constraint (with cameras).
+    epi_patch_size: ZNCC patch [px] of the epipolar search of the seeds ("lsm/2"). max_shift_small ("max x,y
+    small") [px]: agreement of the verification. bigger_patch_size [px] (odd). pixel_shift [px]: grid step of
+    the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of the grid
+    regularization and neighbourhood filter.
     """
 
+    lsm: LSMParams = field(default_factory=lambda: DENSE_LSM)
     search_shift: float = 1.0
     no_search_shift: float = 0.5
     bigger_patch: bool = True
     close_the_gaps: bool = True
-    use_affine: bool = True
-    use_radiometric: bool = True
     use_epipolar: bool = True
-    epi_weight: float = 4.0
     epi_patch_size: int = 7
-    max_sigma0: float = 20.0
-    max_sigma_xy: float = 0.15
-    max_shift_xy: float = 1.0
     max_shift_small: float = 0.5
-    patch_size: int = 13
     bigger_patch_size: int = 21
     pixel_shift: int = 1
     voronoi: int = 5
     grid_size: int = 15
-    interpolation: str = "bilinear"
-    max_iterations: int = 10
-    warp: str = "quadratic"
 
     def replace(self, **changes) -> DenseParams:
+        """A copy with changed fields; ``lsm=dict(...)`` changes fields of the nested LSM options."""
+        if isinstance(changes.get("lsm"), dict):
+            changes["lsm"] = self.lsm.replace(**changes["lsm"])
         return replace(self, **changes)
+
+    @property
+    def patch_size(self) -> int:
+        """The LSM patch size x [px] (``lsm.patch``)."""
+        return self.lsm.patch_xy[0]
 
     def validated(self) -> DenseParams:
         """Raise InputError naming the parameter if a value is impossible."""
-        if int(self.pixel_shift) != self.pixel_shift or self.pixel_shift < 1:
-            raise InputError(f"DenseParams.pixel_shift = {self.pixel_shift}: must be an integer >= 1 [px]")
-        for name in ("patch_size", "bigger_patch_size", "epi_patch_size"):
-            v = getattr(self, name)
-            if int(v) != v or v < 3 or int(v) % 2 == 0:
-                raise InputError(f"DenseParams.{name} = {v}: must be an odd integer >= 3 [px]")
-        for name in (
-            "search_shift",
-            "no_search_shift",
-            "max_sigma0",
-            "max_sigma_xy",
-            "max_shift_xy",
-            "max_shift_small",
-        ):
-            v = float(getattr(self, name))
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"DenseParams.{name} = {v}: must be a finite number > 0")
+        V.integer(self.pixel_shift, "DenseParams.pixel_shift", minimum=1)
+        V.integer(self.bigger_patch_size, "DenseParams.bigger_patch_size", minimum=3, odd=True)
+        V.integer(self.epi_patch_size, "DenseParams.epi_patch_size", minimum=3, odd=True)
+        for name in ("search_shift", "no_search_shift", "max_shift_small"):
+            V.positive(getattr(self, name), f"DenseParams.{name}")
         if self.no_search_shift > self.search_shift:
             raise InputError(
                 f"DenseParams.no_search_shift = {self.no_search_shift} must be <= search_shift = {self.search_shift}"
             )
         for name in ("voronoi", "grid_size"):
-            v = getattr(self, name)
-            if int(v) != v or v < 1:
-                raise InputError(f"DenseParams.{name} = {v}: must be an integer >= 1 [px]")
-        if self.warp not in ("affine", "quadratic"):
-            raise InputError(f"DenseParams.warp = {self.warp!r}: must be 'affine' or 'quadratic'")
-        if not (np.isfinite(self.epi_weight) and self.epi_weight >= 0):
-            raise InputError(f"DenseParams.epi_weight = {self.epi_weight}: must be finite and >= 0")
-        self.lsm_params().validated()
+            V.integer(getattr(self, name), f"DenseParams.{name}", minimum=1)
+        if not isinstance(self.lsm, LSMParams):
+            raise InputError(f"DenseParams.lsm: expected LSMParams, got {type(self.lsm).__name__}")
+        self.lsm.validated()
         return self
 
     def lsm_params(self, bigger: bool = False) -> LSMParams:
         """The LSM options of the dense points (``bigger``: the bigger-patch retry)."""
-        return LSMParams(
-            patch=int(self.bigger_patch_size if bigger else self.patch_size),
-            use_affine=bool(self.use_affine),
-            use_radiometric_shift=bool(self.use_radiometric),
-            use_radiometric_scale=bool(self.use_radiometric),
-            max_sigma0=float(self.max_sigma0),
-            max_sigma_xy=float(self.max_sigma_xy),
-            max_shift_xy=float(self.max_shift_xy),
-            epi_weight=float(self.epi_weight) if self.use_epipolar else 0.0,
-            max_iterations=int(self.max_iterations),
+        return self.lsm.replace(patch=int(self.bigger_patch_size)) if bigger else self.lsm
+
+
+# ---- the thesis tables as presets -------------------------------------------------------------------
+def _fraction(text: str) -> float:
+    t = str(text).strip()
+    if "/" in t:
+        a, b = t.split("/")
+        return float(a) / float(b)
+    return float(t)
+
+
+def _yes(text: str) -> bool:
+    t = str(text).strip().lower()
+    if t not in ("yes", "no"):
+        raise ValueError(f"expected yes/no, got {text!r}")
+    return t == "yes"
+
+
+def _epi_weight(text: str) -> float:
+    """ "n", "2n", "4n" (multiples of the n patch pixels) → 1, 2, 4."""
+    t = str(text).strip().lower()
+    if not t.endswith("n"):
+        raise ValueError(f"expected a multiple of n, got {text!r}")
+    return float(t[:-1] or 1.0)
+
+
+def _used_lsm(text: str) -> dict:
+    t = str(text).strip().lower()
+    if t != "all":
+        raise ValueError(f"'used LSM parameters' = {text!r}: only 'all' appears in the thesis tables")
+    return dict(use_affine=True, use_radiometric_shift=True, use_radiometric_scale=True)
+
+
+def _table(name: str) -> dict[str, dict[str, str]]:
+    """{column (lower case): {parameter: printed value}} of table C.1 or C.2."""
+    t = thesis_tables.load(name).set_index("parameter")
+    return {c.lower(): {str(k): str(v) for k, v in t[c].items()} for c in t.columns}
+
+
+@cache
+def _c1_presets() -> dict[str, DenseParams]:
+    out = {}
+    for col, p in _table("C.1").items():
+        patch = int(p["patch size x y [pixels]"])
+        half_patch = p["epi patch size"].strip().lower()
+        if half_patch != "lsm/2":
+            raise ValueError(f"table C.1 {col}: epi patch size {half_patch!r}")
+        lsm = DENSE_LSM.replace(
+            patch=patch,
+            max_sigma0=float(p["max sigma 0"]),
+            max_sigma_xy=float(p["max sigma x y"]),
+            max_shift_xy=float(p["max x y [pixels]"]),
+            epi_weight=_epi_weight(p["epi weight in P"]),
+            **_used_lsm(p["used LSM par."]),
         )
+        out[col] = DenseParams(
+            lsm=lsm,
+            search_shift=_fraction(p["search shift"]),
+            no_search_shift=_fraction(p["no search shift"]),
+            bigger_patch=_yes(p["bigger patch"]),
+            close_the_gaps=_yes(p["close the gaps"]),
+            use_epipolar=_yes(p["use epipolar constr."]),
+            epi_patch_size=(patch // 2) | 1,  # "lsm/2", odd
+            max_shift_small=float(p["max x y small [pixels]"]),
+            bigger_patch_size=int(p["bigger p. size x y [pixels]"]),
+            pixel_shift=int(float(p["pixel shift [pixels]"])),
+            voronoi=int(p["voronoi x y [pixels]"]),
+            grid_size=int(p["grid size x y [pixels]"]),
+        ).validated()
+    return out
 
 
-def _c1(search, no_search, epi_weight, sigma0, sigma_xy, max_xy, max_small, bigger, shift) -> DenseParams:
-    return DenseParams(
-        search_shift=search,
-        no_search_shift=no_search,
-        epi_weight=epi_weight,
-        max_sigma0=sigma0,
-        max_sigma_xy=sigma_xy,
-        max_shift_xy=max_xy,
-        max_shift_small=max_small,
-        bigger_patch_size=bigger,
-        pixel_shift=shift,
-    )
+@cache
+def _lsm_presets() -> dict[str, LSMParams]:
+    base = LSMParams()
+    out = {}
+    for col, d in _c1_presets().items():
+        lsm = d.lsm
+        out[col] = base.replace(
+            patch=lsm.patch,
+            max_sigma0=lsm.max_sigma0,
+            max_sigma_xy=lsm.max_sigma_xy,
+            max_shift_xy=lsm.max_shift_xy,
+            epi_weight=lsm.epi_weight,
+        )
+    for col, p in _table("C.2").items():
+        # the temporal LSM of tracking: no geometric constraint (thesis 7.1.1)
+        out[f"tracking-{col}"] = base.replace(
+            patch=int(p["patch size x y [pixels]"]),
+            max_sigma0=float(p["max sigma 0"]),
+            max_sigma_xy=float(p["max sigma x y"]),
+            max_shift_xy=float(p["max x y [pixels]"]),
+            epi_weight=0.0,
+            **_used_lsm(p["used LSM parameters"]),
+        ).validated()
+    return out
 
 
-#: the six columns of table C.1 (bigger patch, close the gaps, all LSM parameters, epipolar
-#: constraint, epi patch size lsm/2 → 7, patch 13, voronoi 5, grid size 15 in every column)
-DENSE_PRESETS: dict[str, DenseParams] = {
-    "max": _c1(1 / 4, 1 / 8, 4.0, 20.0, 0.18, 2.0, 1.0, 21, 10),
-    "naoko": _c1(1 / 2, 1 / 4, 4.0, 20.0, 0.18, 2.0, 1.0, 17, 2),
-    "naomi": _c1(1 / 2, 1 / 4, 4.0, 25.0, 0.20, 1.5, 0.7, 21, 3),
-    "dummy": _c1(1.0, 1 / 2, 4.0, 20.0, 0.15, 1.0, 0.5, 21, 1),
-    "walking": _c1(1 / 2, 1 / 4, 1.0, 25.0, 0.18, 2.0, 1.0, 19, 2),
-    "baseball": _c1(1 / 2, 1 / 4, 2.0, 25.0, 0.18, 2.0, 1.0, 21, 2),
-}
+def dense_preset_names() -> tuple[str, ...]:
+    return tuple(_c1_presets())
+
+
+def lsm_preset_names() -> tuple[str, ...]:
+    return tuple(_lsm_presets())
 
 
 def dense_preset(name: str, **changes) -> DenseParams:
-    """A table C.1 column by name (case-insensitive), optionally with changed fields."""
+    """A table C.1 column by name (case-insensitive), optionally with changed fields (``lsm=dict(...)`` for
+    the nested LSM options)."""
     key = str(name).strip().lower()
-    if key not in DENSE_PRESETS:
-        raise InputError(f"preset {name!r}: use one of {', '.join(DENSE_PRESETS)}")
-    p = DENSE_PRESETS[key]
+    presets = _c1_presets()
+    if key not in presets:
+        raise InputError(f"preset {name!r}: use one of {', '.join(presets)}")
+    p = presets[key]
     return p.replace(**changes).validated() if changes else p
 
 
-__all__ = ["DenseParams", "DENSE_PRESETS", "dense_preset"]
+def lsm_preset(name: str, **changes) -> LSMParams:
+    """The LSM options of a table C.1 column or of table C.2 ("tracking-walking", "tracking-baseball")."""
+    key = str(name).strip().lower()
+    presets = _lsm_presets()
+    if key not in presets:
+        raise InputError(f"LSM preset {name!r}: use one of {', '.join(presets)}")
+    p = presets[key]
+    return p.replace(**changes).validated() if changes else p
+
+
+__all__ = ["DenseParams", "DENSE_LSM", "dense_preset", "lsm_preset", "dense_preset_names", "lsm_preset_names"]

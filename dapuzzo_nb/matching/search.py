@@ -12,14 +12,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
+from dapuzzo_nb import status as S
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching.lsm import _points
-from dapuzzo_nb.matching.lsm_kernels import ST_ACCEPTED, ST_INVALID, ST_TEMPLATE_BORDER, sample
-from dapuzzo_nb.matching.status import LSMStatus
+from dapuzzo_nb.matching.lsm_core import sample
+from dapuzzo_nb.threads import run_chunks
 
-ST_SEARCH_FAILED = int(LSMStatus.SEARCH_FAILED)
+ST_ACCEPTED = S.OK
+ST_INVALID = S.INVALID_INPUT
+ST_TEMPLATE_BORDER = S.TEMPLATE_BORDER
+ST_SEARCH_FAILED = S.SEARCH_FAILED
 
 
 @dataclass(frozen=True)
@@ -98,10 +102,8 @@ def _parabola(cm, c0, cp):
     return min(0.5, max(-0.5, d))
 
 
-# Points are independent: one serial kernel per search over the points lo..hi, and a parallel driver that runs
-# it in chunks of _CHUNK points. Few points (seeds) never compile the parallel driver (seconds of compilation).
-PARALLEL_MIN_POINTS = 256
-_CHUNK = 16
+# Points are independent: one serial kernel per search over the points lo..hi, run in chunks in a thread pool
+# (dapuzzo_nb.threads.run_chunks; no parallel numba code to compile).
 
 
 @njit(cache=True, nogil=True)
@@ -161,31 +163,6 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, ou
         out_st[k] = ST_ACCEPTED
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _box_parallel(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st):
-    """:func:`_box_range` over all points, chunks in parallel."""
-    n = tpts.shape[0]
-    for c in prange((n + _CHUNK - 1) // _CHUNK):
-        _box_range(
-            tmpl,
-            srch,
-            tpts,
-            centres,
-            hx,
-            hy,
-            sx,
-            sy,
-            stx,
-            sty,
-            min_zncc,
-            out_pts,
-            out_z,
-            out_st,
-            c * _CHUNK,
-            min(n, (c + 1) * _CHUNK),
-        )
-
-
 @njit(cache=True, nogil=True)
 def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, lo, hi):
     """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_st."""
@@ -230,26 +207,6 @@ def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_s
         out_st[k] = ST_ACCEPTED
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _path_parallel(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st):
-    """:func:`_path_range` over all points, chunks in parallel."""
-    n = tpts.shape[0]
-    for c in prange((n + _CHUNK - 1) // _CHUNK):
-        _path_range(
-            tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, c * _CHUNK, min(n, (c + 1) * _CHUNK)
-        )
-
-
-def _image(img, name):
-    a = np.asarray(img)
-    if a.ndim != 2:
-        raise InputError(f"{name}: expected a 2-D grey image, got shape {a.shape}")
-    a = np.ascontiguousarray(a, dtype=np.float64)
-    if not np.isfinite(a).all():
-        raise InputError(f"{name}: contains NaN or inf grey values")
-    return a
-
-
 def _xy(v, name) -> tuple[int, int]:
     x, y = (v, v) if np.isscalar(v) else tuple(v)
     return int(x), int(y)
@@ -264,10 +221,10 @@ def ncc_search_box(
     step: search step x, y [px] (coarse grid, then a unit-step refinement around the best);
     min_zncc: minimum peak ZNCC, else status SEARCH_FAILED.
     """
-    tmpl = _image(template_image, "template_image")
-    srch = _image(search_image, "search_image")
-    tp = _points(template_points, "template_points")
-    c = _points(centres, "centres", len(tp))
+    tmpl = V.image(template_image, "template_image", min_size=3)
+    srch = V.image(search_image, "search_image", min_size=3)
+    tp = V.points(template_points, "template_points")
+    c = V.points(centres, "centres", n=len(tp))
     px, py = _xy(patch, "patch")
     sx, sy = _xy(search_size, "search_size")
     stx, sty = _xy(step, "step")
@@ -283,10 +240,7 @@ def ncc_search_box(
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
     args = (tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), pts, z, st)
-    if n >= PARALLEL_MIN_POINTS:
-        _box_parallel(*args)
-    elif n:
-        _box_range(*args, 0, n)
+    run_chunks(lambda lo, hi: _box_range(*args, lo, hi), n, min_chunk=64)
     return SearchResult(pts, z, st)
 
 
@@ -296,7 +250,7 @@ def epipolar_paths(template_camera, search_camera, template_points, depth_range_
     Depths along the template viewing direction [mm]; NaN where behind the search camera. m is chosen
     from the longest curve so that neighbouring samples are at most about ``spacing_px`` apart.
     """
-    tp = _points(template_points, "template_points")
+    tp = V.points(template_points, "template_points")
     near, far = map(float, depth_range_mm)
     if not (0 < near < far):
         raise InputError(f"depth_range_mm = {depth_range_mm}: must satisfy 0 < near < far")
@@ -332,9 +286,9 @@ def ncc_search_epipolar(
     spacing_px=1.0,
 ) -> SearchResult:
     """ZNCC along each template point's epipolar curve for ``depth_range_mm`` (thesis 4.2.3)."""
-    tmpl = _image(template_image, "template_image")
-    srch = _image(search_image, "search_image")
-    tp = _points(template_points, "template_points")
+    tmpl = V.image(template_image, "template_image", min_size=3)
+    srch = V.image(search_image, "search_image", min_size=3)
+    tp = V.points(template_points, "template_points")
     px, py = _xy(patch, "patch")
     if px < 3 or py < 3 or px % 2 == 0 or py % 2 == 0:
         raise InputError(f"ncc_search_epipolar: patch = {patch} must be odd and >= 3")
@@ -344,8 +298,5 @@ def ncc_search_epipolar(
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
     args = (tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, st)
-    if n >= PARALLEL_MIN_POINTS:
-        _path_parallel(*args)
-    elif n:
-        _path_range(*args, 0, n)
+    run_chunks(lambda lo, hi: _path_range(*args, lo, hi), n, min_chunk=64)
     return SearchResult(pts, z, st)

@@ -17,13 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dapuzzo_nb import status as S
+from dapuzzo_nb import validation as V
+from dapuzzo_nb.camera.intersection import forward_intersection
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching.lsm import epipolar_lines
-from dapuzzo_nb.matching.lsm_quadratic import match_points_serial
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching.lsm import epipolar_lines, failed_rows, lsm_rows
 from dapuzzo_nb.matching.presets import DenseParams
 from dapuzzo_nb.matching.search import ncc_search_box, ncc_search_epipolar
-from dapuzzo_nb.matching.status import LSMStatus
 
 SEED_MODES = ("manual", "semi-automatic", "automatic")
 
@@ -31,10 +32,10 @@ SEED_MODES = ("manual", "semi-automatic", "automatic")
 @dataclass(frozen=True)
 class SeedMatches:
     """Matched seeds: template (n, 2) [px]; points (k, n, 2) [px] in the search images; out (n, k, N_OUT)
-    LSM output (docs/lsm.md); status (k, n) LSM codes; accepted (n,) the seed is usable (≥ ``min_images``
-    search images accepted and, with cameras, verified); depth_mm (n,) distance along the template ray
-    (NaN without cameras); residual_px (n,) largest reprojection residual of the verification; mode;
-    quadratic (n, k, 6) a3 a4 a5 b3 b4 b5 of the second-order LSM (zeros with the affine one)."""
+    LSM output (docs/lsm.md; the second-order terms included); status (k, n) codes; accepted (n,) the seed is
+    usable (≥ ``min_images`` search images accepted and, with cameras, verified); depth_mm (n,) distance along
+    the template ray (NaN without cameras); residual_px (n,) largest reprojection residual of the
+    verification; mode."""
 
     template: np.ndarray
     points: np.ndarray
@@ -44,7 +45,6 @@ class SeedMatches:
     depth_mm: np.ndarray
     residual_px: np.ndarray
     mode: str
-    quadratic: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.template)
@@ -60,7 +60,6 @@ class SeedMatches:
             self.depth_mm[m],
             self.residual_px[m],
             self.mode,
-            None if self.quadratic is None else self.quadratic[m],
         )
 
 
@@ -125,25 +124,6 @@ def automatic_seed_candidates(
     return refine_corners(img, chosen) if len(chosen) else chosen
 
 
-def _check_template_points(tp, size, roi_mask, name="seeds"):
-    w, h = size
-    tp = np.asarray(tp, float).reshape(-1, 2)
-    if len(tp) == 0:
-        raise InputError(f"{name}: no seed points")
-    if not np.isfinite(tp).all():
-        raise InputError(f"{name}: template seed positions contain NaN or inf")
-    out = (tp[:, 0] < 0) | (tp[:, 1] < 0) | (tp[:, 0] > w - 1) | (tp[:, 1] > h - 1)
-    if out.any():
-        i = int(np.nonzero(out)[0][0])
-        raise InputError(f"{name}: seed {i} at {tp[i].tolist()} lies outside the template image ({w}x{h})")
-    if roi_mask is not None:
-        m = np.asarray(roi_mask, bool)
-        inside = m[np.rint(tp[:, 1]).astype(int), np.rint(tp[:, 0]).astype(int)]
-        if not inside.any():
-            raise InputError(f"{name}: none of the {len(tp)} seed points lies inside the ROI")
-    return tp
-
-
 def match_seeds(
     template_image,
     search_images,
@@ -175,7 +155,7 @@ def match_seeds(
     if k < 1:
         raise InputError("match_seeds: at least one search image is needed")
     h, w = tmpl.shape
-    tp = _check_template_points(template_points, (w, h), None)
+    tp = V.points_in_image(template_points, (w, h), "seeds")
     n = len(tp)
     has_cams = template_camera is not None and search_cameras is not None
     if has_cams and len(search_cameras) != k:
@@ -185,9 +165,7 @@ def match_seeds(
     g = None if given is None else np.asarray(given, float).reshape(k, n, 2)
     lsm = params.lsm_params()
     lsm_big = params.lsm_params(bigger=True)
-    out = np.full((n, k, K.N_OUT), np.nan)
-    quad = np.zeros((n, k, 6))
-    status = np.full((k, n), int(LSMStatus.SEARCH_FAILED), np.int32)
+    out = failed_rows(n * k, S.SEARCH_FAILED).reshape(n, k, K.N_OUT)
     box = int(box_search_px or (min(w, h) // 2)) | 1
     for j in range(k):
         img = np.asarray(search_images[j], float)
@@ -226,45 +204,26 @@ def match_seeds(
                 )
             except InputError:
                 epi = None
-        # the dense matcher's own kernel (shape function params.warp), one point after the other: no other
-        # LSM kernel is compiled for the few seeds
-        r, q = match_points_serial(
-            tmpl,
-            img,
-            tp[idx],
-            approx[idx],
-            params=lsm,
-            interpolation=params.interpolation,
-            epipolar=epi,
-            warp=params.warp,
-        )
-        st = r.status.copy()
-        res = _out_rows(r)
-        if params.bigger_patch and (st != 0).any():
-            bad = np.nonzero(st != 0)[0]
-            r2, q2 = match_points_serial(
+        # the dense matcher's own kernel, one point after the other: no other LSM kernel is compiled for the seeds
+        rows = lsm_rows(tmpl, img, tp[idx], approx[idx], params=lsm, epipolar=epi, serial=True)
+        bad = np.nonzero(rows[:, K.OUT_STATUS] != 0)[0]
+        if params.bigger_patch and len(bad):
+            rows[bad] = lsm_rows(
                 tmpl,
                 img,
                 tp[idx[bad]],
                 approx[idx[bad]],
                 params=lsm_big,
-                interpolation=params.interpolation,
                 epipolar=None if epi is None else epi[bad],
-                warp=params.warp,
+                serial=True,
             )
-            res[bad] = _out_rows(r2)
-            st[bad] = r2.status
-            q[bad] = q2
-        out[idx, j] = res
-        quad[idx, j] = q
-        status[j, idx] = st
+        out[idx, j] = rows
+    status = out[:, :, K.OUT_STATUS].T.astype(np.int32)
     n_ok = (status == 0).sum(axis=0)
     accepted = n_ok >= max(1, min(int(min_images), k))
     depth = np.full(n, np.nan)
     resid = np.full(n, np.nan)
     if has_cams and accepted.any():
-        from dapuzzo_nb.surface import forward_intersection
-
         uv = np.full((n, k + 1, 2), np.nan)
         uv[:, 0] = tp
         for j in range(k):
@@ -283,29 +242,7 @@ def match_seeds(
         depth[sel] = np.where(good, d, np.nan)
         accepted[sel] = good & (d > 0)
     pts = np.transpose(out[:, :, [K.OUT_U, K.OUT_V]], (1, 0, 2)).copy()
-    return SeedMatches(tp, pts, out, status, accepted, depth, resid, mode, np.nan_to_num(quad))
-
-
-def _out_rows(r) -> np.ndarray:
-    """LSMResult → (n, N_OUT) kernel rows."""
-    n = len(r)
-    o = np.full((n, K.N_OUT), np.nan)
-    o[:, K.OUT_U] = r.points[:, 0]
-    o[:, K.OUT_V] = r.points[:, 1]
-    o[:, K.OUT_SIGMA0] = r.sigma0
-    o[:, K.OUT_SIGMA_U] = r.sigma_xy[:, 0]
-    o[:, K.OUT_SIGMA_V] = r.sigma_xy[:, 1]
-    o[:, K.OUT_ZNCC] = r.zncc
-    o[:, K.OUT_ITER] = r.iterations
-    o[:, K.OUT_A0 : K.OUT_A0 + 6] = r.affine
-    o[:, K.OUT_RS] = r.radiometric[:, 0]
-    o[:, K.OUT_RT] = r.radiometric[:, 1]
-    o[:, K.OUT_EPI_DIST] = r.epipolar_distance
-    o[:, K.OUT_STATUS] = r.status
-    o[:, K.OUT_SHIFT_U] = r.shift[:, 0]
-    o[:, K.OUT_SHIFT_V] = r.shift[:, 1]
-    o[:, K.OUT_N_PARAMS] = r.n_params
-    return o
+    return SeedMatches(tp, pts, out, status, accepted, depth, resid, mode)
 
 
 __all__ = [

@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching.lsm import LSMParams, match_points
 
 
 @njit(cache=True, nogil=True)
@@ -234,8 +235,6 @@ def bias_curve(
 
     The search image is the pattern shifted by (2 + f, -1 + f/2) for each fraction f in ``fractions``.
     """
-    from dapuzzo_nb.matching.lsm import match_points
-
     fr = np.linspace(0.0, 1.0, 11) if fractions is None else np.asarray(fractions, float)
     T = pattern.render((size, size))
     tp = _grid_points(size, step, 24)
@@ -244,7 +243,7 @@ def bias_curve(
         t = np.array([2.0 + f, -1.0 + f / 2])
         S = pattern.render((size, size), warp_from_search(np.eye(2), t))
         for interp in interpolations:
-            r = match_points(T, S, tp, tp + np.round(t), params=params, interpolation=interp)
+            r = match_points(T, S, tp, tp + np.round(t), params=(params or LSMParams()).replace(interpolation=interp))
             ok = r.accepted
             if ok.any():
                 out[interp][i] = (r.points[ok] - (tp[ok] + t)).mean(axis=0)
@@ -265,8 +264,6 @@ def precision_study(
     Integer shift (3, -2), approximations within ±1 px, noise in both images. Returns a list of dicts
     (noise, params, empirical_std_px, bound_px (RMS of per-point bounds), mean_sigma_px, accepted).
     """
-    from dapuzzo_nb.matching.lsm import LSMParams, match_points
-
     if params_sets is None:
         params_sets = {
             "shift": LSMParams(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False),
@@ -290,8 +287,7 @@ def precision_study(
                     S,
                     tp,
                     tp + t + rng.uniform(-1, 1, tp.shape),
-                    params=p.replace(max_sigma_xy=10.0),
-                    interpolation=interpolation,
+                    params=p.replace(max_sigma_xy=10.0, interpolation=interpolation),
                 )
                 ok = res.accepted
                 errs.append(res.points[ok, 0] - (tp[ok, 0] + t[0]))
@@ -349,8 +345,6 @@ def translation_study(
     error per axis [px], mean error in u [px] and the scatter (RMS about the mean) [px] on the noise-free
     8-bit pair (what remains is resampling error and quantization).
     """
-    from dapuzzo_nb.matching.lsm import LSMParams, match_points
-
     t = np.asarray(shift, float)
     T0 = pattern.render((size, size))
     S0 = pattern.render((size, size), warp_from_search(np.eye(2), t))
@@ -364,16 +358,16 @@ def translation_study(
     approx = truth + rng.uniform(-0.7, 0.7, tp.shape)
     shift_only = dict(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False)
     methods = {
-        "LSM 8 par., bilinear": (LSMParams(matched_smoothing=False), "bilinear"),
-        "LSM 8 par., bilinear + matched smoothing": (LSMParams(), "bilinear"),
-        "LSM shift only, bilinear + matched smoothing": (LSMParams(**shift_only), "bilinear"),
-        "LSM 8 par., cubic B-spline": (LSMParams(), "bspline3"),
+        "LSM 8 par., bilinear": LSMParams(matched_smoothing=False),
+        "LSM 8 par., bilinear + matched smoothing": LSMParams(),
+        "LSM shift only, bilinear + matched smoothing": LSMParams(**shift_only),
+        "LSM 8 par., cubic B-spline": LSMParams(interpolation="bspline3"),
     }
     rows = []
-    for name, (p, interp) in methods.items():
-        r = match_points(T8.astype(float), S8.astype(float), tp, approx, params=p, interpolation=interp)
+    for name, p in methods.items():
+        r = match_points(T8.astype(float), S8.astype(float), tp, approx, params=p)
         e = (r.points - truth)[r.accepted]
-        r0 = match_points(T0.astype(float), S0.astype(float), tp, approx, params=p, interpolation=interp)
+        r0 = match_points(T0.astype(float), S0.astype(float), tp, approx, params=p)
         e0 = (r0.points - truth)[r0.accepted]
         rows.append(
             dict(

@@ -11,9 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from dapuzzo_nb.camera.intersection import Intersection, IntersectionStatus
 from dapuzzo_nb.errors import InputError
-
-from .intersection import Intersection, IntersectionStatus
 
 __all__ = ["PointCloud", "COV_NAMES", "cloud_from_intersection", "colour_from_image"]
 

@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from dapuzzo_nb.camera.intersection import Intersection, forward_intersection
 from dapuzzo_nb.errors import InputError
 
 from .cloud import PointCloud, cloud_from_intersection, colour_from_image
-from .intersection import Intersection, forward_intersection
 
-__all__ = ["observations_from_matches", "cloud_from_matches"]
+__all__ = ["observations_from_matches", "cloud_from_matches", "cloud_from_dense"]
 
-_ACCEPTED = 0  # dapuzzo_nb.matching.status.LSMStatus.ACCEPTED
+_ACCEPTED = 0  # dapuzzo_nb.status.OK
 
 
 def observations_from_matches(
@@ -124,3 +124,37 @@ def cloud_from_matches(
             )
         colour = colour_from_image(img, uv[:, 0])
     return cloud_from_intersection(inter, uv, colour=colour, diagnostics=diag, keep=keep), inter
+
+
+def cloud_from_dense(
+    result,
+    template_camera,
+    search_cameras,
+    template_image=None,
+    *,
+    variance: str = "pooled",
+    blunder_mm: float | None = 1.5,
+    max_residual_px: float | None = 0.5,
+):
+    """Forward intersection of dense matches (a :class:`~dapuzzo_nb.matching.DenseResult`) → (PointCloud,
+    Intersection) (thesis 5.1.1).
+
+    variance: "pooled" (default) scales Qxx by one σ̂0² pooled over all points of the set (measured honest on
+    the synthetic head: median |d|/σ_n 0.59-0.77); "a-posteriori" (the thesis) by each point's own σ̂0² (with 2-3
+    rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ of the
+    matched positions as true (C = Qxx; measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89
+    instead of 0.674). max_residual_px: a point whose rays miss each other by more (any image residual, px) is a
+    blunder (status, not in the cloud).
+    """
+    if result.n_points == 0:
+        raise InputError("no matched points to intersect")
+    return cloud_from_matches(
+        template_camera,
+        list(search_cameras),
+        result.template_points,
+        result.multi,
+        template_image=template_image,
+        variance=variance,
+        blunder_mm=blunder_mm,
+        max_residual_px=max_residual_px,
+    )

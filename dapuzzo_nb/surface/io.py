@@ -1,4 +1,4 @@
-"""Point-cloud files: PLY (binary little-endian written, ASCII/binary read) and CSV, incremental CSV writer.
+"""Point-cloud files: PLY (binary little-endian written, ASCII/binary read) and CSV.
 
 PLY vertex properties written (all per point): ``x y z`` (double, mm), ``sigma`` (double, Helmert
 point error, mm), ``cov_xx cov_xy cov_xz cov_yy cov_yz cov_zz`` (double, mm²), ``red green blue``
@@ -16,7 +16,6 @@ numeric files (first three columns), comma, semicolon or whitespace separated.
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 
@@ -34,7 +33,6 @@ __all__ = [
     "read_ply",
     "write_csv",
     "read_csv",
-    "PointCloudWriter",
 ]
 
 _PLY_TYPES = {
@@ -345,107 +343,3 @@ def read_csv(path) -> PointCloud:
         if key in data and not np.issubdtype(data[key].dtype, np.number):
             raise InputError(f"{path}: column {key!r} is not numeric")
     return _cloud_from_columns(path, data, {})
-
-
-class PointCloudWriter:
-    """Append point-cloud chunks to a CSV for long runs; resumable after a crash.
-
-    Each :meth:`append` writes the rows (with a ``chunk`` column) and, once they are on disk, records
-    ``{"chunk": id, "rows": n}`` in ``<path>.chunks``. Reopening with ``resume=True`` keeps exactly
-    the recorded chunks (a half-written chunk is cut off) and :attr:`chunks_done` says what to skip.
-    ``resume=False`` starts a new file.
-    """
-
-    def __init__(self, path, *, resume: bool = True):
-        self.path = Path(path)
-        self.index_path = self.path.with_name(self.path.name + ".chunks")
-        self._header: list[str] | None = None
-        self._done: list[int] = []
-        self._rows = 0
-        if resume and self.path.exists():
-            self._resume()
-        else:
-            for p in (self.path, self.index_path):
-                if p.exists():
-                    p.unlink()
-
-    def _resume(self):
-        entries = []
-        if self.index_path.exists():
-            for line in self.index_path.read_text(encoding="utf-8").splitlines():
-                try:
-                    e = json.loads(line)
-                    entries.append((int(e["chunk"]), int(e["rows"])))
-                except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                    break  # a torn last index line: that chunk is not complete
-        raw = self.path.read_bytes()
-        nl = raw.find(b"\n")
-        if not entries or nl < 0:
-            self.path.unlink()
-            if self.index_path.exists():
-                self.index_path.unlink()
-            return
-        self._header = raw[:nl].decode("utf-8").split(",")
-        total = sum(r for _, r in entries)
-        cut, count = nl + 1, 0
-        while count < total:
-            nxt = raw.find(b"\n", cut)
-            if nxt < 0:
-                raise InputError(f"{self.path}: holds fewer rows than its chunk index {self.index_path} records")
-            cut, count = nxt + 1, count + 1
-        with open(self.path, "r+b") as f:
-            f.truncate(cut)
-        self.index_path.write_text(
-            "".join(json.dumps({"chunk": c, "rows": r}) + "\n" for c, r in entries), encoding="utf-8"
-        )
-        self._done = [c for c, _ in entries]
-        self._rows = total
-
-    @property
-    def chunks_done(self) -> frozenset[int]:
-        """Ids of the chunks already written (skip them when resuming)."""
-        return frozenset(self._done)
-
-    @property
-    def n_points(self) -> int:
-        return self._rows
-
-    def append(self, cloud: PointCloud, chunk: int | None = None) -> int:
-        """Write one chunk; returns its id (default: one more than the largest so far)."""
-        cid = (max(self._done) + 1 if self._done else 0) if chunk is None else int(chunk)
-        if cid in self._done:
-            raise InputError(f"{self.path}: chunk {cid} was already written")
-        df = cloud.to_dataframe()
-        df["chunk"] = np.full(len(df), cid, dtype=np.int64)
-        cols = [str(c) for c in df.columns]
-        new = self._header is None
-        if not new and cols != self._header:
-            raise InputError(f"{self.path}: chunk {cid} has columns {cols}, the file has {self._header}")
-        with open(self.path, "a", encoding="utf-8", newline="") as f:
-            df.to_csv(f, header=new, index=False, lineterminator="\n")
-            f.flush()
-            os.fsync(f.fileno())
-        with open(self.index_path, "a", encoding="utf-8") as f:
-            f.write(json.dumps({"chunk": cid, "rows": len(df)}) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        self._header = cols
-        self._done.append(cid)
-        self._rows += len(df)
-        return cid
-
-    def read(self) -> PointCloud:
-        """Everything written so far as one cloud (``chunk`` is a diagnostic)."""
-        if self._header is None:
-            raise InputError(f"{self.path}: nothing written yet")
-        return read_csv(self.path)
-
-    def close(self):
-        """Nothing is buffered between appends; kept for the context-manager protocol."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False

@@ -39,7 +39,7 @@ class GrowingView:
             except ImportError:  # pragma: no cover
                 self.bar = None
 
-    def callback(self, grid, fraction: float) -> None:
+    def callback(self, fraction: float, grid) -> None:
         """To pass as ``callback`` of ``match_dense``: draws the nodes matched since the last call."""
         m = grid.matched
         if self._drawn is None:

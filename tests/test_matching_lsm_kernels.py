@@ -1,4 +1,5 @@
-"""Second-order LSM (dapuzzo_nb.matching.lsm_quadratic) on exact data.
+"""The LSM kernels (dapuzzo_nb.matching.lsm_kernels): the second-order shape function on exact data, the kernel
+interface, the dispatch and what gets compiled.
 
 Curved surface: a sphere (radius 60 mm, at the rig target) with a band-limited solid texture
 f(X) = 128 + Σ A cos(k·X + φ) (wavelengths 5-12 mm), point-sampled at the pixel centres of the
@@ -13,9 +14,10 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching import LSMParams, LSMStatus, match_points, prepare_image
-from dapuzzo_nb.matching import lsm_kernels as K
-from dapuzzo_nb.matching import lsm_quadratic as Q
+from dapuzzo_nb.matching import LSMParams, match_points, prepare_image
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching import lsm_kernels as LK
+from dapuzzo_nb.status import Status
 from dapuzzo_nb.synth.rigs import rig
 
 SPHERE_C = np.array([0.0, 0.0, 10.0])
@@ -110,17 +112,18 @@ FORMS = ["inverse_compositional", "forward"]
 @pytest.mark.parametrize("interp", ["bspline3", "bilinear"])
 def test_affine_curvature_bias_removed_by_quadratic(sphere, interp, form):
     s = sphere
-    ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P13, interpolation=interp, init_affine=s["ia"])
-    rq, quad = Q.match_points_quadratic(
+    ra = match_points(
+        s["T"], s["S"], s["tp"], s["truth"], params=P13.replace(interpolation=interp), init_affine=s["ia"]
+    )
+    rq = match_points(
         s["T"],
         s["S"],
         s["tp"],
         s["truth"],
-        params=P13.replace(formulation=form),
-        interpolation=interp,
+        params=P13.replace(warp="quadratic", formulation=form, interpolation=interp),
         init_affine=s["ia"],
-        return_quadratic=True,
     )
+    quad = rq.quadratic
     assert ra.accepted.all() and rq.accepted.all()
     ea = np.median(ra.points - s["truth"], axis=0)  # bias (signed median) [px]
     eq = np.median(rq.points - s["truth"], axis=0)
@@ -149,10 +152,9 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
     bias = []
     for patch in (7, 21):
         p = LSMParams(patch=patch, max_sigma_xy=1.0, formulation=form)
-        ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"])
-        rq = Q.match_points_quadratic(
-            s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bspline3", init_affine=s["ia"]
-        )
+        p = p.replace(interpolation="bspline3")
+        ra = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, init_affine=s["ia"])
+        rq = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p.replace(warp="quadratic"), init_affine=s["ia"])
         assert rq.accepted.all()
         bias.append(np.median(ra.points[:, 0] - s["truth"][:, 0]))
         assert np.median(np.abs(rq.points - s["truth"])) < 0.002
@@ -160,10 +162,8 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
     assert 6 < bias[1] / bias[0] < 13
     # small patch + bilinear (49 pixels for 14 parameters): the forward iteration falls into a 2-cycle
     # unless reversing steps are halved; with the damping every point converges in a few iterations
-    p = LSMParams(patch=7, max_sigma_xy=1.0, formulation=form)
-    rq = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=p, interpolation="bilinear", init_affine=s["ia"]
-    )
+    p = LSMParams(patch=7, max_sigma_xy=1.0, formulation=form, warp="quadratic")
+    rq = match_points(s["T"], s["S"], s["tp"], s["truth"], params=p, init_affine=s["ia"])
     assert rq.accepted.all() and rq.iterations.mean() < 8
     assert np.median(np.abs(rq.points - s["truth"])) < 0.04
 
@@ -171,18 +171,14 @@ def test_patch_size_bias_grows_with_patch(sphere, form):
 @pytest.mark.parametrize("form", FORMS)
 def test_sigma_honest_under_noise(sphere, form):
     s = sphere
-    P = P13.replace(formulation=form)
-    r0 = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"]
-    )
+    P = P13.replace(formulation=form, warp="quadratic")
+    r0 = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P, init_affine=s["ia"])
     rng = np.random.default_rng(11)
     err, sig = [], []
     for _ in range(4):
         Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
         Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
-        r = Q.match_points_quadratic(
-            Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bilinear", init_affine=s["ia"]
-        )
+        r = match_points(Tn, Sn, s["tp"], s["truth"], params=P, init_affine=s["ia"])
         ok = r.accepted & r0.accepted
         err.append((r.points - r0.points)[ok])
         sig.append(r.sigma_xy[ok])
@@ -196,17 +192,9 @@ def test_sigma_honest_under_noise(sphere, form):
 @pytest.mark.parametrize("form", FORMS)
 def test_plane_unbiased_and_precision_cost(plane, form):
     s = plane
-    P = P13.replace(formulation=form)
-    rq, quad = Q.match_points_quadratic(
-        s["T"],
-        s["S"],
-        s["tp"],
-        s["truth"],
-        params=P,
-        interpolation="bspline3",
-        init_affine=s["ia"],
-        return_quadratic=True,
-    )
+    P = P13.replace(formulation=form, warp="quadratic", interpolation="bspline3")
+    rq = match_points(s["T"], s["S"], s["tp"], s["truth"], params=P, init_affine=s["ia"])
+    quad = rq.quadratic
     assert rq.accepted.all()
     err = np.abs(rq.points - s["truth"])
     # B-spline interpolation error of the 4-10 px texture (affine kernel: median 0.0007, max 0.0023 px)
@@ -218,8 +206,8 @@ def test_plane_unbiased_and_precision_cost(plane, form):
     rng = np.random.default_rng(4)
     Tn = s["T"] + rng.normal(0, 2.0, s["T"].shape)
     Sn = s["S"] + rng.normal(0, 2.0, s["S"].shape)
-    rq = Q.match_points_quadratic(Tn, Sn, s["tp"], s["truth"], params=P, interpolation="bspline3", init_affine=s["ia"])
-    ra = match_points(Tn, Sn, s["tp"], s["truth"], params=P13, interpolation="bspline3", init_affine=s["ia"])
+    rq = match_points(Tn, Sn, s["tp"], s["truth"], params=P, init_affine=s["ia"])
+    ra = match_points(Tn, Sn, s["tp"], s["truth"], params=P.replace(warp="affine"), init_affine=s["ia"])
     assert rq.accepted.all() and ra.accepted.all()
     ratio = np.median(rq.sigma_xy, axis=0) / np.median(ra.sigma_xy, axis=0)
     assert np.all((ratio > 1.4) & (ratio < 2.3)), ratio
@@ -228,100 +216,84 @@ def test_plane_unbiased_and_precision_cost(plane, form):
     assert np.all(np.abs(e.mean(axis=0)) < 3 * e.std(axis=0) / np.sqrt(len(e)) + 1e-3)
 
 
-def _cfg(order, patch=13, interp=K.INTERP_BSPLINE3):
-    cfg = LSMParams(patch=patch, max_sigma_xy=1.0).config("bilinear")
-    cfg[K.CFG_INTERP] = interp
-    cfg[K.CFG_EPI_WEIGHT] = 0.0
-    cfg[Q.CFG_WARP_ORDER] = order
-    return cfg
+def _cfg(patch=13):
+    return LSMParams(patch=patch, max_sigma_xy=1.0, interpolation="bspline3").kernel_config(epipolar=False)
 
 
-def test_dispatcher_and_workspace(sphere):
+def _init(s, k, du=0.0, dv=0.0, quad=None):
+    init = np.zeros(14)
+    init[:8] = [
+        s["truth"][k, 0] + du,
+        s["ia"][k, 0],
+        s["ia"][k, 1],
+        s["truth"][k, 1] + dv,
+        s["ia"][k, 2],
+        s["ia"][k, 3],
+        0.0,
+        1.0,
+    ]
+    if quad is not None:
+        init[8:] = quad
+    return init
+
+
+def test_kernel_interface_and_workspace(sphere):
+    """The template side once, then the match; the serial entry (the one dispatch) gives the same numbers; the
+    affine order at the same point is biased, the second order is not; a small workspace is refused."""
     s = sphere
     T = prepare_image(s["T"], "bspline3")
     S = prepare_image(s["S"], "bspline3")
-    ws = np.empty(Q.workspace_size_quadratic(6, 6))
-    assert len(ws) >= K.workspace_size(6, 6)
-    epi = np.zeros(4)
+    cfg = _cfg()
+    ws = np.empty(K.workspace_size(6, 6))
     k = 10
-    init = np.array(
-        [s["truth"][k, 0], s["ia"][k, 0], s["ia"][k, 1], s["truth"][k, 1], s["ia"][k, 2], s["ia"][k, 3], 0.0, 1.0]
-    )
     tu, tv = map(float, s["tp"][k])
-    for order in (0.0, 1.0):
-        o1 = np.empty(K.N_OUT)
-        o2 = np.empty(K.N_OUT)
-        st = Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(order), epi, o1, ws)
-        K.lsm_point_ws(T, S, tu, tv, init, _cfg(order), epi, o2, np.empty(K.workspace_size(6, 6)))
-        assert st == 0 and np.array_equal(o1, o2)
-    o_aff = o1
-    o1 = np.empty(K.N_OUT)
-    o2 = np.empty(K.N_OUT)
-    oq = np.empty(6)
-    st = Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(2.0), epi, o1, ws)
-    Q.lsm_point_quadratic_ws2(T, S, tu, tv, init, _cfg(2.0), epi, o2, oq, np.empty(len(ws)))
-    assert st == 0 and np.array_equal(o1, o2)
-    assert np.abs(o1[[K.OUT_U, K.OUT_V]] - s["truth"][k]).max() < 0.003
-    assert np.abs(oq - s["quad"][k]).max() < 3e-4
+    init = _init(s, k)
+    o_aff = np.empty(K.N_OUT)
+    o_q = np.empty(K.N_OUT)
+    assert LK.ic_template_affine(T, tu, tv, cfg, ws) == 0
+    assert LK.ic_match_affine(S, init, cfg, np.zeros(4), o_aff, ws) == 0
+    assert LK.ic_template_quadratic(T, tu, tv, cfg, ws) == 0
+    assert LK.ic_match_quadratic(S, init, cfg, np.zeros(4), o_q, ws) == 0
+    assert np.abs(o_q[[K.OUT_U, K.OUT_V]] - s["truth"][k]).max() < 0.003
+    assert np.abs(o_q[K.OUT_Q0 : K.OUT_Q0 + 6] - s["quad"][k]).max() < 3e-4
     assert abs(o_aff[K.OUT_U] - s["truth"][k, 0]) > 0.03  # the affine order at the same point is biased
-    assert Q.lsm_point_order_ws(T, S, tu, tv, init, _cfg(3.0), epi, o1, ws) == LSMStatus.INVALID_INPUT
+    for kind, ref in ((K.KIND_AFFINE_IC, o_aff), (K.KIND_QUADRATIC_IC, o_q)):
+        out = np.empty((1, K.N_OUT))
+        LK.MATCH_SERIAL[kind](T, S, s["tp"][k : k + 1], init[None], cfg, np.zeros((1, 4)), out)
+        assert np.allclose(out[0], ref, rtol=1e-12, atol=1e-12, equal_nan=True)
     # too small a workspace is refused, not overrun
-    assert Q.lsm_point_quadratic_ws(T, S, tu, tv, init, _cfg(2.0), epi, o1, np.empty(100)) == LSMStatus.INVALID_INPUT
-    assert np.isnan(o1[K.OUT_U])
+    assert LK.ic_template_quadratic(T, tu, tv, cfg, np.empty(100)) == Status.INVALID_INPUT
+    assert LK.ic_match_quadratic(S, init, cfg, np.zeros(4), o_q, np.empty(100)) == Status.INVALID_INPUT
+    assert np.isnan(o_q[K.OUT_U])
 
 
 @pytest.mark.parametrize("form", FORMS)
 def test_failure_statuses(plane, form):
     s = plane
-    P = LSMParams(formulation=form)
+    P = LSMParams(formulation=form, warp="quadratic")
     flat = np.full((60, 60), 100.0)
-    r = Q.match_points_quadratic(flat, flat, [[30, 30]], [[30, 30]], params=P)
-    assert r.status[0] == LSMStatus.SINGULAR and r.n_params[0] == 0
-    r = Q.match_points_quadratic(
-        s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]], params=P
-    )
-    assert list(r.status) == [LSMStatus.TEMPLATE_BORDER, LSMStatus.LEFT_IMAGE, LSMStatus.INVALID_INPUT]
+    r = match_points(flat, flat, [[30, 30]], [[30, 30]], params=P)
+    assert r.status[0] == Status.SINGULAR and r.n_params[0] == 0
+    r = match_points(s["T"], s["S"], [[3, 60], [60, 60], [60, 60]], [[10, 60], [115, 60], [np.nan, 60]], params=P)
+    assert list(r.status) == [Status.TEMPLATE_BORDER, Status.LEFT_IMAGE, Status.INVALID_INPUT]
     # a texture varying along u only: v not determinable -> SINGULAR; with a 35° epipolar line accepted
     uu, vv = np.meshgrid(np.arange(80.0), np.arange(80.0))
     stripes = 128 + 40 * np.cos(2 * np.pi * uu / 7.0) + 20 * np.cos(2 * np.pi * uu / 4.3 + 1.0)
     shifted = 128 + 40 * np.cos(2 * np.pi * (uu - 0.4) / 7.0) + 20 * np.cos(2 * np.pi * (uu - 0.4) / 4.3 + 1.0)
-    r = Q.match_points_quadratic(stripes, shifted, [[40, 40]], [[40.0, 40.0]], params=P)
-    assert r.status[0] == LSMStatus.SINGULAR
+    r = match_points(stripes, shifted, [[40, 40]], [[40.0, 40.0]], params=P)
+    assert r.status[0] == Status.SINGULAR
     a = np.deg2rad(35.0)
     epi = np.array([[40.4, 40.0, np.cos(a), np.sin(a)]])
-    r = Q.match_points_quadratic(
-        stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, interpolation="bspline3", params=P
+    r = match_points(
+        stripes, shifted, [[40, 40]], [[40.0, 40.0]], epipolar=epi, params=P.replace(interpolation="bspline3")
     )
-    assert r.status[0] == LSMStatus.ACCEPTED
+    assert r.status[0] == Status.OK
     assert np.abs(r.points[0] - [40.4, 40.0]).max() < 0.02
     assert r.n_params[0] < 14  # the v-terms are suppressed
     with pytest.raises(InputError, match="init_affine"):
-        Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"], init_affine=np.ones((2, 4)))
+        match_points(s["T"], s["S"], s["tp"], s["truth"], params=P, init_affine=np.ones((2, 4)))
     with pytest.raises(InputError, match="approx_points"):
-        Q.match_points_quadratic(s["T"], s["S"], s["tp"], s["truth"][:3])
-
-
-@pytest.mark.parametrize("form", FORMS)
-def test_serial_kernel_kinds_match_the_parallel_matchers(sphere, form):
-    """match_points_serial (the seeds' / grower's compile-time kernel choice) = the public matchers (to rounding:
-    fastmath lets each compiled caller order the sums its own way)."""
-    s = sphere
-    params = P13.replace(formulation=form)
-    rq = Q.match_points_quadratic(
-        s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", return_quadratic=True
-    )
-    rs, qs = Q.match_points_serial(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
-    assert np.allclose(rq[0].points, rs.points, rtol=0, atol=1e-9) and np.allclose(rq[1], qs, rtol=0, atol=1e-9)
-    assert np.array_equal(rq[0].status, rs.status)
-    ra = match_points(s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3")
-    rsa, qa = Q.match_points_serial(
-        s["T"], s["S"], s["tp"], s["truth"] + 0.3, params=params, interpolation="bspline3", warp="affine"
-    )
-    assert (
-        np.allclose(ra.points, rsa.points, rtol=0, atol=1e-9)
-        and np.allclose(ra.sigma_xy, rsa.sigma_xy, rtol=1e-9)
-        and not qa.any()
-    )
+        match_points(s["T"], s["S"], s["tp"], s["truth"][:3], params=P)
 
 
 def test_ic_template_shared_and_quadratic_start(sphere):
@@ -330,41 +302,27 @@ def test_ic_template_shared_and_quadratic_start(sphere):
     s = sphere
     T = prepare_image(s["T"], "bspline3")
     S = prepare_image(s["S"], "bspline3")
-    cfg = _cfg(2.0)
-    ws = np.empty(Q.workspace_size_quadratic(6, 6))
+    cfg = _cfg()
+    ws = np.empty(K.workspace_size(6, 6))
     its0, its1 = [], []
     for k in range(len(s["tp"])):
         tu, tv = map(float, s["tp"][k])
-        assert Q.ic_template(T, tu, tv, cfg, ws) == 0
-        init = np.array(
-            [
-                s["truth"][k, 0] + 0.4,
-                s["ia"][k, 0],
-                s["ia"][k, 1],
-                s["truth"][k, 1] - 0.3,
-                s["ia"][k, 2],
-                s["ia"][k, 3],
-                0.0,
-                1.0,
-            ]
-        )
-        o0, o1 = np.empty(K.N_OUT), np.empty(K.N_OUT)
-        q0, q1 = np.empty(6), np.empty(6)
-        st0 = Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o0, q0, ws)
-        st1 = Q.ic_match(S, init, s["quad"][k].copy(), cfg, np.zeros(4), o1, q1, ws)  # same prepared template
-        ref = np.empty(K.N_OUT)
-        Q.lsm_point_quadratic_ws2(T, S, tu, tv, init, cfg, np.zeros(4), ref, np.empty(6), np.empty(len(ws)))
-        assert st0 == st1 == 0 and np.allclose(o0, ref, rtol=1e-9, atol=1e-9)
+        assert LK.ic_template_quadratic(T, tu, tv, cfg, ws) == 0
+        o0, o1, ref = np.empty(K.N_OUT), np.empty(K.N_OUT), np.empty(K.N_OUT)
+        st0 = LK.ic_match_quadratic(S, _init(s, k, 0.4, -0.3), cfg, np.zeros(4), o0, ws)
+        st1 = LK.ic_match_quadratic(S, _init(s, k, 0.4, -0.3, s["quad"][k]), cfg, np.zeros(4), o1, ws)  # same template
+        ws2 = np.empty(len(ws))
+        LK.ic_template_quadratic(T, tu, tv, cfg, ws2)
+        LK.ic_match_quadratic(S, _init(s, k, 0.4, -0.3), cfg, np.zeros(4), ref, ws2)
+        assert st0 == st1 == 0 and np.allclose(o0, ref, rtol=1e-12, atol=1e-12)
         assert np.abs(o1[[K.OUT_U, K.OUT_V]] - o0[[K.OUT_U, K.OUT_V]]).max() < 0.004
         its0.append(o0[K.OUT_ITER])
         its1.append(o1[K.OUT_ITER])
     assert np.mean(its1) < np.mean(its0)
     # a template point too close to the border is refused before any search
-    assert Q.ic_template(T, 2.0, 2.0, cfg, ws) == LSMStatus.TEMPLATE_BORDER
+    assert LK.ic_template_quadratic(T, 2.0, 2.0, cfg, ws) == Status.TEMPLATE_BORDER
     o = np.empty(K.N_OUT)
-    assert (
-        Q.ic_match(S, init, np.zeros(6), cfg, np.zeros(4), o, np.empty(6), ws) == LSMStatus.INVALID_INPUT
-    )  # not prepared
+    assert LK.ic_match_quadratic(S, _init(s, 0), cfg, np.zeros(4), o, ws) == Status.INVALID_INPUT  # not prepared
 
 
 def test_grower_compiles_only_the_kernel_in_use(tmp_path):
@@ -376,7 +334,7 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
 
     code = (
         "import numpy as np\n"
-        "from dapuzzo_nb.matching import lsm_kernels as K, lsm_quadratic as Q\n"
+        "from dapuzzo_nb.matching import lsm_kernels as LK\n"
         "from dapuzzo_nb.matching.dense import match_dense\n"
         "from dapuzzo_nb.matching.testing import speckle_pattern\n"
         "pat = speckle_pattern(200, seed=4)\n"
@@ -384,8 +342,9 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
         "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], "
         "[90, 30], [90, 70], [30, 70]])\n"
         "assert r.n_points > 500, r.n_points\n"
-        "print(len(K.lsm_point_ws.signatures), len(Q._quadratic_forward.signatures), len(Q.ic_match.signatures))\n"
+        "print(len(LK.ic_match_affine.signatures), len(LK.forward_match_affine.signatures), "
+        "len(LK.forward_match_quadratic.signatures), len(LK.ic_match_quadratic.signatures))\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
-    assert out.stdout.split()[-3:] == ["0", "0", "1"], out.stdout + out.stderr
+    assert out.stdout.split()[-4:] == ["0", "0", "0", "1"], out.stdout + out.stderr

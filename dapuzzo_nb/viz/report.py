@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dapuzzo_nb.compare.distances import viewing_side
 from dapuzzo_nb.compare.pipeline import ComparisonResult
 from dapuzzo_nb.compare.stats import table_6_2, tolerance_bands
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.viz.deviation import deviation_image, error_histogram, png_bytes
 
 
 def _clean(obj):
@@ -68,7 +70,6 @@ def summary_table(result: ComparisonResult) -> pd.DataFrame:
 
 
 def _img_tag(obj, alt: str) -> str:
-    from dapuzzo_nb.viz.deviation import png_bytes
 
     b64 = base64.b64encode(png_bytes(obj)).decode("ascii")
     return (
@@ -93,8 +94,6 @@ def write_report(
     of the deviations on the aligned reference points (over the grey ``cloud_xyz`` when given), and
     ``figures`` ({caption: figure or RGB})."""
     import matplotlib.pyplot as plt
-
-    from dapuzzo_nb.viz.deviation import deviation_image, error_histogram
 
     ok = result.valid
     d = result.distances_mm[ok]
@@ -144,7 +143,6 @@ def write_report(
 def _view_of(result: ComparisonResult) -> np.ndarray:
     """Mean direction from the reference points to their feet flipped to the viewer: the best-fit
     normal of the aligned reference, pointing to the convex side."""
-    from dapuzzo_nb.compare.distances import viewing_side
 
     pts = result.reference_aligned_mm[result.valid]
     return viewing_side(pts) if len(pts) >= 6 else np.array([0.0, 0.0, 1.0])

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.compare import apply_transform, compare_cloud_to_reference, facet_error_mm, rotation_angle_deg
-from dapuzzo_nb.compare.synthetic import cmm_reference, truth_cloud, truth_clouds
 from dapuzzo_nb.synth.head import DummyHead
+from dapuzzo_nb.synth.validation import cmm_reference, truth_cloud, truth_clouds
 
 
 @pytest.fixture(scope="module")

@@ -29,23 +29,23 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
+from dapuzzo_nb import status as S
 from dapuzzo_nb.camera import kernels as K
 from dapuzzo_nb.errors import InputError
 
-__all__ = ["Intersection", "IntersectionStatus", "STATUS_NAMES", "forward_intersection", "pack_cameras"]
+__all__ = ["Intersection", "IntersectionStatus", "forward_intersection", "pack_cameras"]
 
 
 class IntersectionStatus(IntEnum):
-    """Per-point status codes of :func:`forward_intersection`."""
+    """Per-point status codes of :func:`forward_intersection` (values of :mod:`dapuzzo_nb.status`)."""
 
-    OK = 0
-    TOO_FEW_RAYS = 1
-    ILL_CONDITIONED = 2  # near-parallel rays (intersection angle below ``min_angle_deg``)
-    BEHIND_CAMERA = 3
-    BLUNDER = 4  # σ above ``blunder_mm`` (table 6.1) or a residual above ``max_residual_px``
+    OK = S.OK
+    TOO_FEW_RAYS = S.TOO_FEW_RAYS
+    ILL_CONDITIONED = S.ILL_CONDITIONED  # near-parallel rays (intersection angle below ``min_angle_deg``)
+    BEHIND_CAMERA = S.BEHIND_CAMERA
+    BLUNDER = S.BLUNDER  # σ above ``blunder_mm`` (table 6.1) or a residual above ``max_residual_px``
 
 
-STATUS_NAMES = ("ok", "too few rays", "ill-conditioned", "behind camera", "blunder")
 VARIANCES = ("a-posteriori", "a-priori", "pooled")
 
 
@@ -85,11 +85,11 @@ class Intersection:
 
     def status_names(self) -> np.ndarray:
         """Status of each point as its name (object array of str)."""
-        return np.array(STATUS_NAMES, dtype=object)[self.status]
+        return np.array(S.status_names(self.status), dtype=object)
 
     def counts(self) -> dict[str, int]:
-        """Number of points per status name."""
-        return {name: int(np.sum(self.status == code)) for code, name in enumerate(STATUS_NAMES)}
+        """Number of points per status name (every intersection status, 0 where none)."""
+        return {S.status_name(code): int(np.sum(self.status == code)) for code in IntersectionStatus}
 
 
 def pack_cameras(cameras) -> np.ndarray:
@@ -181,7 +181,7 @@ def _intersect_kernel(
                 m += 1
         nr[i] = m
         if m < 2:
-            status[i] = 1
+            status[i] = S.TOO_FEW_RAYS
             continue
         # intersection angle: the widest pair of rays
         cmin = 1.0
@@ -211,7 +211,7 @@ def _intersect_kernel(
                     bvec[r] += e * cams[j, K.P_X0 + c]
         det = _inv3_sym(A, Ainv)
         if not np.isfinite(det) or det <= 1e-14 * (A[0, 0] + A[1, 1] + A[2, 2]) ** 3:
-            status[i] = 2
+            status[i] = S.ILL_CONDITIONED
             continue
         for r in range(3):
             X[r] = Ainv[r, 0] * bvec[0] + Ainv[r, 1] * bvec[1] + Ainv[r, 2] * bvec[2]
@@ -271,7 +271,7 @@ def _intersect_kernel(
         xyz[i, 1] = X[1]
         xyz[i, 2] = X[2]
         if behind and not final:
-            status[i] = 3
+            status[i] = S.BEHIND_CAMERA
             continue
         red = 2 * m - 3
         s0[i] = np.sqrt(vpv / red)
@@ -280,13 +280,13 @@ def _intersect_kernel(
             for c in range(3):
                 cov[i, r, c] = f * Ninv[r, c]
         if behind:
-            status[i] = 3
+            status[i] = S.BEHIND_CAMERA
         elif ill or not np.isfinite(cov[i, 0, 0]):
-            status[i] = 2
+            status[i] = S.ILL_CONDITIONED
         else:
             tr = cov[i, 0, 0] + cov[i, 1, 1] + cov[i, 2, 2]
             if np.sqrt(tr) > blunder_mm or maxres > max_res_px:
-                status[i] = 4
+                status[i] = S.BLUNDER
 
 
 def _sigma_array(sigma_px, n: int, k: int) -> np.ndarray:

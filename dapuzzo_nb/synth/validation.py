@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
-from dapuzzo_nb.compare.analytic import random_rigid_transform
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.synth.cmm import cmm_profiles
 
 
 def _view_basis(view_dir):
@@ -76,50 +76,39 @@ def truth_clouds(
     return out
 
 
-def _meridian_profiles(
-    head, n_profiles, n_points, noise_mm, seed, azimuth_deg=(0.0, 70.0), elevation_deg=(-40.0, 55.0)
-):
-    per = int(math.ceil(n_points / n_profiles))
-    az = np.radians(np.linspace(*azimuth_deg, n_profiles))  # from the face (−Y) towards +X: one half of the face
-    el = np.radians(np.linspace(*elevation_deg, per))
-    A, E = np.meshgrid(az, el, indexing="ij")
-    d = np.column_stack(
-        [np.sin(A.ravel()) * np.cos(E.ravel()), -np.cos(A.ravel()) * np.cos(E.ravel()), np.sin(E.ravel())]
-    )
-    ids = np.repeat(np.arange(n_profiles), per)
-    pts = head.surface_points(d)[:n_points]
-    ids = ids[:n_points]
-    rng = np.random.default_rng(seed)
-    return pts + rng.normal(0.0, noise_mm / math.sqrt(3.0), pts.shape), ids
+def cmm_reference(head, *, n_profiles: int = 37, n_points: int = 2448, noise_mm: float = 0.005, seed: int = 0):
+    """CMM profiles on the head in the CMM's frame (:func:`dapuzzo_nb.synth.cmm.cmm_profiles`): (points (n, 3),
+    profile ids (n,), T (4×4) CMM → object)."""
+    pts, ids, T_obj_to_ref = cmm_profiles(head, n_profiles=n_profiles, n_points=n_points, noise_mm=noise_mm, seed=seed)
+    return np.asarray(pts, float), np.asarray(ids), np.linalg.inv(np.asarray(T_obj_to_ref, float))
 
 
-def cmm_reference(
-    head,
-    *,
-    n_profiles: int = 37,
-    n_points: int = 2448,
-    noise_mm: float = 0.005,
-    seed: int = 0,
-    cmm_angle_deg: float = 25.0,
-    cmm_shift_mm=(120.0, -60.0, 35.0),
-):
-    """CMM profiles on the head in the CMM's frame: (points (n, 3), profile ids (n,), T (4×4) CMM → object).
+def truth_accuracy(cloud, head) -> dict:
+    """Accuracy of a cloud against the analytic surface of the synthetic head: the one definition used by the
+    notebooks, the batch and the benchmarks.
 
-    Uses :func:`dapuzzo_nb.synth.cmm.cmm_profiles` when it exists (its transform maps object →
-    reference; the inverse is returned here), otherwise
-    meridian profiles over the +X half of the face (azimuth 0–70° from −Y, elevation −40…55°) with a CMM frame turned
-    by ``cmm_angle_deg`` and
-    shifted by ``cmm_shift_mm``."""
-    try:
-        from dapuzzo_nb.synth.cmm import cmm_profiles
-    except ImportError:
-        cmm_profiles = None
-    if cmm_profiles is not None:
-        pts, ids, T_obj_to_ref = cmm_profiles(
-            head, n_profiles=n_profiles, n_points=n_points, noise_mm=noise_mm, seed=seed
-        )
-        return np.asarray(pts, float), np.asarray(ids), np.linalg.inv(np.asarray(T_obj_to_ref, float))
-    obj, ids = _meridian_profiles(head, n_profiles, n_points, noise_mm, seed)
-    T = random_rigid_transform(cmm_angle_deg, cmm_shift_mm, seed=seed + 17)  # CMM → object
-    Tinv = np.linalg.inv(T)
-    return obj @ Tinv[:3, :3].T + Tinv[:3, 3], ids, T
+    d: signed distance of each point to the surface [mm] (the radial implicit distance for points so far off
+    that the closest-point search does not converge: gross blunders); σ_n = √(nᵀ Σ n) the point's standard
+    deviation along the true surface normal n; for honest σ, median(|d| / σ_n) ≈ 0.674. Blunders: |d| > 1 mm.
+    """
+    xyz = cloud.xyz
+    foot, d, far = head._closest(xyz)
+    far = np.asarray(far, bool)
+    if far.any():
+        d = np.where(far, head.implicit_value(xyz), d)
+    row = {
+        "points": len(xyz),
+        "mean |d| [mm]": float(np.mean(np.abs(d))),
+        "median |d| [mm]": float(np.median(np.abs(d))),
+        "rms d [mm]": float(np.sqrt(np.mean(d**2))),
+        "blunders |d|>1mm [%]": float(100.0 * np.mean(np.abs(d) > 1.0)),
+        "mean |d| without blunders [mm]": float(np.mean(np.abs(d[np.abs(d) <= 1.0]))),
+    }
+    if cloud.cov is not None:
+        near = ~far
+        n = head.normals(foot[near])
+        sn = np.sqrt(np.einsum("ni,nij,nj->n", n, cloud.cov[near], n))
+        ok = sn > 0
+        row["median |d|/σ_n"] = float(np.median(np.abs(d[near][ok]) / sn[ok]))
+        row["mean σ_n [mm]"] = float(np.mean(sn[ok]))
+    return row

@@ -1,0 +1,223 @@
+"""Surface measurement of one frame of a session (thesis chapters 4-5; docs/formats.md for the session folder).
+
+:func:`measure_session` resolves the user's choices (template camera, ROI, seeds: the session's files,
+"auto", other files), reads the images and cameras, runs the dense matching
+(:func:`dapuzzo_nb.matching.match_dense`) and the forward intersection
+(:func:`dapuzzo_nb.surface.cloud_from_dense`). While the growing runs, the newly matched grid nodes go to a
+partial-results log (:class:`dapuzzo_nb.fileio.ChunkLog`) at a bounded rate, so a killed run keeps what it
+matched.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dapuzzo_nb.acquisition.session import Roi, Seeds, Session, load_roi, load_seeds
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import ChunkLog
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching.dense import DenseResult, match_dense
+from dapuzzo_nb.matching.presets import DenseParams, dense_preset
+from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
+
+
+@dataclass(frozen=True)
+class SessionMeasurement:
+    """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
+    calibration), the cameras (template first), the frame and the template image (grey)."""
+
+    dense: DenseResult
+    cloud: PointCloud | None
+    intersection: Intersection | None
+    cameras: tuple
+    frame: int
+    template_image: np.ndarray
+
+
+def default_template(session: Session) -> str:
+    """The middle camera of the session's camera order (the thesis uses the central camera)."""
+    names = list(session.camera_names)
+    if not names:
+        raise InputError(f"{session.path}: no cameras")
+    return names[(len(names) - 1) // 2]
+
+
+class PartialMatches:
+    """The growing's newly matched nodes into a :class:`~dapuzzo_nb.fileio.ChunkLog`, at most every ``flush_s``
+    seconds (and at the end): one row per node, (flat node index, depth [mm], k × N_OUT LSM output)."""
+
+    def __init__(self, path, header: dict, k: int, flush_s: float = 5.0):
+        self.log = ChunkLog(path, header, 2 + k * K.N_OUT)
+        self.flush_s = float(flush_s)
+        self._last = time.monotonic()
+        self._written = None
+
+    def update(self, grid, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.flush_s:
+            return
+        self._last = now
+        matched = grid.status.ravel() == 0
+        if self._written is None:
+            self._written = np.zeros_like(matched)
+        new = np.flatnonzero(matched & ~self._written)
+        if len(new) == 0:
+            return
+        self._written[new] = True
+        k = grid.out.shape[2]
+        rows = np.empty((len(new), 2 + k * K.N_OUT))
+        rows[:, 0] = new
+        rows[:, 1] = grid.depth_mm.ravel()[new]
+        rows[:, 2:] = grid.out.reshape(-1, k * K.N_OUT)[new]
+        self.log.append(rows)
+
+    def close(self):
+        self.log.close()
+
+
+def _resolve_template(session, template, roi, seeds) -> str:
+    if template is None:  # the camera the session's seeds.json / roi.json were drawn in, else the middle one
+        if isinstance(seeds, str) and seeds == "session" and session.seeds() is not None:
+            template = session.seeds().template
+        elif isinstance(roi, str) and roi == "session" and session.roi() is not None:
+            template = session.roi().camera
+        template = template or default_template(session)
+    if template not in session.camera_names:
+        raise InputError(f"template {template!r}: not a camera of {session.path} ({', '.join(session.camera_names)})")
+    return template
+
+
+def _resolve_roi(session, roi, template):
+    if isinstance(roi, str) and roi == "session":
+        polygon = session.roi()
+    elif roi is None or (isinstance(roi, str) and roi == "auto"):
+        polygon = None
+    elif isinstance(roi, (str, Path)):
+        polygon = load_roi(roi)
+    else:
+        polygon = np.asarray(roi, float)
+    if isinstance(polygon, Roi):
+        if polygon.camera != template:
+            raise InputError(f"roi.json: drawn in camera {polygon.camera!r}, but the template is {template!r}")
+        polygon = polygon.polygon
+    return polygon
+
+
+def _resolve_seeds(session, seeds, template, others):
+    sd = None
+    if isinstance(seeds, str) and seeds == "session":
+        sd = session.seeds()
+    elif isinstance(seeds, Seeds):
+        sd = seeds
+    elif isinstance(seeds, (str, Path)) and str(seeds) != "auto":
+        sd = load_seeds(seeds)
+    if sd is None:
+        return None, None, None
+    if sd.template != template:
+        raise InputError(f"seeds.json: template {sd.template!r} differs from the template camera {template!r}")
+    unknown = [c for c in sd.points if c not in session.camera_names]
+    if unknown:
+        raise InputError(f"seeds.json: cameras {unknown} are not in {session.path}")
+    seed_tp = np.asarray(sd.points[template], float)
+    given = np.stack(
+        [np.asarray(sd.points[n], float) if n in sd.points else np.full((len(sd), 2), np.nan) for n in others]
+    )
+    return seed_tp, given, sd.mode
+
+
+def measure_session(
+    session,
+    *,
+    frame: int | None = None,
+    template: str | None = None,
+    params: DenseParams | str = "dummy",
+    step: int | None = None,
+    roi="session",
+    seeds="session",
+    min_images: int | None = 1,
+    variance: str = "pooled",
+    callback=None,
+    partial_path=None,
+    partial_flush_s: float = 5.0,
+) -> SessionMeasurement:
+    """Dense surface measurement of one frame of a session folder (docs/formats.md).
+
+    roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
+    seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
+    template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
+    step: pixel shift [px] overriding the preset's. callback(fraction): progress of the growing (0..1).
+    partial_path: a partial-results log that receives the matched nodes while the growing runs, at most every
+    ``partial_flush_s`` seconds (:class:`PartialMatches`). Without calibration the matching runs unconstrained
+    and ``cloud`` is None.
+    """
+    if not isinstance(session, Session):
+        session = Session.open(session)
+    if isinstance(params, str):
+        params = dense_preset(params)
+    if step is not None:
+        params = params.replace(pixel_shift=int(step))
+    params = params.validated()
+    names = list(session.camera_names)
+    if len(names) < 2:
+        raise InputError(f"{session.path}: {len(names)} camera(s); dense matching needs at least two")
+    if frame is None:
+        frame = session.frames[0]
+    if frame not in session.frames:
+        fr = session.frames
+        raise InputError(f"{session.path}: frame {frame} not found (frames {fr[0]}..{fr[-1]}, {len(fr)} in all)")
+    template = _resolve_template(session, template, roi, seeds)
+    others = [n for n in names if n != template]
+    tmpl = session.image(template, frame)
+    search = [session.image(n, frame) for n in others]
+    cams = (session.camera(template), *[session.camera(n) for n in others]) if session.calibrated else None
+    polygon = _resolve_roi(session, roi, template)
+    seed_tp, given, mode = _resolve_seeds(session, seeds, template, others)
+    writer = None
+    if partial_path is not None:
+        header = {
+            "session": str(session.path),
+            "frame": int(frame),
+            "template": template,
+            "search": others,
+            "params": repr(params),
+        }
+        writer = PartialMatches(partial_path, header, len(others), flush_s=partial_flush_s)
+
+    def grow_callback(fraction, grid):
+        if writer is not None:
+            writer.update(grid)
+        if callback is not None:
+            callback(fraction)
+
+    try:
+        dense = match_dense(
+            tmpl,
+            search,
+            template_camera=cams[0] if cams else None,
+            search_cameras=list(cams[1:]) if cams else None,
+            params=params,
+            seeds=seed_tp,
+            seeds_given=given,
+            seed_mode=mode,
+            roi_polygon=polygon,
+            min_images=min_images,
+            callback=grow_callback,
+            names=(template, others),
+        )
+        if writer is not None:
+            writer.update(dense.grid, force=True)
+    finally:
+        if writer is not None:
+            writer.close()
+    cloud = inter = None
+    if cams is not None and dense.n_points:
+        colour_img = session.image(template, frame, grey=False, dtype=None)
+        cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
+    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
+
+
+__all__ = ["SessionMeasurement", "PartialMatches", "measure_session", "default_template"]
