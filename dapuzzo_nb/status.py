@@ -73,6 +73,7 @@ FILTER_VELOCITY = 81  #: truncated where the velocity exceeds max velocity
 FILTER_ACCELERATION = 82  #: truncated where the acceleration exceeds max acceleration
 FILTER_UNIFORMITY_MAGNITUDE = 83  #: truncated: |v| differs from the voxel mean by more than max difference
 FILTER_UNIFORMITY_ANGLE = 84  #: truncated: the direction differs from the voxel mean by more than max angle
+FILTER_UNIFORMITY_NEIGHBOURS = 85  #: truncated: velocity significantly off its neighbours' median ("neighbours")
 
 # ---- key-points (thesis 7.3) ---------------------------------------------------------------------
 KEYPOINT_EMPTY = 90  #: no trajectory inside the key-point's cube: the key-point stops
@@ -121,6 +122,7 @@ class Status(IntEnum):
     FILTER_ACCELERATION = FILTER_ACCELERATION
     FILTER_UNIFORMITY_MAGNITUDE = FILTER_UNIFORMITY_MAGNITUDE
     FILTER_UNIFORMITY_ANGLE = FILTER_UNIFORMITY_ANGLE
+    FILTER_UNIFORMITY_NEIGHBOURS = FILTER_UNIFORMITY_NEIGHBOURS
     KEYPOINT_EMPTY = KEYPOINT_EMPTY
     KEYPOINT_NOT_DEFINED = KEYPOINT_NOT_DEFINED
 

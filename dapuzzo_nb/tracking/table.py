@@ -24,6 +24,10 @@ sigma_AX, sigma_AY, sigma_AZ       mm/frame²    their standard deviations
 time_s                             s            frame time (only when the session has a frame rate)
 =================================  ===========  ==========================================================
 
+Optional derived columns (:func:`dapuzzo_nb.tracking.kinematics.add_kinematics`): ``V_abs`` [mm/frame] and
+``A_abs`` [mm/frame²] (magnitudes), and with a frame rate ``VX_mm_s … AZ_mm_s2`` with their ``sigma_*``
+(the same quantities in mm/s and mm/s²).
+
 A trajectory is the rows of one ``point_id`` with ``status == 0`` at consecutive frames. A trajectory that
 ends early gets one more row at the frame where it was lost, with NaN positions and the reason in
 ``status`` (never a bare NaN). 2-D mode (one camera, section 7.8) has ``u, v, sigma_u, sigma_v`` [px]
@@ -57,6 +61,12 @@ SIGMA_UV_2D = ("sigma_u", "sigma_v")
 STATUS = "status"
 ORIGIN = "origin"
 TIME = "time_s"
+SPEED = "V_abs"  # |v| [mm/frame]
+ACCEL_MAGNITUDE = "A_abs"  # |a| [mm/frame²]
+VELOCITY_PER_S = ("VX_mm_s", "VY_mm_s", "VZ_mm_s")
+SIGMA_VELOCITY_PER_S = ("sigma_VX_mm_s", "sigma_VY_mm_s", "sigma_VZ_mm_s")
+ACCELERATION_PER_S2 = ("AX_mm_s2", "AY_mm_s2", "AZ_mm_s2")
+SIGMA_ACCELERATION_PER_S2 = ("sigma_AX_mm_s2", "sigma_AY_mm_s2", "sigma_AZ_mm_s2")
 ORIGIN_FIRST_CLOUD = 0
 ORIGIN_REFILL = 1
 METADATA_KEY = b"dapuzzo_nb"
@@ -69,6 +79,10 @@ UNITS = {
     **{c: "mm/frame^2" for c in ACCELERATION + SIGMA_ACCELERATION},
     **{c: "px" for c in UV_2D + SIGMA_UV_2D},
     TIME: "s",
+    SPEED: "mm/frame",
+    ACCEL_MAGNITUDE: "mm/frame^2",
+    **{c: "mm/s" for c in VELOCITY_PER_S + SIGMA_VELOCITY_PER_S},
+    **{c: "mm/s^2" for c in ACCELERATION_PER_S2 + SIGMA_ACCELERATION_PER_S2},
 }
 
 
@@ -173,6 +187,40 @@ def tracked_rows(table: pd.DataFrame) -> pd.DataFrame:
     return table[table[STATUS].to_numpy() == 0]
 
 
+def segment_ids(point_id, frame, tracked=None) -> np.ndarray:
+    """Trajectory (segment) number of every row, -1 for rows that are not tracked.
+
+    Rows must be sorted by (point_id, frame) (as :func:`validate_table` returns them). A new trajectory
+    starts where the point changes, a frame is skipped (a gap ends a trajectory) or the previous row was
+    not tracked. Numbers are 0, 1, … in row order.
+    """
+    pid = np.asarray(point_id, np.int64)
+    fr = np.asarray(frame, np.int64)
+    ok = np.ones(len(pid), bool) if tracked is None else np.asarray(tracked, bool)
+    if len(pid) == 0:
+        return np.empty(0, np.int64)
+    start = np.ones(len(pid), bool)
+    start[1:] = (pid[1:] != pid[:-1]) | (fr[1:] != fr[:-1] + 1) | ~ok[:-1]
+    start &= ok
+    seg = np.cumsum(start) - 1
+    return np.where(ok, seg, -1).astype(np.int64)
+
+
+def covariance_columns(table: pd.DataFrame) -> np.ndarray | None:
+    """(n, 3, 3) point covariances [mm²] from ``sigma_X … cov_YZ`` (missing ``cov_*`` → 0); None without sigmas."""
+    if not all(c in table.columns for c in SIGMA_XYZ):
+        return None
+    n = len(table)
+    cov = np.zeros((n, 3, 3))
+    for i, c in enumerate(SIGMA_XYZ):
+        cov[:, i, i] = pd.to_numeric(table[c], errors="coerce").to_numpy(float) ** 2
+    for (i, j), c in zip(((0, 1), (0, 2), (1, 2)), COV_XYZ):
+        if c in table.columns:
+            v = pd.to_numeric(table[c], errors="coerce").to_numpy(float)
+            cov[:, i, j] = cov[:, j, i] = v
+    return cov
+
+
 def metadata_bytes(metadata: dict) -> dict[bytes, bytes]:
     """Parquet key-value metadata for :data:`METADATA_KEY` (sorted keys: byte-identical output)."""
     return {METADATA_KEY: json.dumps(metadata, sort_keys=True, default=_json_default).encode()}
@@ -202,6 +250,12 @@ __all__ = [
     "STATUS",
     "ORIGIN",
     "TIME",
+    "SPEED",
+    "ACCEL_MAGNITUDE",
+    "VELOCITY_PER_S",
+    "SIGMA_VELOCITY_PER_S",
+    "ACCELERATION_PER_S2",
+    "SIGMA_ACCELERATION_PER_S2",
     "ORIGIN_FIRST_CLOUD",
     "ORIGIN_REFILL",
     "UNITS",
@@ -211,5 +265,7 @@ __all__ = [
     "read_metadata",
     "validate_table",
     "tracked_rows",
+    "segment_ids",
+    "covariance_columns",
     "metadata_bytes",
 ]

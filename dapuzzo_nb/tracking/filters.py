@@ -1,0 +1,611 @@
+"""Trajectory filters of thesis 7.2.2 / 7.5.4: the velocity and acceleration filter and the uniformity filter.
+
+Both work on the trajectory table (:mod:`dapuzzo_nb.tracking.table`); a *trajectory* is the rows of one
+``point_id`` tracked at consecutive frames (a gap or a non-tracked row ends it). Velocities and
+accelerations are those of :mod:`dapuzzo_nb.tracking.kinematics` (central differences, one-sided velocity at
+the ends), in table length units per frame.
+
+Velocity and acceleration filter (7.2.2.1, 7.5.4.1, fig. 7.10 left)
+    *min frame*: trajectories shorter than this are removed (default 3, the thesis's advice);
+    *max velocity*, *max acceleration*: a trajectory is truncated at the first frame where |v| or |a|
+    exceeds the threshold — that row and all later rows of the trajectory are removed.
+
+Uniformity filter, ``method="grid"``: the thesis (7.2.2.2, 7.5.4.2, fig. 7.11–7.12), frame by frame in
+time order: the object space is cut into cubic voxels of edge *voxel size* on a fixed grid (origin: the
+minimum of all tracked positions); for every voxel holding at least *min density* trajectories at the
+frame the local mean velocity vector m of those trajectories is computed; each trajectory in the voxel whose
+actual velocity |v| ≥ *min velocity* (a stationary one is not checked) is compared with m: the magnitude
+difference 100 · | |v| − |m| | / |m| [%] and the angle between v and m [deg]. Where one of them exceeds
+*max difference magnitude* / *max angle* the trajectory is truncated at that frame; a truncated trajectory
+no longer contributes to the means of later frames. Cases the thesis leaves open, decided here: only inner
+frames (central velocities) are averaged and checked (a one-sided end velocity is the velocity half a frame
+away, off by half the acceleration); where |m| < min velocity (a stationary voxel) the magnitude
+difference is taken relative to min velocity and the angle is not checked (a stationary mean has no
+direction).
+
+Uniformity filter, ``method="neighbours"`` (the default): a variant with its own name, built because the
+fixed grid both leaves the points of sparse border voxels unchecked and compares the others with a mean
+that a velocity gradient, a grid border or one wrong vector moves (docs/trajectory_filters.md gives the
+measured difference). Per frame, the local velocity m of a trajectory is the component-wise median of its
+*min density* nearest other trajectories within *voxel size*; a trajectory is checked when it or its
+neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among moving neighbours is checked)
+and truncated where |v − m| is significant — beyond the χ²(3) quantile 1 − *significance* of the larger of
+the velocity noise (σ_v from the point covariances × *noise scale*) and the spread of the neighbours'
+velocities (:func:`noise_test`) — and, where they are given, also beyond *max difference magnitude* or
+*max angle*.
+
+After both filters the remaining parts shorter than *min frame* are removed as well. Every removed tracked
+row gets a status code (:mod:`dapuzzo_nb.status` 80–85) and every cut is recorded: trajectory, point,
+frame, reason, the value and the threshold (:attr:`FilterResult.cuts`).
+
+Thresholds not given are derived from the data (:mod:`dapuzzo_nb.tracking.filter_thresholds`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from dapuzzo_nb import status as S
+from dapuzzo_nb.errors import InputError
+
+from . import table as T
+from .kinematics import KIND_CENTRAL, finite_differences
+
+__all__ = [
+    "VelocityFilterOptions",
+    "UniformityFilterOptions",
+    "FilterResult",
+    "filter_trajectories",
+    "velocity_acceleration_filter",
+    "uniformity_filter",
+    "table_7_3",
+    "prepare",
+]
+
+#: "neighbours" (default; a variant, see the module docstring) and "grid" (the thesis's flowchart, fig. 7.12)
+UNIFORMITY_METHODS = ("neighbours", "grid")
+
+CUT_COLUMNS = ["trajectory", "point_id", "frame", "status", "reason", "value", "threshold", "filter"]
+
+
+def _positive(name, v, *, allow_none=True, integer=False):
+    if v is None:
+        if allow_none:
+            return None
+        raise InputError(f"{name} is required")
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {v!r}") from None
+    if not math.isfinite(f) or f <= 0:
+        raise InputError(f"{name} must be > 0, got {v!r}")
+    if integer:
+        if f != int(f):
+            raise InputError(f"{name} must be an integer, got {v!r}")
+        return int(f)
+    return f
+
+
+@dataclass(frozen=True)
+class VelocityFilterOptions:
+    """Velocity and acceleration filter (thesis 7.5.4.1); None: derived from the data.
+
+    min_frames: minimal trajectory length [frames] (default 3). max_velocity [length/frame],
+    max_acceleration [length/frame²]: truncation thresholds.
+    """
+
+    min_frames: int = 3
+    max_velocity: float | None = None
+    max_acceleration: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "min_frames", _positive("min_frames", self.min_frames, allow_none=False, integer=True))
+        object.__setattr__(self, "max_velocity", _positive("max_velocity", self.max_velocity))
+        object.__setattr__(self, "max_acceleration", _positive("max_acceleration", self.max_acceleration))
+
+
+@dataclass(frozen=True)
+class UniformityFilterOptions:
+    """Uniformity filter (thesis 7.5.4.2); None: derived from the data.
+
+    voxel_size [length]; min_density [trajectories per voxel]; min_velocity [length/frame];
+    max_difference_pct [%]; max_angle_deg [deg] (≥ 180 never truncates by angle); method: "grid" (the
+    thesis's flowchart) or "neighbours" (the variant, see :data:`UNIFORMITY_METHODS`). For "neighbours" only:
+    noise_scale (factor on the velocity σ, derived: calibrated on the data) and significance (false-alarm
+    probability of the noise test per trajectory-frame, derived: 1 % per average trajectory).
+    """
+
+    voxel_size: float | None = None
+    min_density: int | None = None
+    min_velocity: float | None = None
+    max_difference_pct: float | None = None
+    max_angle_deg: float | None = None
+    method: str = "neighbours"
+    noise_scale: float | None = None
+    significance: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "noise_scale", _positive("noise_scale", self.noise_scale))
+        object.__setattr__(self, "significance", _positive("significance", self.significance))
+        if self.significance is not None and self.significance >= 1:
+            raise InputError(f"significance must be in (0, 1), got {self.significance}")
+        if self.method not in UNIFORMITY_METHODS:
+            raise InputError(f"uniformity method must be one of {', '.join(UNIFORMITY_METHODS)}, got {self.method!r}")
+        object.__setattr__(self, "voxel_size", _positive("voxel_size", self.voxel_size))
+        object.__setattr__(self, "min_density", _positive("min_density", self.min_density, integer=True))
+        object.__setattr__(self, "min_velocity", _positive("min_velocity", self.min_velocity))
+        object.__setattr__(self, "max_difference_pct", _positive("max_difference_pct", self.max_difference_pct))
+        object.__setattr__(self, "max_angle_deg", _positive("max_angle_deg", self.max_angle_deg))
+
+    @property
+    def complete(self) -> bool:
+        return all(v is not None for v in asdict(self).values())
+
+    def thresholds(self) -> dict:
+        """The numeric parameters (None where not given; the noise test's only for "neighbours")."""
+        d = {k: v for k, v in asdict(self).items() if k != "method"}
+        if self.method == "grid":
+            d.pop("noise_scale")
+            d.pop("significance")
+        return d
+
+
+@dataclass
+class FilterResult:
+    """Outcome of the filters over the rows of ``table`` (validated, sorted by point_id and frame).
+
+    removed: (n,) bool, tracked rows the filters removed. row_status: (n,) status per row: 0 kept, 80–84
+    removed by a filter, the original code on rows that were not tracked. cuts: one row per cut
+    (:data:`CUT_COLUMNS`). thresholds: the values used ({"velocity": {...}, "uniformity": {...}}) and
+    suggestions: the derived ones with the statistics they come from.
+    """
+
+    table: pd.DataFrame
+    removed: np.ndarray
+    row_status: np.ndarray
+    cuts: pd.DataFrame
+    thresholds: dict = field(default_factory=dict)
+    suggestions: dict = field(default_factory=dict)
+
+    @property
+    def kept(self) -> np.ndarray:
+        tracked = self.row_status == S.OK
+        return tracked & ~self.removed
+
+    def filtered(self) -> pd.DataFrame:
+        """The table without the removed rows (same columns).
+
+        With a ``status`` column, a cut trajectory ends as the schema asks: its first removed row stays, with
+        NaN positions and the filter's status, when rows of the trajectory are kept before it; its other
+        removed rows and the trajectory's old end row (the non-tracked row after it) are dropped.
+        """
+        tab = self.table
+        keep = ~self.removed
+        if T.STATUS not in tab.columns:
+            return tab[keep].reset_index(drop=True)
+        status = tab[T.STATUS].to_numpy()
+        pid = tab["point_id"].to_numpy()
+        seg = T.segment_ids(pid, tab["frame"].to_numpy(), status == 0)
+        rows = np.flatnonzero(seg >= 0)
+        s = seg[rows]
+        last = rows[np.r_[s[1:] != s[:-1], True]]  # last row of each segment, in segment order
+        cut = np.unique(seg[self.removed])
+        out = tab.copy()
+        if cut.size:
+            rem = np.flatnonzero(self.removed)
+            rs = seg[rem]
+            first_rem = rem[np.r_[True, rs[1:] != rs[:-1]]]  # first removed row per cut segment
+            prev = first_rem - 1
+            ends = first_rem[(prev >= 0) & (seg[np.maximum(prev, 0)] == seg[first_rem]) & keep[np.maximum(prev, 0)]]
+            keep[ends] = True
+            out.loc[ends, list(T.XYZ)] = np.nan
+            out.loc[ends, T.STATUS] = self.row_status[ends]
+            old_end = last[cut] + 1
+            old_end = old_end[old_end < len(tab)]
+            old_end = old_end[(status[old_end] != 0) & (pid[old_end] == pid[old_end - 1])]
+            keep[old_end] = False
+        return out[keep].reset_index(drop=True)
+
+    def summary(self) -> dict:
+        """Counts of removed rows per reason and of trajectories before/after (JSON-ready)."""
+        tracked = self.row_status != S.OK
+        st = self.row_status[self.removed]
+        return {
+            "rows_tracked": int((~tracked).sum()),
+            "rows_removed": int(self.removed.sum()),
+            "removed_by": S.status_counts(st) if st.size else {},
+            "cuts": int(len(self.cuts)),
+            **table_7_3(self.table, self.filtered(), name="").iloc[0].drop(["sequence"]).to_dict(),
+        }
+
+
+def prepare(table: pd.DataFrame, name: str = "trajectories") -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+    """Validate and sort; returns (table, tracked mask, segment numbers)."""
+    tab = T.validate_table(table, name=name)
+    tracked = tab[T.STATUS].to_numpy() == 0 if T.STATUS in tab.columns else np.ones(len(tab), bool)
+    if not tracked.any():
+        raise InputError(f"{name}: no tracked rows (status 0)")
+    seg = T.segment_ids(tab["point_id"].to_numpy(), tab["frame"].to_numpy(), tracked)
+    return tab, tracked, seg
+
+
+def _cut_segments(alive: np.ndarray, seg: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """Index of the first ``bad`` row of every segment (-1: none), over rows where ``alive``."""
+    n_seg = int(seg.max()) + 1 if seg.size else 0
+    first = np.full(n_seg, -1, np.int64)
+    idx = np.flatnonzero(bad & alive)
+    if idx.size:
+        s = seg[idx]
+        order = np.lexsort((idx, s))
+        s, idx = s[order], idx[order]
+        take = np.r_[True, s[1:] != s[:-1]]
+        first[s[take]] = idx[take]
+    return first
+
+
+def _remove_from(alive, seg, first_bad, codes, row_status):
+    """Remove, per segment, the rows from its first bad row on; writes ``codes`` into row_status."""
+    has = first_bad[np.maximum(seg, 0)] >= 0
+    cut_at = first_bad[np.maximum(seg, 0)]
+    rows = alive & (seg >= 0) & has & (np.arange(len(seg)) >= cut_at)
+    row_status[rows] = codes[cut_at[rows]]
+    alive &= ~rows
+    return rows
+
+
+def _min_frames(alive, seg, min_frames, row_status, tab, cuts, filt):
+    """Remove the alive parts of segments shorter than ``min_frames``."""
+    n = np.bincount(seg[alive & (seg >= 0)], minlength=int(seg.max()) + 1)
+    short = alive & (seg >= 0) & (n[np.maximum(seg, 0)] < min_frames)
+    if short.any():
+        row_status[short] = S.FILTER_MIN_FRAMES
+        alive &= ~short
+        idx = np.flatnonzero(short)
+        first = idx[np.r_[True, seg[idx][1:] != seg[idx][:-1]]]
+        cuts.append(
+            pd.DataFrame(
+                {
+                    "trajectory": seg[first],
+                    "point_id": tab["point_id"].to_numpy()[first],
+                    "frame": tab["frame"].to_numpy()[first],
+                    "status": S.FILTER_MIN_FRAMES,
+                    "reason": S.status_name(S.FILTER_MIN_FRAMES),
+                    "value": n[seg[first]].astype(float),
+                    "threshold": float(min_frames),
+                    "filter": filt,
+                }
+            )
+        )
+
+
+def _kin(tab, alive, seg, with_cov: bool = False):
+    """Velocities/accelerations of the alive rows (ends recomputed after truncations); with ``with_cov`` and
+    ``sigma_*`` columns also their variances ("var_v", "var_a")."""
+    s = np.where(alive, seg, -1)
+    cov = T.covariance_columns(tab) if with_cov else None
+    if cov is not None:
+        cov = np.where(alive[:, None, None], np.nan_to_num(cov), 0.0)
+    return finite_differences(s, tab[list(T.XYZ)].to_numpy(float), cov)
+
+
+def velocity_acceleration_filter(
+    tab: pd.DataFrame, alive: np.ndarray, seg: np.ndarray, opts: VelocityFilterOptions, row_status, cuts: list
+) -> None:
+    """Truncate at the first |v| > max_velocity or |a| > max_acceleration (in place on alive/row_status)."""
+    k = _kin(tab, alive, seg)
+    speed = np.linalg.norm(k["v"], axis=1)
+    acc = np.linalg.norm(k["a"], axis=1)
+    with np.errstate(invalid="ignore"):
+        over_v = (speed > opts.max_velocity) & alive
+        over_a = (acc > opts.max_acceleration) & alive
+    first = _cut_segments(alive, seg, over_v | over_a)
+    codes = np.where(over_v, S.FILTER_VELOCITY, S.FILTER_ACCELERATION)
+    at = first[first >= 0]
+    if at.size:
+        cuts.append(
+            pd.DataFrame(
+                {
+                    "trajectory": seg[at],
+                    "point_id": tab["point_id"].to_numpy()[at],
+                    "frame": tab["frame"].to_numpy()[at],
+                    "status": codes[at],
+                    "reason": [S.status_name(c) for c in codes[at]],
+                    "value": np.where(over_v[at], speed[at], acc[at]),
+                    "threshold": np.where(over_v[at], opts.max_velocity, opts.max_acceleration),
+                    "filter": "velocity",
+                }
+            )
+        )
+    _remove_from(alive, seg, first, codes, row_status)
+
+
+def voxel_keys(xyz: np.ndarray, origin: np.ndarray, size: float) -> np.ndarray:
+    """One int64 key per point for its cubic voxel of edge ``size`` on the grid starting at ``origin``."""
+    ijk = np.floor((np.asarray(xyz, float) - origin) / size).astype(np.int64)
+    ijk -= ijk.min(axis=0) if len(ijk) else 0
+    dims = ijk.max(axis=0) + 1 if len(ijk) else np.ones(3, np.int64)
+    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+
+
+def _deviation(v, m, counts, min_density, min_velocity, stationary_among_moving: bool = False):
+    speed = np.linalg.norm(v, axis=1)
+    ms = np.linalg.norm(m, axis=1)
+    moving = np.maximum(speed, ms) if stationary_among_moving else speed
+    checked = (counts >= min_density) & (moving >= min_velocity)
+    denom = np.maximum(ms, min_velocity)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pct = np.where(checked, 100.0 * np.abs(speed - ms) / denom, np.nan)
+        cosang = np.einsum("ij,ij->i", v, m) / (speed * ms)
+    ang = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    ang = np.where(checked & (ms >= min_velocity), ang, np.nan)
+    return pct, ang, ms, checked
+
+
+def voxel_deviation(keys: np.ndarray, v: np.ndarray, min_density: int, min_velocity: float):
+    """Thesis grid: per row the mean velocity m of its voxel (``keys``), the magnitude difference [%] and angle.
+
+    Voxels with fewer than ``min_density`` rows and rows with |v| < min_velocity get NaN (not checked); where
+    |m| < min_velocity the difference is relative to min_velocity and the angle NaN (module docstring).
+    Returns (pct, angle_deg, mean_speed, checked).
+    """
+    if len(keys) == 0:
+        e = np.empty(0)
+        return e, e, e, np.empty(0, bool)
+    uniq, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    m = np.stack([np.bincount(inv, weights=v[:, i], minlength=len(uniq)) for i in range(3)], axis=1)
+    m /= counts[:, None]
+    return _deviation(v, m[inv], counts[inv], min_density, min_velocity)
+
+
+def cube_neighbours(xyz: np.ndarray, size: float):
+    """CSR (indptr, indices) of the other points inside the cube of edge ``size`` centred on each point."""
+    from scipy.spatial import cKDTree
+
+    n = len(xyz)
+    pairs = cKDTree(xyz).query_pairs(0.5 * size, p=np.inf, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros(n + 1, np.int64), np.empty(0, np.int64)
+    rows = np.r_[pairs[:, 0], pairs[:, 1]]
+    cols = np.r_[pairs[:, 1], pairs[:, 0]]
+    order = np.argsort(rows, kind="stable")
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
+    return indptr, cols[order]
+
+
+def neighbour_median(xyz: np.ndarray, v: np.ndarray, k: int, reach: float):
+    """Per point: the component-wise median velocity m of its ``k`` nearest *other* points within ``reach``
+    (Euclidean), the spread of their velocities about m (mean over the axes of (1.4826 MAD)²) and whether it
+    has k of them. Returns (m (n, 3), spread2 (n,), ok (n,))."""
+    from scipy.spatial import cKDTree
+
+    n = len(xyz)
+    m = np.full((n, 3), np.nan)
+    spread2 = np.full(n, np.nan)
+    if n <= k:
+        return m, spread2, np.zeros(n, bool)
+    d, nb = cKDTree(xyz).query(xyz, k=k + 1, distance_upper_bound=reach)
+    d, nb = d[:, 1:], nb[:, 1:]
+    ok = np.isfinite(d).all(axis=1)
+    if ok.any():
+        vn = v[nb[ok]]
+        med = np.median(vn, axis=1)
+        m[ok] = med
+        mad = 1.4826 * np.median(np.abs(vn - med[:, None, :]), axis=1)
+        spread2[ok] = np.mean(mad**2, axis=1)
+    return m, spread2, ok
+
+
+def noise_test(v, m, sigma_v, spread2, k: int, noise_scale: float, significance: float):
+    """The deviation of v from its neighbours' median m against the χ²(3) quantile 1 − significance.
+
+    The variance of each component of v − m is max((noise_scale σ_v)², spread²) (1 + π / 2k): the velocity
+    noise, or the spread of the neighbours' velocities where the motion itself is locally non-uniform
+    (a mouth opening on a turning head) — an isolated wrong vector deviates from neighbours that agree;
+    π / 2k is the variance of a median of k values relative to one value.
+    Returns (normalised |v − m|², the χ² limit).
+    """
+    from scipy.stats import chi2
+
+    var = np.maximum((noise_scale * sigma_v) ** 2, np.nan_to_num(spread2)) * (1.0 + np.pi / (2.0 * k))
+    return np.sum((v - m) ** 2, axis=1) / var, float(chi2.isf(significance, 3))
+
+
+def normalised_deviation2(v, m, sigma_v, k: int) -> np.ndarray:
+    """|v − m|² / (σ_v² (1 + π / 2k)): χ²(3)-distributed for pure noise with the right σ_v."""
+    return np.sum((v - m) ** 2, axis=1) / (sigma_v**2 * (1.0 + np.pi / (2.0 * k)))
+
+
+def frame_deviation(method, xyz, v, keys, size, min_density, min_velocity):
+    """The uniformity statistics of the rows of one frame by ``method`` (see :data:`UNIFORMITY_METHODS`).
+
+    Returns (pct, angle_deg, local speed, checked, m, spread2): m the local velocity of each row, spread2 the
+    neighbours' spread ("neighbours"; NaN for "grid")."""
+    if method == "grid":
+        if len(keys) == 0:
+            e = np.empty(0)
+            return e, e, e, np.empty(0, bool), np.empty((0, 3)), e
+        uniq, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        m = np.stack([np.bincount(inv, weights=v[:, i], minlength=len(uniq)) for i in range(3)], axis=1)
+        m = (m / counts[:, None])[inv]
+        return (*_deviation(v, m, counts[inv], min_density, min_velocity), m, np.full(len(v), np.nan))
+    m, spread2, ok = neighbour_median(xyz, v, min_density, size)
+    counts = np.where(ok, min_density, 0)
+    return (*_deviation(v, np.nan_to_num(m), counts, min_density, min_velocity, True), m, spread2)
+
+
+def uniformity_filter(
+    tab: pd.DataFrame, alive: np.ndarray, seg: np.ndarray, opts: UniformityFilterOptions, row_status, cuts: list
+) -> None:
+    """The flowchart of fig. 7.12, frame by frame (in place on alive/row_status); see the module docstring.
+
+    Only inner rows (central-difference velocities) are averaged and checked: the one-sided velocity at a
+    trajectory end is the velocity half a frame away, off by half the acceleration.
+    """
+    xyz = tab[list(T.XYZ)].to_numpy(float)
+    frame = tab["frame"].to_numpy()
+    k = _kin(tab, alive, seg, with_cov=opts.method == "neighbours")
+    v = k["v"]
+    sigma_v = np.sqrt(np.mean(k["var_v"], axis=1)) if "var_v" in k else np.ones(len(tab))
+    origin = xyz[alive].min(axis=0)
+    keys = voxel_keys(np.where(alive[:, None], xyz, origin), origin, opts.voxel_size)
+    has_v = alive & (k["kind"] == KIND_CENTRAL)
+    order = np.flatnonzero(has_v)[np.argsort(frame[has_v], kind="stable")]
+    fr_sorted = frame[order]
+    bounds = np.flatnonzero(np.r_[True, fr_sorted[1:] != fr_sorted[:-1], True])
+    n_seg = int(seg.max()) + 1
+    cut_frame = np.full(n_seg, np.iinfo(np.int64).max)
+    cut_rows, cut_codes, cut_vals, cut_thr = [], [], [], []
+    for b0, b1 in zip(bounds[:-1], bounds[1:]):
+        idx = order[b0:b1]
+        t = fr_sorted[b0]
+        idx = idx[cut_frame[seg[idx]] > t]
+        if idx.size <= opts.min_density:
+            continue
+        pct, ang, _, _, m, spread2 = frame_deviation(
+            opts.method, xyz[idx], v[idx], keys[idx], opts.voxel_size, opts.min_density, opts.min_velocity
+        )
+        maxd, maxa = opts.max_difference_pct, opts.max_angle_deg
+        with np.errstate(invalid="ignore"):
+            bad_m = (pct > maxd) if maxd is not None else np.zeros(len(idx), bool)
+            bad_a = (ang > maxa) if maxa is not None else np.zeros(len(idx), bool)
+        value = np.where(bad_m, pct, ang)
+        limit = np.where(bad_m, maxd or np.nan, maxa or np.nan)
+        code = np.where(bad_m, S.FILTER_UNIFORMITY_MAGNITUDE, S.FILTER_UNIFORMITY_ANGLE)
+        if opts.method == "grid":
+            bad = bad_m | bad_a
+        else:
+            relative = maxd is not None or maxa is not None
+            checked = np.isfinite(pct)
+            d2, lim = noise_test(
+                v[idx], np.nan_to_num(m), sigma_v[idx], spread2, opts.min_density, opts.noise_scale, opts.significance
+            )
+            sig = checked & (d2 > lim)
+            bad = sig & (bad_m | bad_a) if relative else sig
+            if not relative:
+                value, limit = d2, np.full(len(idx), lim)
+                code = np.full(len(idx), S.FILTER_UNIFORMITY_NEIGHBOURS)
+        if bad.any():
+            r = idx[bad]
+            cut_frame[seg[r]] = t
+            cut_rows.append(r)
+            cut_codes.append(code[bad])
+            cut_vals.append(value[bad])
+            cut_thr.append(limit[bad])
+    if not cut_rows:
+        return
+    r = np.concatenate(cut_rows)
+    code = np.concatenate(cut_codes)
+    first = np.full(n_seg, -1, np.int64)
+    first[seg[r]] = r
+    codes = np.zeros(len(tab), np.int64)
+    codes[r] = code
+    cuts.append(
+        pd.DataFrame(
+            {
+                "trajectory": seg[r],
+                "point_id": tab["point_id"].to_numpy()[r],
+                "frame": frame[r],
+                "status": code,
+                "reason": [S.status_name(c) for c in code],
+                "value": np.concatenate(cut_vals),
+                "threshold": np.concatenate(cut_thr),
+                "filter": "uniformity",
+            }
+        )
+    )
+    _remove_from(alive, seg, first, codes, row_status)
+
+
+def filter_trajectories(
+    table: pd.DataFrame,
+    velocity: VelocityFilterOptions | None = VelocityFilterOptions(),
+    uniformity: UniformityFilterOptions | None = UniformityFilterOptions(),
+    *,
+    name: str = "trajectories",
+) -> FilterResult:
+    """Run the velocity/acceleration filter, then the uniformity filter (either may be None: skipped).
+
+    Thresholds left None are derived from the data the filter sees (:mod:`.filter_thresholds`): the velocity
+    filter's from the table after *min frame*, the uniformity filter's from the table the velocity filter
+    leaves. ``result.filtered()`` is the table without the removed rows.
+    """
+    from . import filter_thresholds as FT
+
+    if velocity is None and uniformity is None:
+        raise InputError("filter_trajectories: nothing to do (both filters off)")
+    tab, tracked, seg = prepare(table, name)
+    row_status = np.where(tracked, S.OK, tab[T.STATUS].to_numpy() if T.STATUS in tab.columns else S.OK).astype(np.int64)
+    alive = tracked.copy()
+    cuts: list[pd.DataFrame] = []
+    min_frames = velocity.min_frames if velocity is not None else 3
+    _min_frames(alive, seg, min_frames, row_status, tab, cuts, "min_frames")
+    if not alive.any():
+        raise InputError(f"{name}: every trajectory is shorter than min frame ({min_frames})")
+    thresholds: dict = {"min_frames": min_frames}
+    suggestions: dict = {}
+    if velocity is not None:
+        sug = FT.suggest_velocity_thresholds(tab, alive, seg)
+        suggestions["velocity"] = sug
+        used = {
+            "max_velocity": velocity.max_velocity or sug["max_velocity"]["suggested"],
+            "max_acceleration": velocity.max_acceleration or sug["max_acceleration"]["suggested"],
+        }
+        thresholds["velocity"] = used
+        opts = VelocityFilterOptions(min_frames, used["max_velocity"], used["max_acceleration"])
+        velocity_acceleration_filter(tab, alive, seg, opts, row_status, cuts)
+    if uniformity is not None and alive.any():
+        given = uniformity.thresholds()
+        if given["voxel_size"] is not None:
+            FT.check_voxel_size(tab, alive, given["voxel_size"], name)
+        sug = FT.suggest_uniformity_parameters(
+            tab, alive, seg, method=uniformity.method, **{k: v for k, v in given.items() if v is not None}
+        )
+        suggestions["uniformity"] = sug
+        used = {k: (given[k] if given[k] is not None else sug[k]["suggested"]) for k in given}
+        FT.check_voxel_size(tab, alive, used["voxel_size"], name)
+        thresholds["uniformity"] = {**used, "method": uniformity.method}
+        used = {k: v for k, v in used.items() if k in UniformityFilterOptions.__dataclass_fields__}
+        uniformity_filter(tab, alive, seg, UniformityFilterOptions(**used, method=uniformity.method), row_status, cuts)
+    _min_frames(alive, seg, min_frames, row_status, tab, cuts, "min_frames")
+    removed = tracked & ~alive
+    cut_df = pd.concat(cuts, ignore_index=True) if cuts else pd.DataFrame(columns=CUT_COLUMNS)
+    cut_df = cut_df.sort_values(["trajectory", "frame"], kind="stable").reset_index(drop=True)
+    return FilterResult(tab, removed, row_status, cut_df, thresholds, suggestions)
+
+
+def _trajectory_stats(table: pd.DataFrame) -> tuple[int, int, float, float]:
+    """(frames, trajectories, mean trajectories per frame, mean length [frames]) of the tracked rows."""
+    tab = T.tracked_rows(table)
+    if len(tab) == 0:
+        return 0, 0, 0.0, float("nan")
+    tab = tab.sort_values(["point_id", "frame"], kind="stable")
+    seg = T.segment_ids(tab["point_id"].to_numpy(), tab["frame"].to_numpy())
+    n_traj = int(seg.max()) + 1
+    frames = int(tab["frame"].nunique())
+    return frames, n_traj, len(tab) / frames, len(tab) / n_traj
+
+
+def table_7_3(before: pd.DataFrame, after: pd.DataFrame | FilterResult, name: str = "synthetic") -> pd.DataFrame:
+    """Table 7.3 for one sequence: processed frames, trajectories, average per frame, average length [frames],
+    trajectories after filtering and their average length (column names as ``data/thesis/table_7.3.csv``)."""
+    if isinstance(after, FilterResult):
+        after = after.filtered()
+    f0, n0, pf0, l0 = _trajectory_stats(before)
+    _, n1, _, l1 = _trajectory_stats(after)
+    return pd.DataFrame(
+        [
+            {
+                "sequence": name,
+                "frames": f0,
+                "trajectories": n0,
+                "per_frame": pf0,
+                "length_frames": l0,
+                "after_filtering": n1,
+                "length_after_filtering_frames": l1,
+            }
+        ]
+    )
