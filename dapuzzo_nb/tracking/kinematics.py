@@ -134,9 +134,12 @@ def add_kinematics(table: pd.DataFrame, frame_rate_hz: float | None = None, *, n
         cols[T.TIME] = out["frame"].to_numpy(float) / rate
         for i in range(3):
             cols[T.VELOCITY_PER_S[i]] = res["v"][:, i] * rate
+        for i in range(3):
             cols[T.ACCELERATION_PER_S2[i]] = res["a"][:, i] * rate**2
-            if cov is not None:
+        if cov is not None:
+            for i in range(3):
                 cols[T.SIGMA_VELOCITY_PER_S[i]] = np.sqrt(res["var_v"][:, i]) * rate
+            for i in range(3):
                 cols[T.SIGMA_ACCELERATION_PER_S2[i]] = np.sqrt(res["var_a"][:, i]) * rate**2
     keep = [c for c in out.columns if c not in cols]
     return pd.concat([out[keep], pd.DataFrame(cols, index=out.index)], axis=1)
