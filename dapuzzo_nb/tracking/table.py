@@ -221,6 +221,38 @@ def covariance_columns(table: pd.DataFrame) -> np.ndarray | None:
     return cov
 
 
+def write_table(path, table: pd.DataFrame, metadata: dict | None = None) -> Path:
+    """Write a trajectory table as Parquet (with the ``dapuzzo_nb`` metadata) or CSV, by the suffix of ``path``.
+
+    Written to a temporary file in the same folder and renamed: a failed write leaves nothing behind.
+    """
+    import os
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".parquet", ".csv"):
+        raise InputError(f"{p}: unknown trajectory format {suffix!r} (use .parquet or .csv)")
+    if not p.parent.is_dir():
+        raise InputError(f"{p}: the output folder does not exist")
+    tmp = p.with_name(f".{p.name}.tmp")
+    try:
+        if suffix == ".parquet":
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            tbl = pa.Table.from_pandas(table.reset_index(drop=True), preserve_index=False)
+            md = dict(tbl.schema.metadata or {})
+            md.update(metadata_bytes(metadata or {}))
+            pq.write_table(tbl.replace_schema_metadata(md), tmp)
+        else:
+            table.to_csv(tmp, index=False)
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return p
+
+
 def metadata_bytes(metadata: dict) -> dict[bytes, bytes]:
     """Parquet key-value metadata for :data:`METADATA_KEY` (sorted keys: byte-identical output)."""
     return {METADATA_KEY: json.dumps(metadata, sort_keys=True, default=_json_default).encode()}
@@ -268,4 +300,5 @@ __all__ = [
     "segment_ids",
     "covariance_columns",
     "metadata_bytes",
+    "write_table",
 ]
