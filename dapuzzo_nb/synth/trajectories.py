@@ -80,13 +80,19 @@ class HeadSurface:
         self.rest = (head or DummyHead()).rest()
         self.cos_visible = math.cos(math.radians(float(visible_half_angle_deg)))
         self._motion = frame_motion
-        self._cache: dict[int, DummyHead] = {}
+        self._cache: dict[int, tuple] = {}
 
     def posed(self, frame: int) -> DummyHead:
+        """The head of ``frame`` (mouth opening and pose)."""
+        _, (R, t) = self._frame(frame)
+        return self._frame(frame)[0].with_pose(R, t)
+
+    def _frame(self, frame: int):
+        """(the frame's unposed head — its mouth opening —, (rotation, translation))."""
         f = int(frame)
         if f not in self._cache:
             m = self._motion(f * self.speed, self.frames)
-            self._cache[f] = self.rest.replace(mouth_open=m["mouth_open"]).with_pose(m["rotation"], m["translation_mm"])
+            self._cache[f] = (self.rest.replace(mouth_open=m["mouth_open"]), (m["rotation"], m["translation_mm"]))
         return self._cache[f]
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -97,9 +103,11 @@ class HeadSurface:
         return out[:n]
 
     def positions(self, m: np.ndarray, frame: int) -> np.ndarray:
+        """Object positions of material points m at ``frame``: R (surface point of the frame's head along m) + t."""
         if len(m) == 0:
             return np.empty((0, 3))
-        return self.posed(frame).surface_points(np.ascontiguousarray(m, float))
+        head, (R, t) = self._frame(frame)
+        return head.surface_points(np.ascontiguousarray(m, float)) @ np.asarray(R).T + np.asarray(t)
 
     def slide(self, m: np.ndarray, direction_rad: np.ndarray, distance_mm: np.ndarray) -> np.ndarray:
         """Material coordinates moved ``distance_mm`` along the surface in tangent direction ``direction_rad``."""

@@ -1,0 +1,200 @@
+"""Trajectory filters (thesis 7.2.2, 7.5.4) against known labels: exact cuts on small fields, precision and
+recall on the synthetic head (tuned on) and the articulated arm (not tuned on), scale invariance, bad input."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dapuzzo_nb import status as S
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.synth.false_tracks import inject_errors, recall_by_size, removal_scores
+from dapuzzo_nb.synth.trajectories import arm_trajectories, head_trajectories
+from dapuzzo_nb.thesis_tables import load
+from dapuzzo_nb.tracking.filter_thresholds import suggestions_table, tail_fence, tukey_fence
+from dapuzzo_nb.tracking.filters import (
+    UniformityFilterOptions,
+    VelocityFilterOptions,
+    filter_trajectories,
+    table_7_3,
+)
+
+V = np.array([1.0, 0.0, 0.5])  # mm/frame
+
+
+def _field(frames=12, n=12, spacing=2.0, noise=0.01, seed=0):
+    """n × n points on a plane translating uniformly by V per frame, white noise σ = noise."""
+    rng = np.random.default_rng(seed)
+    gx, gz = np.meshgrid(np.arange(n) * spacing, np.arange(n) * spacing)
+    p0 = np.column_stack([gx.ravel(), np.zeros(n * n), gz.ravel()])
+    rows = []
+    for i, p in enumerate(p0):
+        for f in range(frames):
+            rows.append((i, f, *(p + f * V + rng.standard_normal(3) * noise)))
+    tab = pd.DataFrame(rows, columns=["point_id", "frame", "X", "Y", "Z"])
+    for c in ("sigma_X", "sigma_Y", "sigma_Z"):
+        tab[c] = noise
+    tab["status"] = 0
+    return tab
+
+
+def _rows(tab, pid, frames):
+    return tab.index[(tab.point_id == pid) & tab.frame.isin(frames)]
+
+
+def test_velocity_filter_truncates_at_a_jump_and_min_frames_removes_short():
+    tab = _field()
+    tab.loc[_rows(tab, 40, range(6, 12)), "X"] += 50.0  # a gross jump between frames 5 and 6
+    short = pd.DataFrame(
+        {
+            "point_id": 999,
+            "frame": [3, 4],
+            "X": 0.0,
+            "Y": 0.0,
+            "Z": 0.0,
+            "status": 0,
+            "sigma_X": 0.01,
+            "sigma_Y": 0.01,
+            "sigma_Z": 0.01,
+        }
+    )
+    tab = pd.concat([tab, short], ignore_index=True)
+    for vel in (VelocityFilterOptions(max_velocity=5.0, max_acceleration=5.0), VelocityFilterOptions()):
+        res = filter_trajectories(tab, vel, None)
+        t = res.table
+        gone = t.index[res.removed]
+        assert set(zip(t.point_id[gone], t.frame[gone])) == {(40, f) for f in range(5, 12)} | {(999, 3), (999, 4)}
+        cut = res.cuts.set_index("point_id")
+        assert cut.loc[40, "frame"] == 5 and cut.loc[40, "status"] in (S.FILTER_VELOCITY, S.FILTER_ACCELERATION)
+        assert cut.loc[999, "status"] == S.FILTER_MIN_FRAMES
+    # derived: the fence is shown with the statistics it comes from (thesis 7.5.4.1)
+    sug = res.suggestions["velocity"]["max_velocity"]
+    assert sug["max"] > sug["suggested"] > sug["p99"] > sug["median"] > 0
+    # the schema's end row: the first removed frame keeps the filter status with NaN positions
+    out = res.filtered()
+    end = out[(out.point_id == 40) & (out.frame == 5)]
+    assert len(end) == 1 and end["status"].item() in (S.FILTER_VELOCITY, S.FILTER_ACCELERATION)
+    assert end[["X", "Y", "Z"]].isna().all(axis=None)
+    assert not ((out.point_id == 40) & (out.frame > 5)).any() and not (out.point_id == 999).any()
+    # without a status column: removed rows dropped, columns unchanged
+    plain = tab.drop(columns=["status"])
+    res2 = filter_trajectories(plain, VelocityFilterOptions(max_velocity=5.0, max_acceleration=5.0), None)
+    assert list(res2.filtered().columns) == list(plain.columns) and len(res2.filtered()) == len(plain) - 9
+
+
+def test_uniformity_grid_follows_the_thesis_and_neighbours_also_checks_stationary_points():
+    tab = _field()
+    turn = _rows(tab, 50, range(6, 12))
+    k = np.arange(1, 7)[:, None]
+    tab.loc[turn, ["X", "Y", "Z"]] = tab.loc[_rows(tab, 50, [5]), ["X", "Y", "Z"]].to_numpy() + k * np.array(
+        [0.0, 1.118, 0.0]
+    )  # same speed, perpendicular direction from frame 6
+    still = tab.point_id == 77
+    tab.loc[still, ["X", "Y", "Z"]] = tab.loc[_rows(tab, 77, [0]), ["X", "Y", "Z"]].to_numpy()  # never moves
+    opts = dict(voxel_size=8.0, min_density=5, min_velocity=0.2, max_difference_pct=30.0, max_angle_deg=20.0)
+    res = filter_trajectories(tab, None, UniformityFilterOptions(**opts, method="grid"))
+    cut = res.cuts.set_index("point_id")
+    assert set(cut.index) == {50}
+    assert cut.loc[50, "frame"] == 5 and cut.loc[50, "status"] == S.FILTER_UNIFORMITY_ANGLE
+    assert 20 < cut.loc[50, "value"] < 60
+    assert not res.removed[(res.table.point_id == 77).to_numpy()].any()  # stationary: not checked (thesis)
+    res_n = filter_trajectories(tab, None, UniformityFilterOptions(**opts, method="neighbours"))
+    cut_n = res_n.cuts[res_n.cuts["filter"] == "uniformity"].set_index("point_id")
+    assert set(cut_n.index) == {50, 77}
+    assert cut_n.loc[50, "frame"] == 5 and cut_n.loc[77, "frame"] == 1  # frame 0 has no central velocity
+    # what remains of 77 (frame 0) is shorter than min frame: removed too
+    assert res_n.removed[(res_n.table.point_id == 77).to_numpy()].all()
+    # the correct trajectories are untouched by both
+    correct = ~res.table.point_id.isin([50, 77]).to_numpy()
+    assert not res.removed[correct].any() and not res_n.removed[correct].any()
+
+
+@pytest.fixture(scope="module")
+def head_set():
+    st = head_trajectories(20, 1200, seed=0)
+    return st, inject_errors(st, fraction=0.1, seed=10)
+
+
+@pytest.fixture(scope="module")
+def arm_set():
+    st = arm_trajectories(30, 1200, seed=1)
+    return st, inject_errors(st, fraction=0.1, seed=11)
+
+
+def test_injected_errors_removed_on_the_head(head_set):
+    _, inj = head_set
+    res = filter_trajectories(inj.table)
+    sc = removal_scores(res.removed, inj)
+    frac = sc["fraction_removed"]
+    assert sc.attrs["recall"] >= 0.93
+    for kind in ("jump", "frozen", "erratic"):
+        assert frac[kind] >= 0.97, (kind, frac[kind])
+    assert frac["correct: in clean trajectories"] <= 0.015
+    assert frac["correct: input shorter than min frame"] == 1.0  # min frame 3 (by design)
+    assert frac["correct"] <= 0.035
+    assert sc.attrs["precision"] >= 0.6
+    # slips: the small ones are below the per-frame detection limit, the large ones are found
+    rb = recall_by_size(res.removed, inj).set_index(["kind", "size_px"])
+    assert rb.loc[("slip", "(1.0, 2.0]"), "recall"] >= 0.9
+
+
+def test_injected_errors_removed_on_the_arm_not_tuned_on(arm_set):
+    _, inj = arm_set
+    res = filter_trajectories(inj.table)
+    sc = removal_scores(res.removed, inj)
+    frac = sc["fraction_removed"]
+    assert sc.attrs["recall"] >= 0.88
+    for kind in ("jump", "frozen", "erratic"):
+        assert frac[kind] >= 0.93, (kind, frac[kind])
+    assert frac["correct: in clean trajectories"] <= 0.02
+    assert frac["correct"] <= 0.035
+    # the thesis's grid filter with its derived thresholds removes far more correct rows (docs)
+    grid = filter_trajectories(inj.table, uniformity=UniformityFilterOptions(method="grid"))
+    sg = removal_scores(grid.removed, inj)
+    assert sg.attrs["false_positive_rate"] > 2 * sc.attrs["false_positive_rate"]
+
+
+def test_scale_free_same_cuts_in_metres():
+    a = inject_errors(arm_trajectories(20, 500, seed=2), fraction=0.1, seed=3)
+    b = inject_errors(arm_trajectories(20, 500, seed=2, scale=0.001), fraction=0.1, seed=3)
+    ra, rb = filter_trajectories(a.table), filter_trajectories(b.table)
+    assert ra.removed.sum() > 0 and np.array_equal(ra.removed, rb.removed)
+    va, vb = ra.thresholds["uniformity"], rb.thresholds["uniformity"]
+    assert np.isclose(va["voxel_size"] * 1e-3, vb["voxel_size"]) and np.isclose(va["noise_scale"], vb["noise_scale"])
+    st = suggestions_table(rb)
+    assert {"max_velocity", "voxel_size", "min_velocity", "noise_scale"} <= set(st["parameter"])
+
+
+def test_table_7_3_and_fences():
+    tab = _field(frames=8, n=6)
+    res = filter_trajectories(tab)
+    t73 = table_7_3(tab, res, name="field")
+    assert list(t73.columns) == ["sequence"] + list(load("7.3").columns[1:])
+    row = t73.iloc[0]
+    assert row["frames"] == 8 and row["trajectories"] == 36 and np.isclose(row["per_frame"], 36)
+    assert np.isclose(row["length_frames"], 8)
+    x = np.r_[np.zeros(50), np.ones(50)]
+    assert tukey_fence(x) == 4.0 and tail_fence(np.arange(101.0)) == 99 + 3 * 49
+
+
+def test_bad_input_is_one_clear_message():
+    tab = _field(frames=6, n=6)
+    with pytest.raises(InputError, match="empty"):
+        filter_trajectories(tab.iloc[:0])
+    with pytest.raises(InputError, match="missing column"):
+        filter_trajectories(tab.drop(columns=["Y"]))
+    bad = tab.copy()
+    bad.loc[3, "Z"] = np.nan
+    with pytest.raises(InputError, match="NaN or infinite"):
+        filter_trajectories(bad)
+    with pytest.raises(InputError, match="max_velocity must be > 0"):
+        VelocityFilterOptions(max_velocity=0)
+    with pytest.raises(InputError, match="max_angle_deg must be > 0"):
+        UniformityFilterOptions(max_angle_deg=-5)
+    with pytest.raises(InputError, match="min_frames must be > 0"):
+        VelocityFilterOptions(min_frames=0)
+    with pytest.raises(InputError, match="not smaller than the scene"):
+        filter_trajectories(tab, None, UniformityFilterOptions(voxel_size=1e4))
+    with pytest.raises(InputError, match="nothing to do"):
+        filter_trajectories(tab, None, None)
+    with pytest.raises(InputError, match="uniformity method"):
+        UniformityFilterOptions(method="voxels")
