@@ -342,13 +342,18 @@ def plot_keypoint_views(
         now = ok[ok["frame"] == frame]
         xy = project_view(now[list(T.XYZ)].to_numpy(float), view)
         ax.plot(xy[:, 0], xy[:, 1], "o", color="k", ms=3)
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{view} view" + (f" · {title}" if title else ""))
     return fig
 
 
-def plot_before_after(before: pd.DataFrame, after: pd.DataFrame, view: str = "front", axes=None, max_traj=None):
-    """Trajectories before and after filtering side by side (fig. 7.9), in a named view."""
+def plot_before_after(before: pd.DataFrame, after: pd.DataFrame, view: str = "front", axes=None, region=None):
+    """Trajectories before and after filtering side by side (fig. 7.9), in a named view.
+
+    region: (centre (3,), edge) — only trajectories that enter this cube (as the thesis shows a part of the
+    arm); default: a cube of a fifth of the scene's extent around the median position. The removed parts are
+    drawn red in the left panel.
+    """
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
@@ -356,16 +361,42 @@ def plot_before_after(before: pd.DataFrame, after: pd.DataFrame, view: str = "fr
         fig, axes = plt.subplots(1, 2, figsize=(10, 5), sharex=True, sharey=True)
     else:
         fig = axes[0].figure
-    for ax, tab, name in zip(axes, (before, after), ("before filtering", "after filtering")):
-        r = _rows3d(tab)
-        segs = r.all_segments()
-        if max_traj is not None and len(segs):
-            keep = np.isin(r.seg[r.prev >= 0], np.unique(r.seg)[: int(max_traj)])
-            segs = segs[keep]
+    rb, ra = _rows3d(before), _rows3d(after)
+    if region is None:
+        lo, hi = rb.xy.min(axis=0), rb.xy.max(axis=0)
+        region = (np.median(rb.xy, axis=0), 0.2 * float((hi - lo).max()))
+    c, e = np.asarray(region[0], float), float(region[1])
+    kept_keys = set(zip(*_keys(after)))
+
+    def pieces(r):
+        inside = np.all(np.abs(r.xy - c) <= e / 2, axis=1)
+        segs_in = np.unique(r.seg[inside])
+        i = np.flatnonzero((r.prev >= 0) & np.isin(r.seg, segs_in))
+        return i, np.stack([r.xy[r.prev[i]], r.xy[i]], axis=1) if i.size else np.empty((0, 2, 3))
+
+    ib, sb = pieces(rb)
+    keys_b = list(zip(*_keys(before, rb)))
+    removed = np.array([keys_b[j] not in kept_keys for j in ib], bool) if ib.size else np.zeros(0, bool)
+    _, sa = pieces(ra)
+    for ax, segs, colours, name, r in (
+        (axes[0], sb, np.where(removed[:, None], [[0.85, 0.1, 0.1, 1.0]], [[0.12, 0.47, 0.71, 0.8]]), "before", rb),
+        (axes[1], sa, [[0.12, 0.47, 0.71, 0.8]], "after", ra),
+    ):
         xy = project_view(segs.reshape(-1, 3), view).reshape(-1, 2, 2) if len(segs) else np.empty((0, 2, 2))
-        ax.add_collection(LineCollection(list(xy), linewidths=0.6, colors="tab:blue"))
+        ax.add_collection(LineCollection(list(xy), linewidths=0.7, colors=colours))
         ax.autoscale()
         ax.set_aspect("equal")
         n = int(r.seg.max()) + 1 if len(r.seg) else 0
-        ax.set_title(f"{name}: {n} trajectories")
+        ax.set_title(f"{name} filtering: {n} trajectories" + (" (removed parts red)" if name == "before" else ""))
     return fig
+
+
+def _keys(table, rows: _Rows | None = None):
+    """(point_id, frame) of the rows of ``_rows3d(table)`` in its order."""
+    tr = table[T.STATUS].to_numpy() == 0 if T.STATUS in table.columns else np.ones(len(table), bool)
+    xyz = table[list(T.XYZ)].to_numpy(float)
+    ok = tr & np.isfinite(xyz).all(axis=1)
+    f = table["frame"].to_numpy()[ok]
+    pid = table["point_id"].to_numpy()[ok]
+    order = np.lexsort((f, pid))
+    return pid[order], f[order]

@@ -62,8 +62,9 @@ class TrajectoryViewer:
         """A camera name (its ``u_<name>, v_<name>`` columns), a Camera (projects X, Y, Z), ``"front"`` (the X–Z
         plane of the object frame) or None (the first camera of the table, else the 2-D ``u, v``, else front)."""
         self.ax.clear()
-        if camera is None and self.cameras:
-            camera = self.cameras[0]
+        if camera is None:
+            has_uv = all(c in self.table.columns for c in T.UV_2D)
+            camera = self.cameras[0] if self.cameras else (None if has_uv else "front")
         self.camera = camera
         if camera == "front":
             pos, y_down = V.project_view(self.table[list(T.XYZ)].to_numpy(float), "front"), False
