@@ -39,7 +39,8 @@ import pandas as pd
 from dapuzzo_nb.errors import InputError
 
 from . import table as T
-from .kinematics import KIND_CENTRAL, finite_differences
+from .kinematics import KIND_CENTRAL
+from .local_motion import frame_deviation, kinematics_of, normalised_deviation2, voxel_keys
 
 __all__ = [
     "DEFAULT_MIN_DENSITY",
@@ -93,17 +94,9 @@ def tukey_fence(x) -> float:
     return float(q3 + 3.0 * (q3 - q1))
 
 
-def _kin(tab, alive, seg, with_cov=False):
-    s = np.where(alive, seg, -1)
-    cov = T.covariance_columns(tab) if with_cov else None
-    if cov is not None:
-        cov = np.where(alive[:, None, None], np.nan_to_num(cov), 0.0)
-    return finite_differences(s, tab[list(T.XYZ)].to_numpy(float), cov)
-
-
 def suggest_velocity_thresholds(tab: pd.DataFrame, alive: np.ndarray, seg: np.ndarray) -> dict:
     """{"max_velocity": {stats…, "suggested"}, "max_acceleration": {…}} over the alive rows (module docstring)."""
-    k = _kin(tab, alive, seg)
+    k = kinematics_of(tab, alive, seg)
     speed = np.linalg.norm(k["v"], axis=1)[alive]
     acc = np.linalg.norm(k["a"], axis=1)[alive]
     out = {}
@@ -131,8 +124,6 @@ def derive_voxel_size(xyz, frame, alive, min_density: int, method: str = "grid")
     into voxels of ≥ min density; "neighbours": Tukey's far-out fence of the distance to the min-density-th
     nearest other point (only isolated points get no neighbourhood). Median over up to 8 frames."""
     from scipy.spatial import cKDTree
-
-    from .filters import voxel_keys
 
     origin = xyz[alive].min(axis=0)
     extent = float(np.ptp(xyz[alive], axis=0).max())
@@ -177,8 +168,6 @@ def derive_voxel_size(xyz, frame, alive, min_density: int, method: str = "grid")
 
 def _frame_voxel_keys(xyz, frame, alive, size):
     """One key per row for its (frame, grid voxel) pair."""
-    from .filters import voxel_keys
-
     origin = xyz[alive].min(axis=0)
     k = voxel_keys(np.where(alive[:, None], xyz, origin), origin, size)
     _, fi = np.unique(frame, return_inverse=True)
@@ -187,8 +176,6 @@ def _frame_voxel_keys(xyz, frame, alive, size):
 
 def _per_frame(method, xyz, frame, rows, v, vkeys, vs, md, mv):
     """frame_deviation over every frame of ``rows``; returns full-length arrays (pct, ang, checked, m)."""
-    from .filters import frame_deviation
-
     n = len(xyz)
     pct = np.full(n, np.nan)
     ang = np.full(n, np.nan)
@@ -217,8 +204,6 @@ def suggest_uniformity_parameters(
     method: str = "grid",
 ) -> dict:
     """Derived uniformity parameters ({name: {"suggested", …}}); given values are used for the later steps."""
-    from .filters import normalised_deviation2, voxel_keys
-
     xyz = tab[list(T.XYZ)].to_numpy(float)
     frame = tab["frame"].to_numpy()
     out: dict = {}
@@ -227,7 +212,7 @@ def suggest_uniformity_parameters(
     md = int(min_density) if min_density is not None else md
     out["voxel_size"] = derive_voxel_size(xyz, frame, alive, md, method)
     vs = float(voxel_size) if voxel_size is not None else out["voxel_size"]["suggested"]
-    k = _kin(tab, alive, seg, with_cov=True)
+    k = kinematics_of(tab, alive, seg, with_cov=True)
     v = k["v"]
     has_v = alive & (k["kind"] == KIND_CENTRAL)
     if int(has_v.sum()) < 20:

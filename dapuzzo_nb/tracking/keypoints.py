@@ -33,6 +33,7 @@ from dapuzzo_nb import status as S
 from dapuzzo_nb.errors import InputError
 
 from . import table as T
+from .kinematics import add_kinematics
 
 __all__ = [
     "KeyPoint",
@@ -353,8 +354,6 @@ def track_keypoints(
     Returns the long key-point table (:data:`KEYPOINT_COLUMNS` + kinematics), one row per key-point and frame
     of the table's frame range.
     """
-    from .kinematics import add_kinematics
-
     fld = table if isinstance(table, TrajectoryField) else TrajectoryField(table, name)
     if not isinstance(keypoints, KeyPointSet):
         raise InputError("keypoints must be a KeyPointSet")
