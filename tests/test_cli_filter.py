@@ -55,6 +55,8 @@ def test_derived_thresholds_json_and_output(files, capsys):
     sc = removal_scores(removed, inj)
     assert sc.attrs["recall"] > 0.9 and sc.loc["correct: in clean trajectories", "fraction_removed"] < 0.02
     assert rep["summary"]["rows_removed"] == int(removed.sum())
+    assert rep["summary"]["rows_tracked"] == int(inj.tracked.sum())
+    assert rep["summary"]["rows_kept"] == int(inj.tracked.sum() - removed.sum())
     cuts = pd.read_csv(d / "cuts.csv")
     assert {"point_id", "frame", "reason", "value", "threshold"} <= set(cuts.columns) and len(cuts) > 0
 

@@ -55,6 +55,9 @@ def test_editor_places_moves_connects_and_tracks(tmp_path):
     assert img.shape == (240, 320, 3) and img.std() > 0
     w = ed.widget()  # static image under papermill
     assert "image" in ed._ui and len(ed._ui["image"].value) > 1000
+    ed._ui["direction"].value = -1
+    ed._ui["play"].value = 1  # a tick of the Play widget: one frame backward
+    assert ed.frame == 1
     p = ed.save(tmp_path / "set.json")
     again = KeypointEditor(tab, interactive=False, window_size=(160, 120))
     loaded = again.load(p)

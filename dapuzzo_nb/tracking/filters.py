@@ -214,10 +214,10 @@ class FilterResult:
 
     def summary(self) -> dict:
         """Counts of removed rows per reason and of trajectories before/after (JSON-ready)."""
-        tracked = self.row_status != S.OK
         st = self.row_status[self.removed]
         return {
-            "rows_tracked": int((~tracked).sum()),
+            "rows_tracked": int(self.kept.sum() + self.removed.sum()),
+            "rows_kept": int(self.kept.sum()),
             "rows_removed": int(self.removed.sum()),
             "removed_by": S.status_counts(st) if st.size else {},
             "cuts": int(len(self.cuts)),

@@ -3,8 +3,8 @@
 The maths is in :mod:`dapuzzo_nb.tracking.keypoints` (tracking, sets, JSON) and the drawing in
 :func:`dapuzzo_nb.viz.trajectories.draw_scene`; this class keeps the editing state and wires the controls:
 
-- the trajectory display modes of the 2-D viewer in 3-D, a frame slider, stepping forward and backward
-  (free navigation of the PyVista view while stepping);
+- the trajectory display modes of the 2-D viewer in 3-D, a frame slider, play forward or backward and
+  single steps (free navigation of the PyVista view while playing);
 - key-points: new (by name, or the next unplaced name of a template set), select, place over a tracked point
   by picking (:meth:`pick`: the tracked point nearest to the picked position at the current frame), cube size,
   move along X, Y, Z, connections between two names, track (forward and backward), the key-point
@@ -287,6 +287,8 @@ class KeypointEditor:
             "frame": W.IntSlider(value=self.frame, min=lo, max=hi, description="frame"),
             "back": W.Button(description="◀"),
             "fwd": W.Button(description="▶"),
+            "play": W.Play(value=0, min=0, max=10**9, step=1, interval=300),
+            "direction": W.ToggleButtons(options=[("forward", 1), ("backward", -1)], value=1),
             "mode": W.Dropdown(options=list(V.MODES), value=self.mode, description="mode"),
             "tail": W.IntSlider(value=self.tail, min=1, max=max(hi - lo, 1), description="tail"),
             "name": W.Text(value="", placeholder="key-point name", description="key-point"),
@@ -310,6 +312,7 @@ class KeypointEditor:
                 b.on_click(lambda _b, a=ax, s=sign: self._guard(self.move, a, s * ui["step"].value))
                 moves.append(b)
         ui["frame"].observe(lambda ch: self._guard(self.set_frame, ch["new"]), "value")
+        ui["play"].observe(lambda ch: self._guard(self.step, ui["direction"].value), "value")
         ui["back"].on_click(lambda _b: self._guard(self.step, -1))
         ui["fwd"].on_click(lambda _b: self._guard(self.step, 1))
         ui["mode"].observe(lambda ch: self._guard(self.set_mode, ch["new"]), "value")
@@ -330,7 +333,7 @@ class KeypointEditor:
             ui["image"] = view
         controls = W.VBox(
             [
-                W.HBox([ui["back"], ui["frame"], ui["fwd"]]),
+                W.HBox([ui["play"], ui["direction"], ui["back"], ui["frame"], ui["fwd"]]),
                 W.HBox([ui["mode"], ui["tail"]]),
                 W.HBox([ui["name"], ui["new"], ui["select"]]),
                 W.HBox([ui["size"], ui["step"]]),
