@@ -300,6 +300,14 @@ class TrajectoryField:
         loc = self._trees[f].query_ball_point(np.asarray(centre, float), 0.5 * size, p=np.inf)
         return self._rows[f][np.asarray(loc, np.int64)]
 
+    def nearest(self, frame: int, xyz) -> tuple[int, float]:
+        """(row, distance) of the tracked point nearest to ``xyz`` at ``frame``."""
+        f = int(frame)
+        if f not in self._trees:
+            raise InputError(f"{self.name}: no tracked point at frame {f}")
+        d, j = self._trees[f].query(np.asarray(xyz, float).reshape(3))
+        return int(self._rows[f][j]), float(d)
+
     def position_of(self, point_id: int, frame: int) -> np.ndarray:
         r = np.flatnonzero((self.point_id == point_id) & (self.frame == frame))
         if r.size == 0:

@@ -166,12 +166,7 @@ class KeypointEditor:
         """Place the current key-point over the tracked point nearest to ``xyz`` at the current frame."""
         if self.current is None:
             self.new_keypoint()
-        p = np.asarray(xyz, float).reshape(3)
-        rows = self.field._rows.get(self.frame)
-        if rows is None or rows.size == 0:
-            raise InputError(f"KeypointEditor: no tracked point at frame {self.frame}")
-        d, j = self.field._trees[self.frame].query(p)
-        r = rows[j]
+        r, d = self.field.nearest(self.frame, xyz)
         kp = KeyPoint(self.current, frame=self.frame, position=tuple(self.field.xyz[r]), size=self.size)
         self.set = self.set.with_keypoint(kp)
         self._say(
