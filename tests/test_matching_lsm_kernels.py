@@ -342,9 +342,10 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
         "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], "
         "[90, 30], [90, 70], [30, 70]])\n"
         "assert r.n_points > 500, r.n_points\n"
-        "print(len(LK.ic_match_affine.signatures), len(LK.forward_match_affine.signatures), "
-        "len(LK.forward_match_quadratic.signatures), len(LK.ic_match_quadratic.signatures))\n"
+        "print(len(LK._forward_match.signatures), len(LK.ic_match_affine.signatures), len(LK._ic_match.signatures), "
+        "[str(s[0]) for s in LK._ic_match.signatures])\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
-    assert out.stdout.split()[-4:] == ["0", "0", "0", "1"], out.stdout + out.stderr
+    # one IC kernel, specialised for the second order (the constant ``quad`` argument), no forward kernel
+    assert out.stdout.split()[:3] == ["0", "0", "1"] and "True" in out.stdout, out.stdout + out.stderr

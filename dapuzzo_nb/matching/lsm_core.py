@@ -105,7 +105,7 @@ _FAST = {"reassoc", "contract", "nsz"}  # reassociation vectorises the dot produ
 
 
 # ---- interpolation ---------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def interp_margin(mode):
     """(low, high) margins [px] of the valid sample region: u in [low, w - 1 - high]."""
     if mode == INTERP_BILINEAR:
@@ -183,7 +183,7 @@ def sample(img, u, v, mode):
     return acc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
     """True if the four corners of the affinely warped (2hx+1)x(2hy+1) patch lie in the valid sample region."""
     h, w = img.shape
@@ -200,7 +200,7 @@ def patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def bilinear_fast(img, u, v):
     """Bilinear grey value at (u, v) [px] that the caller knows lies inside [0, w-1) × [0, h-1)."""
     j0 = int(u)
@@ -315,7 +315,7 @@ def shift_cofactors(L, active, e, y, m):
 
 
 # ---- shared result pieces --------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def fail_out(out, status):
     """Fill ``out`` with NaN, 0 iterations / parameters / epipolar distance / exclusions and ``status``."""
     for k in range(N_OUT):
@@ -327,7 +327,7 @@ def fail_out(out, status):
     out[OUT_STATUS] = status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def write_warp(out, wp, rs, rt, u_start, v_start, it):
     """The warp wp (12: a0..a5, b0..b5), radiometry and iterations into ``out``."""
     out[OUT_ITER] = it
@@ -373,7 +373,7 @@ def quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, 
     return status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def used_parameters(cfg, use, m):
     """The "used LSM parameters" groups of ``cfg`` as 1/0 flags in ``use`` (m = 8 or 14)."""
     use[0] = use[1] = 1.0 if cfg.use_shift else 0.0
@@ -386,7 +386,7 @@ def used_parameters(cfg, use, m):
         use[r] = u_af  # the quadratic terms go with the affine group
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def init_ok(tu, tv, init, rt_index=7):
     ok = np.isfinite(tu) and np.isfinite(tv)
     for k in range(init.shape[0]):
@@ -394,7 +394,7 @@ def init_ok(tu, tv, init, rt_index=7):
     return ok and init[rt_index] != 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def warp_from_init(init, wp):
     """wp (12: a0..a5, b0..b5) from ``init`` (14: a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5 b3 b4 b5)."""
     wp[0] = init[0]
@@ -427,7 +427,7 @@ def select_parameters(dev, q, s0, active, use, t_crit, m):
 # ---- pieces that differ between the orders ---------------------------------------------------------
 # ``quad``: False for the affine, True for the second-order shape function. Plain compiled functions (numba's
 # IR inlining costs more compile time than the branch costs at run time).
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def n_params(quad):
     """Number of parameters of the order: 8 (affine) or 14 (second order)."""
     return N_PARAMS if quad else N_PARAMS_AFFINE
@@ -591,7 +591,7 @@ def compose_inverse(quad, wp, d, Mm, Mi):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def quad_change(quad, wp, prev, hs):
     """hs · max |Δ| of the second-order terms between ``prev`` and ``wp`` (0 for the affine order)."""
     d = 0.0
@@ -689,7 +689,7 @@ def workspace_size(hx, hy):
     return 2 * nf + (m + 5) * n + 3 * m * m + 10 * m + 2 * 36 + 2 * 12 + 16 + (2 * hy + 3) * (2 * hx + 1)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def workspace_views(ws, hx, hy):
     """The workspace as named views (persistent between the template side and the matches of a point):
     fr / gw (patch with a one-pixel frame, template / search), Jm (m, n) Jacobian rows (row 6 = template

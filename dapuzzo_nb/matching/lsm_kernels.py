@@ -54,7 +54,7 @@ from dapuzzo_nb.matching.lsm_core import (
 
 
 # ---- epipolar pseudo-observation -----------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _epi_rows(N, b, epi_w, c0, c1, d):
     """Add the epipolar pseudo-observation c·Δ = −d (weight epi_w) to N (shift block) and b; returns w d²."""
     N[0, 0] += epi_w * c0 * c0
@@ -66,7 +66,7 @@ def _epi_rows(N, b, epi_w, c0, c1, d):
     return epi_w * d * d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _sigma0(ltl, xtb, n_obs, n_used):
     vtv = ltl - xtb
     if vtv < 0.0:
@@ -75,7 +75,7 @@ def _sigma0(ltl, xtb, n_obs, n_used):
     return np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _halve_reversal(dx, du_prev, dv_prev, m):
     """Halve a step that reverses the previous shift step (2-cycles of Gauss-Newton on bilinear resampling)."""
     if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
@@ -757,19 +757,17 @@ def lsm_match(kind, search, init, cfg, epi, out, ws):
 @overload(lsm_template, inline="always")
 def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
     k = _kind_of(kind)
-    fn = {KIND_AFFINE_IC: ic_template_affine, KIND_QUADRATIC_IC: ic_template_quadratic}.get(k, forward_template)
-    return lambda kind, template, tu, tv, cfg, ws: fn(template, tu, tv, cfg, ws)
+    quad = k in (KIND_QUADRATIC_IC, KIND_QUADRATIC_FORWARD)
+    ic = k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC)
+    return lambda kind, template, tu, tv, cfg, ws: _template(quad, ic, template, tu, tv, cfg, ws)
 
 
 @overload(lsm_match, inline="always")
 def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
-    fn = {
-        KIND_AFFINE_IC: ic_match_affine,
-        KIND_QUADRATIC_IC: ic_match_quadratic,
-        KIND_AFFINE_FORWARD: forward_match_affine,
-        KIND_QUADRATIC_FORWARD: forward_match_quadratic,
-    }[_kind_of(kind)]
-    return lambda kind, search, init, cfg, epi, out, ws: fn(search, init, cfg, epi, out, ws)
+    k = _kind_of(kind)
+    quad = k in (KIND_QUADRATIC_IC, KIND_QUADRATIC_FORWARD)
+    fn = _ic_match if k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC) else _forward_match
+    return lambda kind, search, init, cfg, epi, out, ws: fn(quad, search, init, cfg, epi, out, ws)
 
 
 # ---- many points: one small entry per kind -------------------------------------------------------
