@@ -27,6 +27,7 @@ from dapuzzo_nb.camera import kernels as CK
 from dapuzzo_nb.errors import InputError
 
 from . import head as H
+from .texture import bicubic, plane_waves, sensor_response, wave_sum
 
 
 @dataclass(frozen=True)
@@ -120,17 +121,7 @@ def slide_pattern(size=(1024, 768), sigma_px: float = 1.0, contrast: float = 1.5
 
 def skin_waves(settings: RenderSettings, seed: int = 0) -> np.ndarray:
     """Plane waves of the solid skin texture: (m, 5) rows (kx, ky, kz [rad/mm], phase [rad], amplitude)."""
-    rng = np.random.default_rng([int(seed), 0x5C1])
-    m = int(settings.skin_waves)
-    d = rng.standard_normal((m, 3))
-    d /= np.linalg.norm(d, axis=1)[:, None]
-    lo, hi = settings.skin_wavelength_mm
-    lam = np.exp(rng.uniform(np.log(lo), np.log(hi), m))
-    out = np.empty((m, 5))
-    out[:, :3] = d * (2 * np.pi / lam)[:, None]
-    out[:, 3] = rng.uniform(0, 2 * np.pi, m)
-    out[:, 4] = np.sqrt(2.0 / m)  # unit std of the sum
-    return out
+    return plane_waves(np.random.default_rng([int(seed), 0x5C1]), int(settings.skin_waves), settings.skin_wavelength_mm)
 
 
 # --- kernels -----------------------------------------------------------------------------------
@@ -138,46 +129,6 @@ def skin_waves(settings: RenderSettings, seed: int = 0) -> np.ndarray:
 # params vector
 Q_AMB, Q_A0, Q_LX, Q_LY, Q_LZ, Q_ALB, Q_CON, Q_BG, Q_PPOW, Q_D0, Q_STEP, Q_HASP = range(12)
 N_Q = 12
-
-
-@njit(cache=True, nogil=True)
-def _cubic_w(t):
-    # Keys cubic convolution (a = −0.5) weights for offsets −1, 0, 1, 2
-    a = -0.5
-    t1 = t + 1.0
-    t2 = 1.0 - t
-    t3 = 2.0 - t
-    w0 = ((a * t1 - 5 * a) * t1 + 8 * a) * t1 - 4 * a
-    w1 = ((a + 2) * t - (a + 3)) * t * t + 1
-    w2 = ((a + 2) * t2 - (a + 3)) * t2 * t2 + 1
-    w3 = ((a * t3 - 5 * a) * t3 + 8 * a) * t3 - 4 * a
-    return w0, w1, w2, w3
-
-
-@njit(cache=True, nogil=True)
-def bicubic(img, u, v):
-    """Bicubic (Keys) value at pixel (u, v), integers are pixel centres; nan within 1 px of the border."""
-    h, w = img.shape
-    if not (u >= 1.0 and v >= 1.0 and u < w - 2.0 and v < h - 2.0):
-        return np.nan
-    j = int(np.floor(u))
-    i = int(np.floor(v))
-    wx0, wx1, wx2, wx3 = _cubic_w(u - j)
-    wy0, wy1, wy2, wy3 = _cubic_w(v - i)
-    s = 0.0
-    for di in range(4):
-        wy = wy0 if di == 0 else (wy1 if di == 1 else (wy2 if di == 2 else wy3))
-        row = i - 1 + di
-        s += wy * (wx0 * img[row, j - 1] + wx1 * img[row, j] + wx2 * img[row, j + 1] + wx3 * img[row, j + 2])
-    return s
-
-
-@njit(cache=True, nogil=True)
-def _skin(waves, x, y, z):
-    s = 0.0
-    for k in range(waves.shape[0]):
-        s += waves[k, 4] * np.cos(waves[k, 0] * x + waves[k, 1] * y + waves[k, 2] * z + waves[k, 3])
-    return s
 
 
 @njit(cache=True, nogil=True)
@@ -271,7 +222,7 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, r
 def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rec_t, rec_f, nrec, mode, ref):
     nx, ny, nz = H.normal_at(shape, bumps, x, y, z)
     mx, my, mz = _material_point(shape, bumps, rest_bumps, x, y, z)
-    albedo = q[Q_ALB] * (1.0 + q[Q_CON] * _skin(waves, mx, my, mz))
+    albedo = q[Q_ALB] * (1.0 + q[Q_CON] * wave_sum(waves, mx, my, mz))
     cl = nx * q[Q_LX] + ny * q[Q_LY] + nz * q[Q_LZ]
     if cl < 0.0:
         cl = 0.0
@@ -483,11 +434,15 @@ def render_views(
             nrm,
             mat,
         )
-        grey = settings.offset_grey + settings.gain_grey * rad
-        if settings.blur_sigma_px > 0:
-            grey = cv2.GaussianBlur(grey, (0, 0), float(settings.blur_sigma_px), borderType=cv2.BORDER_REFLECT)
-        noisy = grey + rng.normal(0.0, settings.noise_sigma_grey, grey.shape) if settings.noise_sigma_grey > 0 else grey
-        img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8) if settings.quantize else noisy.astype(np.float32)
+        img, grey = sensor_response(
+            rad,
+            rng,
+            gain_grey=settings.gain_grey,
+            offset_grey=settings.offset_grey,
+            blur_sigma_px=settings.blur_sigma_px,
+            noise_sigma_grey=settings.noise_sigma_grey,
+            quantize=settings.quantize,
+        )
         depth = np.where(hit, (xyz - cam.projection_centre_mm) @ cam.viewing_direction, np.nan)
         truth = {
             "xyz_mm": xyz,
