@@ -1,4 +1,4 @@
-"""``dapuzzo synth dummy-head OUT``: render a synthetic session of the dummy head (docs/synth.md)."""
+"""``dapuzzo synth dummy-head OUT`` / ``dapuzzo synth body OUT``: render synthetic sessions (docs/synth.md)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,33 @@ def register(sub) -> None:
     d.add_argument("--scale", type=float, default=1.0, help="image size factor, e.g. 0.5 for 320x240 (default: 1)")
     d.add_argument("--frames", type=int, default=1, help="number of frames (motion + mouth opening) (default: 1)")
     d.set_defaults(func=run)
+    _register_body(kinds, RIG_NAMES)
     p.set_defaults(func=_need_kind, synth_parser=p)
+
+
+def _register_body(kinds, rig_names) -> None:
+    from dapuzzo_nb.synth.body_motion import MOTION_NAMES
+
+    b = kinds.add_parser("body", help="a moving human body (thesis 7.7: walking pair, baseball triplet)")
+    b.add_argument("out", help="output session folder (created; must not hold a session yet)")
+    b.add_argument("--motion", default="walking", choices=MOTION_NAMES, help="motion (default: %(default)s)")
+    b.add_argument(
+        "--rig",
+        default=None,
+        choices=rig_names,
+        help="camera rig (default: walking-pair for walking, baseball-triplet for pitch)",
+    )
+    b.add_argument("--frames", type=int, default=None, help="number of frames (default: 55 walking, 71 pitch)")
+    b.add_argument("--scale", type=float, default=1.0, help="image size factor, e.g. 0.25 for tests (default: 1)")
+    b.add_argument("--seed", type=int, default=0, help="texture, noise and truth-point seed (default: 0)")
+    b.add_argument(
+        "--truth-points",
+        type=int,
+        default=5000,
+        help="material points followed in truth/tracks.parquet (default: %(default)s)",
+    )
+    b.add_argument("--supersampling", type=int, default=2, help="rays per pixel per axis, 1..8 (default: 2)")
+    b.set_defaults(func=run_body)
 
 
 def _need_kind(args) -> int:
@@ -50,4 +76,25 @@ def run(args) -> int:
         progress=args.frames > 1,
     )
     print(f"wrote {out} ({args.rig}, {args.frames} frame(s), {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def run_body(args) -> int:
+    from dapuzzo_nb.synth.body_render import BodyRenderSettings
+    from dapuzzo_nb.synth.body_session import write_body_session
+
+    t0 = time.perf_counter()
+    out = write_body_session(
+        args.out,
+        args.motion,
+        rig=args.rig,
+        frames=args.frames,
+        scale=args.scale,
+        seed=args.seed,
+        settings=BodyRenderSettings(supersampling=args.supersampling),
+        truth_points=args.truth_points,
+        progress=args.frames is None or args.frames > 1,
+    )
+    meta = __import__("json").loads((out / "truth" / "settings.json").read_text())
+    print(f"wrote {out} ({meta['motion']}, {meta['rig']}, {meta['frames']} frame(s), {time.perf_counter() - t0:.1f} s)")
     return 0

@@ -109,3 +109,71 @@ def sensor_response(
         noisy = grey
     img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8) if quantize else noisy.astype(np.float32)
     return img, grey
+
+
+# --- gradient noise (Perlin 2002, "improved noise"): the natural solid textures of the body and its clothes
+
+
+def permutation(rng) -> np.ndarray:
+    """A random permutation of 0…255, repeated twice (int64 (512,)), for :func:`gradient_noise`."""
+    p = rng.permutation(256).astype(np.int64)
+    return np.concatenate([p, p])
+
+
+@njit(cache=True, nogil=True)
+def _fade(t):
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+@njit(cache=True, nogil=True)
+def _grad(h, x, y, z):
+    h = h & 15
+    u = x if h < 8 else y
+    v = y if h < 4 else (x if (h == 12 or h == 14) else z)
+    return (u if (h & 1) == 0 else -u) + (v if (h & 2) == 0 else -v)
+
+
+@njit(cache=True, nogil=True)
+def gradient_noise(perm, x, y, z):
+    """Perlin's improved gradient noise at (x, y, z) [lattice units]: smooth (C²), about [−1, 1], 0 on the lattice."""
+    fx = np.floor(x)
+    fy = np.floor(y)
+    fz = np.floor(z)
+    X = int(fx) & 255
+    Y = int(fy) & 255
+    Z = int(fz) & 255
+    x -= fx
+    y -= fy
+    z -= fz
+    u = _fade(x)
+    v = _fade(y)
+    w = _fade(z)
+    A = perm[X] + Y
+    AA = perm[A] + Z
+    AB = perm[A + 1] + Z
+    B = perm[X + 1] + Y
+    BA = perm[B] + Z
+    BB = perm[B + 1] + Z
+    x1 = x - 1.0
+    y1 = y - 1.0
+    z1 = z - 1.0
+    l00 = _grad(perm[AA], x, y, z) + u * (_grad(perm[BA], x1, y, z) - _grad(perm[AA], x, y, z))
+    l10 = _grad(perm[AB], x, y1, z) + u * (_grad(perm[BB], x1, y1, z) - _grad(perm[AB], x, y1, z))
+    l01 = _grad(perm[AA + 1], x, y, z1) + u * (_grad(perm[BA + 1], x1, y, z1) - _grad(perm[AA + 1], x, y, z1))
+    l11 = _grad(perm[AB + 1], x, y1, z1) + u * (_grad(perm[BB + 1], x1, y1, z1) - _grad(perm[AB + 1], x, y1, z1))
+    a = l00 + v * (l10 - l00)
+    b = l01 + v * (l11 - l01)
+    return a + w * (b - a)
+
+
+@njit(cache=True, nogil=True)
+def fbm(perm, x, y, z, octaves):
+    """Fractal sum Σ_o 2^(−o) noise(2^o p) of ``octaves`` octaves of :func:`gradient_noise`."""
+    s = 0.0
+    f = 1.0
+    a = 1.0
+    for _ in range(octaves):
+        s += a * gradient_noise(perm, f * x + 17.3 * a, f * y + 31.1 * a, f * z + 5.7 * a)
+        f *= 2.0
+        a *= 0.5
+    return s
