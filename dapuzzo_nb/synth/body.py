@@ -53,7 +53,7 @@ BONES: tuple[tuple[str, str | None, str], ...] = (
 BONE_NAMES = tuple(b[0] for b in BONES)
 BONE_INDEX = {n: i for i, n in enumerate(BONE_NAMES)}
 
-_ARM_DIR = (math.sin(math.radians(10.0)), 0.0, -math.cos(math.radians(10.0)))  # (× side for x)
+_ARM_DIR = (math.sin(math.radians(15.0)), 0.0, -math.cos(math.radians(15.0)))  # (× side for x)
 
 
 def _rest_joints() -> dict[str, tuple[str, np.ndarray]]:
@@ -66,7 +66,7 @@ def _rest_joints() -> dict[str, tuple[str, np.ndarray]]:
         "neck": ("neck", (0.0, 25.0, 1460.0)),
         "atlas": ("head", (0.0, 15.0, 1570.0)),
         "head": ("head", (0.0, 2.0, 1648.0)),
-        "nose": ("head", (0.0, -86.0, 1646.0)),
+        "nose": ("head", (0.0, -90.0, 1636.0)),
         "eye_r": ("head", (-32.0, -76.0, 1672.0)),
         "eye_l": ("head", (32.0, -76.0, 1672.0)),
     }
@@ -140,7 +140,7 @@ def default_parts(joints) -> tuple[Part, ...]:
             (0, 0, 1010),
         ),
         Part("abdomen", "abdomen", (0, 0, 1100), (0, 0, 1100), (145, 145), (0.7, 1, 0.9), (0, 1, 0), (SHIRT, SHIRT)),
-        Part("chest", "chest", (0, 5, 1200), (0, 5, 1390), (140, 165), (0.62, 1, 0.6), (0, 1, 0), (SHIRT, SHIRT)),
+        Part("chest", "chest", (0, 5, 1200), (0, 5, 1390), (135, 158), (0.62, 1, 0.6), (0, 1, 0), (SHIRT, SHIRT)),
         Part("neck", "neck", (0, 25, 1440), (0, 15, 1580), (52, 48)),
         Part(
             "head",
@@ -154,7 +154,7 @@ def default_parts(joints) -> tuple[Part, ...]:
             _t(hc + (0, 0, 25)),
             _t(hair_n),
         ),
-        Part("nose", "head", (0, -82, 1650), (0, -100, 1622), (11, 8)),
+        Part("nose", "head", (0, -82, 1652), (0, -98, 1628), (12, 9)),
     ]
     for s, sx in SIDES:
         sh, el, wr = P[f"shoulder_{s}"], P[f"elbow_{s}"], P[f"wrist_{s}"]
@@ -203,21 +203,21 @@ def default_parts(joints) -> tuple[Part, ...]:
 
 
 DEFAULT_BLENDS: tuple[Blend, ...] = (
-    Blend("pelvis", "abdomen", "lumbar", 70.0, 220.0),
-    Blend("abdomen", "chest", "thorax", 70.0, 240.0),
-    Blend("chest", "neck", "neck", 30.0, 100.0),
-    Blend("neck", "head", "atlas", 25.0, 100.0),
-    Blend("head", "nose", "nose", 8.0, 40.0),
+    Blend("pelvis", "abdomen", "lumbar", 45.0, 220.0),
+    Blend("abdomen", "chest", "thorax", 45.0, 240.0),
+    Blend("chest", "neck", "neck", 30.0, 130.0),
+    Blend("neck", "head", "atlas", 25.0, 130.0),
+    Blend("head", "nose", "nose", 12.0, 60.0),
     *(
         b
         for s, _ in SIDES
         for b in (
-            Blend("chest", f"upperarm_{s}", f"shoulder_{s}", 40.0, 120.0),
-            Blend(f"upperarm_{s}", f"forearm_{s}", f"elbow_{s}", 20.0, 70.0),
-            Blend(f"forearm_{s}", f"hand_{s}", f"wrist_{s}", 12.0, 55.0),
-            Blend("pelvis", f"thigh_{s}", f"hip_{s}", 40.0, 140.0),
-            Blend(f"thigh_{s}", f"shin_{s}", f"knee_{s}", 25.0, 85.0),
-            Blend(f"shin_{s}", f"foot_{s}", f"ankle_{s}", 20.0, 80.0),
+            Blend("chest", f"upperarm_{s}", f"shoulder_{s}", 40.0, 150.0),
+            Blend(f"upperarm_{s}", f"forearm_{s}", f"elbow_{s}", 20.0, 90.0),
+            Blend(f"forearm_{s}", f"hand_{s}", f"wrist_{s}", 15.0, 70.0),
+            Blend("pelvis", f"thigh_{s}", f"hip_{s}", 40.0, 200.0),
+            Blend(f"thigh_{s}", f"shin_{s}", f"knee_{s}", 30.0, 110.0),
+            Blend(f"shin_{s}", f"foot_{s}", f"ankle_{s}", 30.0, 110.0),
         )
     ),
 )
@@ -246,7 +246,7 @@ class HumanBody:
 
     height_mm: float = 1750.0
     girth: float = 1.0
-    margin_mm: float = 150.0
+    margin_mm: float = 180.0
     min_step_mm: float = 0.1
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -305,9 +305,9 @@ class HumanBody:
         return self._cache["blends"]
 
     @property
-    def lipschitz(self) -> float:
-        """Bound of |dF/dt| along a unit ray (the smooth unions' varying radius adds to 1)."""
-        return self._cache["static"]["lip"]
+    def root_parts(self) -> tuple[str, ...]:
+        """Parts that no blend makes a child (joined by a hard union before the blends are folded in)."""
+        return tuple(self.part_names[i] for i in self._cache["static"]["roots"])
 
     def to_dict(self) -> dict:
         return {
@@ -404,9 +404,17 @@ def _static_tables(joints, parts, blends) -> dict:
         if not (0 < b.k_mm < b.rho_mm):
             raise InputError(f"body blend {b}: need 0 < k_mm < rho_mm")
         bl.append((names.index(b.a), names.index(b.b), b.joint, b.k_mm, b.rho_mm))
-    lip = 1.0 + 0.25 * max((1.54 * k / r for *_, k, r in bl), default=0.0)
+    children = [c for _, c, *_ in bl]
+    if len(set(children)) != len(children):
+        raise InputError("body blends: a part may be the child of one blend only")
+    roots = [i for i in range(len(parts)) if i not in children]
+    seen = set(roots)
+    for a, c, *_ in bl:  # parents first: the fold adds a child to a union that holds its parent
+        if a not in seen:
+            raise InputError(f"body blends: parent {names[a]!r} is blended in after its child {names[c]!r}")
+        seen.add(c)
     kmax = max((k for *_, k, _ in bl), default=0.0)
-    return {"parts": static, "blends": bl, "lip": lip, "kmax": kmax}
+    return {"parts": static, "blends": bl, "roots": roots, "kmax": kmax}
 
 
 @dataclass(frozen=True, eq=False)
@@ -445,13 +453,14 @@ class BodyPose:
             prim[i, K.P_SP : K.P_SP + 3] = p.split_point_mm
             prim[i, K.P_SN : K.P_SN + 3] = sp["n"]
             prim[i, K.P_BONE] = k
+            prim[i, K.P_ROOT] = 1.0 if i in st["roots"] else 0.0
         blend = np.zeros((len(st["blends"]), K.N_B))
         jw = self.joint_positions()
         for j, (a, b, joint, kk, rho) in enumerate(st["blends"]):
-            blend[j] = (a, b, *jw[joint], kk, 1.0 / rho**2, rho)
-        geo = np.array([st["lip"], self.body.margin_mm - 1.25 * st["kmax"], self.body.margin_mm, self.body.min_step_mm])
-        if geo[K.G_CAP] <= 0:
-            raise InputError("HumanBody.margin_mm must exceed 1.25 × the largest blend radius")
+            blend[j] = (a, b, *jw[joint], kk, 1.0 / rho**2, rho, 0.385 * kk / rho)
+        geo = np.array([1.0, self.body.margin_mm - 2.5 * st["kmax"], self.body.margin_mm, self.body.min_step_mm])
+        if geo[K.G_CAP] < 10.0:
+            raise InputError("HumanBody.margin_mm must exceed 2.5 × the largest blend radius + 10 mm")
         for a in (prim, blend, geo):
             a.setflags(write=False)
         self._cache.update(prim=prim, blend=blend, geo=geo)
@@ -490,7 +499,7 @@ class BodyPose:
     # --- geometry --------------------------------------------------------------------------------
     def implicit(self, points) -> np.ndarray:
         """F (n,) [mm] at world points (negative inside; a lower bound of the distance outside)."""
-        return K.field_many(self.prim, self.blend, _points(points, "points"))[0]
+        return K.field_many(self.prim, self.blend, _points(points, "points"))
 
     def part_distances(self, points) -> np.ndarray:
         """(n, n_parts) the parts' distance bounds d_i at world points."""
@@ -500,8 +509,13 @@ class BodyPose:
         return K.normals_many(self.prim, self.blend, _points(points, "points"))
 
     def material_points(self, points):
-        """(material (n, 3) [mm, rest frame], part a (n,), part b (n,), weight of a (n,)) of surface points."""
+        """(material (n, 3) [mm, rest frame], dominant part (n,), its weight (n,)) of surface points (weight 1:
+        the point is rigidly attached to that part's bone; less in a joint's blend zone)."""
         return K.material_many(self.prim, self.blend, _points(points, "points"))
+
+    def part_weights(self, points):
+        """(F (n,), weights (n, n_parts)) of the parts in the skin at world points (see body_kernels)."""
+        return K.weights_many(self.prim, self.blend, _points(points, "points"))
 
     def intersect(self, origins, directions, tmin: float = 0.0, tmax: float = 1e9, any_hit: bool = False):
         """Ray casting: (t (n,) [mm], hit (n,)); t exact to 1e-7 mm (not refined with ``any_hit``)."""

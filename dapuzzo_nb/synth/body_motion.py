@@ -76,18 +76,38 @@ def motion(name: str) -> Motion:
 
 WALK_CYCLE_S = 1.1
 WALK_SPEED_MM_S = 1100.0
+WALK_PHASE0 = 0.1  # gait phase of the right leg at frame 0
+TOE_OFF = 0.62
+SUPPORT_RAMP = 0.2  # the phases over which a foot takes over / hands over the body
+#: sagittal gait curves [deg] at gait-cycle phases (0 = heel strike, toe-off at 0.62), after normal gait data
+#: (Winter): hip flexion, knee flexion, ankle dorsiflexion; joined by periodic cubic splines
+GAIT_KEYS = {
+    "hip": ((0.0, 25.0), (0.15, 18.0), (0.3, 2.0), (0.5, -10.0), (0.6, -4.0), (0.75, 20.0), (0.87, 27.0)),
+    "knee": ((0.0, 3.0), (0.13, 17.0), (0.3, 7.0), (0.42, 6.0), (0.5, 16.0), (0.6, 40.0), (0.72, 62.0), (0.85, 32.0),
+             (0.95, 5.0)),
+    "ankle": ((0.0, 0.0), (0.08, -6.0), (0.3, 6.0), (0.45, 9.0), (0.52, 4.0), (0.62, -16.0), (0.72, -4.0), (0.9, 1.0)),
+}
+_GAIT = {}
+
+
+def gait_curve(name: str, phase: float) -> float:
+    """The periodic gait curve ``name`` (hip, knee, ankle) [deg] at a gait-cycle phase."""
+    if name not in _GAIT:
+        from scipy.interpolate import CubicSpline
+
+        k = np.array(GAIT_KEYS[name] + ((1.0, GAIT_KEYS[name][0][1]),))
+        _GAIT[name] = CubicSpline(k[:, 0], k[:, 1], bc_type="periodic")
+    return float(_GAIT[name](phase % 1.0))
 
 
 def walking_rotations(t: float, frame_rate_hz: float = 25.0) -> tuple[dict, float, float, float]:
     """(bone rotations, root yaw [rad], vertical bounce [mm], lateral sway [mm]) of the walk at frame t."""
     tau = float(t) / frame_rate_hz
-    ph_r = tau / WALK_CYCLE_S + 0.1
+    ph_r = tau / WALK_CYCLE_S + WALK_PHASE0
     rot = {}
     for s, side in SIDES:
         ph = ph_r if s == "r" else ph_r + 0.5
-        hip = 10.0 + 20.0 * math.cos(2 * math.pi * (ph - 0.92))
-        knee = 5.0 + 15.0 * _vm(ph, 0.15, 20.0) + 60.0 * _vm(ph, 0.72, 9.0)
-        ankle = -5.0 * _vm(ph, 0.05, 40.0) + 10.0 * _vm(ph, 0.4, 8.0) - 18.0 * _vm(ph, 0.62, 25.0)
+        hip, knee, ankle = (gait_curve(n, ph) for n in ("hip", "knee", "ankle"))
         rot[f"thigh_{s}"] = limb(D(hip), D(2.0), 0.0, side)
         rot[f"shin_{s}"] = rotation("x", D(knee))
         rot[f"foot_{s}"] = rotation("x", -D(ankle))
@@ -103,7 +123,7 @@ def walking_rotations(t: float, frame_rate_hz: float = 25.0) -> tuple[dict, floa
     rot["chest"] = trunk(D(1.0), 0.0, D(4.0) * c)
     rot["neck"] = trunk(D(-2.0), 0.0, -D(1.0) * c)
     rot["head"] = trunk(D(-1.0), 0.0, 0.0)
-    bounce = -18.0 * math.cos(4 * math.pi * ph_r)
+    bounce = 0.0  # the floor contact below makes the vertical motion
     sway = -20.0 * math.sin(2 * math.pi * ph_r)
     return rot, pelvis_yaw, bounce, sway
 
@@ -128,16 +148,69 @@ def _sole_points(body: HumanBody) -> tuple[np.ndarray, np.ndarray]:
     return body._cache[key]
 
 
+def support_weights(t: float, frame_rate_hz: float = 25.0) -> dict[str, float]:
+    """How much each foot carries the body at frame t: 1 in single stance, 0 in swing, handed over smoothly
+    (smoothstep) around double support (phase 0…0.2 of the leading, 0.42…0.62 of the trailing leg)."""
+    ph = (float(t) / frame_rate_hz / WALK_CYCLE_S + WALK_PHASE0) % 1.0
+    out = {}
+    for s, p in (("r", ph), ("l", (ph + 0.5) % 1.0)):
+        if p < SUPPORT_RAMP:
+            u = p / SUPPORT_RAMP
+        elif p < TOE_OFF - SUPPORT_RAMP:
+            u = 1.0
+        elif p < TOE_OFF:
+            u = (TOE_OFF - p) / SUPPORT_RAMP
+        else:
+            u = 0.0
+        out[s] = u * u * (3.0 - 2.0 * u)
+    return out
+
+
+def _foot_low(body: HumanBody, pose: BodyPose, side: str) -> float:
+    pts, parts = _sole_points(body)
+    k = body.part_names.index(f"foot_{side}")
+    return float(pose.to_world(pts[parts == k], parts[parts == k])[:, 2].min())
+
+
+def _lift(body, rot, R, root, side, floor_z_mm):
+    """Fold the leg on ``side`` (hip flexion δ, knee flexion 2δ, ankle −δ: the foot keeps its orientation and
+    rises in every gait phase) just enough that the foot clears the floor (bisection on δ in 0…30°)."""
+    names = (f"thigh_{side}", f"shin_{side}", f"foot_{side}")
+    base = [rot[n] for n in names]
+    lo, hi = 0.0, D(30.0)
+
+    def fold(d):
+        for n, b, r in zip(names, base, (rotation("x", -d), rotation("x", 2 * d), rotation("x", -d))):
+            rot[n] = b @ r
+
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        fold(mid)
+        if _foot_low(body, body.pose(rot, R, root), side) < floor_z_mm - 1e-6:
+            lo = mid
+        else:
+            hi = mid
+    fold(hi)
+
+
 def walking_pose(body: HumanBody, t: float, floor_z_mm: float = -880.0, frame_rate_hz: float = 25.0) -> BodyPose:
+    """The walk at frame t. The body is as high as the supporting feet need to rest on the floor (the largest
+    need, each foot's need lowered by (1 − weight) · 30 mm, :func:`support_weights`: continuous in t); a foot
+    that would still dip below the floor folds its leg just enough to clear it (:func:`_lift`)."""
     rot, yaw, bounce, sway = walking_rotations(t, frame_rate_hz)
     x = -1300.0 + WALK_SPEED_MM_S * float(t) / frame_rate_hz
     R = rotation("z", D(90.0) + yaw)
-    rest_root = body.joints["pelvis"][1]
-    pose = body.pose(rot, R, (x, sway, rest_root[2] + floor_z_mm + bounce))
-    # keep the lower foot on the floor: shift the whole body vertically (the sole points are rigid)
-    pts, parts = _sole_points(body)
-    low = float(pose.to_world(pts, parts)[:, 2].min())
-    return body.pose(rot, R, (x, sway, rest_root[2] + floor_z_mm + bounce + (floor_z_mm - low)))
+    z0 = body.joints["pelvis"][1][2] + floor_z_mm + bounce
+    pose = body.pose(rot, R, (x, sway, z0))
+    w = support_weights(t, frame_rate_hz)
+    z = z0 + max((floor_z_mm - _foot_low(body, pose, s)) - (1.0 - w[s]) * 30.0 for s in ("r", "l"))
+    pose = body.pose(rot, R, (x, sway, z))
+    for side in ("r", "l"):
+        if _foot_low(body, pose, side) >= floor_z_mm - 1e-6:
+            continue
+        _lift(body, rot, R, (x, sway, z), side, floor_z_mm)
+        pose = body.pose(rot, R, (x, sway, z))
+    return pose
 
 
 # --- pitch --------------------------------------------------------------------------------------

@@ -173,8 +173,8 @@ def part_albedo(prim, base, comps, perm, spots, i, mx, my, mz):
 
 
 @njit(cache=True, nogil=True)
-def point_candidates(prim, blend, geo, x, y, z, reach, cand, bl, flag):
-    """Parts that can matter within ``reach`` of X (others are ≥ the margin away from every such point)."""
+def point_candidates(prim, geo, x, y, z, reach, cand, flag):
+    """Parts that can matter within ``reach`` of X (the others are ≥ the margin away from every such point)."""
     ncand = 0
     for i in range(prim.shape[0]):
         dx = x - prim[i, K.P_BC]
@@ -186,25 +186,20 @@ def point_candidates(prim, blend, geo, x, y, z, reach, cand, bl, flag):
             flag[i] = 1
             cand[ncand] = i
             ncand += 1
-    nbl = 0
-    for j in range(blend.shape[0]):
-        if flag[int(blend[j, K.B_I])] == 1 and flag[int(blend[j, K.B_J])] == 1:
-            bl[nbl] = j
-            nbl += 1
-    return ncand, nbl
+    return ncand
 
 
 @njit(cache=True, nogil=True)
-def occlusion(prim, blend, geo, cand, bl, flag, dv, x, y, z, nx, ny, nz, strength, scale):
+def occlusion(prim, blend, geo, cand, flag, dv, x, y, z, nx, ny, nz, strength, scale):
     """1 − strength · Σ w_k max(0, δ_k − F(X + δ_k n)) / δ_k for δ = (10, 25, 50, 100) mm · scale."""
     if strength <= 0.0:
         return 1.0
-    nc, nb = point_candidates(prim, blend, geo, x, y, z, 100.0 * scale, cand, bl, flag)
+    nc = point_candidates(prim, geo, x, y, z, 100.0 * scale, cand, flag)
     occ = 0.0
     for k in range(4):
         d = (10.0, 25.0, 50.0, 100.0)[k] * scale
         w = (0.4, 0.3, 0.2, 0.1)[k]
-        f, _, _, _ = K.field(prim, blend, cand, nc, bl, nb, dv, x + d * nx, y + d * ny, z + d * nz)
+        f = K.field(prim, blend, cand, nc, flag, dv, x + d * nx, y + d * ny, z + d * nz)
         if f < d:
             occ += w * (d - f) / d
     a = 1.0 - strength * occ
@@ -247,18 +242,19 @@ def background_radiance(room, wall, floor, q, lab, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def body_radiance(prim, blend, geo, base, comps, perm, spots, q, cand, ncand, bl, nbl, flag, dv, x, y, z):
-    nx, ny, nz = K.gradient(prim, blend, cand, ncand, bl, nbl, dv, x, y, z)
-    _, kind, idx, h = K.field(prim, blend, cand, ncand, bl, nbl, dv, x, y, z)
-    mx, my, mz, pa, pb, wa = K.material(prim, blend, kind, idx, h, x, y, z)
-    alb = part_albedo(prim, base, comps, perm, spots, pa, mx, my, mz)
-    if pb != pa:
-        alb = wa * alb + (1.0 - wa) * part_albedo(prim, base, comps, perm, spots, pb, mx, my, mz)
+def body_radiance(prim, blend, geo, base, comps, perm, spots, q, cand, ncand, flag, dv, w, x, y, z):
+    nx, ny, nz = K.gradient(prim, blend, cand, ncand, flag, dv, x, y, z)
+    K.field_weights(prim, blend, cand, ncand, flag, dv, w, x, y, z)
+    mx, my, mz, _, _ = K.material(prim, w, x, y, z)
+    alb = 0.0
+    for i in range(prim.shape[0]):
+        if w[i] > 0.0:
+            alb += w[i] * part_albedo(prim, base, comps, perm, spots, i, mx, my, mz)
     cl = nx * q[Q_LX] + ny * q[Q_LY] + nz * q[Q_LZ]
     if cl < 0.0:
         cl = 0.0
-    # the occlusion needs its own candidates: scratch arrays beyond the ray's
-    ao = occlusion(prim, blend, geo, cand[32:], bl[32:], flag, dv, x, y, z, nx, ny, nz, q[Q_AO], q[Q_AOS])
+    # the occlusion has its own candidates (scratch beyond the ray's; it overwrites flag, used no more here)
+    ao = occlusion(prim, blend, geo, cand[32:], flag, dv, x, y, z, nx, ny, nz, q[Q_AO], q[Q_AOS])
     return alb * (q[Q_A0] + (1.0 - q[Q_A0]) * cl) * ao
 
 
@@ -272,16 +268,16 @@ def _render_kernel(
     Z0 = cam[CK.P_X0 + 2]
     for i in prange(h):
         cand = np.empty(K.MAX_PRIMS, dtype=np.int64)
-        bl = np.empty(K.MAX_PRIMS, dtype=np.int64)
         flag = np.empty(K.MAX_PRIMS, dtype=np.int64)
         dv = np.empty(K.MAX_PRIMS)
+        wt = np.empty(K.MAX_PRIMS)
         rec_t = np.empty(256)
         rec_r = np.empty(256)
         for j in range(w):
             dx, dy, dz = CK.pixel_to_ray_point(cam, float(j), float(i), 1e-9)
             tbg, lbg = background_hit(room, X0, Y0, Z0, dx, dy, dz)
-            t, nc, nb, nrec = K.cast_record(
-                prim, blend, geo, cand, bl, flag, dv, X0, Y0, Z0, dx, dy, dz, 0.0, tbg, 1e-7, rec_t, rec_r
+            t, nc, nrec = K.cast_record(
+                prim, blend, geo, cand, flag, dv, X0, Y0, Z0, dx, dy, dz, 0.0, tbg, 1e-7, rec_t, rec_r
             )
             for k in range(3):
                 mat[i, j, k] = np.nan
@@ -291,9 +287,9 @@ def _render_kernel(
                 x = X0 + t * dx
                 y = Y0 + t * dy
                 z = Z0 + t * dz
-                _, kind, idx, hh = K.field(prim, blend, cand, nc, bl, nb, dv, x, y, z)
-                mx, my, mz, pa, pb, wa = K.material(prim, blend, kind, idx, hh, x, y, z)
-                nx, ny, nz = K.gradient(prim, blend, cand, nc, bl, nb, dv, x, y, z)
+                K.field_weights(prim, blend, cand, nc, flag, dv, wt, x, y, z)
+                mx, my, mz, best, wb = K.material(prim, wt, x, y, z)
+                nx, ny, nz = K.gradient(prim, blend, cand, nc, flag, dv, x, y, z)
                 xyz[i, j, 0] = x
                 xyz[i, j, 1] = y
                 xyz[i, j, 2] = z
@@ -303,8 +299,8 @@ def _render_kernel(
                 nrm[i, j, 0] = nx
                 nrm[i, j, 1] = ny
                 nrm[i, j, 2] = nz
-                lab[i, j] = LABEL_BODY + (pa if wa >= 0.5 else pb)
-                bmask[i, j] = kind == K.KIND_BLEND
+                lab[i, j] = LABEL_BODY + best
+                bmask[i, j] = wb < 1.0
             elif lbg != LABEL_NONE:
                 xyz[i, j, 0] = X0 + tbg * dx
                 xyz[i, j, 1] = Y0 + tbg * dy
@@ -322,27 +318,8 @@ def _render_kernel(
                     ex, ey, ez = CK.pixel_to_ray_point(cam, u, v, 1e-6)
                     tb, lb = background_hit(room, X0, Y0, Z0, ex, ey, ez)
                     eps = np.sqrt((ex - dx) ** 2 + (ey - dy) ** 2 + (ez - dz) ** 2)
-                    ts, nc, nb = K.cast_guided(
-                        prim,
-                        blend,
-                        geo,
-                        cand,
-                        bl,
-                        flag,
-                        dv,
-                        X0,
-                        Y0,
-                        Z0,
-                        ex,
-                        ey,
-                        ez,
-                        0.0,
-                        tb,
-                        1e-4,
-                        rec_t,
-                        rec_r,
-                        nrec,
-                        eps,
+                    ts, ncs = K.cast_guided(
+                        prim, blend, geo, cand, flag, dv, X0, Y0, Z0, ex, ey, ez, 0.0, tb, 1e-4, rec_t, rec_r, nrec, eps
                     )
                     if ts >= 0.0:
                         acc += body_radiance(
@@ -355,11 +332,10 @@ def _render_kernel(
                             spots,
                             q,
                             cand,
-                            nc,
-                            bl,
-                            nb,
+                            ncs,
                             flag,
                             dv,
+                            wt,
                             X0 + ts * ex,
                             Y0 + ts * ey,
                             Z0 + ts * ez,

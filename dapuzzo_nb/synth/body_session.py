@@ -21,7 +21,6 @@ import numpy as np
 from dapuzzo_nb.camera import Camera, write_calibration
 from dapuzzo_nb.errors import InputError
 
-from . import body_kernels as K
 from . import rigs
 from .body import MATERIALS, BodyPose, HumanBody
 from .body_appearance import Room
@@ -57,9 +56,9 @@ def sample_material_points(body: HumanBody, poses, n: int, seed: int = 0):
         s = np.sqrt(r1)
         p = (1 - s)[:, None] * tri[k, 0] + (s * (1 - r2))[:, None] * tri[k, 1] + (s * r2)[:, None] * tri[k, 2]
         p = rest.project_to_surface(p)
-        _, kind, idx, _ = K.field_many(rest.prim, rest.blend, p)
-        ok = (kind == K.KIND_PART) & (np.abs(rest.implicit(p)) < 1e-6)
-        p, part = p[ok], idx[ok]
+        _, part, wd = rest.material_points(p)
+        ok = (wd == 1.0) & (np.abs(rest.implicit(p)) < 1e-6)
+        p, part = p[ok], part[ok]
         for pose in poses:
             if not len(p):
                 break
@@ -74,17 +73,14 @@ def sample_material_points(body: HumanBody, poses, n: int, seed: int = 0):
 
 
 def _rigid_state(pose: BodyPose, material_mm, parts) -> np.ndarray:
-    """Per point at this pose: 1 on the skin (exactly: only its own part gives F = 0), 0 buried inside another
-    part, −1 in a blend zone of its own part (not rigidly attached)."""
+    """Per point at this pose: 1 on the skin (exactly: its own part alone gives F = 0 there), 0 buried inside
+    another part, −1 in a blend zone of its own part (not rigidly attached to its bone there)."""
     X = pose.to_world(material_mm, parts)
-    f, kind, idx, _ = K.field_many(pose.prim, pose.blend, X)
-    isb = kind == K.KIND_BLEND
-    j = np.where(isb, idx, 0)
-    bl = pose.blend
-    own_blend = isb & ((bl[j, K.B_I].astype(int) == parts) | (bl[j, K.B_J].astype(int) == parts))
-    state = np.where(f < -1e-6, 0, 1)
-    state[own_blend] = -1
-    state[(state == 1) & ~((kind == K.KIND_PART) & (idx == parts))] = -1
+    f, w = pose.part_weights(X)
+    own = w[np.arange(len(parts)), parts]
+    state = np.full(len(parts), -1)
+    state[(own == 1.0) & (np.abs(f) < 1e-6)] = 1
+    state[(own == 0.0) & (f < -1e-6)] = 0
     return state
 
 
