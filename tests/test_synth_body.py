@@ -291,8 +291,9 @@ def test_visibility_agrees_with_ray_casting(body, triplet):
         hid = st["on_surface"] & (c["cos"] > 0.3) & cam.in_image(c["uv"], 1) & ~vis
         assert hid.sum() > 20
         ph = np.rint(c["uv"][hid]).astype(int)
-        d_seen = cam.depth(tr["xyz_mm"][ph[:, 1], ph[:, 0]])
-        assert np.mean(d_seen < cam.depth(X[hid]) - 20) > 0.97
+        depth = cam.depth(tr["xyz_mm"].reshape(-1, 3)).reshape(tr["label"].shape)
+        near = np.min([depth[ph[:, 1] + i, ph[:, 0] + j] for i in (-1, 0, 1) for j in (-1, 0, 1)], axis=0)
+        assert np.mean(near < cam.depth(X[hid]) - 20) > 0.97  # within a pixel
 
 
 def test_bad_settings_are_refused():

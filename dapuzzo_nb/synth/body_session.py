@@ -84,13 +84,16 @@ def _rigid_state(pose: BodyPose, material_mm, parts) -> np.ndarray:
     return state
 
 
-def point_truth(pose: BodyPose, material_mm, parts, cameras) -> dict:
+def point_truth(pose: BodyPose, material_mm, parts, cameras, room: Room | None = None) -> dict:
     """True state of material points at one pose: X (n, 3) [mm], on_surface (n,), and per camera
     u, v [px] (projection, NaN behind the camera), cos (of the angle between normal and line of sight) and
-    visible (on the skin, facing the camera, inside its image, the line of sight free of the body)."""
+    visible (on the skin and in the room — above its floor, before its wall —, facing the camera, inside its
+    image, the line of sight free of the body)."""
     X = pose.to_world(material_mm, parts)
     state = _rigid_state(pose, material_mm, parts)
     on = state == 1
+    if room is not None:
+        on &= (X[:, 2] > room.floor_z_mm) & (X[:, 1] < room.wall_y_mm)
     nrm = pose.normals(X)
     out = {"X": X, "on_surface": on, "cameras": {}}
     for cam in cameras:
@@ -254,7 +257,7 @@ def write_body_session(
         for name, p in pose.joint_positions().items():
             joint_rows.append(f"{f},{f / m.frame_rate_hz:.6f},{name},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}")
         _write_text(truth / "joints.csv", "frame,time_s,joint,X,Y,Z\n" + "\n".join(joint_rows) + "\n")
-        track_parts.append(_track_frame(f, point_truth(pose, mat_pts, parts, cams), parts, cams))
+        track_parts.append(_track_frame(f, point_truth(pose, mat_pts, parts, cams, room), parts, cams))
         _write_tracks(truth / TRACKS_FILE, track_parts, meta)
     return out
 
@@ -277,8 +280,8 @@ def _settings_json(meta, settings, room, frames, cams, interlaced, truth_points)
             "(read with read_body_truth)",
             "joints": "truth/joints.csv: frame, time_s, joint, X, Y, Z [mm] (world)",
             "points": "truth/points.csv: point_id, part, part_name, material, x_mm, y_mm, z_mm (rest frame)",
-            "tracks": "truth/tracks.parquet: point_id, frame, X, Y, Z [mm], part, on_surface, and per camera "
-            "u_<cam>, v_<cam> [px], cos_<cam>, visible_<cam>",
+            "tracks": "truth/tracks.parquet: point_id, frame, X, Y, Z [mm] (float64), part, on_surface, and per "
+            "camera u_<cam>, v_<cam> [px], cos_<cam> (float32), visible_<cam>",
         },
     }
 
@@ -290,7 +293,7 @@ def _write_points_csv(path: Path, body: HumanBody, mat_pts, parts) -> None:
         part = body.parts[k]
         s = (p - np.asarray(part.split_point_mm)) @ np.asarray(part.split_normal) / np.linalg.norm(part.split_normal)
         mat = MATERIALS[part.materials[0] if s < 0 else part.materials[1]]
-        lines.append(f"{i},{k},{names[k]},{mat},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}")
+        lines.append(f"{i},{k},{names[k]},{mat},{p[0]:.9f},{p[1]:.9f},{p[2]:.9f}")
     _write_text(path, "\n".join(lines) + "\n")
 
 
@@ -307,9 +310,9 @@ def _track_frame(frame: int, pt: dict, parts, cams) -> dict:
     }
     for cam in cams:
         c = pt["cameras"][cam.name]
-        cols[f"u_{cam.name}"] = c["uv"][:, 0]
-        cols[f"v_{cam.name}"] = c["uv"][:, 1]
-        cols[f"cos_{cam.name}"] = c["cos"]
+        cols[f"u_{cam.name}"] = c["uv"][:, 0].astype(np.float32)
+        cols[f"v_{cam.name}"] = c["uv"][:, 1].astype(np.float32)
+        cols[f"cos_{cam.name}"] = c["cos"].astype(np.float32)
         cols[f"visible_{cam.name}"] = c["visible"]
     return cols
 
@@ -321,7 +324,7 @@ def _write_tracks(path: Path, frames: list, meta: dict) -> None:
     cols = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
     table = pa.table(cols).replace_schema_metadata({b"dapuzzo_nb": json.dumps({**meta, "units": "mm"}).encode()})
     tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
+    pq.write_table(table, tmp, compression="zstd")
     os.replace(tmp, path)
 
 
