@@ -3,8 +3,8 @@
 A skeleton of 17 bones (pelvis, abdomen, chest, neck, head; upper arm, forearm, hand, thigh, shin and
 foot on each side) carries 18 parts: round cones (two spheres and their tangent cone), linearly scaled
 to elliptic sections for the torso, head, hands and feet (plus a nose). The skin is the implicit surface
-of :mod:`dapuzzo_nb.synth.body_kernels`: a hard union of the parts with a smooth union at each joint
-(fading to the hard union at a distance ρ from the joint), closed and smooth.
+of :mod:`dapuzzo_nb.synth.body_kernels`: the parts folded along the skeleton with a smooth union at each
+joint (fading to a hard union at a distance ρ from the joint), closed and smooth (C¹) at the joints.
 
 Frames: the *rest frame* (material coordinates) has the floor at z = 0, the body standing at x = y = 0,
 facing −Y, Z up; the person's right side is at −X. A pose gives every bone a rotation relative to its

@@ -4,10 +4,11 @@ Time ``t`` is in frames (fields of an interlaced frame are half a frame apart); 
 function of t, so any instant can be rendered. Angles below in degrees (converted to rad in code).
 
 - ``walking``: a person walking along +X, parallel to the cameras (on the −Y side), 1.1 s gait cycle
-  (27.5 frames at 25 Hz: 55 frames = two cycles), 1.1 m/s; sagittal hip / knee / ankle curves shaped after
-  normal gait (hip +30…−10°, knee ≤ 65° in swing, ankle −15…+10°), arm swing opposite to the legs
-  (±18° at the shoulder, elbow 15…30°), pelvis rotation ±5° with trunk counter-rotation, vertical
-  bounce 2 × 18 mm and lateral sway ±20 mm per cycle. The pelvis height keeps the lower foot on the floor.
+  (27.5 frames at 25 Hz: 55 frames = two cycles), 1.1 m/s; sagittal hip / knee / ankle curves through
+  normal-gait keypoints (:data:`GAIT_KEYS`: hip +27…−10°, knee ≤ 62° in swing, ankle −16…+10°), arm swing
+  opposite to the legs (±18° at the shoulder, elbow 15…30°), pelvis rotation ±5° with trunk
+  counter-rotation, lateral sway ±20 mm. The body's height keeps the supporting feet on the floor and no
+  foot dips below it (:func:`walking_pose`); that makes the vertical motion (≈ 30 mm).
 - ``pitch``: a person facing the cameras throws: set position (hands together at the chest), wind-up
   (body turned 40° away, the right arm cocked), release and follow-through (the trunk bends forward and
   turns 40° the other way, the right arm swings across the body to the left hip), recovery. Keyframes
@@ -83,8 +84,17 @@ SUPPORT_RAMP = 0.2  # the phases over which a foot takes over / hands over the b
 #: (Winter): hip flexion, knee flexion, ankle dorsiflexion; joined by periodic cubic splines
 GAIT_KEYS = {
     "hip": ((0.0, 25.0), (0.15, 18.0), (0.3, 2.0), (0.5, -10.0), (0.6, -4.0), (0.75, 20.0), (0.87, 27.0)),
-    "knee": ((0.0, 3.0), (0.13, 17.0), (0.3, 7.0), (0.42, 6.0), (0.5, 16.0), (0.6, 40.0), (0.72, 62.0), (0.85, 32.0),
-             (0.95, 5.0)),
+    "knee": (
+        (0.0, 3.0),
+        (0.13, 17.0),
+        (0.3, 7.0),
+        (0.42, 6.0),
+        (0.5, 16.0),
+        (0.6, 40.0),
+        (0.72, 62.0),
+        (0.85, 32.0),
+        (0.95, 5.0),
+    ),
     "ankle": ((0.0, 0.0), (0.08, -6.0), (0.3, 6.0), (0.45, 9.0), (0.52, 4.0), (0.62, -16.0), (0.72, -4.0), (0.9, 1.0)),
 }
 _GAIT = {}
@@ -101,7 +111,8 @@ def gait_curve(name: str, phase: float) -> float:
 
 
 def walking_rotations(t: float, frame_rate_hz: float = 25.0) -> tuple[dict, float, float, float]:
-    """(bone rotations, root yaw [rad], vertical bounce [mm], lateral sway [mm]) of the walk at frame t."""
+    """(bone rotations, root yaw [rad], vertical offset [mm] (0: the floor contact sets it), lateral sway [mm])
+    of the walk at frame t."""
     tau = float(t) / frame_rate_hz
     ph_r = tau / WALK_CYCLE_S + WALK_PHASE0
     rot = {}
