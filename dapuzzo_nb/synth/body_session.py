@@ -121,18 +121,19 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _save_pixel_truth(path: Path, truth: dict) -> None:
+def _save_pixel_truth(path: Path, truth: dict, camera: Camera) -> None:
     body = truth["body"]
     idx = np.flatnonzero(body.ravel()).astype(np.int32)
+    dist = np.linalg.norm(truth["xyz_mm"].reshape(-1, 3)[idx] - camera.projection_centre_mm, axis=1)
     tmp = path.with_name(path.stem + ".tmp.npz")
     np.savez_compressed(
         tmp,
         label=truth["label"],
         blend=truth["blend"],
         body_index=idx,
-        body_xyz_mm=truth["xyz_mm"].reshape(-1, 3)[idx].astype(np.float32),
+        body_range_mm=dist.astype(np.float32),
         body_material_mm=truth["material_mm"].reshape(-1, 3)[idx].astype(np.float32),
-        body_normal=truth["normal"].reshape(-1, 3)[idx].astype(np.float32),
+        body_normal=truth["normal"].reshape(-1, 3)[idx].astype(np.float16),
     )
     os.replace(tmp, path)
 
@@ -253,7 +254,7 @@ def write_body_session(
             views = render_body(cams, pose, settings, room, seed, f)
         for cam, (img, tr) in zip(cams, views):
             _save_png(out / "images" / cam.name / f"{f:06d}.png", img)
-            _save_pixel_truth(truth / cam.name / f"{f:06d}.npz", tr)
+            _save_pixel_truth(truth / cam.name / f"{f:06d}.npz", tr, cam)
         for name, p in pose.joint_positions().items():
             joint_rows.append(f"{f},{f / m.frame_rate_hz:.6f},{name},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}")
         _write_text(truth / "joints.csv", "frame,time_s,joint,X,Y,Z\n" + "\n".join(joint_rows) + "\n")
@@ -276,8 +277,8 @@ def _settings_json(meta, settings, room, frames, cams, interlaced, truth_points)
         "materials": list(MATERIALS),
         "files": {
             "pixels": "truth/<camera>/<frame:06d>.npz: label (h, w) uint8, blend (h, w) bool, body_index (n,) int32 "
-            "flat pixel indices on the body, body_xyz_mm / body_material_mm / body_normal (n, 3) float32 "
-            "(read with read_body_truth)",
+            "flat pixel indices on the body, body_range_mm (n,) float32 distance from the projection centre along "
+            "the pixel's ray, body_material_mm (n, 3) float32, body_normal (n, 3) float16 (read with read_body_truth)",
             "joints": "truth/joints.csv: frame, time_s, joint, X, Y, Z [mm] (world)",
             "points": "truth/points.csv: point_id, part, part_name, material, x_mm, y_mm, z_mm (rest frame)",
             "tracks": "truth/tracks.parquet: point_id, frame, X, Y, Z [mm] (float64), part, on_surface, and per "
@@ -347,20 +348,24 @@ def read_body_truth(session_dir, camera: str, frame: int = 0) -> dict:
     try:
         z = np.load(p)
         label, blend, idx = z["label"], z["blend"], z["body_index"]
-        bx, bm, bn = z["body_xyz_mm"], z["body_material_mm"], z["body_normal"]
+        rng_mm, bm, bn = z["body_range_mm"], z["body_material_mm"], z["body_normal"]
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"{p}: not a body truth file ({exc})") from None
+    cams = {c.name: c for c in read_calibration(s / "calibration.toml")}
+    if camera not in cams:
+        raise InputError(f"{s / 'calibration.toml'}: no camera {camera!r}")
+    cam = cams[camera]
     h, w = label.shape
     out = {"label": label, "blend": blend, "body": label >= LABEL_BODY}
+    vv, uu = np.divmod(idx.astype(np.int64), w)
+    ray = cam.rays(np.column_stack([uu, vv]).astype(float), tol_px=1e-9) if len(idx) else np.zeros((0, 3))
+    bx = cam.projection_centre_mm + rng_mm.astype(np.float64)[:, None] * ray
     for key, vals in (("xyz_mm", bx), ("material_mm", bm), ("normal", bn)):
         a = np.full((h * w, 3), np.nan)
         a[idx] = vals
         out[key] = a.reshape(h, w, 3)
-    cams = {c.name: c for c in read_calibration(s / "calibration.toml")}
-    if camera not in cams:
-        raise InputError(f"{s / 'calibration.toml'}: no camera {camera!r}")
     room = json.loads((s / "truth" / "settings.json").read_text())["room"]
-    _background_xyz(cams[camera], out["xyz_mm"], label, room)
+    _background_xyz(cam, out["xyz_mm"], label, room)
     return out
 
 
