@@ -1,10 +1,13 @@
 """Side-by-side benchmark of least squares matching against OpenCV peers (one process, one pair).
 
-    python bench/lsm.py --json OUT.json [--size 512] [--points 20000] [--repeats 5]
+    python bench/lsm.py --json OUT.json [--texture speckle] [--size 512] [--points 20000] [--repeats 5]
 
-Same analytic speckle pair (Gaussian blobs, sub-pixel shift, optional strain, noise σ = 2 grey,
-8-bit), same template points, same approximations (truth + uniform ±0.7 px per axis, i.e. within
-1 px) for every method:
+Same pair (sub-pixel shift, optional strain and rotation, noise σ = 2 grey, 8-bit), same template points,
+same approximations (truth + uniform ±0.7 px per axis, i.e. within 1 px) for every method. Textures
+(``--texture``): ``speckle`` (analytic Gaussian blobs, σ 1.6 px, density 0.12 / px²: the pair the kernels were
+developed on), ``speckle-fine`` (σ 1.1, 0.30), ``speckle-coarse`` (σ 3.0, 0.04), ``speckle-sparse`` (σ 1.6,
+0.03), and natural images of scikit-image (``camera``, ``brick``, ``grass``, ``gravel``, ``moon``, ``astronaut``:
+band-limited by a σ = 0.7 px blur, the search image resampled from it by a quintic spline). Methods:
 - ours: dapuzzo_nb.matching.match_points, 8 parameters (affine + radiometric), 13×13, bilinear and
   B-spline (inverse compositional), and the forward Gruen formulation (bilinear); and, as a control,
   the same bilinear IC kernel with the shift only (LK's model);
@@ -33,14 +36,51 @@ from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
 SHIFT = np.array([3.37, -2.61])
 
 
-def make_pair(size: int, strain: float, noise: float, seed: int, rotation_deg: float = 0.0):
-    pat = speckle_pattern(size, seed=seed)
+SPECKLES = {
+    "speckle": dict(sigma_px=1.6, density=0.12),
+    "speckle-fine": dict(sigma_px=1.1, density=0.30),
+    "speckle-coarse": dict(sigma_px=3.0, density=0.04),
+    "speckle-sparse": dict(sigma_px=1.6, density=0.03),
+}
+NATURAL = ("camera", "brick", "grass", "gravel", "moon", "astronaut")
+TEXTURES = (*SPECKLES, *NATURAL)
+
+
+def _natural_pair(name, size, A, t):
+    """A natural image of scikit-image (grey, band-limited by a 0.7 px blur, scaled to 40 grey of std around 128)
+    and its warp by u_s = A u_t + t resampled with a quintic spline."""
+    import skimage.data
+    from scipy import ndimage
+    from skimage.color import rgb2gray
+
+    img = getattr(skimage.data, name)()
+    img = rgb2gray(img) if img.ndim == 3 else img.astype(np.float64)
+    img = ndimage.gaussian_filter(np.asarray(img, np.float64), 0.7)
+    img = 128.0 + 40.0 * (img - img.mean()) / img.std()
+    h, w = img.shape
+    if min(h, w) < size:
+        raise SystemExit(f"--texture {name}: image {w}x{h} smaller than --size {size}")
+    img = img[:size, :size]
+    coef = ndimage.spline_filter(img, order=5, mode="mirror")
+    vv, uu = np.mgrid[0:size, 0:size].astype(np.float64)
+    Ai = np.linalg.inv(A)
+    pu = Ai[0, 0] * (uu - t[0]) + Ai[0, 1] * (vv - t[1])
+    pv = Ai[1, 0] * (uu - t[0]) + Ai[1, 1] * (vv - t[1])
+    S = ndimage.map_coordinates(coef, [pv, pu], order=5, mode="mirror", prefilter=False)
+    return img, S
+
+
+def make_pair(size: int, strain: float, noise: float, seed: int, rotation_deg: float = 0.0, texture="speckle"):
     ang = np.deg2rad(rotation_deg)
     R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
     A = R @ np.diag([1.0 + strain, 1.0])
     t = SHIFT + (np.eye(2) - A) @ np.array([size / 2, size / 2])
-    T = pat.render((size, size))
-    S = pat.render((size, size), warp_from_search(A, t))
+    if texture in SPECKLES:
+        pat = speckle_pattern(size, seed=seed, **SPECKLES[texture])
+        T = pat.render((size, size))
+        S = pat.render((size, size), warp_from_search(A, t))
+    else:
+        T, S = _natural_pair(texture, size, A, t)
     rng = np.random.default_rng(seed + 1)
     T8 = np.clip(np.rint(T + rng.normal(0, noise, T.shape)), 0, 255).astype(np.uint8)
     S8 = np.clip(np.rint(S + rng.normal(0, noise, S.shape)), 0, 255).astype(np.uint8)
@@ -70,7 +110,13 @@ def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inv
     res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params), repeats)
     ok = res.accepted
     return dict(
-        points_per_s=len(tp) / t, rms_px=rms(res.points - truth, ok), accepted=float(ok.mean()), times_s=ts, n=len(tp)
+        points_per_s=len(tp) / t,
+        rms_px=rms(res.points - truth, ok),
+        accepted=float(ok.mean()),
+        times_s=ts,
+        n=len(tp),
+        error=res.points - truth,
+        ok=ok,
     )
 
 
@@ -86,12 +132,15 @@ def run_lk(T8, S8, tp, approx, truth, repeats, win):
 
     (nxt, st, _), t, ts = timed(call, repeats)
     ok = st.ravel() == 1
+    err = nxt.reshape(-1, 2).astype(np.float64) - truth
     return dict(
         points_per_s=len(tp) / t,
-        rms_px=rms(nxt.reshape(-1, 2).astype(np.float64) - truth, ok),
+        rms_px=rms(err, ok),
         accepted=float(ok.mean()),
         times_s=ts,
         n=len(tp),
+        error=err,
+        ok=ok,
     )
 
 
@@ -145,9 +194,11 @@ def main(argv=None):
     ap.add_argument("--rotation-deg", type=float, default=0.0, help="rotation of the search image [deg]")
     ap.add_argument("--noise", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--texture", default="speckle", choices=TEXTURES)
+    ap.add_argument("--no-ecc", action="store_true", help="skip the (slow) ECC peer")
     a = ap.parse_args(argv)
 
-    T8, S8, A, t = make_pair(a.size, a.strain, a.noise, a.seed, a.rotation_deg)
+    T8, S8, A, t = make_pair(a.size, a.strain, a.noise, a.seed, a.rotation_deg, a.texture)
     rng = np.random.default_rng(a.seed + 2)
     margin = 24
     tp = rng.integers(margin, a.size - margin, size=(a.points, 2)).astype(np.float64)
@@ -157,6 +208,7 @@ def main(argv=None):
     res = {}
     res["first_call_fresh_process_s"] = first_call_seconds()
     res["lsm_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear")
+    res["lsm_bilinear_8p_13_adaptive"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", adaptive=True)
     res["lsm_bspline3_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bspline3")
     res["lsm_forward_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", "forward")
     # the same IC kernel with LK's model (shift only): separates the model's cost from the resampling's
@@ -175,15 +227,24 @@ def main(argv=None):
     res["opencv_lk_13"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 13)
     res["opencv_lk_21"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 21)
     k = min(a.ecc_points, a.points)
-    res["opencv_ecc_affine_31"] = run_ecc(T8, S8, tp[:k], approx[:k], truth[:k], a.repeats)
+    if not a.no_ecc:
+        res["opencv_ecc_affine_31"] = run_ecc(T8, S8, tp[:k], approx[:k], truth[:k], a.repeats)
     ours = [m for m in res if m.startswith("lsm_")]
     peers = [m for m in res if m.startswith("opencv_")]
     ratios = {}
     for o in ours:
         for p in peers:
+            n = len(res[p]["ok"])
+            both = res[o]["ok"][:n] & res[p]["ok"]  # RMS ratio on the points both accepted
             ratios[f"{o}/{p}"] = dict(
-                speed=res[o]["points_per_s"] / res[p]["points_per_s"], rms=res[o]["rms_px"] / res[p]["rms_px"]
+                speed=res[o]["points_per_s"] / res[p]["points_per_s"],
+                rms=rms(res[o]["error"][:n], both) / rms(res[p]["error"], both),
+                common_points=int(both.sum()),
             )
+    for r in res.values():
+        if isinstance(r, dict):
+            r.pop("error", None)
+            r.pop("ok", None)
     meta = dict(
         size=a.size,
         points=a.points,
@@ -193,6 +254,7 @@ def main(argv=None):
         rotation_deg=a.rotation_deg,
         noise_grey=a.noise,
         seed=a.seed,
+        texture=a.texture,
         shift_px=SHIFT.tolist(),
         approx="truth + U(-0.7, 0.7) px per axis",
         cpu_count=os.cpu_count(),
@@ -205,11 +267,12 @@ def main(argv=None):
         json.dump(out, f, indent=2)
     print(f"first call in a fresh process (warm cache): {res['first_call_fresh_process_s']:.2f} s")
     print(f"{'method':32s} {'points/s':>12s} {'RMS px':>8s} {'accepted':>9s}")
+    print(f"texture {a.texture}, strain {a.strain}, rotation {a.rotation_deg} deg")
     for m in ours + peers:
         r = res[m]
         print(f"{m:32s} {r['points_per_s']:12.0f} {r['rms_px']:8.4f} {r['accepted']:9.3f}")
     for key, r in ratios.items():
-        print(f"{key:55s} speed x{r['speed']:.3f}  rms x{r['rms']:.3f}")
+        print(f"{key:55s} speed x{r['speed']:.3f}  rms x{r['rms']:.3f} ({r['common_points']} common points)")
     print(f"load average: {meta['load_average']}")
 
 
