@@ -135,6 +135,26 @@ def _valid_end(path) -> int:
     return pos
 
 
+def truncate_chunk_log(path, n_chunks: int) -> None:
+    """Keep only the first ``n_chunks`` complete chunks of the log at ``path`` (a resumed run drops what it wrote
+    after its last saved state)."""
+    path = Path(path)
+    end = _valid_end(path)
+    with open(path, "rb") as f:
+        header, pos = _read_header(f, path)
+        row = 8 * int(header["n_columns"])
+        kept = 0
+        while pos < end and kept < n_chunks:
+            f.seek(pos + 4)
+            (n,) = struct.unpack("<q", f.read(8))
+            pos += 12 + n * row
+            kept += 1
+    if kept < n_chunks:
+        raise InputError(f"{path}: holds {kept} complete chunks, {n_chunks} expected (partial results damaged)")
+    with open(path, "r+b") as f:
+        f.truncate(pos)
+
+
 def read_chunk_log(path) -> tuple[dict, np.ndarray]:
     """(header, rows (n, n_columns)) of every complete chunk of the log at ``path``."""
     path = Path(path)
@@ -220,4 +240,5 @@ def same_file(a, b) -> bool:
     return pa.resolve() == pb.resolve()
 
 
-__all__ = ["atomic_write", "write_text_atomic", "ChunkLog", "read_chunk_log", "OutputLock", "same_file"]
+__all__ = ["atomic_write", "write_text_atomic", "ChunkLog", "read_chunk_log", "truncate_chunk_log", "OutputLock",
+           "same_file"]

@@ -7,7 +7,7 @@ import pytest
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.synth.false_tracks import ERROR_KINDS, inject_errors, removal_scores
 from dapuzzo_nb.synth.head import DummyHead
-from dapuzzo_nb.synth.session import frame_motion
+from dapuzzo_nb.synth.head_motion import frame_motion
 from dapuzzo_nb.synth.trajectories import ArmMotion, arm_trajectories, head_trajectories
 from dapuzzo_nb.tracking import table as T
 

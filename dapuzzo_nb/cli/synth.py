@@ -25,7 +25,17 @@ def register(sub) -> None:
         "--no-projection", dest="projection", action="store_false", help="room light and the weak skin texture only"
     )
     d.add_argument("--scale", type=float, default=1.0, help="image size factor, e.g. 0.5 for 320x240 (default: 1)")
-    d.add_argument("--frames", type=int, default=1, help="number of frames (motion + mouth opening) (default: 1)")
+    d.add_argument("--frames", type=int, default=1, help="number of frames (default: 1)")
+    from dapuzzo_nb.synth.head_motion import MOTIONS
+
+    d.add_argument("--motion", default="nod", choices=MOTIONS, help="head motion of a sequence (default: %(default)s)")
+    d.add_argument(
+        "--skin",
+        default="weak",
+        choices=("weak", "tracking"),
+        help="skin texture glued to the head: 'weak' (the default look) or 'tracking' (strong enough to track "
+        "without projection, synth.render.tracking_skin)",
+    )
     d.set_defaults(func=run)
     _register_body(kinds, RIG_NAMES)
     p.set_defaults(func=_need_kind, synth_parser=p)
@@ -63,11 +73,14 @@ def _need_kind(args) -> int:
 
 
 def run(args) -> int:
+    from dapuzzo_nb.synth.render import RenderSettings, tracking_skin
     from dapuzzo_nb.synth.session import write_dummy_head_session
 
     t0 = time.perf_counter()
     out = write_dummy_head_session(
         args.out,
+        settings=tracking_skin(args.scale) if args.skin == "tracking" else RenderSettings(),
+        motion=args.motion,
         rig=args.rig,
         seed=args.seed,
         projection=args.projection,

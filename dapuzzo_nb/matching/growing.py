@@ -62,7 +62,7 @@ def _ray(cam, u, v):
 
 
 @njit(cache=True, nogil=True)
-def _depth(tcam, scam, tu, tv, su, sv):
+def ray_depth(tcam, scam, tu, tv, su, sv):
     """Distance [mm] along the template ray of the midpoint of the two rays (NaN if parallel)."""
     d1x, d1y, d1z = _ray(tcam, tu, tv)
     d2x, d2y, d2z = _ray(scam, su, sv)
@@ -82,7 +82,7 @@ def _depth(tcam, scam, tu, tv, su, sv):
 
 
 @njit(cache=True, nogil=True)
-def _epi_line(tcam, scam, tu, tv, t, epi):
+def epipolar_line_at_depth(tcam, scam, tu, tv, t, epi):
     """Local epipolar line (u, v, du, dv) in the search image at depth t [mm] along the template ray."""
     if not np.isfinite(t):
         return False
@@ -250,7 +250,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
             continue
         use_epi = False
         if ctrl.has_cam:
-            use_epi = _epi_line(im.cams[0], im.cams[j + 1], tu, tv, pdepth, epi)
+            use_epi = epipolar_line_at_depth(im.cams[0], im.cams[j + 1], tu, tv, pdepth, epi)
         c_norm = cfgs[0] if use_epi else cfgs[2]
         c_big = cfgs[1] if use_epi else cfgs[3]
         w = im.sizes[j, 0]
@@ -312,7 +312,7 @@ def node_cost(out):
 def node_depth(cams, tu, tv, out):
     for j in range(out.shape[0]):
         if out[j, C.OUT_STATUS] == 0.0:
-            return _depth(cams[0], cams[j + 1], tu, tv, out[j, C.OUT_U], out[j, C.OUT_V])
+            return ray_depth(cams[0], cams[j + 1], tu, tv, out[j, C.OUT_U], out[j, C.OUT_V])
     return np.nan
 
 
@@ -706,4 +706,13 @@ def grow(
     return view()
 
 
-__all__ = ["GrowResult", "grow", "grid_nodes", "match_node", "predict", "GrowControl"]
+__all__ = [
+    "GrowResult",
+    "grow",
+    "grid_nodes",
+    "match_node",
+    "predict",
+    "GrowControl",
+    "ray_depth",
+    "epipolar_line_at_depth",
+]

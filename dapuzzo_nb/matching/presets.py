@@ -113,7 +113,7 @@ def _epi_weight(text: str) -> float:
     return float(t[:-1] or 1.0)
 
 
-def _used_lsm(text: str) -> dict:
+def used_lsm_parameters(text: str) -> dict:
     t = str(text).strip().lower()
     if t != "all":
         raise ValueError(f"'used LSM parameters' = {text!r}: only 'all' appears in the thesis tables")
@@ -140,7 +140,7 @@ def _c1_presets() -> dict[str, DenseParams]:
             max_sigma_xy=float(p["max sigma x y"]),
             max_shift_xy=float(p["max x y [pixels]"]),
             epi_weight=_epi_weight(p["epi weight in P"]),
-            **_used_lsm(p["used LSM par."]),
+            **used_lsm_parameters(p["used LSM par."]),
         )
         out[col] = DenseParams(
             lsm=lsm,
@@ -180,7 +180,7 @@ def _lsm_presets() -> dict[str, LSMParams]:
             max_sigma_xy=float(p["max sigma x y"]),
             max_shift_xy=float(p["max x y [pixels]"]),
             epi_weight=0.0,
-            **_used_lsm(p["used LSM parameters"]),
+            **used_lsm_parameters(p["used LSM parameters"]),
         ).validated()
     return out
 

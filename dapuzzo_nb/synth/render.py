@@ -107,6 +107,15 @@ class RenderSettings:
         return asdict(self)
 
 
+def tracking_skin(scale: float = 1.0, **changes) -> RenderSettings:
+    """Render settings with a skin texture strong enough to track and match without projection (sequences: a
+    projected pattern does not move with the skin): solid plane-wave noise on the material points, 35 % contrast,
+    wavelengths 1.5-5 mm at the rigs' full size (3-10 px in the validation triplet), longer for smaller images
+    (÷ ``scale``), so that the cameras resolve it at any ``scale`` ≤ 1."""
+    f = 1.0 / min(1.0, float(scale))
+    return RenderSettings(skin_contrast=0.35, skin_wavelength_mm=(1.5 * f, 5.0 * f), skin_waves=64, **changes)
+
+
 def slide_pattern(size=(1024, 768), sigma_px: float = 1.0, contrast: float = 1.5, seed: int = 0) -> np.ndarray:
     """Random slide of the projector (section 5.4): Gaussian-filtered white noise → (h, w) float64 in (0, 1)."""
     w, h = int(size[0]), int(size[1])

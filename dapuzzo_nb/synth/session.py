@@ -3,7 +3,7 @@
 ``calibration.toml`` (the rig's true cameras), ``images/<camera>/<frame:06d>.png`` (8-bit grey),
 ``reference/cmm_profiles.csv`` (the simulated CMM reference of thesis 6.1 in its own frame) and the
 ground truth under ``truth/``. Frame 0 is the rest head (identity pose, mouth closed), the one the
-CMM measured; frames 1… add a small rigid motion and a mouth opening (:func:`frame_motion`).
+CMM measured; frames 1… follow one of the motions of :mod:`dapuzzo_nb.synth.head_motion`.
 """
 
 from __future__ import annotations
@@ -22,27 +22,8 @@ from dapuzzo_nb.errors import InputError
 from . import rigs
 from .cmm import cmm_profiles
 from .head import DummyHead
+from .head_motion import MOTIONS, frame_motion, head_at
 from .render import RenderSettings, render_views, slide_pattern
-
-
-def frame_motion(frame: int, frames: int) -> dict:
-    """Motion of frame ``frame`` of ``frames``: a nod and a turn about the head centre, a slow drift,
-    and the mouth opening and closing once over the sequence.
-
-    Returns {"rotation": 3×3 (head → object), "translation_mm": (3,), "mouth_open": 0…0.8}.
-    yaw = 3° sin(2π f/12), pitch = 1.5° sin(2π f/8), drift = (0.8 f, 0, 0.4 f) mm,
-    mouth_open = 0.4 (1 − cos(2π f/max(N, 2))); frame 0 is the rest state.
-    """
-    ph = 2 * math.pi * frame / max(int(frames), 2)
-    yaw = math.radians(3.0) * math.sin(2 * math.pi * frame / 12)
-    pitch = math.radians(1.5) * math.sin(2 * math.pi * frame / 8)
-    cz, sz = math.cos(yaw), math.sin(yaw)
-    cx, sx = math.cos(pitch), math.sin(pitch)
-    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-    R = Rz @ Rx
-    drift = np.array([0.8 * frame, 0.0, 0.4 * frame])
-    return {"rotation": R, "translation_mm": drift, "mouth_open": 0.4 * (1 - math.cos(ph))}
 
 
 def _save_png(path: Path, img: np.ndarray) -> None:
@@ -60,13 +41,16 @@ def write_dummy_head_session(
     frames: int = 1,
     head: DummyHead | None = None,
     progress: bool = False,
+    motion: str = "nod",
 ) -> Path:
     """Render the dummy head with a thesis rig and write a session folder; returns its path.
 
     rig: one of :data:`dapuzzo_nb.synth.rigs.RIG_NAMES`. seed: slide pattern, skin texture, noise
     and CMM. projection: random-pattern slide projector (thesis 5.4 / 6.1) or room light only.
-    scale: image size factor (0.5 → 320×240). frames: number of frames (motion: :func:`frame_motion`).
-    head: the rest head (default :class:`DummyHead`).
+    scale: image size factor (0.5 → 320×240). frames: number of frames; motion: one of
+    :data:`~dapuzzo_nb.synth.head_motion.MOTIONS` ("nod", "expression", "turn"). head: the rest head (default
+    :class:`DummyHead`). For tracking sequences use ``projection=False`` with a skin texture strong enough to
+    match (:func:`dapuzzo_nb.synth.render.tracking_skin`): a projected pattern does not move with the skin.
     """
     if rig not in rigs.RIG_NAMES:
         raise InputError(f"unknown rig {rig!r}; known rigs: {', '.join(rigs.RIG_NAMES)}")
@@ -78,6 +62,8 @@ def write_dummy_head_session(
         raise InputError(f"scale must be in [0.05, 4], got {scale}")
     if int(frames) != frames or frames < 1 or frames > 10000:
         raise InputError(f"frames must be an integer in 1..10000, got {frames!r}")
+    if motion not in MOTIONS:
+        raise InputError(f"motion {motion!r}: use one of {', '.join(MOTIONS)}")
     if int(seed) != seed or seed < 0:
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     frames, seed = int(frames), int(seed)
@@ -99,7 +85,14 @@ def write_dummy_head_session(
         (out / "images" / cam.name).mkdir(parents=True, exist_ok=True)
         (truth / cam.name).mkdir(parents=True, exist_ok=True)
     (out / "reference").mkdir(exist_ok=True)
-    meta = {"synthetic": True, "rig": rig, "seed": seed, "scale": scale, "projection": bool(projection)}
+    meta = {
+        "synthetic": True,
+        "rig": rig,
+        "seed": seed,
+        "scale": scale,
+        "projection": bool(projection),
+        "motion": motion,
+    }
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*shear.*")
         write_calibration(out / "calibration.toml", cams, metadata=meta)
@@ -154,14 +147,16 @@ def write_dummy_head_session(
 
         rng_frames = _progress(rng_frames, total=frames, desc="rendering frames")
     for f in rng_frames:
-        m = frame_motion(f, frames) if frames > 1 else frame_motion(0, 1)
-        hf = head.rest().replace(mouth_open=m["mouth_open"]).with_pose(m["rotation"], m["translation_mm"])
+        m = frame_motion(f, frames, motion) if frames > 1 else frame_motion(0, 1, motion)
+        hf = head_at(head.rest(), m)
         motions.append(
             {
                 "frame": f,
                 "rotation": np.asarray(m["rotation"]).tolist(),
                 "translation_mm": np.asarray(m["translation_mm"]).tolist(),
                 "mouth_open": m["mouth_open"],
+                "cheeks": m["cheeks"],
+                "brows": m["brows"],
             }
         )
         views = render_views(cams, hf, settings, projector=proj, seed=seed, pattern=pattern, frame=f)
@@ -177,7 +172,8 @@ def write_dummy_head_session(
         (truth / "frames.json").write_text(
             json.dumps(
                 {
-                    "description": "per frame: object point = rotation @ p_head + translation_mm; mouth_open 0..1",
+                    "description": "per frame: object point = rotation @ p_head + translation_mm; mouth_open, "
+                    "cheeks, brows 0..1 (synth.head_motion.head_at)",
                     "frames": motions,
                 },
                 indent=1,

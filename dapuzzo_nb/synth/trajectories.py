@@ -8,7 +8,7 @@ A *material point* is a fixed point of the moving surface, given by material coo
 per point whose meaning depends on the surface):
 
 - :class:`HeadSurface` — the dummy head of :mod:`dapuzzo_nb.synth.head` moving as
-  :func:`dapuzzo_nb.synth.session.frame_motion` (a nod, a turn, a drift and the mouth opening: non-rigid).
+  :func:`dapuzzo_nb.synth.head_motion.frame_motion` (a nod, a turn, a drift and the mouth opening: non-rigid).
   ``m`` is a unit head-frame direction; the object position at frame f is the surface point of that
   frame's head in that direction, posed by the frame's rotation and translation.
 - :class:`ArmSurface` — a rigid articulated two-segment arm (upper arm and forearm cylinders) swinging in
@@ -71,7 +71,7 @@ class HeadSurface:
     joint_names: tuple[str, ...] = ()
 
     def __init__(self, frames: int, *, speed: float = 1.0, head: DummyHead | None = None, visible_half_angle_deg=60.0):
-        from .session import frame_motion
+        from .head_motion import frame_motion
 
         if not (speed > 0):
             raise InputError(f"HeadSurface: speed must be > 0, got {speed}")

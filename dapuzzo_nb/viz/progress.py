@@ -56,7 +56,7 @@ class _TextProgress:
         if now - self._last >= self.every_s:
             self._last = now
             tot = f"/{self.total}" if self.total else ""
-            print(f"{self.desc}: {self.n}{tot} ({now - self._t0:.1f} s)", flush=True)
+            print(f"{self.desc}: {self.n}{tot} ({now - self._t0:.1f} s)", file=sys.stderr, flush=True)
 
     def set_postfix_str(self, s):
         pass

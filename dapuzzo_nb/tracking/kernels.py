@@ -1,0 +1,158 @@
+"""Numba kernels of the tracker: calls of the LSM skeleton (:mod:`dapuzzo_nb.matching.lsm_kernels`) over all
+points of a frame.
+
+- :func:`extract_patches`: every point's template patch (with the frame the LSM template side needs) from one
+  image, sampled at sub-pixel positions; these patches are the templates of the temporal LSM (thesis 7.1.1
+  step 3): the patch of frame i in the frame-to-frame mode, the patch of the frame where the trajectory started
+  in the reference mode (kept while the trajectory lasts).
+- ``TEMPORAL[kind]``: temporal LSM of every point against the next frame, its template the point's own patch.
+- :func:`epipolar_lines_at_depth`: the local epipolar line of each template point in a search camera at the
+  depth of its current 3-D position (the spatial LSM's constraint).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import literally, njit
+
+from dapuzzo_nb import status as S
+from dapuzzo_nb.matching import lsm_core as C
+from dapuzzo_nb.matching.growing import epipolar_line_at_depth, ray_depth
+from dapuzzo_nb.matching.lsm_core import KIND_AFFINE_FORWARD, KIND_AFFINE_IC, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
+from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template
+from dapuzzo_nb.threads import run_chunks
+
+
+def patch_half(hx: int, hy: int) -> tuple[int, int]:
+    """Half sizes of a stored template patch for an LSM patch of half sizes (hx, hy): two pixels more (the
+    template side reads a one-pixel frame and stays one sample inside the bilinear region)."""
+    return hx + 2, hy + 2
+
+
+@njit(cache=True, nogil=True)
+def _extract_range(img, uv, phx, phy, mode, out, ok, lo, hi):
+    h, w = img.shape
+    m_lo, m_hi = C.interp_margin(mode)
+    for k in range(lo, hi):
+        u = uv[k, 0]
+        v = uv[k, 1]
+        inside = (
+            np.isfinite(u)
+            and np.isfinite(v)
+            and u - phx >= m_lo
+            and v - phy >= m_lo
+            and u + phx <= w - 1.0 - m_hi
+            and v + phy <= h - 1.0 - m_hi
+        )
+        ok[k] = inside
+        if not inside:
+            continue
+        integer = u == np.floor(u) and v == np.floor(v) and mode != C.INTERP_BSPLINE3
+        for i in range(2 * phy + 1):
+            for j in range(2 * phx + 1):
+                if integer:
+                    out[k, i, j] = img[int(v) - phy + i, int(u) - phx + j]
+                else:
+                    out[k, i, j] = C.sample(img, u + (j - phx), v + (i - phy), mode)
+
+
+def extract_patches(image, uv, half_xy, interpolation_code: int = C.INTERP_BILINEAR):
+    """Patches (n, 2·phy+1, 2·phx+1) of ``image`` (kernel representation) centred on ``uv`` (n, 2) [px] with
+    ``half_xy`` = :func:`patch_half` of the LSM patch, and a mask (n,) of the points whose patch lies inside."""
+    phx, phy = half_xy
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    n = len(uv)
+    out = np.zeros((n, 2 * phy + 1, 2 * phx + 1))
+    ok = np.zeros(n, np.bool_)
+    run_chunks(
+        lambda lo, hi: _extract_range(image, uv, int(phx), int(phy), int(interpolation_code), out, ok, lo, hi),
+        n,
+        min_chunk=512,
+    )
+    return out, ok
+
+
+@njit(nogil=True, inline="always")
+def _temporal_range(kind, patches, search, init, cfg, out, lo, hi, ws):
+    epi = np.zeros(4)
+    tc = float(cfg.half_x + 2)  # the patch centre in the stored patch (see patch_half)
+    tr = float(cfg.half_y + 2)
+    for k in range(lo, hi):
+        st = lsm_template(kind, patches[k], tc, tr, cfg, ws)
+        if st != S.OK:
+            C.fail_out(out[k], st)
+            continue
+        lsm_match(kind, search, init[k], cfg, epi, out[k], ws)
+
+
+@njit(nogil=True, inline="always")
+def _temporal(kind, patches, search, init, cfg, out, lo, hi):
+    ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
+    _temporal_range(kind, patches, search, init, cfg, out, lo, hi, ws)
+
+
+@njit(cache=True, nogil=True)
+def _temporal_affine_ic(patches, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_AFFINE_IC), patches, search, init, cfg, out, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _temporal_affine_forward(patches, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_AFFINE_FORWARD), patches, search, init, cfg, out, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _temporal_quadratic_ic(patches, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_QUADRATIC_IC), patches, search, init, cfg, out, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _temporal_quadratic_forward(patches, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_QUADRATIC_FORWARD), patches, search, init, cfg, out, lo, hi)
+
+
+#: kernel kind → temporal LSM entry (patches (n, ph, pw), search image, init (n, 14), cfg, out (n, N_OUT), lo, hi)
+TEMPORAL = {
+    KIND_AFFINE_IC: _temporal_affine_ic,
+    KIND_AFFINE_FORWARD: _temporal_affine_forward,
+    KIND_QUADRATIC_IC: _temporal_quadratic_ic,
+    KIND_QUADRATIC_FORWARD: _temporal_quadratic_forward,
+}
+
+
+def temporal_lsm(kind: int, patches, search, init, cfg) -> np.ndarray:
+    """Temporal LSM of every point (its template: its own patch) against ``search``; kernel output rows (n, N_OUT)."""
+    n = len(init)
+    out = np.empty((n, C.N_OUT))
+    fn = TEMPORAL[kind]
+    run_chunks(lambda lo, hi: fn(patches, search, init, cfg, out, lo, hi), n, min_chunk=128)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _epi_range(tcam, scam, tuv, suv, out, ok, lo, hi):
+    e = np.zeros(4)
+    for k in range(lo, hi):
+        t = ray_depth(tcam, scam, tuv[k, 0], tuv[k, 1], suv[k, 0], suv[k, 1])
+        ok[k] = epipolar_line_at_depth(tcam, scam, tuv[k, 0], tuv[k, 1], t, e)
+        for q in range(4):
+            out[k, q] = e[q] if ok[k] else 0.0
+
+
+def epipolar_lines_at_depth(template_camera, search_camera, template_uv, search_uv):
+    """Local epipolar lines (n, 4) (u_e, v_e, du, dv) in the search camera of the template pixels, at the depth
+    where the template and search rays meet, and a mask (n,) where that is defined."""
+    tcam = np.asarray(template_camera.packed(), dtype=np.float64)
+    scam = np.asarray(search_camera.packed(), dtype=np.float64)
+    tcam.setflags(write=False)  # the type of Camera.packed(): the camera kernels compiled for it are reused
+    scam.setflags(write=False)
+    tuv = np.ascontiguousarray(template_uv, dtype=np.float64)
+    suv = np.ascontiguousarray(search_uv, dtype=np.float64)
+    n = len(tuv)
+    out = np.zeros((n, 4))
+    ok = np.zeros(n, np.bool_)
+    run_chunks(lambda lo, hi: _epi_range(tcam, scam, tuv, suv, out, ok, lo, hi), n, min_chunk=512)
+    return out, ok
+
+
+__all__ = ["patch_half", "extract_patches", "temporal_lsm", "epipolar_lines_at_depth", "TEMPORAL"]
