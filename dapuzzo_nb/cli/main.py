@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # pipeline order; a module that is not there yet is skipped
-SUBCOMMANDS = ("synth", "calibrate", "lsm", "measure", "compare", "track", "info")
+SUBCOMMANDS = ("import_", "synth", "calibrate", "lsm", "measure", "compare", "track", "info")
 
 
 def build_parser() -> argparse.ArgumentParser:
