@@ -39,6 +39,7 @@ import numpy as np
 from dapuzzo_nb.errors import InputError
 
 SYNC_MODES = ("bus", "free")
+_KEY_FRAMES: dict = {}  # (rig, scale, key poses, projection, seed) -> rendered key poses (shared by rigs alike)
 
 
 def cycle_pose(phase: float) -> dict:
@@ -126,6 +127,11 @@ class VirtualRig:
         with self._render_lock:
             if self._frames is not None:
                 return
+            key = (self.rig_name, self.scale, self.key_poses, self.projector is not None, self.seed)
+            if key in _KEY_FRAMES:
+                self._frames = _KEY_FRAMES[key]
+                self.t0 = self.clock()
+                return
             from dapuzzo_nb.synth import DummyHead, RenderSettings, render_views
 
             settings = RenderSettings(supersampling=1, noise_sigma_grey=0.0, quantize=False)
@@ -143,7 +149,8 @@ class VirtualRig:
                 views = render_views(self.cameras, hd, settings, projector=self.projector, seed=self.seed)
                 for k, (img, _truth) in enumerate(views):
                     frames[j, k] = img
-            self._frames = frames
+            frames.setflags(write=False)
+            _KEY_FRAMES[key] = self._frames = frames
             self.t0 = self.clock()  # the cameras start when they can deliver
 
     def clean_image(self, camera: int, t_s: float) -> np.ndarray:
@@ -182,6 +189,7 @@ class VirtualCapture:
         self.brightness = 0.0
         self.fps = rig.fps
         self._opened = True
+        self._released = threading.Event()
         self._last = -1  # index of the last grabbed frame
         self._grabbed = 0
         self._pending = None
@@ -206,6 +214,8 @@ class VirtualCapture:
         return t
 
     def isOpened(self) -> bool:  # noqa: N802 - the cv2.VideoCapture name
+        if self._opened and self.rig._frames is None:
+            self.rig.prepare()  # a camera is open once it can deliver
         return self._opened
 
     def getBackendName(self) -> str:  # noqa: N802
@@ -219,7 +229,7 @@ class VirtualCapture:
             r.prepare()
         stall = r.stall_after.get(self.name)
         if stall is not None and self._grabbed >= stall:
-            time.sleep(3600.0)  # a camera that hangs (the grabber's timeout must catch it)
+            self._released.wait()  # a camera that hangs until it is released (the grabber's timeout must catch it)
             return False
         fail = r.fail_after.get(self.name)
         if fail is not None and self._grabbed >= fail:
@@ -298,6 +308,7 @@ class VirtualCapture:
 
     def release(self) -> None:
         self._opened = False
+        self._released.set()
 
 
 __all__ = ["SYNC_MODES", "VirtualCapture", "VirtualRig", "cycle_pose"]
