@@ -5,8 +5,9 @@ polygon selection); this class only keeps the state (camera, deleted and selecte
 matplotlib events and buttons to those functions.
 
 - mode "select": lasso (``matplotlib.widgets.LassoSelector``) selects the points whose
-  back-projection lies inside the drawn region (fig. A.20); selected points are drawn grey; a click
+  back-projection lies inside the hand-drawn region (fig. A.20); selected points are drawn grey; a click
   shows the number, coordinates, σ and colour of the nearest point;
+- mode "rectangle": a dragged rectangle (``RectangleSelector``) selects the points inside it;
 - mode "rotate": dragging turns the camera about the cloud centre (α1 = −π Δu / w, α2 = π Δv / h);
 - mode "pan": dragging moves the camera in its image plane so that the cloud follows the mouse;
 - buttons: home (fig. A.16), zoom in/out (eq. A.1, ±``zoom_fraction`` of the distance), rotate
@@ -35,7 +36,7 @@ log = logging.getLogger(__name__)
 class CloudEditor:
     """Viewer/editor over a :class:`PointCloud` (thesis A.2.5); ``editor.widget()`` for the notebook UI."""
 
-    MODES = ("select", "rotate", "pan")
+    MODES = ("select", "rectangle", "rotate", "pan")
 
     def __init__(
         self,
@@ -50,7 +51,7 @@ class CloudEditor:
         dpi: int = 100,
     ):
         import matplotlib.pyplot as plt
-        from matplotlib.widgets import LassoSelector
+        from matplotlib.widgets import LassoSelector, RectangleSelector
 
         if not isinstance(cloud, PointCloud) or len(cloud) == 0:
             raise InputError("CloudEditor: 'cloud' must be a non-empty PointCloud")
@@ -82,6 +83,8 @@ class CloudEditor:
         self._scatter2 = self.ax.scatter([], [], s=self.point_size, linewidths=0, color="green")
         self._text = self.fig.text(0.01, 0.02, "", fontsize=7, family="monospace")
         self._lasso = LassoSelector(self.ax, onselect=self._on_lasso, useblit=False)
+        self._rect = RectangleSelector(self.ax, self._on_rectangle, useblit=False, interactive=False)
+        self._rect.set_active(False)
         self._cids = [
             self.fig.canvas.mpl_connect("button_press_event", self._on_press),
             self.fig.canvas.mpl_connect("motion_notify_event", self._on_motion),
@@ -141,6 +144,7 @@ class CloudEditor:
             raise InputError(f"CloudEditor: mode must be one of {self.MODES}, not {mode!r}")
         self.mode = mode
         self._lasso.set_active(mode == "select")
+        self._rect.set_active(mode == "rectangle")
 
     def _distance(self) -> float:
         return float(np.linalg.norm(self.camera.projection_centre_mm - self.centre))
@@ -250,8 +254,17 @@ class CloudEditor:
         except Exception as e:  # widget callbacks swallow exceptions: report them
             self._say(f"selection failed: {e}")
 
+    def _on_rectangle(self, press, release):
+        try:
+            if press.xdata is None or release.xdata is None:
+                return
+            n = self.select_rectangle((press.xdata, press.ydata), (release.xdata, release.ydata))
+            self._say(f"{n} points selected")
+        except Exception as e:  # widget callbacks swallow exceptions: report them
+            self._say(f"selection failed: {e}")
+
     def _on_press(self, event):
-        if self.mode == "select" or event.inaxes is not self.ax or event.xdata is None:
+        if self.mode in ("select", "rectangle") or event.inaxes is not self.ax or event.xdata is None:
             return
         self._drag = (event.xdata, event.ydata, self.camera)
 
