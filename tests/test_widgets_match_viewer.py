@@ -26,9 +26,21 @@ def _result(n=40):
         aff = np.tile([0.0, 1.0 + 0.01 * j, 0.02, 0.0, -0.03, 1.0], (n, 1))
         status = np.zeros(n, np.int64)
         status[5] = 9 if j == 1 else 0
-        per.append(LSMResult(p, rng.uniform(1, 3, n), rng.uniform(0.01, 0.05, (n, 2)), rng.uniform(0.8, 1, n),
-                             np.full(n, 4), aff, np.tile([0.0, 1.0], (n, 1)), np.zeros(n), np.zeros((n, 2)),
-                             np.full(n, 8), status))
+        per.append(
+            LSMResult(
+                p,
+                rng.uniform(1, 3, n),
+                rng.uniform(0.01, 0.05, (n, 2)),
+                rng.uniform(0.8, 1, n),
+                np.full(n, 4),
+                aff,
+                np.tile([0.0, 1.0], (n, 1)),
+                np.zeros(n),
+                np.zeros((n, 2)),
+                np.full(n, 8),
+                status,
+            )
+        )
         pts.append(p)
         st.append(status)
     multi = MultiResult(np.stack(pts), np.stack(st), tuple(per), np.zeros((2, n), np.int64))

@@ -22,7 +22,8 @@ class GrowingView:
 
         img = np.asarray(template_image)
         if ax is None:
-            self.fig, self.ax = plt.subplots(figsize=(6, 4.5))
+            with plt.ioff():  # shown by widget() / the notebook, not twice by pyplot
+                self.fig, self.ax = plt.subplots(figsize=(6, 4.5))
         else:
             self.fig, self.ax = ax.figure, ax
         self.ax.imshow(img, cmap="gray", interpolation="nearest")

@@ -121,6 +121,16 @@ def show(widget_object):
     return fig
 
 
+def show_live(widget_object):
+    """:func:`show` only in a live session (before a long computation that updates the widget)."""
+    return show(widget_object) if mode() == "live" else None
+
+
+def show_static(widget_object):
+    """:func:`show` only unattended (after the computation: the picture of the final state)."""
+    return show(widget_object) if mode() != "live" else None
+
+
 def show_plotter(plotter, *, window_size=(640, 480)):
     """Show a PyVista plotter: interactive (trame "server" backend: rendered in the kernel, no display
     server, no WebAssembly download) when live, a static picture otherwise. Returns the viewer / image."""
@@ -166,7 +176,16 @@ def rig_plotter(cameras, points_mm=None, *, point_labels=None, size_mm: float | 
         if point_labels is not None:
             p.add_point_labels(pts, [str(x) for x in point_labels], font_size=8, point_size=1, shape_opacity=0.3)
     p.add_axes()
-    p.camera_position = "iso"
+    if cams:  # look from behind and above the cameras, a little from the side (derived from the rig itself)
+        centre = (
+            pts.mean(axis=0) if pts is not None and len(pts) else np.mean([c.projection_centre_mm for c in cams], 0)
+        )
+        back = np.mean([c.projection_centre_mm for c in cams], axis=0) - centre
+        up = np.mean([c.rotation[:, 1] for c in cams], axis=0)
+        if np.linalg.norm(back) > 0 and np.linalg.norm(up) > 0:
+            back, up = back / np.linalg.norm(back), up / np.linalg.norm(up)
+            side = np.cross(up, back)
+            p.view_vector(tuple(back + 0.6 * side + 0.5 * up), viewup=tuple(up))
     p.reset_camera()
     return p
 
@@ -187,4 +206,15 @@ def cloud_plotter(cloud, *, scalars: str | None = "sigma", window_size=(640, 480
     return p
 
 
-__all__ = ["cloud_plotter", "is_live", "mode", "plotter", "rig_plotter", "setup", "show", "show_plotter"]
+__all__ = [
+    "cloud_plotter",
+    "is_live",
+    "mode",
+    "plotter",
+    "rig_plotter",
+    "setup",
+    "show",
+    "show_live",
+    "show_plotter",
+    "show_static",
+]
