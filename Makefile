@@ -7,7 +7,7 @@ export MPLBACKEND ?= Agg
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export PYVISTA_OFF_SCREEN ?= true
 
-.PHONY: demo test lint bench setup clean clean-cache
+.PHONY: demo test lint bench setup clean clean-cache browser-setup
 
 setup: $(STAMP)
 
@@ -33,3 +33,9 @@ clean: clean-cache
 # numba's on-disk cache (it does not notice edits to a called kernel in another file)
 clean-cache:
 	find dapuzzo_nb -name '*.nbi' -delete -o -name '*.nbc' -delete
+
+# Debian's chromium for the real-browser test (tests/test_browser_*.py; Playwright drives it, no browser download)
+browser-setup:
+	@command -v chromium >/dev/null 2>&1 || { SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get update -q && $$SUDO apt-get install -y -q chromium; }
+	@chromium --version
