@@ -138,3 +138,25 @@ def test_frame_rates_differ_and_synchronised_import(tmp_path, capsys):
     assert abs(jumps["cam0"] - jumps["cam1"]) <= 1
     lin = import_sources(tmp_path / "lin", paths, sync="audio", resample="linear", show_progress=False)
     assert lin.residual_s["cam1"]["max_abs"] == 0.0 and len(lin.frames) > 100
+
+
+def test_full_disk_during_import_is_one_message(tmp_path, monkeypatch):
+    import errno
+
+    from dapuzzo_nb.acquisition import importing
+
+    a = write_video(tmp_path / "a.mkv", _frames(10), 25.0, codec="ffv1")
+    original, calls = importing._write_bytes, {"n": 0}
+
+    def filling(path, data):
+        calls["n"] += 1
+        if calls["n"] > 4:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        original(path, data)
+
+    monkeypatch.setattr(importing, "_write_bytes", filling)
+    with pytest.raises(
+        InputError, match=r"disk full writing .*000004.png .*the 4 frames of 'cam' written so far are kept"
+    ):
+        import_sources(tmp_path / "s", [a], ["cam"], show_progress=False)
+    assert len(list((tmp_path / "s/images/cam").glob("*.png"))) == 4

@@ -1,6 +1,10 @@
-"""acquisition step: session folders (docs/formats.md), images, ROI and seed files, fields, video."""
+"""acquisition step: session folders (docs/formats.md), images, ROI and seed files, fields, video, the
+synchronized multi-camera grab and recording, virtual cameras, import and camcorder sync (docs/acquisition.md)."""
 
 from .fields import field_camera, merge_fields, split_fields
+from .grab import CameraError, CameraSettings, FrameSet, MultiCamera, open_camera
+from .importing import import_sources
+from .recorder import RecordingStopped, RecordingSummary, grab_one, read_sidecar, read_timestamps, record_sequence
 from .session import (
     IMAGE_EXTENSIONS,
     SEED_MODES,
@@ -14,9 +18,26 @@ from .session import (
     save_seeds,
     write_image,
 )
+from .sync import common_instants, estimate_lags
 from .video import video_info, video_to_session
+from .virtual import VirtualRig
 
 __all__ = [
+    "CameraError",
+    "CameraSettings",
+    "FrameSet",
+    "MultiCamera",
+    "RecordingStopped",
+    "RecordingSummary",
+    "VirtualRig",
+    "common_instants",
+    "estimate_lags",
+    "grab_one",
+    "import_sources",
+    "open_camera",
+    "read_sidecar",
+    "read_timestamps",
+    "record_sequence",
     "IMAGE_EXTENSIONS",
     "SEED_MODES",
     "Roi",

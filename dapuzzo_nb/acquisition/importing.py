@@ -21,6 +21,7 @@ Timestamps go to ``timestamps.csv`` and the sources, lags and residuals to ``acq
 
 from __future__ import annotations
 
+import errno
 import glob
 import math
 import re
@@ -191,6 +192,19 @@ def _check_target(session: Path, sources) -> None:
                 raise InputError(f"import: the output {target} would overwrite the input {p}")
 
 
+def _store(path: Path, img: np.ndarray) -> None:
+    """Write one image (PNG, atomically); a full disk or another OS error becomes one clear message."""
+    try:
+        _write_bytes(path, encode_image(img))
+    except OSError as exc:
+        n = sum(1 for f in path.parent.iterdir() if f.suffix == ".png" and not f.name.startswith("."))
+        what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "cannot write"
+        raise InputError(
+            f"import: {what} writing {path} ({exc.strerror or exc}); the {n} frames of {path.parent.name!r} "
+            f"written so far are kept in {path.parent}"
+        ) from None
+
+
 # --- units: frames or fields with their times -------------------------------------------------------
 def _units(img: np.ndarray, t: float | None, period: float, fields, field_order):
     """The images (1 or 2) a frame gives with their times."""
@@ -326,8 +340,15 @@ def _import_images(session, srcs, fields, field_order, grey, show_progress) -> I
                 ext = src.suffix.lower()
                 dst = folder / f"{k:06d}{ext}"
                 tmp = dst.with_name(f".{dst.name}.tmp")
-                shutil.copyfile(src, tmp)
-                tmp.replace(dst)
+                try:
+                    shutil.copyfile(src, tmp)
+                    tmp.replace(dst)
+                except OSError as exc:
+                    tmp.unlink(missing_ok=True)
+                    raise InputError(
+                        f"import: cannot copy {src} to {dst} ({exc.strerror or exc}); the frames "
+                        f"copied so far are kept in {session / 'images'}"
+                    ) from None
                 nums = [k]
             else:
                 img = read_image(src, grey=grey, dtype=None)
@@ -336,7 +357,7 @@ def _import_images(session, srcs, fields, field_order, grey, show_progress) -> I
                 units = _units(img, None, float("nan"), fields, field_order)
                 nums = [k] if len(units) == 1 else [2 * k, 2 * k + 1]
                 for (u, _t), num in zip(units, nums):
-                    _write_bytes(folder / f"{num:06d}.png", encode_image(u))
+                    _store(folder / f"{num:06d}.png", u)
             for num in nums:
                 rows.append({"frame": num, "camera": s.name, "status": "imported"})
             bar.update(1)
@@ -451,7 +472,7 @@ def _write_all_units(session, s: VideoSource, fields, field_order, grey, fps, si
     for t, img in iter_video(s.path, grey=grey, counter=counter):
         rows = []
         for u, tu in _units(img, t, period, fields, field_order):
-            _write_bytes(folder / f"{num:06d}.png", encode_image(u))
+            _store(folder / f"{num:06d}.png", u)
             rows.append({"frame": num, "camera": s.name, "device_time_s": tu, "status": "imported"})
             num += 1
             bar.update(1)
@@ -497,7 +518,7 @@ def _write_mapped(session, s: VideoSource, fmap, fields, field_order, grey, fps,
             t_used = (1 - w1[j]) * ta + w1[j] * tb
         else:
             img, t_used = a, ta
-        _write_bytes(folder / f"{j:06d}.png", encode_image(img))
+        _store(folder / f"{j:06d}.png", img)
         side.rows(
             [{"frame": j, "camera": s.name, "device_time_s": t_used, "spread_s": spread_of[j], "status": "imported"}]
         )
