@@ -114,3 +114,17 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(R.InputError, match="existing file has columns"):
         R.SessionRecorder(tmp_path / "t", ["x"])
     assert np.isnan(R.RecordingSummary(tmp_path, (), 0, 0, 0, {}, np.zeros(0), np.zeros(0), "complete").frame_rate_hz)
+
+
+def test_a_failing_callback_still_closes_the_sidecar(tmp_path):
+    rig = VirtualRig(fps=30.0, **SMALL)
+
+    def boom(fs, rec):
+        if fs.index == 2:
+            raise RuntimeError("preview broke")
+
+    with MultiCamera(rig.captures(), rig.names) as mc, pytest.raises(RuntimeError, match="preview broke"):
+        R.record_sequence(mc, tmp_path / "s", n_sets=10, on_set=boom)
+    run = R.read_sidecar(tmp_path / "s")["runs"][0]
+    assert run["status"] == "failed" and "preview broke" in run["message"] and run["frames_written"] == 3
+    assert Session.open(tmp_path / "s").frames == [0, 1, 2]

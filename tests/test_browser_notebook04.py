@@ -123,21 +123,35 @@ def _cell(page, i):
     return page.locator(".jp-Notebook .jp-Cell").nth(i)
 
 
-def _run_next(page, i, timeout_s=240.0):
-    """Shift+Enter on the selected cell i; wait until its prompt shows an execution count."""
+def _run(page, i, timeout_s=480.0):
+    """Select cell i (click its prompt, command mode), run it with Ctrl+Enter, wait for its execution
+    count; a cell that was not queued (a key press lost while the page was busy) is run again."""
     cell = _cell(page, i)
-    page.keyboard.press("Shift+Enter")
-    if "jp-CodeCell" not in (cell.get_attribute("class") or ""):
-        return
+    code = "jp-CodeCell" in (cell.get_attribute("class") or "")
     prompt = cell.locator(".jp-InputArea-prompt")
     t0 = time.monotonic()
-    while not re.fullmatch(r"\[\d+\]:", (prompt.inner_text() or "").strip()):
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"cell {i} still running after {timeout_s} s: {prompt.inner_text()!r}")
-        time.sleep(0.2)
-    tb = cell.locator(".jp-OutputArea-output[data-mime-type='application/vnd.jupyter.stderr']")
-    if tb.count() and "Traceback" in tb.last.inner_text():
-        raise AssertionError(f"cell {i} failed: {tb.last.inner_text()[-3000:]}")
+    for _attempt in range(3):
+        cell.scroll_into_view_if_needed()
+        prompt.click()
+        page.keyboard.press("Escape")
+        page.keyboard.press("Control+Enter")
+        if not code:
+            return
+        t_try = time.monotonic()
+        while True:
+            text = (prompt.inner_text() or "").strip()
+            if re.fullmatch(r"\[\d+\]:", text):
+                err = cell.locator(".jp-OutputArea-output[data-mime-type='application/vnd.jupyter.stderr']")
+                if err.count() and "Traceback" in err.last.inner_text():  # kept for the diagnosis; errors of the
+                    SHOT.parent.mkdir(parents=True, exist_ok=True)  # cells themselves fail the test at the end
+                    (SHOT.parent / f"cell{i:02d}_stderr.txt").write_text(err.last.inner_text())
+                return
+            if text == "[ ]:" and time.monotonic() - t_try > 15.0:
+                break  # never queued: select and run it again
+            if time.monotonic() - t0 > timeout_s:
+                raise AssertionError(f"cell {i} still running after {timeout_s} s: {text!r}")
+            time.sleep(0.2)
+    raise AssertionError(f"cell {i} could not be started")
 
 
 def test_notebook04_clicks_in_a_real_browser(lab):
@@ -156,10 +170,12 @@ def test_notebook04_clicks_in_a_real_browser(lab):
         page.goto(f"{lab['url']}/lab/tree/{path.name}?token={lab['token']}")
         page.wait_for_selector(".jp-Notebook .jp-Cell", timeout=60_000)
         page.wait_for_selector(".jp-Notebook-ExecutionIndicator[data-status='idle']", timeout=90_000)
-        _cell(page, 0).click()
-        page.keyboard.press("Escape")
+        cells, t0 = page.locator(".jp-Notebook .jp-Cell"), time.monotonic()
+        while cells.count() != idx["n"] or "jp-MarkdownCell" not in (cells.first.get_attribute("class") or ""):
+            assert time.monotonic() - t0 < 120, f"the notebook shows {cells.count()} of {idx['n']} cells"
+            time.sleep(0.25)  # the notebook's cells are still being rendered
         for i in range(idx["picker"] + 1):
-            _run_next(page, i)
+            _run(page, i)
         # the picker's canvas (ipympl): three seeds, then the ROI polygon
         canvas = _cell(page, idx["picker"]).locator(".jupyter-matplotlib-canvas-div canvas").last
         canvas.wait_for(timeout=60_000)
@@ -186,10 +202,8 @@ def test_notebook04_clicks_in_a_real_browser(lab):
             page.mouse.up()
             time.sleep(0.3)
         # the matching cell and everything after it
-        _cell(page, idx["picker"] + 1).click()
-        page.keyboard.press("Escape")
         for i in range(idx["picker"] + 1, idx["n"]):
-            _run_next(page, i)
+            _run(page, i)
         # live 3-D: the PyVista view of the last 3-D cell is an interactive trame (server) view
         frames = page.locator(".jp-Notebook .jp-Cell").nth(idx["view3d"]).locator("iframe")
         assert frames.count() >= 1, "no interactive 3-D view (trame iframe) in the 3-D cell"

@@ -469,6 +469,9 @@ def record_sequence(
                 break
     except KeyboardInterrupt:
         status, stop_msg = "interrupted", "interrupted by the user"
+    except BaseException as exc:  # a bug or an on_set callback failing: store what is queued, then re-raise
+        rec.close(status="failed", message=f"{type(exc).__name__}: {exc}")
+        raise
     summary = rec.close(status=status or ("stopped" if stop_msg else None), message=stop_msg)
     if summary.status == "stopped":
         raise RecordingStopped(
