@@ -188,12 +188,20 @@ def test_notebook04_clicks_in_a_real_browser(lab):
         def to_page(u, v):
             return box["x"] + (u + 0.5) * scale, box["y"] + TITLE_PX * css + (v + 0.5) * scale
 
+        status = _cell(page, idx["picker"]).locator(".widget-label", has_text="mode:")
+
+        def wait_status(text):  # the picker's status line, updated by the kernel: clicks were processed
+            t0 = time.monotonic()
+            while text not in status.inner_text():
+                assert time.monotonic() - t0 < 60, f"picker says {status.inner_text()!r}, expected {text!r}"
+                time.sleep(0.1)
+
         seeds = [(w * 0.47, h * 0.45), (w * 0.55, h * 0.52), (w * 0.50, h * 0.62)]
-        for u, v in seeds:
+        for k, (u, v) in enumerate(seeds):
             page.mouse.click(*to_page(u, v))
-            time.sleep(0.3)
+            wait_status(f"seeds mode: {k + 1} seeds")
         _cell(page, idx["picker"]).get_by_role("button", name="roi").click()
-        time.sleep(0.5)
+        wait_status("roi mode: 3 seeds")
         polygon = [(w * 0.38, h * 0.33), (w * 0.64, h * 0.33), (w * 0.66, h * 0.72), (w * 0.40, h * 0.74)]
         for u, v in polygon + polygon[:1]:
             x, y = to_page(u, v)
@@ -201,6 +209,7 @@ def test_notebook04_clicks_in_a_real_browser(lab):
             page.mouse.down()
             page.mouse.up()
             time.sleep(0.3)
+        wait_status("ROI 4 vertices")
         # the matching cell and everything after it
         for i in range(idx["picker"] + 1, idx["n"]):
             _run(page, i)
@@ -209,7 +218,10 @@ def test_notebook04_clicks_in_a_real_browser(lab):
         assert frames.count() >= 1, "no interactive 3-D view (trame iframe) in the 3-D cell"
         page.keyboard.press("Escape")
         page.keyboard.press("Control+s")
-        time.sleep(1.0)
+        t0 = time.monotonic()
+        while page.locator(".jp-mod-dirty").count():  # the tab shows unsaved changes until the save is done
+            assert time.monotonic() - t0 < 60, "the notebook was not saved"
+            time.sleep(0.2)
         SHOT.parent.mkdir(parents=True, exist_ok=True)
         _cell(page, idx["picker"]).scroll_into_view_if_needed()
         page.screenshot(path=str(SHOT), full_page=False)
@@ -225,6 +237,7 @@ def test_notebook04_clicks_in_a_real_browser(lab):
         if o.get("output_type") == "error"
     ]
     assert not errors, errors
+    assert saved.cells[idx["choice"]].get("outputs"), "the notebook saved by JupyterLab has no outputs"
     session = idx["session"]
     s = load_seeds(session / "seeds.json")
     assert s.template == "centre" and s.mode == "semi-automatic" and len(s) == 3

@@ -2,8 +2,9 @@
 
 In a live session the notebooks show the widgets (ipympl canvases with ``%matplotlib widget``, PyVista
 through its trame "server" backend: the kernel renders off screen, the browser shows the images, no
-display server and no WebAssembly download); under papermill / nbmake / nbconvert nobody clicks, so the
-same cells show static images and every interactive choice falls back to its parameter or JSON file.
+display server and no WebAssembly download — the VTK.wasm client module is kept unloaded); under
+papermill / nbmake / nbconvert nobody clicks, so the same cells show static images and every
+interactive choice falls back to its parameter or JSON file.
 
 :func:`is_live` decides from the processes that started the kernel: the nearest ancestor that is a
 Jupyter server (JupyterLab, Notebook, Voilà) means live, one that is a batch runner (papermill,
@@ -91,11 +92,23 @@ def setup(*, matplotlib: bool = True, pyvista: bool = True) -> str:
         from dapuzzo_nb.viz.scene import prepare_offscreen
 
         prepare_offscreen()
+        if live:
+            _no_wasm_client()
         import pyvista as pv
 
         pv.OFF_SCREEN = True
         pv.set_jupyter_backend("server" if live else "static")
     return _state["mode"]
+
+
+def _no_wasm_client() -> None:
+    """Keep PyVista's trame viewer off its VTK.wasm client (trame-vtklocal): loading that module starts a
+    download of the WebAssembly bundle from the internet (no network here, and none at run time). PyVista
+    treats the module as optional, so the remote-rendering ("server") view is unaffected."""
+    import sys
+
+    if "trame.widgets.vtklocal" not in sys.modules:
+        sys.modules["trame.widgets.vtklocal"] = None  # an import of it now raises ImportError
 
 
 def mode() -> str:
@@ -135,6 +148,7 @@ def show_plotter(plotter, *, window_size=(640, 480)):
     """Show a PyVista plotter: interactive (trame "server" backend: rendered in the kernel, no display
     server, no WebAssembly download) when live, a static picture otherwise. Returns the viewer / image."""
     if mode() == "live":
+        _no_wasm_client()
         return plotter.show(jupyter_backend="server", window_size=list(window_size))
     from IPython.display import Image, display
 

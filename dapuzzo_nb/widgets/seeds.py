@@ -135,6 +135,8 @@ class SeedPicker:
         self.mode = mode
         self._selector.set_active(mode == "roi")
         self._title()
+        if self._status is not None:
+            self._status.value = self.summary()
 
     def _nearest(self, u: float, v: float) -> int | None:
         if not self.seeds:
@@ -313,7 +315,7 @@ class SeedPicker:
         n = len(self.seeds)
         given = ", ".join(f"{c} {sum(p is not None for p in pts)}/{n}" for c, pts in self.other_points.items())
         roi = f"ROI {len(self.polygon)} vertices" if self.polygon is not None else "no ROI"
-        return f"{n} seeds" + (f" (given in {given})" if given else "") + f"; {roi}"
+        return f"{self.mode} mode: {n} seeds" + (f" (given in {given})" if given else "") + f"; {roi}"
 
     # --- ipywidgets UI ---------------------------------------------------------------------------
     def widget(self, save_folder=None):
