@@ -105,7 +105,7 @@ def test_partial_results_written_as_it_goes(session_dir, tmp_path):
     part = tmp_path / "cloud.ply.partial"
     sizes = []
 
-    def cb(fraction):
+    def cb(fraction, grid):
         sizes.append(part.stat().st_size if part.exists() else 0)
 
     m = measure_session(

@@ -78,7 +78,7 @@ def run(args) -> int:
     bar = progress(total=100, desc="matching", disable=args.quiet)
     state = {"done": 0}
 
-    def callback(fraction):
+    def callback(fraction, grid=None):
         pct = int(round(100 * fraction))
         if pct > state["done"]:
             bar.update(pct - state["done"])

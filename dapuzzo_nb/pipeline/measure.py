@@ -149,7 +149,8 @@ def measure_session(
     roi: "session" (roi.json if present, else automatic), "auto", a path to a roi.json, or a polygon (n, 2).
     seeds: "session" (seeds.json if present, else automatic), "auto", or a path to a seeds.json.
     template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
-    step: pixel shift [px] overriding the preset's. callback(fraction): progress of the growing (0..1).
+    step: pixel shift [px] overriding the preset's. callback(fraction, grid): progress of the growing (0..1) and
+    the grid as it stands (see :func:`dapuzzo_nb.matching.growing.grow`).
     partial_path: a partial-results log that receives the matched nodes while the growing runs, at most every
     ``partial_flush_s`` seconds (:class:`PartialMatches`). Without calibration the matching runs unconstrained
     and ``cloud`` is None.
@@ -191,7 +192,7 @@ def measure_session(
         if writer is not None:
             writer.update(grid)
         if callback is not None:
-            callback(fraction)
+            callback(fraction, grid)
 
     try:
         dense = match_dense(
