@@ -90,22 +90,25 @@ def parse_frames(spec, frames) -> list[int]:
     return sel
 
 
-def cloud_observations(cloud: PointCloud, names, cameras=None, max_residual_px: float = 1.0):
+def cloud_observations(cloud: PointCloud, names, cameras=None, max_residual_px: float = 1.0, only_known: bool = False):
     """Image positions (n, k, 2) of a measured cloud's points in the session's cameras ``names`` (NaN where a
     camera did not see a point) and the template → camera affines (n, k, 4) (identity where unknown).
 
     With the session's cameras the cloud is checked against them: its stored image positions must be the
-    projections of its points within a median of ``max_residual_px`` (a cloud of another session is refused)."""
+    projections of its points within a median of ``max_residual_px`` (a cloud of another session is refused).
+    only_known: ignore the cloud's cameras that are not in ``names`` (2-D mode in one of them)."""
     if cloud.image_points is None or not cloud.camera_names:
         raise InputError("cloud: it has no image coordinates (u_<camera>, v_<camera>): use a `dapuzzo measure` PLY")
     unknown = [c for c in cloud.camera_names if c not in names]
-    if unknown:
+    if unknown and not only_known:
         raise InputError(f"cloud: cameras {unknown} are not cameras of the session ({', '.join(names)})")
     n = len(cloud)
     k = len(names)
     uv = np.full((n, k, 2), np.nan)
     aff = np.tile([1.0, 0.0, 0.0, 1.0], (n, k, 1))
     for j, c in enumerate(cloud.camera_names):
+        if c not in names:
+            continue
         q = names.index(c)
         uv[:, q] = cloud.image_points[:, j]
         keys = [f"{p}_{c}" for p in ("a1", "a2", "b1", "b2")]
@@ -178,11 +181,11 @@ def track_session(
     changes = {k: v for k, v in (("measure_every", measure_every), ("mode", mode), ("pixel_shift", step)) if v}
     params = (params.replace(**changes) if changes else params).validated()
     out = Path(out)
+    inputs = [session.path / "calibration.toml", *([cloud] if isinstance(cloud, (str, Path)) else [])]
+    if any(same_file(out, p) for p in inputs) or out.resolve().is_relative_to((session.path / "images").resolve()):
+        raise InputError(f"out {out} is an input of the run (inputs are never overwritten)")
     if out.suffix.lower() not in (".parquet", ".csv"):
         raise InputError(f"out {out}: use a .parquet or .csv file name")
-    for p in (session.path / "calibration.toml",):
-        if same_file(out, p):
-            raise InputError(f"out {out} is an input of the run")
     names = list(session.camera_names)
     sel = parse_frames(frames, session.frames)
     if len(sel) < 2:
@@ -211,10 +214,17 @@ def track_session(
 
     dense_params = dense_preset(measure_preset, pixel_shift=params.pixel_shift)
 
-    def measure(frame):
+    def measure(frame, refill=False):
         t0 = time.perf_counter()
-        m = measure_session(session, frame=frame, template=template, params=dense_params)
-        timings["measure"] += time.perf_counter() - t0
+        try:
+            m = measure_session(session, frame=frame, template=template, params=dense_params)
+        except InputError as e:
+            if not refill:
+                raise
+            messages.append(f"frame {frame}: no surface measurement for the refill ({e})")
+            return None
+        finally:
+            timings["measure"] += time.perf_counter() - t0
         if m.cloud is None or len(m.cloud) == 0:
             return None
         return cloud_observations(m.cloud, names, cams)
@@ -260,7 +270,7 @@ def track_session(
                 uv0, aff0 = cloud_observations(cloud, names, cams)
                 xyz0, cov0 = cloud.xyz, cloud.cov
             else:
-                uv0, aff0 = cloud_observations(cloud, names)
+                uv0, aff0 = cloud_observations(cloud, names, only_known=True)
                 xyz0 = cov0 = None
             if not three_d and uv0.shape[1] != 1:
                 uv0, aff0 = uv0[:, [0]], aff0[:, [0]]
@@ -293,7 +303,7 @@ def track_session(
                 ends[name] = ends.get(name, 0) + 1
             xyz, cov = res.xyz, res.cov
             if (q + 1) % params.measure_every == 0 and q + 1 < len(sel) - 1:
-                obs = measure(f_next)
+                obs = measure(f_next, refill=True)
                 if obs is not None:
                     muv, maff = obs
                     if not three_d:

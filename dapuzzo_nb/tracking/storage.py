@@ -64,11 +64,11 @@ class TrajectoryLog:
         rows[n:, 0] = ended_id
         rows[n:, 2] = ended_status
         j = 4
-        if self.three_d:
+        if self.three_d and n:
             rows[:n, j : j + 3] = xyz
             for q, (a, b) in enumerate(_COV_INDEX):
                 rows[:n, j + 3 + q] = cov[:, a, b]
-            j += 9
+        j += 9 if self.three_d else 0
         for c in range(len(self.cameras)):
             rows[:n, j : j + 2] = uv[:, c]
             rows[:n, j + 2 : j + 4] = sigma_uv[:, c]
