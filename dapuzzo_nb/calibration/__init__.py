@@ -7,16 +7,7 @@ the smart change of orientation :func:`pan`, :func:`zoom`, :func:`rotate` (eq. A
 """
 
 from .bundle import DEFAULT_FREE, INTERIOR, BundleProblem, BundleResult, adjust
-from .core import (
-    CalibrationResult,
-    Observations,
-    TargetSpec,
-    calibrate_bar,
-    calibrate_rigid,
-    calibrate_session,
-    parse_target,
-    session_images,
-)
+from .core import CalibrationResult, Observations, calibrate_bar, calibrate_rigid, session_images
 from .export import residual_figure, write_opencv, write_openptv_all, write_report, write_result_toml
 from .measure import (
     FieldPoints,
@@ -26,6 +17,7 @@ from .measure import (
     measure_circle,
     read_reference_field,
 )
+from .session import TargetSpec, calibrate_session, parse_target
 from .smart import pan, rotate, zoom
 
 __all__ = [

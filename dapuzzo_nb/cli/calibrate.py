@@ -44,8 +44,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from dapuzzo_nb.calibration.core import calibrate_session
     from dapuzzo_nb.calibration.export import write_opencv, write_openptv_all, write_report, write_result_toml
+    from dapuzzo_nb.calibration.session import calibrate_session
     from dapuzzo_nb.camera import read_calibration
 
     session = Path(args.session)
