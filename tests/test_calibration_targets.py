@@ -236,7 +236,7 @@ def test_reference_field_file_errors_name_the_file(tmp_path):
         ("charuco:20x20,30,22,DICT_4X4_50", "needs 200 markers"),
         ("charuco:7-5", "expected charuco:COLSxROWS"),
         ("bar:-3", "positive"),
-        ("grid:3", "field, charuco or bar"),
+        ("grid:3", "field, charuco, chessboard or bar"),
     ],
 )
 def test_target_spec_errors(spec, msg):

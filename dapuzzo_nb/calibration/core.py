@@ -10,7 +10,7 @@ specifications are read one layer up (``calibration.session``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -22,6 +22,7 @@ from dapuzzo_nb.errors import InputError
 
 from . import orient as O
 from .bundle import CAMERA_PARAMS, DEFAULT_FREE, FIELD, INTERIOR, BundleProblem, adjust, rodrigues
+from .stereo import STEREO_COLUMNS, describe_stereo, pose_jackknife, stereo_table, with_jackknife
 
 # ---------------------------------------------------------------------------------------------
 # observations
@@ -133,7 +134,8 @@ class CalibrationResult:
     image coordinates. parameters: camera, parameter, value, sigma, estimated (+ truth when known).
     correlations: |ρ| > 0.9 pairs of one camera. residuals: camera, frame, point, u, v, du, dv [px], used.
     check_points: point, dX dY dZ [mm], error_mm (points held out of the adjustment). skipped:
-    camera, frame, reason.
+    camera, frame, reason. stereo: one row per camera pair (baseline [mm] and its σ, relative rotation,
+    epipolar error [px]; :mod:`dapuzzo_nb.calibration.stereo`).
     """
 
     cameras: list
@@ -151,6 +153,7 @@ class CalibrationResult:
     rank_deficient: bool
     notes: tuple = ()
     extras: dict = field(default_factory=dict)
+    stereo: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=list(STEREO_COLUMNS)))
 
     def per_image(self) -> pd.DataFrame:
         """RMS residual [px] and number of targets per camera and frame."""
@@ -190,6 +193,7 @@ class CalibrationResult:
         if len(self.check_points):
             e = self.check_points["error_mm"]
             lines.append(f"check points: {len(e)}, RMS 3-D error {np.sqrt(np.mean(e**2)):.4f} mm, max {e.max():.4f} mm")
+        lines += describe_stereo(self.stereo)
         if len(self.skipped):
             lines.append(f"skipped images: {len(self.skipped)} (see .skipped)")
         lines += list(self.notes)
@@ -372,7 +376,8 @@ def adjust_rigid(
     obs: Observations, local: dict, cams: dict, poses: dict, ref: int, free=DEFAULT_FREE, check_ids=(), skipped=(), **kw
 ):
     """Self-calibrating bundle with a rigid target: control points fixed (datum), check points and the
-    target poses of all frames but the reference one estimated. Returns (BundleResult, index lists)."""
+    target poses of all frames but the reference one estimated. Returns (BundleResult, the observations
+    adjusted, camera indices, point ids, the BundleProblem)."""
     cam_ids = sorted(cams)
     cmap = {c: k for k, c in enumerate(cam_ids)}
     frames = sorted(poses)
@@ -414,7 +419,7 @@ def adjust_rigid(
         np.array([f == ref for f in frames], bool),
         tuple(free),
     )
-    return adjust(problem, **kw), o, cam_ids, pids
+    return adjust(problem, **kw), o, cam_ids, pids, problem
 
 
 def _finish(bres, o: Observations, cam_ids, pids, target: str, skipped, check_truth=None, notes=()):
@@ -471,6 +476,7 @@ def _finish(bres, o: Observations, cam_ids, pids, target: str, skipped, check_tr
             "poses_t": bres.poses_t,
             "bundle": bres,
         },
+        stereo_table(bres.cameras, bres.covariance, bres.camera_columns, resid),
     )
 
 
@@ -486,23 +492,44 @@ def calibrate_rigid(
     target="rigid target",
     adjust_ids=None,
     extra_skipped=(),
+    jackknife: bool = True,
     **kw,
 ) -> CalibrationResult:
     """Approximations + self-calibrating bundle for a rigid target (field or board) from observations.
 
     ``adjust_ids``: the point ids used in the adjustment (default all); ``check_ids``: known points
-    held out as unknowns, their known coordinates only used to report the check-point errors.
+    held out as unknowns, their known coordinates only used to report the check-point errors;
+    ``jackknife``: with ≥ 4 target poses, add the leave-one-pose-out σ of the stereo quantities and the
+    interior parameters (:func:`~dapuzzo_nb.calibration.stereo.pose_jackknife`).
     """
     cams, poses, ref, skipped = approximate_rigid(obs, local, pixel_mm, focal_mm, initial)
     if not cams:
         raise InputError("no camera could be oriented: " + "; ".join(r for _, _, r in skipped))
     o = obs if adjust_ids is None else obs.subset(np.isin(obs.point, np.asarray(list(adjust_ids), np.int64)))
     local_adj = {i: x for i, x in local.items()}
-    bres, o2, cam_ids, pids = adjust_rigid(o, local_adj, cams, poses, ref, free, check_ids, **kw)
+    bres, o2, cam_ids, pids, problem = adjust_rigid(o, local_adj, cams, poses, ref, free, check_ids, **kw)
     check_truth = {int(i): local[int(i)] for i in check_ids if int(i) in local}
     res = _finish(bres, o2, cam_ids, pids, target, list(obs.skipped) + list(extra_skipped) + skipped, check_truth)
+    if jackknife and len(poses) >= 4:
+        jack = pose_jackknife(problem, bres)
+        params = res.parameters.copy()
+        idx = {c.name: k for k, c in enumerate(bres.cameras)}
+        params["sigma_jackknife"] = [
+            jack["interior"].get((idx[r.camera], r.parameter), np.nan) for r in params.itertuples()
+        ]
+        res = replace(res, parameters=params, stereo=with_jackknife(res.stereo, bres.cameras, jack))
+        res.extras["jackknife"] = jack
     res.extras["reference_frame"] = ref
     res.extras["frames"] = sorted(poses)
+    # what a repeat of the adjustment needs (calibration.validate.leave_one_pose_out)
+    res.extras.update(
+        observations=obs,
+        local=local,
+        pixel_mm=pixel_mm,
+        free=tuple(free),
+        adjust_ids=adjust_ids,
+        check_ids=tuple(check_ids),
+    )
     return res
 
 

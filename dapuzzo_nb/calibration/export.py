@@ -104,8 +104,9 @@ def _residual_plot_png(result) -> str:
 
 
 def write_report(result, path) -> Path:
-    """A self-contained HTML report: summary, parameter table with σ, correlations, residuals per image,
-    check points, skipped images with their reasons, residual vector plot."""
+    """A self-contained HTML report: summary, parameter table with σ, camera pairs (baseline, relative
+    orientation, epipolar error), correlations, residuals per image, check points, skipped images with
+    their reasons, residual vector plot."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     parts = [
@@ -114,6 +115,13 @@ def write_report(result, path) -> Path:
         "td,th{border:1px solid #ccc;padding:2px 6px}</style></head><body>",
         "<h1>Calibration report</h1><pre>" + html.escape(result.summary()) + "</pre>",
         "<h2>Parameters (value, σ)</h2>" + result.parameters.to_html(index=False, float_format=lambda v: f"{v:.6g}"),
+        "<h2>Camera pairs (baseline, relative orientation camera a → b as OpenCV stereoCalibrate's R, T; "
+        "epipolar error of the points both see)</h2>"
+        + (
+            result.stereo.to_html(index=False, float_format=lambda v: f"{v:.6g}")
+            if len(getattr(result, "stereo", ()))
+            else "<p>one camera</p>"
+        ),
         "<h2>Strongly correlated parameters (|ρ| &gt; 0.9)</h2>"
         + (result.correlations.to_html(index=False) if len(result.correlations) else "<p>none</p>"),
         "<h2>Residuals per image</h2>" + result.per_image().to_html(index=False, float_format=lambda v: f"{v:.4f}"),

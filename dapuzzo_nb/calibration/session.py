@@ -20,6 +20,7 @@ from dapuzzo_nb.errors import InputError
 
 from . import measure as M
 from .bundle import DEFAULT_FREE
+from .chessboard import Chessboard, ChessboardOptions, calibrate_chessboard, parse_chessboard
 from .core import CalibrationResult, Observations, approximate_rigid, calibrate_bar, calibrate_rigid, detect_in_session
 
 # ---------------------------------------------------------------------------------------------
@@ -28,11 +29,13 @@ from .core import CalibrationResult, Observations, approximate_rigid, calibrate_
 
 @dataclass(frozen=True)
 class TargetSpec:
-    """kind 'field' (FieldPoints), 'charuco' (cols, rows, square_mm, marker_mm, dictionary) or 'bar' (length_mm)."""
+    """kind 'field' (FieldPoints), 'charuco' (cols, rows, square_mm, marker_mm, dictionary), 'chessboard'
+    (:class:`~dapuzzo_nb.calibration.chessboard.Chessboard`) or 'bar' (length_mm)."""
 
     kind: str
     field: M.FieldPoints | None = None
     charuco: tuple | None = None
+    chessboard: Chessboard | None = None
     bar_length_mm: float | None = None
     bar_sigma_mm: float = 0.01
     charuco_legacy: bool = False  # OpenCV < 4.6 board layout (even row counts)
@@ -43,11 +46,14 @@ class TargetSpec:
         if self.kind == "charuco":
             c, r, s, m, d = self.charuco
             return f"ChArUco {c}x{r}, square {s} mm, marker {m} mm, {d}"
+        if self.kind == "chessboard":
+            return self.chessboard.describe()
         return f"reference bar {self.bar_length_mm} mm"
 
 
 def parse_target(text: str, session=None) -> TargetSpec:
-    """``field:FILE`` | ``charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY[,legacy]`` | ``bar:LENGTH_MM``."""
+    """``field:FILE`` | ``charuco:COLSxROWS,SQUARE_MM,MARKER_MM,DICTIONARY[,legacy]`` |
+    ``chessboard:COLSxROWS,SQUARE_MM`` (inner corners) | ``bar:LENGTH_MM``."""
     kind, _, arg = str(text).partition(":")
     kind = kind.strip().lower()
     if kind == "field":
@@ -70,6 +76,8 @@ def parse_target(text: str, session=None) -> TargetSpec:
         M.charuco_board(cols, rows, sq, mk, d)  # validates
         dname = d.upper() if d.upper().startswith("DICT_") else "DICT_" + d.upper()
         return TargetSpec("charuco", charuco=(cols, rows, sq, mk, dname), charuco_legacy=bool(m[6]))
+    if kind == "chessboard":
+        return TargetSpec("chessboard", chessboard=parse_chessboard(arg, text))
     if kind == "bar":
         try:
             L = float(arg)
@@ -78,7 +86,7 @@ def parse_target(text: str, session=None) -> TargetSpec:
         if not L > 0:
             raise InputError(f"--target {text!r}: the bar length must be positive [mm]")
         return TargetSpec("bar", bar_length_mm=L)
-    raise InputError(f"--target {text!r}: kind must be field, charuco or bar")
+    raise InputError(f"--target {text!r}: kind must be field, charuco, chessboard or bar")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -206,6 +214,7 @@ def calibrate_session(
     initial=None,
     check_ids=(),
     correct_eccentricity: bool = True,
+    chessboard: ChessboardOptions | None = None,
 ) -> CalibrationResult:
     """Calibrate the cameras of a session folder (images/<camera>/<frame:06d>.png) from a target.
 
@@ -213,6 +222,7 @@ def calibrate_session(
     focal_mm: approximate camera constant (needed by the bar method without ``initial``);
     initial: {camera name: Camera} approximations (e.g. a previous calibration.toml);
     check_ids: field points held out of the adjustment and reported as check points;
+    chessboard: options of the chessboard target (detector, blur rule; default ``ChessboardOptions()``);
     correct_eccentricity: for circular targets, remove the perspective offset of the blob centroid
     (disc normal from the neighbouring field points, radius from the blob areas) and adjust again.
     """
@@ -228,6 +238,16 @@ def calibrate_session(
         pixel_mm = next(iter(initial.values())).pixel_mm
     else:
         pixel_mm = (0.0074, 0.0074)
+    if spec.kind == "chessboard":
+        return calibrate_chessboard(
+            folder,
+            spec.chessboard,
+            pixel_mm,
+            free=free,
+            focal_mm=focal_mm,
+            initial=initial,
+            options=chessboard or ChessboardOptions(),
+        )
     if spec.kind == "charuco":
         obs, local = measure_charuco(folder, spec)
         return calibrate_rigid(

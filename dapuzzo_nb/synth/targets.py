@@ -1,4 +1,4 @@
-"""Synthetic calibration targets: coded reference field, ChArUco board poses, reference bar (thesis 8.1.1, B.4).
+"""Synthetic calibration targets: coded reference field, ChArUco board, chessboard, reference bar (thesis 8.1.1, B.4).
 
 A ray tracer, independent of any other renderer: for every (supersampled) pixel the ray of
 :meth:`Camera.rays` (distortion exact) is intersected with textured planes (reference field, board)
@@ -247,6 +247,38 @@ def common_view_point(cameras) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
+def _board_poses(cameras, n_frames, centre_local, outline_local, margin_px, seed, tilt_deg, spread_mm):
+    """Rigid poses (R, t) board → object: the board faces the mean camera position, tilted up to
+    ``tilt_deg`` and shifted up to ``spread_mm``; drawn again until the ``outline_local`` points lie
+    ``margin_px`` inside every image (a negative margin lets part of the board leave the image)."""
+    rng = np.random.default_rng(seed)
+    centres = np.array([c.projection_centre_mm for c in cameras])
+    target = common_view_point(cameras)
+    to_cams = centres.mean(0) - target
+    to_cams /= np.linalg.norm(to_cams)
+    poses = []
+    for _ in range(200 * n_frames):
+        if len(poses) == n_frames:
+            break
+        # board z axis (normal, texture is seen from +z side? the board normal must face the cameras)
+        tilt = np.deg2rad(tilt_deg)
+        Rt = rotation_from_angles(rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), rng.uniform(-0.3, 0.3))
+        # base orientation: board x → object +X, board y (down on the board) → object −Z, normal → away from cams
+        zb = -to_cams  # texture normal ex × ey points away from the cameras
+        xb = np.cross((0.0, 0.0, 1.0), -zb)
+        xb /= np.linalg.norm(xb)
+        yb = np.cross(zb, xb)
+        R0 = np.column_stack([xb, yb, zb])
+        R = R0 @ Rt
+        shift = rng.uniform(-spread_mm, spread_mm, 3)
+        t = target + shift - R @ np.asarray(centre_local, float)
+        corners = np.asarray(outline_local, float) @ R.T + t
+        if not all(c.in_image(c.project(corners), margin_px(c)).all() for c in cameras):
+            continue
+        poses.append((R, t))
+    return poses
+
+
 def charuco_poses(
     cameras,
     n_frames: int,
@@ -257,36 +289,76 @@ def charuco_poses(
 ):
     """Board poses (R (3, 3), t (3,) [mm]: board → object) moved through the common view of the cameras.
 
-    The board faces the mean camera position, tilted up to ``tilt_deg`` and shifted up to ``spread_mm``.
+    The board faces the mean camera position, tilted up to ``tilt_deg`` and shifted up to ``spread_mm``;
+    part of the board may leave an image (at most half the image size outside).
     """
-    rng = np.random.default_rng(seed)
-    centres = np.array([c.projection_centre_mm for c in cameras])
-    target = common_view_point(cameras)
-    to_cams = centres.mean(0) - target
-    to_cams /= np.linalg.norm(to_cams)
-    board_w = spec.cols * spec.square_mm
-    board_h = spec.rows * spec.square_mm
-    poses = []
-    for _ in range(200 * n_frames):
-        if len(poses) == n_frames:
-            break
-        # board z axis (normal, texture is seen from +z side? the board normal must face the cameras)
-        tilt = np.deg2rad(tilt_deg)
-        Rt = rotation_from_angles(rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), rng.uniform(-0.3, 0.3))
-        # base orientation: board x → object +X, board y (down on the board) → object −Z, normal → towards cams
-        zb = -to_cams  # texture normal ex × ey points away from the cameras
-        xb = np.cross((0.0, 0.0, 1.0), -zb)
-        xb /= np.linalg.norm(xb)
-        yb = np.cross(zb, xb)
-        R0 = np.column_stack([xb, yb, zb])
-        R = R0 @ Rt
-        shift = rng.uniform(-spread_mm, spread_mm, 3)
-        t = target + shift - R @ np.array([board_w / 2.0, board_h / 2.0, 0.0])
-        corners = np.array([[0, 0, 0], [board_w, 0, 0], [0, board_h, 0], [board_w, board_h, 0]]) @ R.T + t
-        if not all(c.in_image(c.project(corners), -0.5 * min(c.size)).all() for c in cameras):
-            continue  # mostly outside some camera: draw again (part of the board may leave the image)
-        poses.append((R, t))
-    return poses
+    w = spec.cols * spec.square_mm
+    h = spec.rows * spec.square_mm
+    outline = np.array([[0, 0, 0], [w, 0, 0], [0, h, 0], [w, h, 0]], float)
+    return _board_poses(
+        cameras, n_frames, (w / 2.0, h / 2.0, 0.0), outline, lambda c: -0.5 * min(c.size), seed, tilt_deg, spread_mm
+    )
+
+
+@dataclass(frozen=True)
+class ChessboardSpec:
+    """A printed chessboard: ``cols`` × ``rows`` inner corners (OpenCV's pattern size), square side [mm].
+
+    Board coordinates [mm]: inner corner (row i, column j) at (j·s, i·s, 0), x along a row, y down the
+    board, z = x × y pointing away from the viewer; corner id i·cols + j (OpenCV's order). The square
+    diagonally outside corner 0 is black; a white margin of ``margin_squares`` squares surrounds the board.
+    """
+
+    cols: int = 9
+    rows: int = 6
+    square_mm: float = 20.0
+    margin_squares: float = 1.0
+
+    def __post_init__(self):
+        if self.cols < 2 or self.rows < 2 or not self.square_mm > 0 or self.margin_squares < 0:
+            raise InputError(f"chessboard spec {self}: need cols, rows >= 2, square_mm > 0, margin_squares >= 0")
+
+    def corners_mm(self) -> np.ndarray:
+        """Inner corners (rows·cols, 3) [mm] in OpenCV's order (row by row)."""
+        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        return np.column_stack([j.ravel(), i.ravel(), np.zeros(j.size)]) * self.square_mm
+
+    def outline_mm(self) -> np.ndarray:
+        """The four corners of the printed sheet (board plus white margin) [mm]."""
+        s = self.square_mm
+        m = s * (1.0 + self.margin_squares)
+        x0, y0, x1, y1 = -m, -m, (self.cols - 1) * s + m, (self.rows - 1) * s + m
+        return np.array([[x0, y0, 0], [x1, y0, 0], [x0, y1, 0], [x1, y1, 0]], float)
+
+    def panel(self, px_per_mm: float = 8.0) -> Panel:
+        """The board texture (black 0, white 255, white margin) as a panel in board coordinates."""
+        sq = int(round(self.square_mm * px_per_mm))
+        if abs(sq - self.square_mm * px_per_mm) > 1e-9:
+            raise InputError(f"chessboard texture: square {self.square_mm} mm is not a whole number of texels")
+        m = int(round(self.margin_squares * sq))
+        r, c = np.mgrid[0 : self.rows + 1, 0 : self.cols + 1]
+        board = np.where((r + c) % 2 == 0, 0.0, 255.0)
+        tex = np.kron(board, np.ones((sq, sq)))
+        tex = cv2.copyMakeBorder(tex, m, m, m, m, cv2.BORDER_CONSTANT, value=255.0)
+        off = (sq + m) / px_per_mm
+        return Panel(np.array([-off, -off, 0.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), tex, px_per_mm)
+
+
+def chessboard_poses(
+    cameras,
+    n_frames: int,
+    spec: ChessboardSpec = ChessboardSpec(),
+    seed: int = 0,
+    tilt_deg: float = 30.0,
+    spread_mm: float = 60.0,
+    margin_px: float = 2.0,
+):
+    """Chessboard poses (R, t: board → object [mm]) with the whole printed sheet ``margin_px`` inside every
+    image (a chessboard detector needs the whole board)."""
+    ctr = np.array([(spec.cols - 1) * spec.square_mm / 2.0, (spec.rows - 1) * spec.square_mm / 2.0, 0.0])
+    return _board_poses(
+        cameras, n_frames, ctr, spec.outline_mm(), lambda c: float(margin_px), seed, tilt_deg, spread_mm
+    )
 
 
 def bar_sequence(
@@ -588,6 +660,44 @@ def write_charuco_session(
     _write_truth(folder, cameras, {"target": "charuco", "noise_sigma_grey": noise_sigma})
     np.savez(
         folder / "truth" / "charuco_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses])
+    )
+    return SyntheticSession(folder, list(cameras), {"poses": poses, "spec": spec})
+
+
+def write_chessboard_session(
+    folder,
+    cameras,
+    n_frames: int = 8,
+    spec: ChessboardSpec = ChessboardSpec(),
+    *,
+    noise_sigma: float = 2.0,
+    seed: int = 0,
+    supersample: int = 4,
+    tilt_deg: float = 30.0,
+    blur_px: float = 0.5,
+    poses=None,
+) -> SyntheticSession:
+    """A chessboard moved through the volume: images/<cam>/<frame>.png, truth/ (cameras, chessboard_poses.npz).
+
+    ``poses``: optional list of (R, t) board → object (default :func:`chessboard_poses`, the whole board
+    inside every image)."""
+    folder = Path(folder)
+    rng = np.random.default_rng(seed)
+    poses = poses if poses is not None else chessboard_poses(cameras, n_frames, spec, seed=seed, tilt_deg=tilt_deg)
+    if len(poses) < n_frames:
+        raise InputError(f"only {len(poses)} of {n_frames} board poses fit into every image; use a smaller board")
+    base = spec.panel()
+    for f, (R, t) in enumerate(poses):
+        moved = _move_panel(base, R, t)
+        for cam in cameras:
+            img = render_panels(
+                cam, [moved], noise_sigma=noise_sigma, rng=rng, supersample=supersample, blur_px=blur_px
+            )
+            _write_images(folder, cam, f, img)
+    meta = {"target": "chessboard", "pattern": f"{spec.cols}x{spec.rows}", "square_mm": spec.square_mm}
+    _write_truth(folder, cameras, {**meta, "noise_sigma_grey": noise_sigma})
+    np.savez(
+        folder / "truth" / "chessboard_poses.npz", R=np.array([p[0] for p in poses]), t=np.array([p[1] for p in poses])
     )
     return SyntheticSession(folder, list(cameras), {"poses": poses, "spec": spec})
 
