@@ -9,8 +9,9 @@ are not part of the repository (e.g. OpenCV's samples/data left01..14.jpg / righ
 
 - ours: ``calibrate_session(session, "chessboard:...")`` (detection, orientation, self-calibrating
   bundle with data snooping), σ̂0 [px per coordinate], the RMS of the residual vectors [px] over the
-  used observations and over all, fx fy per camera, the baseline and its σ, and (unless
-  ``--no-jackknife``) the leave-one-pose-out spread of the baseline;
+  used observations and over all, fx fy per camera, the baseline with its σ from the covariance and
+  from the pose jackknife of the result, and (unless ``--no-jackknife``) the spread of a full
+  leave-one-pose-out run (each pose left out, everything from the approximations on repeated);
 - OpenCV on *the same corners of the same frames*: ``calibrateCamera`` per camera (k1 k2 p1 p2 k3),
   then ``stereoCalibrate`` with ``CALIB_USE_INTRINSIC_GUESS`` (everything refined jointly, as our
   bundle); its RMS is that of the residual vectors over both images (OpenCV's definition);
@@ -135,6 +136,7 @@ def run(globs, target, detector, free, jackknife):
         "fy": [float(to_opencv(c).K[1, 1]) for c in res.cameras],
         "baseline_mm": float(res.stereo.baseline_mm.iloc[0]),
         "baseline_sigma_mm": float(res.stereo.baseline_sigma_mm.iloc[0]),
+        "baseline_sigma_jk_mm": float(res.stereo.get("baseline_sigma_jk_mm", [np.nan])[0]),
         "rotation_deg": float(res.stereo.rotation_deg.iloc[0]),
         "epipolar_rms_px": float(res.stereo.epipolar_rms_px.iloc[0]),
         "cameras": [c.name for c in res.cameras],
@@ -189,7 +191,9 @@ def table(out) -> str:
             f"| fx / fy {o['cameras'][k]} [px] | {o['fx'][k]:.2f} / {o['fy'][k]:.2f} | {s['fx'][k]:.2f} / "
             f"{s['fy'][k]:.2f} | {pf} |"
         )
-    jk = f", leave-one-pose-out σ {o['jackknife_sigma_mm']:.4f}" if "jackknife_sigma_mm" in o else ""
+    jk = f"; pose jackknife σ {o['baseline_sigma_jk_mm']:.4f}"
+    if "jackknife_sigma_mm" in o:
+        jk += f", full leave-one-pose-out σ {o['jackknife_sigma_mm']:.4f}"
     lines.append(
         f"| baseline [mm] | {o['baseline_mm']:.4f} ± {o['baseline_sigma_mm']:.4f}{jk} | {s['baseline_mm']:.4f} | "
         f"{p['baseline_mm'] if p else float('nan'):.4f} |"

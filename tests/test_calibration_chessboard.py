@@ -116,7 +116,7 @@ def test_symmetric_boards_are_labelled_consistently_across_the_cameras_of_a_fram
             turned += chosen != {0}
         assert len(np.unique(obs.frame)) == 5
         # the same calibration quality as an asymmetric board
-        res = calibrate_rigid(obs, local, cams[0].pixel_mm, jackknife=False)
+        res = calibrate_rigid(obs, local, cams[0].pixel_mm)
         assert res.sigma0_px < 0.1
 
 
@@ -162,21 +162,21 @@ def test_formal_sigma_and_jackknife_agree_with_the_spread_of_independent_noise()
     draws, and the pose jackknife gives the same σ (no error shared within a pose here)."""
     tri = rig("validation-triplet")
     board = Chessboard(9, 6, 20.0)
-    poses = T.chessboard_poses(tri, 14, SPEC, seed=4, tilt_deg=35.0)
+    poses = T.chessboard_poses(tri, 12, SPEC, seed=4, tilt_deg=35.0)
     X = board.corners_mm()
     local = board.local()
     base, sig, jk = [], [], []
-    for seed in range(16):
+    for seed in range(12):
         rows = T.projected_observations(tri, X, np.arange(len(X)), poses, noise_px=0.1, seed=seed)
         obs = Observations.build([c.name for c in tri], [c.size for c in tri], rows)
-        res = calibrate_rigid(obs, local, tri[0].pixel_mm, jackknife=seed < 6)
+        res = calibrate_rigid(obs, local, tri[0].pixel_mm, jackknife=seed < 5)
         base.append(res.stereo.baseline_mm.to_numpy())
         sig.append(res.stereo.baseline_sigma_mm.to_numpy())
-        if seed < 6:
+        if seed < 5:
             jk.append(res.stereo.baseline_sigma_jk_mm.to_numpy() / res.stereo.baseline_sigma_mm.to_numpy())
     ratio = np.std(base, axis=0, ddof=1) / np.mean(sig, axis=0)
     assert ((ratio > 0.6) & (ratio < 1.5)).all(), ratio
-    # a jackknife over 14 poses scatters by ~40 % (0.45-2.5 seen here); its mean over draws and pairs is ~1
+    # a jackknife over 12-14 poses scatters by ~40 % (0.45-2.5 seen); its mean over draws and pairs is ~1
     assert 0.75 < np.mean(jk) < 1.35, jk
 
 

@@ -543,5 +543,5 @@ def calibrate_chessboard(
     obs, local, cams, notes = measure_chessboard(
         folder, board, pixel_mm, focal_mm=focal_mm, initial=initial, options=options
     )
-    res = calibrate_rigid(obs, local, pixel_mm, free=free, initial=cams, target=board.describe())
+    res = calibrate_rigid(obs, local, pixel_mm, free=free, initial=cams, target=board.describe(), jackknife=True)
     return replace(res, notes=res.notes + tuple(notes))

@@ -492,7 +492,7 @@ def calibrate_rigid(
     target="rigid target",
     adjust_ids=None,
     extra_skipped=(),
-    jackknife: bool = True,
+    jackknife: bool = False,
     **kw,
 ) -> CalibrationResult:
     """Approximations + self-calibrating bundle for a rigid target (field or board) from observations.

@@ -251,7 +251,7 @@ def calibrate_session(
     if spec.kind == "charuco":
         obs, local = measure_charuco(folder, spec)
         return calibrate_rigid(
-            obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe()
+            obs, local, pixel_mm, free=free, focal_mm=focal_mm, initial=initial, target=spec.describe(), jackknife=True
         )
     if spec.kind == "field":
         fp = spec.field
