@@ -67,8 +67,9 @@ def build_session(folder: Path, globs: dict) -> dict:
 
 
 def opencv_stereo(names, sizes, uv_a, uv_b, X):
-    """calibrateCamera per camera, then stereoCalibrate (USE_INTRINSIC_GUESS) on the same views."""
-    obj = [X.astype(np.float32)] * len(uv_a)
+    """calibrateCamera per camera, then stereoCalibrate (USE_INTRINSIC_GUESS) on the same views.
+    X: the board points (n, 3), or one array per view."""
+    obj = [np.asarray(x, np.float32) for x in X] if isinstance(X, list) else [X.astype(np.float32)] * len(uv_a)
     ia = [u.astype(np.float32).reshape(-1, 1, 2) for u in uv_a]
     ib = [u.astype(np.float32).reshape(-1, 1, 2) for u in uv_b]
     rms_a, Ka, da, _, _ = cv2.calibrateCamera(obj, ia, sizes[0], None, None)
@@ -140,6 +141,7 @@ def run(globs, target, detector, free, jackknife):
         "rotation_deg": float(res.stereo.rotation_deg.iloc[0]),
         "epipolar_rms_px": float(res.stereo.epipolar_rms_px.iloc[0]),
         "cameras": [c.name for c in res.cameras],
+        "views": int(r.frame.nunique()),
         "seconds": t_ours,
         "skipped": [f"{s.camera} {s.frame}: {s.reason}" for s in res.skipped.itertuples()],
     }
@@ -170,37 +172,63 @@ def run(globs, target, detector, free, jackknife):
     uv = {n: [np.array([by[(n, f)][i] for i in range(len(X))]) for f in frames] for n in order}
     sizes = [tuple(int(s) for s in cams[n].size) for n in order]
     same = opencv_stereo(order, sizes, uv[order[0]], uv[order[1]], X)
+    # the same, without the corners our data snooping rejected (in either image of the pair)
+    bad = {(row.camera, int(row.frame), int(row.point)) for row in r[~r.used].itertuples()}
+    keep = [[i for i in range(len(X)) if not any((n, f, i) in bad for n in order)] for f in frames]
+    clean = opencv_stereo(
+        order,
+        sizes,
+        [u[k] for u, k in zip(uv[order[0]], keep)],
+        [u[k] for u, k in zip(uv[order[1]], keep)],
+        [X[k] for k in keep],
+    )
     all_frames = sorted({f for _, f in files})
     sample = opencv_sample_corners(files, order, board, all_frames)
     own = opencv_stereo(order, sizes, sample[order[0]], sample[order[1]], X) if len(sample[order[0]]) >= 3 else None
-    return {"target": target, "detector": detector, "ours": ours, "opencv_same_corners": same, "opencv_sample": own}
+    return {
+        "target": target,
+        "detector": detector,
+        "free": list(free),
+        "ours": ours,
+        "opencv_same_corners": same,
+        "opencv_same_corners_clean": clean,
+        "opencv_sample": own,
+    }
 
 
 def table(out) -> str:
-    o, s, p = out["ours"], out["opencv_same_corners"], out["opencv_sample"]
+    o, s, c, p = out["ours"], out["opencv_same_corners"], out["opencv_same_corners_clean"], out["opencv_sample"]
+    peers = [s, c, p]
+
+    def cells(fn):
+        return " | ".join(fn(x) if x else "-" for x in peers)
+
     lines = [
-        f"| | ours ({out['detector']}) | OpenCV, same corners | OpenCV sample pipeline |",
-        "|---|---|---|---|",
-        f"| views (pairs) | {len(set(o['cameras']))} cams | {s['views']} | {p['views'] if p else '-'} |",
-        f"| σ0 [px/coord] / RMS of residual vectors [px] | {o['sigma0_px']:.4f} / {o['rms_used_px']:.4f} "
-        f"(all obs. {o['rms_all_px']:.4f}) | RMS {s['rms_px']:.4f} | RMS {p['rms_px'] if p else float('nan'):.4f} |",
+        f"| free: {','.join(out['free'])} | ours ({out['detector']}) | OpenCV, same corners | OpenCV, same corners "
+        "without those our data snooping rejected | OpenCV sample pipeline (11x11) |",
+        "|---|---|---|---|---|",
+        f"| poses (image pairs) | {o['views']} | " + cells(lambda x: str(x["views"])) + " |",
+        f"| σ0 [px/coord] / RMS of the residual vectors [px] | {o['sigma0_px']:.4f} / {o['rms_used_px']:.4f} "
+        f"(all obs. {o['rms_all_px']:.4f}; {o['observations'] - o['used']} rejected) | "
+        + cells(lambda x: f"RMS {x['rms_px']:.4f}")
+        + " |",
     ]
     for k in range(2):
-        pf = f"{p['fx'][k]:.2f} / {p['fy'][k]:.2f}" if p else "-"
         lines.append(
-            f"| fx / fy {o['cameras'][k]} [px] | {o['fx'][k]:.2f} / {o['fy'][k]:.2f} | {s['fx'][k]:.2f} / "
-            f"{s['fy'][k]:.2f} | {pf} |"
+            f"| fx / fy {o['cameras'][k]} [px] | {o['fx'][k]:.2f} / {o['fy'][k]:.2f} | "
+            + cells(lambda x, k=k: f"{x['fx'][k]:.2f} / {x['fy'][k]:.2f}")
+            + " |"
         )
     jk = f"; pose jackknife σ {o['baseline_sigma_jk_mm']:.4f}"
     if "jackknife_sigma_mm" in o:
         jk += f", full leave-one-pose-out σ {o['jackknife_sigma_mm']:.4f}"
     lines.append(
-        f"| baseline [mm] | {o['baseline_mm']:.4f} ± {o['baseline_sigma_mm']:.4f}{jk} | {s['baseline_mm']:.4f} | "
-        f"{p['baseline_mm'] if p else float('nan'):.4f} |"
+        f"| baseline [mm] | {o['baseline_mm']:.4f} ± {o['baseline_sigma_mm']:.4f}{jk} | "
+        + cells(lambda x: f"{x['baseline_mm']:.4f}")
+        + " |"
     )
     lines.append(
-        f"| epipolar RMS [px] | {o['epipolar_rms_px']:.4f} | {s['epipolar_rms_px']:.4f} | "
-        f"{p['epipolar_rms_px'] if p else float('nan'):.4f} |"
+        f"| epipolar RMS [px] | {o['epipolar_rms_px']:.4f} | " + cells(lambda x: f"{x['epipolar_rms_px']:.4f}") + " |"
     )
     return "\n".join(lines)
 

@@ -237,7 +237,8 @@ def edge_width_px(image: np.ndarray, uv: np.ndarray, cols: int, rows: int) -> fl
         s = cv2.estimateChessboardSharpness(image, (cols, rows), np.asarray(uv, np.float32).reshape(-1, 1, 2))
     except cv2.error:
         return float("nan")
-    return float(s[0][0])
+    w = float(s[0][0])
+    return w if 0.0 < w < 9999.0 else float("nan")  # 9999: OpenCV could not measure the edges
 
 
 def _half_resolution(image, board, options):

@@ -181,21 +181,27 @@ def with_jackknife(table: pd.DataFrame, cameras, jack: dict) -> pd.DataFrame:
 
 
 def describe_stereo(table: pd.DataFrame) -> list[str]:
-    """One summary line per camera pair."""
+    """One summary line per camera pair; where the pose jackknife was run its σ comes first (it holds the
+    errors a pose's corners share, which the σ from the covariance does not)."""
     out = []
     for r in table.itertuples():
-        jk = ""
-        if "baseline_sigma_jk_mm" in table and np.isfinite(r.baseline_sigma_jk_mm):
-            jk = f" (leave-one-pose-out: ± {r.baseline_sigma_jk_mm:.3f} mm, ± {r.rotation_sigma_jk_deg:.3f} deg)"
         epi = (
             f", epipolar error RMS {r.epipolar_rms_px:.3f} px (max {r.epipolar_max_px:.3f}, {r.n_epipolar} points)"
             if r.n_epipolar
             else ""
         )
-        out.append(
-            f"{r.camera_a}-{r.camera_b}: baseline {r.baseline_mm:.3f} ± {r.baseline_sigma_mm:.3f} mm, relative "
-            f"rotation {r.rotation_deg:.3f} ± {r.rotation_sigma_deg:.3f} deg{jk}{epi}"
-        )
+        if "baseline_sigma_jk_mm" in table and np.isfinite(r.baseline_sigma_jk_mm):
+            sig = (
+                f"baseline {r.baseline_mm:.3f} ± {r.baseline_sigma_jk_mm:.3f} mm, relative rotation "
+                f"{r.rotation_deg:.3f} ± {r.rotation_sigma_jk_deg:.3f} deg (σ leave-one-pose-out; from the "
+                f"covariance ± {r.baseline_sigma_mm:.3f} mm, ± {r.rotation_sigma_deg:.3f} deg)"
+            )
+        else:
+            sig = (
+                f"baseline {r.baseline_mm:.3f} ± {r.baseline_sigma_mm:.3f} mm, relative rotation "
+                f"{r.rotation_deg:.3f} ± {r.rotation_sigma_deg:.3f} deg"
+            )
+        out.append(f"{r.camera_a}-{r.camera_b}: {sig}{epi}")
     return out
 
 
