@@ -505,7 +505,13 @@ def measure_chessboard(
             if len(cs) < need:
                 for c in cs:
                     del chosen[(c, f)]
-                    skipped.append((names[c], f, f"board left in this frame by {names[c]} only: not used"))
+                    skipped.append(
+                        (
+                            names[c],
+                            f,
+                            f"after the orientation check only {names[c]} sees the board in this frame: not used",
+                        )
+                    )
     else:
         chosen, decided = {k: v[0] for k, v in views.items() if k[0] in cams}, 0
     if not chosen:
@@ -521,9 +527,10 @@ def measure_chessboard(
             f"; {len(half & set(chosen))} views found only at half resolution (corners refined at full)" if half else ""
         ),
         (
-            f"board orientation from the square colours (the {sym} turn told apart)"
-            if colour and board.cols != board.rows
-            else f"symmetric board: the {sym} turns resolved across the cameras of each frame"
+            "board orientation from the square colours (its 180° turn told apart)"
+            if colour
+            else f"symmetric board: the turns the square colours cannot tell apart ({sym}) resolved across the "
+            "cameras of each frame"
         )
         + (f"; {decided} views relabelled to agree with the other cameras" if decided else ""),
     ]
