@@ -28,17 +28,19 @@ def _result(n=40):
         status[5] = 9 if j == 1 else 0
         per.append(
             LSMResult(
-                p,
-                rng.uniform(1, 3, n),
-                rng.uniform(0.01, 0.05, (n, 2)),
-                rng.uniform(0.8, 1, n),
-                np.full(n, 4),
-                aff,
-                np.tile([0.0, 1.0], (n, 1)),
-                np.zeros(n),
-                np.zeros((n, 2)),
-                np.full(n, 8),
-                status,
+                points=p,
+                sigma0=rng.uniform(1, 3, n),
+                sigma_xy=rng.uniform(0.01, 0.05, (n, 2)),
+                zncc=rng.uniform(0.8, 1, n),
+                iterations=np.full(n, 4),
+                affine=aff,
+                quadratic=np.zeros((n, 6)),
+                radiometric=np.tile([0.0, 1.0], (n, 1)),
+                epipolar_distance=np.zeros(n),
+                shift=np.zeros((n, 2)),
+                n_params=np.full(n, 8),
+                excluded=np.zeros(n, np.int32),
+                status=status,
             )
         )
         pts.append(p)
