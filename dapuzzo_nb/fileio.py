@@ -240,5 +240,12 @@ def same_file(a, b) -> bool:
     return pa.resolve() == pb.resolve()
 
 
-__all__ = ["atomic_write", "write_text_atomic", "ChunkLog", "read_chunk_log", "truncate_chunk_log", "OutputLock",
-           "same_file"]
+__all__ = [
+    "atomic_write",
+    "write_text_atomic",
+    "ChunkLog",
+    "read_chunk_log",
+    "truncate_chunk_log",
+    "OutputLock",
+    "same_file",
+]

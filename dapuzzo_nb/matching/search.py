@@ -107,7 +107,7 @@ def _parabola(cm, c0, cp):
 
 
 @njit(cache=True, nogil=True)
-def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, out_pts, out_z, out_st, lo, hi):
+def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, refine, out_pts, out_z, out_st, lo, hi):
     """Box search of points lo..hi (see :func:`ncc_search_box`); fills out_pts [px], out_z, out_st."""
     patch = np.empty((2 * hy + 1, 2 * hx + 1))
     for k in range(lo, hi):
@@ -136,12 +136,12 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, ou
                     bu = du
                     bv = dv
         # refine at unit step around the coarse best
-        if stx > 1 or sty > 1:
+        if (refine or best < min_zncc) and (stx > 1 or sty > 1):
             cbu = bu
             cbv = bv
             for dv in range(cbv - sty + 1, cbv + sty):
                 for du in range(cbu - stx + 1, cbu + stx):
-                    if abs(du) <= sx and abs(dv) <= sy:
+                    if abs(du) <= sx and abs(dv) <= sy and not (du == cbu and dv == cbv):
                         z = _zncc_at(srch, cu + du, cv + dv, patch, pnorm, hx, hy)
                         if z > best:
                             best = z
@@ -153,6 +153,12 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, ou
             continue
         u = cu + bu
         v = cv + bv
+        if not refine:
+            out_pts[k, 0] = u
+            out_pts[k, 1] = v
+            out_z[k] = best
+            out_st[k] = ST_ACCEPTED
+            continue
         zl = _zncc_at(srch, u - 1, v, patch, pnorm, hx, hy)
         zr = _zncc_at(srch, u + 1, v, patch, pnorm, hx, hy)
         zu = _zncc_at(srch, u, v - 1, patch, pnorm, hx, hy)
@@ -213,12 +219,23 @@ def _xy(v, name) -> tuple[int, int]:
 
 
 def ncc_search_box(
-    template_image, search_image, template_points, centres, *, patch=13, search_size=21, step=1, min_zncc=0.5
+    template_image,
+    search_image,
+    template_points,
+    centres,
+    *,
+    patch=13,
+    search_size=21,
+    step=1,
+    min_zncc=0.5,
+    refine=True,
 ) -> SearchResult:
     """ZNCC search in a box around ``centres`` (n, 2) [px] (thesis 7.5.3).
 
     patch: correlation patch size (odd, or (x, y)); search_size: box size x, y [px] (odd);
-    step: search step x, y [px] (coarse grid, then a unit-step refinement around the best);
+    step: search step x, y [px] (coarse grid, then with ``refine`` a unit-step refinement around the best and a
+    sub-pixel parabola; without, the best grid position, as the thesis: its LSM follows; refined all the same
+    where the grid's best is below ``min_zncc``, since a fine texture's peak falls off within one step);
     min_zncc: minimum peak ZNCC, else status SEARCH_FAILED.
     """
     tmpl = V.image(template_image, "template_image", min_size=3)
@@ -239,7 +256,7 @@ def ncc_search_box(
     pts = np.empty((n, 2))
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
-    args = (tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), pts, z, st)
+    args = (tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), bool(refine), pts, z, st)
     run_chunks(lambda lo, hi: _box_range(*args, lo, hi), n, min_chunk=64)
     return SearchResult(pts, z, st)
 

@@ -30,7 +30,7 @@ from dapuzzo_nb.matching.presets import dense_preset
 from dapuzzo_nb.pipeline.measure import default_template, measure_session
 from dapuzzo_nb.surface import PointCloud, read_point_cloud
 from dapuzzo_nb.tracking.density import refill_candidates
-from dapuzzo_nb.tracking.kernels import extract_patches, patch_half
+from dapuzzo_nb.tracking.kernels import PatchPool, extract_patches, patch_half
 from dapuzzo_nb.tracking.options import TrackParams, track_preset
 from dapuzzo_nb.tracking.storage import TrajectoryLog, finalize, remove_partial
 from dapuzzo_nb.tracking.tracker import TrackState, new_state, track_step
@@ -305,40 +305,10 @@ def track_session(
             if (q + 1) % params.measure_every == 0 and q + 1 < len(sel) - 1:
                 obs = measure(f_next, refill=True)
                 if obs is not None:
-                    muv, maff = obs
-                    if not three_d:
-                        muv, maff = muv[:, [0]], maff[:, [0]]
-                    w, h = session.camera(template).size if three_d else np.shape(images_next[t_idx])[::-1]
-                    cand = refill_candidates(
-                        st.uv[:, t_idx],
-                        muv[:, t_idx],
-                        (w, h),
-                        params.tessel,
-                        params.density_fraction,
-                        params.pixel_shift,
-                    )
-                    if len(cand):
-                        add = new_state(
-                            f_next,
-                            np.arange(next_id, next_id + len(cand)),
-                            muv[cand],
-                            np.full_like(muv[cand], np.nan),
-                            maff[cand],
-                            images_next,
-                            params,
-                            origin=1,
-                        )
-                        add_ok = np.isfinite(add.uv[:, t_idx]).all(axis=1)
-                        add = add.subset(add_ok)
-                        next_id += len(cand)
-                        refilled += len(add)
-                        if three_d and len(add):
-                            xa, ca = _intersect(cams, add)
-                            good = np.isfinite(xa).all(axis=1)
-                            add = add.subset(good)
-                            xyz = np.concatenate([xyz, xa[good]]) if xyz is not None else xa[good]
-                            cov = np.concatenate([cov, ca[good]]) if cov is not None else ca[good]
-                        st = TrackState.concat(st, add)
+                    size = session.camera(template).size if three_d else np.shape(images_next[t_idx])[::-1]
+                    st, xyz, cov, added = _refill(st, obs, xyz, cov, next_id, images_next, cams, params, t_idx, size)
+                    next_id += added
+                    refilled += len(st) - len(res.state)
             t0 = time.perf_counter()
             log.write_frame(
                 f_next, st.point_id, st.origin, st.uv, st.sigma_uv, xyz, cov, res.ended_id, res.ended_status
@@ -382,6 +352,42 @@ def track_session(
     )
 
 
+def _refill(st: TrackState, obs, xyz, cov, next_id: int, images, cams, params: TrackParams, t_idx: int, size):
+    """The density check of fig. 7.6 at the state's frame: new trajectories (origin 1) from the surface
+    measurement ``obs`` = (uv (m, k, 2), affines (m, k, 4)) in the tessels below the density threshold.
+    Returns (state, xyz, cov, ids used)."""
+    muv, maff = obs
+    if cams is None:
+        muv, maff = muv[:, [t_idx]], maff[:, [t_idx]]
+    cand = refill_candidates(
+        st.uv[:, t_idx], muv[:, t_idx], size, params.tessel, params.density_fraction, params.pixel_shift
+    )
+    if len(cand) == 0:
+        return st, xyz, cov, 0
+    add = new_state(
+        st.frame,
+        np.arange(next_id, next_id + len(cand)),
+        muv[cand],
+        np.full_like(muv[cand], np.nan),
+        maff[cand],
+        images,
+        params,
+        origin=1,
+        pool=st.pool,
+    )
+    keep = np.isfinite(add.uv[:, t_idx]).all(axis=1)
+    if cams is not None and keep.any():
+        xa, ca = _intersect(cams, add.subset(keep))
+        good = np.zeros(len(add), bool)
+        good[np.nonzero(keep)[0][np.isfinite(xa).all(axis=1)]] = True
+        ok = good[keep]
+        xyz = np.concatenate([xyz, xa[ok]]) if xyz is not None else xa[ok]
+        cov = np.concatenate([cov, ca[ok]]) if cov is not None else ca[ok]
+        keep = good
+    st.pool.release(add.slot[~keep])
+    return TrackState.concat(st, add.subset(keep)), xyz, cov, len(cand)
+
+
 def _intersect(cams, st: TrackState):
     """3-D positions and covariances of a state's points from their current image positions."""
     sig = np.where(np.isfinite(st.sigma_uv), st.sigma_uv, 0.05)
@@ -397,14 +403,15 @@ def _restore(z, session, names, params, interp) -> TrackState:
     n, k = arrays["uv"].shape[:2]
     px, py = params.lsm.patch_xy
     half = patch_half(px // 2, py // 2)
-    patches = [np.zeros((n, 2 * half[1] + 1, 2 * half[0] + 1)) for _ in range(k)]
+    pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1))
+    arrays["slot"] = pool.alloc(n)
     for c, name in enumerate(names):
         for f in np.unique(arrays["ref_frame"][:, c]):
             sel = np.nonzero(arrays["ref_frame"][:, c] == f)[0]
             img = prepare_image(session.image(name, int(f)), interp, f"{name} frame {f}")
             p, _ = extract_patches(img, arrays["ref_uv"][sel, c], half, INTERPOLATIONS[interp])
-            patches[c][sel] = p
-    return TrackState(frame=frame, ref_patch=patches, **arrays)
+            pool.patches[c][arrays["slot"][sel]] = p
+    return TrackState(frame=frame, pool=pool, **arrays)
 
 
 def _version() -> str:

@@ -73,12 +73,12 @@ def extract_patches(image, uv, half_xy, interpolation_code: int = C.INTERP_BILIN
 
 
 @njit(nogil=True, inline="always")
-def _temporal_range(kind, patches, search, init, cfg, out, lo, hi, ws):
+def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws):
     epi = np.zeros(4)
     tc = float(cfg.half_x + 2)  # the patch centre in the stored patch (see patch_half)
     tr = float(cfg.half_y + 2)
     for k in range(lo, hi):
-        st = lsm_template(kind, patches[k], tc, tr, cfg, ws)
+        st = lsm_template(kind, patches[slots[k]], tc, tr, cfg, ws)
         if st != S.OK:
             C.fail_out(out[k], st)
             continue
@@ -86,32 +86,33 @@ def _temporal_range(kind, patches, search, init, cfg, out, lo, hi, ws):
 
 
 @njit(nogil=True, inline="always")
-def _temporal(kind, patches, search, init, cfg, out, lo, hi):
+def _temporal(kind, patches, slots, search, init, cfg, out, lo, hi):
     ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
-    _temporal_range(kind, patches, search, init, cfg, out, lo, hi, ws)
+    _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_affine_ic(patches, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_AFFINE_IC), patches, search, init, cfg, out, lo, hi)
+def _temporal_affine_ic(patches, slots, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_AFFINE_IC), patches, slots, search, init, cfg, out, lo, hi)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_affine_forward(patches, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_AFFINE_FORWARD), patches, search, init, cfg, out, lo, hi)
+def _temporal_affine_forward(patches, slots, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_AFFINE_FORWARD), patches, slots, search, init, cfg, out, lo, hi)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_quadratic_ic(patches, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_QUADRATIC_IC), patches, search, init, cfg, out, lo, hi)
+def _temporal_quadratic_ic(patches, slots, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_QUADRATIC_IC), patches, slots, search, init, cfg, out, lo, hi)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_quadratic_forward(patches, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_QUADRATIC_FORWARD), patches, search, init, cfg, out, lo, hi)
+def _temporal_quadratic_forward(patches, slots, search, init, cfg, out, lo, hi):
+    _temporal(literally(KIND_QUADRATIC_FORWARD), patches, slots, search, init, cfg, out, lo, hi)
 
 
-#: kernel kind → temporal LSM entry (patches (n, ph, pw), search image, init (n, 14), cfg, out (n, N_OUT), lo, hi)
+#: kernel kind → temporal LSM entry (patches (m, ph, pw), slots (n,) the patch of each point, search image, init
+#: (n, 14), cfg, out (n, N_OUT), lo, hi)
 TEMPORAL = {
     KIND_AFFINE_IC: _temporal_affine_ic,
     KIND_AFFINE_FORWARD: _temporal_affine_forward,
@@ -120,13 +121,42 @@ TEMPORAL = {
 }
 
 
-def temporal_lsm(kind: int, patches, search, init, cfg) -> np.ndarray:
-    """Temporal LSM of every point (its template: its own patch) against ``search``; kernel output rows (n, N_OUT)."""
+def temporal_lsm(kind: int, patches, search, init, cfg, slots=None) -> np.ndarray:
+    """Temporal LSM of every point against ``search``, its template its own patch ``patches[slots[k]]`` (default
+    ``patches[k]``); kernel output rows (n, N_OUT)."""
     n = len(init)
     out = np.empty((n, C.N_OUT))
+    slots = np.arange(n) if slots is None else np.ascontiguousarray(slots, dtype=np.int64)
     fn = TEMPORAL[kind]
-    run_chunks(lambda lo, hi: fn(patches, search, init, cfg, out, lo, hi), n, min_chunk=128)
+    run_chunks(lambda lo, hi: fn(patches, slots, search, init, cfg, out, lo, hi), n, min_chunk=128)
     return out
+
+
+class PatchPool:
+    """The reference patches of the tracked points, one array per camera with a slot per point; the slots of
+    ended trajectories are reused by new ones, so the pool does not grow with the sequence (and no patch is copied
+    when points end)."""
+
+    def __init__(self, k: int, shape, capacity: int = 0):
+        self.shape = tuple(shape)
+        self.patches = [np.zeros((capacity, *self.shape)) for _ in range(k)]
+        self._free = list(range(capacity - 1, -1, -1))
+
+    def alloc(self, n: int) -> np.ndarray:
+        if len(self._free) < n:
+            old = len(self.patches[0])
+            new = max(old + n - len(self._free), int(1.5 * old) + 64)
+            self.patches = [np.concatenate([p, np.zeros((new - old, *self.shape))]) for p in self.patches]
+            self._free = list(range(new - 1, old - 1, -1)) + self._free
+        out = np.array([self._free.pop() for _ in range(n)], dtype=np.int64)
+        return out
+
+    def release(self, slots) -> None:
+        self._free.extend(int(s) for s in slots)
+
+    @property
+    def capacity(self) -> int:
+        return len(self.patches[0])
 
 
 @njit(cache=True, nogil=True)
@@ -155,4 +185,4 @@ def epipolar_lines_at_depth(template_camera, search_camera, template_uv, search_
     return out, ok
 
 
-__all__ = ["patch_half", "extract_patches", "temporal_lsm", "epipolar_lines_at_depth", "TEMPORAL"]
+__all__ = ["patch_half", "extract_patches", "temporal_lsm", "epipolar_lines_at_depth", "TEMPORAL", "PatchPool"]

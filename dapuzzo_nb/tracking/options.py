@@ -30,9 +30,11 @@ class TrackParams:
 
     lsm: the temporal LSM (frame i → i+1 in each camera, no geometric constraint; "used LSM parameters",
     "patch size", "max sigma 0", "max sigma x,y", "max x,y"). spatial: the spatial LSM that checks the temporal
-    results (template camera → the others at frame i+1, with the epipolar constraint). cc_patch: cross
-    correlation patch size [px]. The spatial LSM uses the second-order shape function (the dense matcher's: the
-    affine one is biased by the surface's curvature between two views, docs/lsm_quadratic.md). first_search /
+    results (template camera → the others at frame i+1, with the epipolar constraint; affine, as the thesis).
+    spatial_retry: where the spatial LSM fails or disagrees, the other shape function (second order for affine,
+    and back) is tried once before the camera is rejected (the affine one is biased by the surface's curvature
+    between two views, the second-order one needs more pixels per parameter; docs/tracking.md); False: one
+    spatial LSM, the thesis. cc_patch: cross correlation patch size [px]. first_search /
     search / large_search: search box sizes [px] at the first tracking step / with a prediction / at the second
     try. search_step: pixel step of the correlation search
     [px]. max_diff_pct: "max diff" — the spatial and the temporal result may differ by this percentage of the
@@ -49,7 +51,7 @@ class TrackParams:
     """
 
     lsm: LSMParams = field(default_factory=lambda: TRACK_LSM)
-    spatial: LSMParams = field(default_factory=lambda: TRACK_LSM.replace(epi_weight=1.0, warp="quadratic"))
+    spatial: LSMParams = field(default_factory=lambda: TRACK_LSM.replace(epi_weight=1.0))
     cc_patch: int = 13
     first_search: int = 101
     search: int = 11
@@ -64,6 +66,7 @@ class TrackParams:
     first_search_mode: str = "sparse"
     min_cameras: int = 2
     min_zncc: float = 0.5
+    spatial_retry: bool = True
 
     def replace(self, **changes) -> TrackParams:
         """A copy with changed fields; ``lsm=dict(...)`` / ``spatial=dict(...)`` change nested LSM fields."""
@@ -91,6 +94,8 @@ class TrackParams:
         V.integer(self.measure_every, "TrackParams.measure_every", minimum=1)
         V.choice(self.mode, "TrackParams.mode", MODES)
         V.choice(self.first_search_mode, "TrackParams.first_search_mode", FIRST_SEARCH)
+        if not isinstance(self.spatial_retry, bool):
+            raise InputError(f"TrackParams.spatial_retry = {self.spatial_retry!r}: must be true or false")
         V.integer(self.min_cameras, "TrackParams.min_cameras", minimum=1)
         V.number(self.min_zncc, "TrackParams.min_zncc", minimum=-1.0, maximum=1.0, strict=False)
         for k in ("lsm", "spatial"):
@@ -117,7 +122,7 @@ def _c2_presets() -> dict[str, TrackParams]:
         epi = dense_preset(col).lsm.epi_weight  # the matching column of the same name (table C.1)
         out[col.lower()] = TrackParams(
             lsm=lsm,
-            spatial=lsm.replace(epi_weight=epi, warp="quadratic"),
+            spatial=lsm.replace(epi_weight=epi),
             cc_patch=int(p["cross correlation patch size [pixels]"]),
             first_search=int(p["first search size x y [pixels]"]),
             search=int(p["search size x y [pixels]"]),

@@ -205,8 +205,15 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
     frames = _frames_of(rows, cols.index("frame"))
     if not frames:
         raise InputError(f"{log_path}: no frame was tracked")
-    meta = T.metadata_bytes({**(metadata or {}), "cameras": cameras, "units": "mm", "frame_rate_hz": frame_rate_hz,
-                             "mode": "3d" if three_d else "2d"})
+    meta = T.metadata_bytes(
+        {
+            **(metadata or {}),
+            "cameras": cameras,
+            "units": "mm",
+            "frame_rate_hz": frame_rate_hz,
+            "mode": "3d" if three_d else "2d",
+        }
+    )
     per_point_frames = {}
     n_rows = 0
     with atomic_write(out_path, None) as tmp:
@@ -322,5 +329,13 @@ def remove_partial(*paths) -> None:
             pass
 
 
-__all__ = ["TrajectoryLog", "read_log", "finalize", "log_columns", "write_text", "read_text", "remove_partial",
-           "OutputLock"]
+__all__ = [
+    "TrajectoryLog",
+    "read_log",
+    "finalize",
+    "log_columns",
+    "write_text",
+    "read_text",
+    "remove_partial",
+    "OutputLock",
+]

@@ -26,7 +26,8 @@ from dapuzzo_nb.camera.intersection import forward_intersection
 from dapuzzo_nb.matching import lsm_core as C
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, lsm_rows
 from dapuzzo_nb.matching.search import ncc_search_box
-from dapuzzo_nb.tracking.kernels import epipolar_lines_at_depth, extract_patches, patch_half, temporal_lsm
+from dapuzzo_nb.threads import run_tasks, thread_count
+from dapuzzo_nb.tracking.kernels import PatchPool, epipolar_lines_at_depth, extract_patches, patch_half, temporal_lsm
 from dapuzzo_nb.tracking.options import TrackParams
 
 
@@ -36,9 +37,10 @@ class TrackState:
 
     frame; point_id (n,); origin (n,) (0 first cloud, 1 refill); start (n,) first frame; uv (n, k, 2) current image
     positions [px] (NaN: lost in that camera); uv_prev (n, k, 2) at the previous frame (NaN: none); sigma_uv (n,
-    k, 2) [px]; ref_patch (k,) arrays (n, ph, pw) of the reference patches (reference mode), taken at frame
-    ref_frame (n, k) at ref_uv (n, k, 2); warp (n, k, 6) a1 a2 b1 b2 rs rt from the reference patch to the current
-    frame; spatial (n, k, 4) a1 a2 b1 b2 from the template camera to each camera (the spatial LSM's start).
+    k, 2) [px]; pool: the reference patches (:class:`~dapuzzo_nb.tracking.kernels.PatchPool`, shared by the states
+    of a run), slot (n,) each point's patch there, taken at frame ref_frame (n, k) at ref_uv (n, k, 2); warp (n, k,
+    6) a1 a2 b1 b2 rs rt from the reference patch to the current frame; spatial (n, k, 4) a1 a2 b1 b2 from the
+    template camera to each camera (the spatial LSM's start).
     """
 
     frame: int
@@ -48,13 +50,26 @@ class TrackState:
     uv: np.ndarray
     uv_prev: np.ndarray
     sigma_uv: np.ndarray
-    ref_patch: list
+    pool: PatchPool
+    slot: np.ndarray
     ref_frame: np.ndarray
     ref_uv: np.ndarray
     warp: np.ndarray
     spatial: np.ndarray
 
-    ARRAYS = ("point_id", "origin", "start", "uv", "uv_prev", "sigma_uv", "ref_frame", "ref_uv", "warp", "spatial")
+    ARRAYS = (
+        "point_id",
+        "origin",
+        "start",
+        "uv",
+        "uv_prev",
+        "sigma_uv",
+        "slot",
+        "ref_frame",
+        "ref_uv",
+        "warp",
+        "spatial",
+    )
 
     def __len__(self) -> int:
         return len(self.point_id)
@@ -62,29 +77,32 @@ class TrackState:
     def subset(self, keep) -> TrackState:
         m = np.asarray(keep)
         arrays = {f: getattr(self, f)[m] for f in self.ARRAYS}
-        return TrackState(frame=self.frame, ref_patch=[p[m] for p in self.ref_patch], **arrays)
+        return TrackState(frame=self.frame, pool=self.pool, **arrays)
 
     @classmethod
     def concat(cls, a: TrackState, b: TrackState) -> TrackState:
+        if a.pool is not b.pool:
+            raise ValueError("TrackState.concat: the states must share their patch pool")
         arrays = {f: np.concatenate([getattr(a, f), getattr(b, f)]) for f in cls.ARRAYS}
-        ref = [np.concatenate([p, q]) for p, q in zip(a.ref_patch, b.ref_patch)]
-        return cls(frame=a.frame, ref_patch=ref, **arrays)
+        return cls(frame=a.frame, pool=a.pool, **arrays)
 
 
-def new_state(frame, point_id, uv, sigma_uv, spatial, images, params: TrackParams, origin=0) -> TrackState:
+def new_state(frame, point_id, uv, sigma_uv, spatial, images, params: TrackParams, origin=0, pool=None) -> TrackState:
     """Points starting at ``frame`` at image positions uv (n, k, 2) (NaN where a camera does not see them), with
     σ (n, k, 2) and the template → camera affines (n, k, 4); their reference patches from ``images`` (the
-    frame's images, kernel representation)."""
+    frame's images, kernel representation) into ``pool`` (a new one when None)."""
     uv = np.asarray(uv, float)
     n, k = uv.shape[:2]
     half = patch_half(*_half(params.lsm))
     mode = INTERPOLATIONS[params.lsm.interpolation]
-    patches = []
+    if pool is None:
+        pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1))
+    slot = pool.alloc(n)
     uv = uv.copy()
     for c in range(k):
         p, ok = extract_patches(images[c], uv[:, c], half, mode)
         uv[~ok, c] = np.nan  # a point too close to the border is not started in that camera
-        patches.append(p)
+        pool.patches[c][slot] = p
     warp = np.zeros((n, k, 6))
     warp[:, :, [0, 3, 5]] = (1.0, 1.0, 1.0)  # a1 = b2 = rt = 1
     return TrackState(
@@ -95,7 +113,8 @@ def new_state(frame, point_id, uv, sigma_uv, spatial, images, params: TrackParam
         uv=uv,
         uv_prev=np.full_like(uv, np.nan),
         sigma_uv=np.asarray(sigma_uv, float).copy(),
-        ref_patch=patches,
+        pool=pool,
+        slot=slot,
         ref_frame=np.full((n, k), int(frame), np.int64),
         ref_uv=uv.copy(),
         warp=warp,
@@ -146,6 +165,14 @@ def _sparse_sample(uv, cell):
     return np.sort(first)
 
 
+def _parts(idx, jobs_per_part):
+    """``idx`` cut into interleaved parts (every part covers the whole image) so that ``jobs_per_part`` such
+    cuts give about two tasks per thread; no part of fewer than 512 points."""
+    want = max(1, round(2 * thread_count() / max(1, jobs_per_part)))
+    m = max(1, min(want, len(idx) // 512))
+    return [idx[i::m] for i in range(m)] if len(idx) else []
+
+
 # ---- one camera ---------------------------------------------------------------------------------
 def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg):
     """ZNCC search in a box of ``box`` px around ``centres`` (len(idx), 2), then the temporal LSM of camera c.
@@ -161,6 +188,7 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
         search_size=int(box),
         step=params.search_step,
         min_zncc=params.min_zncc,
+        refine=False,  # the grid's best, as the thesis (refined where below min_zncc); the LSM follows
     )
     n = len(idx)
     rows = np.full((n, C.N_OUT), np.nan)
@@ -181,7 +209,7 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
     mode = cfg.interp
     if params.mode == "reference":
         init[:, [1, 2, 4, 5, 6, 7]] = state.warp[idx[f], c]  # a1 a2 b1 b2 rs rt carried from the reference
-        out = temporal_lsm(kind, state.ref_patch[c][idx[f]], img_n, init, cfg)
+        out = temporal_lsm(kind, state.pool.patches[c], img_n, init, cfg, slots=state.slot[idx[f]])
         bad = out[:, C.OUT_STATUS] != S.OK
         if bad.any():
             b = np.nonzero(bad)[0]
@@ -283,31 +311,50 @@ def spatial_check(t, c, uv_t, uv_c, rows_t, rows_c, spatial_init, img_t_next, im
         return agree, srows, status
     sel = np.nonzero(ok)[0]
     epi, eok = epipolar_lines_at_depth(cams[t], cams[c], new_t[sel], new_c[sel])
-    params_s = params.spatial
-    use = eok & (params_s.epi_weight > 0)
+    use = eok & (params.spatial.epi_weight > 0)
     r = np.full((len(sel), C.N_OUT), np.nan)
-    for with_epi in (True, False):
-        m = use if with_epi else ~use
-        if not m.any():
-            continue
-        ss = sel[m]
-        r[m] = lsm_rows(
-            img_t_next,
-            img_c_next,
-            new_t[ss],
-            new_c[ss],
-            params=params_s,
-            epipolar=epi[m] if with_epi else None,
-            init_affine=spatial_init[ss],
-        )
-    srows[sel] = r
-    good = r[:, C.OUT_STATUS] == S.OK
-    d = np.hypot(r[:, C.OUT_U] - new_c[sel, 0], r[:, C.OUT_V] - new_c[sel, 1])
+    todo = np.ones(len(sel), bool)
     motion = np.hypot(new_c[sel, 0] - uv_c[sel, 0], new_c[sel, 1] - uv_c[sel, 1])
     s_t = np.hypot(rows_c[sel, C.OUT_SIGMA_U], rows_c[sel, C.OUT_SIGMA_V])
-    s_s = np.hypot(r[:, C.OUT_SIGMA_U], r[:, C.OUT_SIGMA_V])
-    tol = np.maximum(params.max_diff_pct / 100.0 * motion, 3.0 * np.hypot(s_t, s_s))
-    a = good & (d <= tol)
+
+    def agreeing(rr):
+        d = np.hypot(rr[:, C.OUT_U] - new_c[sel, 0], rr[:, C.OUT_V] - new_c[sel, 1])
+        s_s = np.hypot(rr[:, C.OUT_SIGMA_U], rr[:, C.OUT_SIGMA_V])
+        tol = np.maximum(params.max_diff_pct / 100.0 * motion, 3.0 * np.hypot(s_t, s_s))
+        return (rr[:, C.OUT_STATUS] == S.OK) & (d <= tol)
+
+    # the spatial LSM's own shape function, then the other one where that fails or disagrees: the affine
+    # one is biased by the surface's curvature between two views, the second-order one needs more pixels per
+    # parameter (oblique or weakly textured patches); the check needs a spatial match, not a shape function
+    other = "quadratic" if params.spatial.warp == "affine" else "affine"
+    a = np.zeros(len(sel), bool)
+    models = (params.spatial, params.spatial.replace(warp=other)) if params.spatial_retry else (params.spatial,)
+    for params_s in models:
+        rr = np.full((len(sel), C.N_OUT), np.nan)
+        for with_epi in (True, False):
+            m = todo & (use if with_epi else ~use)
+            if not m.any():
+                continue
+            ss = sel[m]
+            rr[m] = lsm_rows(
+                img_t_next,
+                img_c_next,
+                new_t[ss],
+                new_c[ss],
+                params=params_s,
+                epipolar=epi[m] if with_epi else None,
+                init_affine=spatial_init[ss],
+            )
+        ag = agreeing(rr) & todo
+        # keep the first model's rows unless the second agrees
+        keep = todo & (ag | ~np.isfinite(r[:, C.OUT_STATUS]))
+        r[keep] = rr[keep]
+        a |= ag
+        todo &= ~ag
+        if not todo.any():
+            break
+    srows[sel] = r
+    good = r[:, C.OUT_STATUS] == S.OK
     agree[sel] = a
     status[sel] = np.where(good, S.TRACK_MAX_DIFF, S.TRACK_SPATIAL_REJECTED)
     return agree, srows, status
@@ -329,11 +376,17 @@ def track_step(state: TrackState, images_i, images_next, cams, params: TrackPara
     last_status = np.full((n, k), S.OK, np.int64)
     rows_all = np.full((n, k, C.N_OUT), np.nan)
     reanchor = np.zeros((n, k), bool)
+    # cameras and interleaved parts of their points are the parallel grain (the kernels inside run serially):
+    # the Python between the kernels of one part then overlaps the kernels of another
+    jobs = []
     for c in range(k):
         idx = np.nonzero(np.isfinite(state.uv[:, c, 0]))[0]
-        if len(idx) == 0:
-            continue
-        r, a = track_camera(c, idx, state, images_i[c], images_next[c], params, kind, cfg)
+        jobs += [(c, part) for part in _parts(idx, k)]
+
+    def temporal(c, idx):
+        return lambda: track_camera(c, idx, state, images_i[c], images_next[c], params, kind, cfg)
+
+    for (c, idx), (r, a) in zip(jobs, run_tasks(temporal(c, idx) for c, idx in jobs)):
         rows_all[idx, c] = r
         reanchor[idx, c] = a
     three_d = cams is not None and k >= 2
@@ -380,8 +433,15 @@ def track_step(state: TrackState, images_i, images_next, cams, params: TrackPara
                 spatial_rows[sel, c] = sr
                 last_status[sel[~a], c] = st[~a]
 
-        for c in others:
-            check(c, seen[:, c])
+        def check_part(c, idx):
+            def run():
+                m = np.zeros(n, bool)
+                m[idx] = True
+                check(c, m)
+
+            return run
+
+        run_tasks(check_part(c, idx) for c in others for idx in _parts(np.nonzero(seen[:, c])[0], len(others)))
         # the second try: the template camera where its temporal LSM failed or no camera agreed with it, then
         # every camera that does not agree (again) with the template
         redo_t = seen[:, template] & (~temporal_ok(template) | ~np.any(agree[:, others], axis=1))
@@ -436,7 +496,8 @@ def track_step(state: TrackState, images_i, images_next, cams, params: TrackPara
         good = ~bad3
         xyz = inter.xyz[good]
         cov = inter.cov[good]
-    # the new state
+    # the new state (the patch slots of the ended points are free again)
+    state.pool.release(state.slot[~alive])
     st = state.subset(alive)
     st.frame = state.frame + 1
     st.uv_prev = state.uv[alive].copy()
@@ -456,7 +517,7 @@ def track_step(state: TrackState, images_i, images_next, cams, params: TrackPara
             if len(re):
                 old = state.uv[alive][re, c]
                 p, ok = extract_patches(images_i[c], old, half, cfg.interp)
-                st.ref_patch[c][re[ok]] = p[ok]
+                st.pool.patches[c][st.slot[re[ok]]] = p[ok]
                 st.ref_frame[re[ok], c] = state.frame
                 st.ref_uv[re[ok], c] = old[ok]
     if three_d:
