@@ -74,9 +74,12 @@ def test_cli_writes_json_and_html(files, capsys):
     Te = np.array(out["transform"])
     dT = Te @ np.linalg.inv(T)
     assert rotation_angle_deg(dT[:3, :3]) < 1e-3 and np.linalg.norm(dT[:3, 3]) < 1e-3
-    # exact reference on the surface: the distances are the facet error of the cloud
+    # exact reference on the surface: the distances are the facet error of the cloud (the thesis's three
+    # closest points need not surround the reference point: a few extrapolated planes go beyond it)
     e = facet_error_mm(2 * out["cloud_spacing_mm"], BUMPY_MIN_RADIUS_MM)
-    assert abs(out["signed_mean_mm"]) < e and out["max_mm"] < e and out["min_mm"] > -e
+    dist = np.abs([v for v in out["distances_mm"] if v is not None])
+    assert abs(out["signed_mean_mm"]) < e and out["abs_mean_mm"] < e and np.percentile(dist, 95) < e
+    assert out["method"] == "3nn" and out["problems"] == [] and out["alignment_converged"]
     assert len(out["distances_mm"]) == 480
     html = (d / "out.html").read_text()
     assert html.count("data:image/png;base64,") >= 3
@@ -98,7 +101,7 @@ def test_library_mesh_and_plane_methods_within_facet_error(files):
 
 
 def _run_err(capsys, *argv):
-    rc = main(["compare", *map(str, argv)])
+    rc = main(["compare", *map(str, argv), "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -47,7 +47,7 @@ def test_facet_error_formula_thesis_numbers():
         facet_error_mm(11.0, 5.0)
 
 
-@pytest.mark.parametrize("method", ["3nn", "mesh", "plane"])
+@pytest.mark.parametrize("method", ["3nn", "3nn-robust", "mesh", "plane"])
 def test_sphere_distances_within_facet_error(cap, method):
     ref, d_true = _sphere_refs()
     pdist = point_distances(ref, cap, method=method, towards=[0, 0, 1])
@@ -57,8 +57,13 @@ def test_sphere_distances_within_facet_error(cap, method):
     assert 0.45 < spacing < 0.55
     # a facet of the cloud has sides up to about two spacings: e(2l) bounds the chord error
     e = facet_error_mm(2 * spacing, R)
-    bound = {"3nn": e, "mesh": e, "plane": 3 * e}[method]
-    assert np.abs(err).max() < bound, (method, np.abs(err).max(), bound)
+    bound = {"3nn": e, "3nn-robust": e, "mesh": e, "plane": 3 * e}[method]
+    if method == "3nn":
+        # the thesis's three closest points need not surround the reference point: where the plane is
+        # extrapolated (a few %), a slight tilt times the 1 mm offset exceeds the facet error
+        assert np.percentile(np.abs(err), 95) < bound and np.abs(err).mean() < bound
+    else:
+        assert np.abs(err).max() < bound, (method, np.abs(err).max(), bound)
     # facets are chords: the measured surface seems inside the sphere -> distances biased negative
     assert err.mean() < 0
     assert np.abs(err).max() > 1e-5  # not trivially exact: the facet error is really there
@@ -75,7 +80,7 @@ def test_sign_convention(cap):
     np.testing.assert_allclose(point_distances(ref, cap).distance_mm, pdist.distance_mm, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["3nn", "mesh", "plane"])
+@pytest.mark.parametrize("method", ["3nn", "3nn-robust", "mesh", "plane"])
 def test_wavy_height_field_known_feet(method):
     wave = {"amplitude_mm": 2.0, "wavelength_mm": (40.0, 55.0)}
     cloud = wavy_height_field((60.0, 50.0), 0.5, seed=1, **wave)
@@ -89,7 +94,11 @@ def test_wavy_height_field_known_feet(method):
     assert pdist.n_ok == 300
     r_min = 1.0 / (2.0 * ((2 * math.pi / 40.0) ** 2 + (2 * math.pi / 55.0) ** 2))  # 1 / (A (kx² + ky²)), A = 2 mm
     e = facet_error_mm(2 * cloud_spacing_mm(cloud), r_min)
-    tol = {"3nn": e, "mesh": e, "plane": 3 * e}[method]
+    tol = {"3nn": e, "3nn-robust": e, "mesh": e, "plane": 3 * e}[method]
+    if method == "3nn":  # extrapolated planes of the three closest points (see the sphere test)
+        err = np.abs(pdist.distance_mm + t)
+        assert np.percentile(err, 95) < tol and err.mean() < tol
+        return
     np.testing.assert_allclose(pdist.distance_mm, -t, atol=tol)
     if method != "plane":
         foot = np.column_stack([x, y, z])
@@ -104,7 +113,7 @@ def test_flat_grid_exact_and_collinear_neighbours_handled():
     X, Y = np.meshgrid(g, g)
     cloud = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
     ref = np.array([[5.0, 5.0, 0.7], [5.2, 5.0, -0.3], [5.0, 5.25, 1.1], [3.1, 7.7, 0.0]])
-    for method in ("3nn", "mesh", "plane"):
+    for method in ("3nn", "3nn-robust", "mesh", "plane"):
         pdist = point_distances(ref, cloud, method=method, towards=[0, 0, 1])
         assert (pdist.status == STATUS_OK).all(), method
         np.testing.assert_allclose(pdist.distance_mm, [-0.7, 0.3, -1.1, 0.0], atol=1e-12)
@@ -115,7 +124,7 @@ def test_points_beyond_the_cloud_are_outside(cap):
     # beyond the cap's rim (half angle 1.0 rad) at 1.3 rad: no overlap there
     far = R * np.array([[math.sin(1.3), 0.0, math.cos(1.3)], [0.0, -math.sin(1.4), math.cos(1.4)]])
     inside = np.array([[0.0, 0.0, R]])
-    for method in ("3nn", "mesh", "plane"):
+    for method in ("3nn", "3nn-robust", "mesh", "plane"):
         pdist = point_distances(np.vstack([far, inside]), cap, method=method, towards=[0, 0, 1])
         assert list(pdist.status) == [STATUS_OUTSIDE, STATUS_OUTSIDE, STATUS_OK], method
         assert np.isfinite(pdist.distance_mm[1:]).all()  # values of outside points kept for inspection

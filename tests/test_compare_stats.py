@@ -88,7 +88,8 @@ def test_surface_to_surface_table_6_4():
     assert s.n_points == len(sparse) and s.n_used == len(sparse)
     assert s.mean_mm == pytest.approx(0.1, abs=0.005)
     assert s.signed_mean_mm == pytest.approx(0.1, abs=0.005)  # the sparse cloud lies in front (outside)
-    assert s.std_mm < 0.005 and s.max_mm < 0.105
+    # the thesis's 3nn planes are extrapolated where the three closest points do not surround the point
+    assert s.std_mm < 0.005 and s.max_mm < 0.11
     t = table_6_4({"2 pixels": s})
     assert list(t.columns) == ["points", "average distance", "std. dev.", "maximal distance"]
     assert t.loc["2 pixels", "points"] == len(sparse)

@@ -24,6 +24,7 @@ from dapuzzo_nb.acquisition.session import Session
 from dapuzzo_nb.compare import compare_cloud_to_reference, consistency_table, surface_to_surface
 from dapuzzo_nb.compare.stats import table_6_1, table_6_2, table_6_3, table_6_4, with_thesis
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import write_text_atomic
 from dapuzzo_nb.pipeline import measure_session
 from dapuzzo_nb.surface import read_point_cloud, write_point_cloud
 from dapuzzo_nb.synth.head import DummyHead
@@ -115,6 +116,7 @@ def run_chapter6(
         reference, _ = read_cmm_reference(session_dir)
     t0 = time.perf_counter()
     comparison = compare_cloud_to_reference(finest.xyz, reference, method=method)
+    comparison.raise_problems(f"{session_dir}: CMM comparison of the {shift_label(steps[0])} cloud")
     timings["compare"] = time.perf_counter() - t0
     tables["6.2"] = table_6_2(comparison.distances_mm[comparison.valid])
     tables["6.3"] = table_6_3(comparison.distances_mm[comparison.valid])
@@ -134,7 +136,7 @@ def run_chapter6(
         payload = {name: json.loads(df.to_json(orient="split")) for name, df in tables.items()}
         payload["comparison"] = comparison.to_dict()
         payload["timings_s"] = timings
-        (out / "tables.json").write_text(json.dumps(payload, indent=1, default=float))
+        write_text_atomic(out / "tables.json", json.dumps(payload, indent=1, default=float))
         files["tables"] = out / "tables.json"
     return Chapter6Result(session_dir, clouds, tables, comparison, timings, files)
 

@@ -111,7 +111,7 @@ def main(argv=None) -> int:
         print(f"demo finished in {time.perf_counter() - t_start:.1f} s")
     except DapuzzoError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
-        return 2
+        return int(exc.exit_code)
     return 0
 
 

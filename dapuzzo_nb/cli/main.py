@@ -1,8 +1,15 @@
 """The single command-line entry point ``dapuzzo`` with one subcommand per pipeline step.
 
 Each subcommand lives in ``dapuzzo_nb/cli/<name>.py`` and defines ``register(subparsers)`` (adds its
-parser and sets ``func``). Errors of the :class:`~dapuzzo_nb.errors.DapuzzoError` family, bad files
-and bad values end in one line on stderr and exit status 2, never a traceback.
+parser and sets ``func``). Exit codes (:mod:`dapuzzo_nb.errors`):
+
+- 0: a result the user can trust was written;
+- 2: bad input, a file problem (not found, permission, disk full) or a refused output (it would overwrite an
+  input, another run holds its lock): one line on stderr, no traceback;
+- 3: the run went through but its result failed a check (:class:`~dapuzzo_nb.errors.ResultError`, e.g. an
+  alignment that did not converge): one line on stderr;
+- 70: an internal error, a bug: the traceback is printed, with a line asking to report it;
+- 130: interrupted; results written so far are kept.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
 
 # pipeline order; a module that is not there yet is skipped
 SUBCOMMANDS = ("synth", "calibrate", "lsm", "measure", "compare", "track", "filter", "keypoints", "info")
@@ -35,23 +43,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _file_problem(exc: OSError) -> str:
+    """One line for an operating-system error on a file (names the file when the error carries it)."""
+    what = exc.strerror or str(exc)
+    if exc.filename is not None:
+        name = exc.filename.decode(errors="replace") if isinstance(exc.filename, bytes) else str(exc.filename)
+        return f"{name}: {what}"
+    return what
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    from dapuzzo_nb.errors import DapuzzoError
+    from dapuzzo_nb.errors import EXIT_BUG, EXIT_INPUT, EXIT_INTERRUPTED, DapuzzoError
 
     try:
         rc = args.func(args)
     except KeyboardInterrupt:
         print("dapuzzo: interrupted; results written so far are kept", file=sys.stderr)
-        return 130
-    except (DapuzzoError, ValueError, OSError) as exc:
-        print(f"dapuzzo {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INTERRUPTED
+    except DapuzzoError as exc:
+        print(f"dapuzzo {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return int(getattr(exc, "exit_code", EXIT_INPUT))
+    except OSError as exc:  # a file problem: missing, permission, disk full, ...
+        print(f"dapuzzo {args.command}: error: {_one_line(_file_problem(exc))}", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception:  # a bug: show it as one
+        traceback.print_exc(file=sys.stderr)
+        print(
+            f"dapuzzo {args.command}: internal error (a bug in dapuzzo_nb, not a problem of your input); please "
+            "report it with the traceback above",
+            file=sys.stderr,
+        )
+        return EXIT_BUG
     return int(rc or 0)
+
+
+def _one_line(msg) -> str:
+    return " ".join(str(msg).split())
 
 
 if __name__ == "__main__":

@@ -2,9 +2,15 @@
 
 Three methods, all per reference point, all in millimetres:
 
-- ``"3nn"`` — the thesis's method (figs. 6.10–6.11): the signed distance to the plane through the
-  three closest measured points (a degenerate, near-collinear triple is replaced by the next
-  neighbour that makes a proper triangle);
+- ``"3nn"`` — the thesis's method (§6.3.2, figs. 6.10–6.11), exactly: the signed distance to the
+  plane through the three closest measured points (only a triple that defines no plane, collinear to
+  machine precision as ties on a regular grid can be, takes the next closest point instead);
+- ``"3nn-robust"`` — a variant, not the thesis's: triangles of the closest points whose smallest angle
+  is too small or whose normal is tilted from the local 12-neighbour PCA normal are skipped for the
+  next closest triple. The selection prefers triangles that lie along the surface and so *lowers* the
+  reported distances on noisy clouds (about 2.3× on a cloud with noise 0.6× its spacing along the
+  normal; docs/compare.md gives the measured bias): use it to look at a surface, never to report an
+  accuracy as the thesis's;
 - ``"mesh"`` — the closest point on a 2.5-D mesh (Delaunay triangulation of the cloud projected on
   its best-fit plane, long edges removed; or faces given by the caller);
 - ``"plane"`` — the distance to a least-squares plane through the k nearest measured points;
@@ -35,7 +41,9 @@ STATUS_OK = 0
 STATUS_DEGENERATE = 1  # no well-shaped local support (e.g. all neighbours collinear)
 STATUS_OUTSIDE = 2  # the reference point lies beyond the measured cloud's footprint
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_DEGENERATE: "degenerate", STATUS_OUTSIDE: "outside"}
-METHODS = ("3nn", "mesh", "plane", "quadric")
+METHODS = ("3nn", "3nn-robust", "mesh", "plane", "quadric")
+#: smallest-angle sine below which three points define no plane (collinear to machine precision)
+COLLINEAR_SINE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -101,6 +109,21 @@ def cloud_spacing_mm(xyz, *, tree: cKDTree | None = None) -> float:
     tree = tree if tree is not None else cKDTree(pts)
     d, _ = tree.query(pts, k=2)
     return float(np.median(d[:, 1]))
+
+
+def cloud_roughness_mm(xyz, *, k: int = 20, n_sample: int = 2000, seed: int = 0) -> float:
+    """The cloud's own scatter about its local surface [mm]: the mean distance of a sample of its points to
+    the least-squares quadric of their ``k`` closest *other* points (the sample is left out of the fit).
+    A reference that fits the cloud leaves alignment residuals of about this size or less."""
+    pts = as_points(xyz, "cloud", min_points=4 * k)
+    rng = np.random.default_rng(seed)
+    m = max(1, min(int(n_sample), len(pts) // 10))
+    idx = rng.choice(len(pts), m, replace=False)
+    rest = np.ones(len(pts), bool)
+    rest[idx] = False
+    pd_ = point_distances(pts[idx], pts[rest], method="quadric", k=k)
+    d = np.abs(pd_.distance_mm[pd_.ok])
+    return float(d.mean()) if len(d) else float("nan")
 
 
 def best_fit_plane(xyz) -> tuple[np.ndarray, np.ndarray]:
@@ -201,9 +224,10 @@ def _normals_kernel(xyz, nbr, towards):
 
 @njit(cache=True, nogil=True)
 def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
-    """Distance to the plane through the nearest measured point and the next two neighbours that
-    form a triangle whose smallest angle has a sine >= min_sine and whose normal is within
-    acos(min_cos) of the local cloud normal (thesis fig. 6.11)."""
+    """Distance to the plane through the nearest measured point and the next two neighbours that form a
+    triangle whose smallest angle has a sine >= min_sine and whose normal is within acos(min_cos) of the
+    local cloud normal. "3nn" (the thesis) calls it with min_sine = COLLINEAR_SINE and min_cos = 0 (the
+    three closest points unless they define no plane); "3nn-robust" with its selection thresholds."""
     m = ref.shape[0]
     k = nbr.shape[1]
     d = np.full(m, np.nan)
@@ -630,7 +654,9 @@ def point_distances(
 ) -> PointDistances:
     """Signed distance of every reference point to the measured cloud [mm] (thesis §6.3.2).
 
-    ``method``: ``"3nn"`` (plane through the three closest points, the thesis), ``"mesh"``
+    ``method``: ``"3nn"`` (plane through the three closest points, exactly the thesis), ``"3nn-robust"``
+    (the closest well-shaped triple along the local normal: a variant with a downward bias on noisy clouds,
+    see the module docstring), ``"mesh"``
     (closest point on the 2.5-D mesh, see :func:`mesh_25d`; ``faces`` optional) or ``"plane"``
     (least-squares plane of the ``k`` nearest points) or ``"quadric"`` (see the module docstring). ``k`` is also the
     candidate-neighbour count
@@ -638,8 +664,9 @@ def point_distances(
     (median nearest-neighbour distance, or ``spacing_mm``; a quarter of it plus |d|/2 for the mesh) from the
     nearest point / the neighbours' centroid / the mesh is marked :data:`STATUS_OUTSIDE`: the cloud
     does not cover it (beyond the border, in a hole, or where grazing views left it sparse).
-    For "3nn", triangles with a smallest angle whose sine is below ``min_sine`` or tilted more than
-    ``max_tilt_deg`` from the local k-neighbour normal are skipped for the next closest triple.
+    For "3nn-robust", triangles with a smallest angle whose sine is below ``min_sine`` or tilted more than
+    ``max_tilt_deg`` from the local 12-neighbour normal are skipped for the next closest triple ("3nn" uses
+    the three closest points whatever their shape).
     """
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -677,6 +704,10 @@ def point_distances(
             spacing_mm = cloud_spacing_mm(pts, tree=tree)
         max_lat = float(edge_factor) * float(spacing_mm)
         if method == "3nn":
+            # the three closest points whatever their shape; only a triple that defines no plane (collinear
+            # to machine precision, e.g. ties on a regular grid) takes the next closest point instead
+            out = _three_nn_kernel(ref, pts, nbr, normals, COLLINEAR_SINE, 0.0, max_lat)
+        elif method == "3nn-robust":
             out = _three_nn_kernel(
                 ref, pts, nbr, normals, float(min_sine), math.cos(math.radians(max_tilt_deg)), max_lat
             )

@@ -161,6 +161,7 @@ def icp_point_to_plane(
     surface: str = "quadric",
     k: int = 20,
     tree: cKDTree | None = None,
+    callback=None,
 ) -> Alignment:
     """Point-to-plane ICP of reference points onto a measured cloud (thesis §6.3.1).
 
@@ -172,6 +173,7 @@ def icp_point_to_plane(
     ``k`` closest points) or ``"quadric"`` (least-squares quadric of the ``k`` closest points: no
     curvature bias on exact data, averages cloud noise; the default). Stops when the last update is below
     ``tol_rotation_deg`` and ``tol_translation_mm`` (converged) or after ``max_iterations``.
+    callback(fraction): called after each iteration with iterations / max_iterations.
     """
     ref = as_points(reference_xyz, "reference", min_points=6)
     pts = as_points(cloud_xyz, "cloud", min_points=6)
@@ -233,6 +235,8 @@ def icp_point_to_plane(
         T = dT @ T
         drot = math.degrees(float(np.linalg.norm(x[:3])))
         dtra = float(np.linalg.norm(dT[:3, 3]))
+        if callback is not None:
+            callback(it / max(1, int(max_iterations)))
         if drot < tol_rotation_deg and dtra < tol_translation_mm:
             converged = True
             break
@@ -367,6 +371,7 @@ def align(
     initial_transform=None,
     check_reflection: bool = True,
     reflection_ratio: float = 2.0,
+    callback=None,
     **icp_options,
 ) -> Alignment:
     """Coarse start (or ``initial_transform``) + :func:`icp_point_to_plane` (thesis §6.3.1).
@@ -374,20 +379,35 @@ def align(
     Without an initial transform and with ``check_reflection``, the reference mirrored in x is
     aligned too; if it fits ``reflection_ratio``× better (mean absolute residual) the reference has
     a mirrored axis (left- vs right-handed coordinates) and InputError says so.
+    callback(stage, fraction): progress, stage "coarse start", "icp" or "reflection check", fraction in 0..1.
     """
     ref = as_points(reference_xyz, "reference", min_points=6)
     pts = as_points(cloud_xyz, "cloud", min_points=6)
     tree = icp_options.pop("tree", None) or cKDTree(pts)
     if icp_options.get("cloud_normals") is None:
         icp_options["cloud_normals"] = estimate_normals(pts, tree=tree)
+
+    def report(stage):
+        return None if callback is None else (lambda f: callback(stage, f))
+
     if initial_transform is not None:
-        return icp_point_to_plane(ref, pts, initial_transform=initial_transform, tree=tree, **icp_options)
-    proper = icp_point_to_plane(ref, pts, initial_transform=coarse_alignment(ref, pts), tree=tree, **icp_options)
+        return icp_point_to_plane(
+            ref, pts, initial_transform=initial_transform, tree=tree, callback=report("icp"), **icp_options
+        )
+    start = coarse_alignment(ref, pts)
+    if callback is not None:
+        callback("coarse start", 1.0)
+    proper = icp_point_to_plane(ref, pts, initial_transform=start, tree=tree, callback=report("icp"), **icp_options)
     if check_reflection:
         mirrored = ref * np.array([-1.0, 1.0, 1.0])
         try:
             imp = icp_point_to_plane(
-                mirrored, pts, initial_transform=coarse_alignment(mirrored, pts), tree=tree, **icp_options
+                mirrored,
+                pts,
+                initial_transform=coarse_alignment(mirrored, pts),
+                tree=tree,
+                callback=report("reflection check"),
+                **icp_options,
             )
         except InputError:
             imp = None

@@ -7,6 +7,7 @@ distance of every reference point to the cloud, then the statistics of tables 6.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,7 @@ from dapuzzo_nb.compare.distances import (
     STATUS_OK,
     STATUS_OUTSIDE,
     as_points,
+    cloud_roughness_mm,
     cloud_spacing_mm,
     estimate_normals,
     facet_error_mm,
@@ -26,7 +28,7 @@ from dapuzzo_nb.compare.distances import (
 )
 from dapuzzo_nb.compare.icp import UNIT_SCALE_TO_MM, align, apply_transform, check_transform, detect_unit_mismatch
 from dapuzzo_nb.compare.stats import DEFAULT_BANDS_MM, distance_stats
-from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.errors import InputError, ResultError
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,13 @@ class ComparisonResult:
     towards the viewer, NaN where ``status`` is not 0 (see :mod:`dapuzzo_nb.compare.distances`);
     the summary fields use the valid points only. ``alignment_rms_mm`` / ``alignment_mean_abs_mm``
     are the ICP's inlier residuals (thesis §6.3.1: average error 0.19 mm).
+
+    Fit checks (``problems``, empty when the result can be trusted): the ICP did not converge; more
+    than ``max_outlier_share`` of the reference points over the cloud lie farther than ``outlier_factor`` ×
+    the median |d| from it (``outlier_share``: a reference that fits only a part, e.g. mirrored or of
+    another object); the alignment residual is more than ``max_residual_ratio`` × the cloud's own
+    roughness (``residual_ratio``, :func:`~dapuzzo_nb.compare.distances.cloud_roughness_mm`).
+    :meth:`raise_problems` turns them into a :class:`~dapuzzo_nb.errors.ResultError`.
     """
 
     method: str
@@ -60,6 +69,10 @@ class ComparisonResult:
     curvature_radius_mm: float
     facet_error_mm: float
     reference_unit: str
+    cloud_roughness_mm: float = float("nan")
+    outlier_share: float = float("nan")
+    residual_ratio: float = float("nan")
+    problems: tuple = ()
     bands: dict = field(default_factory=dict)  # {tolerance_mm: share within ± [%]}
     distances_mm: np.ndarray = field(default=None, repr=False)
     status: np.ndarray = field(default=None, repr=False)
@@ -70,6 +83,16 @@ class ComparisonResult:
     def valid(self) -> np.ndarray:
         """Mask of the reference points whose distance is valid (status 0)."""
         return self.status == STATUS_OK
+
+    def raise_problems(self, where: str = "") -> None:
+        """Raise :class:`~dapuzzo_nb.errors.ResultError` with the first fit problem (if any)."""
+        if self.problems:
+            more = (
+                f" (and {len(self.problems) - 1} more: {'; '.join(self.problems[1:])})"
+                if len(self.problems) > 1
+                else ""
+            )
+            raise ResultError(f"{where + ': ' if where else ''}{self.problems[0]}{more}")
 
     def to_dict(self, per_point: bool = False) -> dict:
         """JSON-ready summary (per-point distances and status with ``per_point``)."""
@@ -94,6 +117,10 @@ class ComparisonResult:
             "curvature_radius_mm": self.curvature_radius_mm,
             "facet_error_mm": self.facet_error_mm,
             "reference_unit": self.reference_unit,
+            "cloud_roughness_mm": self.cloud_roughness_mm,
+            "outlier_share": self.outlier_share,
+            "residual_ratio": self.residual_ratio,
+            "problems": list(self.problems),
             "tolerance_bands_percent": {f"{k:g}": v for k, v in self.bands.items()},
             "transform": np.asarray(self.transform).tolist(),
         }
@@ -127,16 +154,29 @@ def compare_cloud_to_reference(
     min_overlap: int = 10,
     bands_mm=DEFAULT_BANDS_MM,
     icp_options: dict | None = None,
+    max_outlier_share: float = 0.10,
+    outlier_factor: float = 5.0,
+    max_residual_ratio: float = 10.0,
+    callback=None,
 ) -> ComparisonResult:
     """Align the reference to the cloud (ICP, §6.3.1) and measure each reference point's signed
-    distance to it (§6.3.2, ``method`` "3nn" as the thesis, "mesh", "plane" or "quadric").
+    distance to it (§6.3.2, ``method`` "3nn" exactly as the thesis, "3nn-robust", "mesh", "plane" or "quadric").
 
     ``initial_transform`` (4×4, reference → cloud) replaces the coarse start; with
     ``align_reference=False`` it (or the identity) is used as is. ``curvature_radius_mm``: the
     smallest curvature radius assumed for the facet error (the thesis: 5 mm). Raises InputError for
     a unit mismatch (give ``reference_unit``), a mirrored reference, NaNs or an overlap of fewer than
-    ``min_overlap`` reference points.
+    ``min_overlap`` reference points. The fit checks (``max_outlier_share``, ``outlier_factor``,
+    ``max_residual_ratio``, non-convergence; see :class:`ComparisonResult`) fill ``problems`` and never
+    raise here: call :meth:`ComparisonResult.raise_problems` (the CLI and the chapter-6 batch do).
+    callback(stage, fraction): progress ("normals", "coarse start", "icp", "reflection check", "distances").
     """
+    for name, v, lo in (("max_outlier_share", max_outlier_share, 0.0), ("outlier_factor", outlier_factor, 1.0)):
+        if not (math.isfinite(v) and v >= lo):
+            raise InputError(f"{name}: expected a finite value >= {lo}, got {v}")
+    if not max_residual_ratio > 0:
+        raise InputError(f"max_residual_ratio: expected a value > 0, got {max_residual_ratio}")
+    report = callback if callback is not None else (lambda stage, fraction: None)
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     cloud = as_points(cloud_xyz, "cloud", min_points=6)
@@ -150,6 +190,7 @@ def compare_cloud_to_reference(
     tree = cKDTree(cloud)
     view = viewing_side(cloud) if towards is None else towards
     normals = estimate_normals(cloud, tree=tree, towards=view)
+    report("normals", 1.0)
     opts = dict(icp_options or {})
     if align_reference:
         al = align(
@@ -159,6 +200,7 @@ def compare_cloud_to_reference(
             check_reflection=check_reflection,
             cloud_normals=normals,
             tree=tree,
+            callback=callback,
             **opts,
         )
         T = al.transform
@@ -175,7 +217,42 @@ def compare_cloud_to_reference(
             f"no overlap: only {int(ok.sum())} of {len(ref)} reference points lie on the measured cloud "
             f"(need >= {min_overlap}); check the alignment, the units and that both show the same surface"
         )
+    report("distances", 1.0)
     d = pd_.distance_mm[ok]
+    problems = []
+    if align_reference and not a_conv:
+        problems.append(
+            f"the alignment did not converge in {a_it} ICP iterations (alignment RMS {a_rms:.3g} mm): the distances "
+            "describe a wrong placement; give a start (initial transform) or check that both data sets show the "
+            "same surface"
+        )
+    # the fit checks use the local quadrics (as the ICP), not the reported method: the thesis's 3nn planes
+    # through noisy, nearly collinear triples have heavy tails of their own
+    if method == "quadric" or len(cloud) < 20:
+        dq = d
+    else:
+        pq = point_distances(ref_al, cloud, method="quadric", k=20, normals=normals, towards=view, tree=tree)
+        dq = pq.distance_mm[pq.ok]
+    rough = cloud_roughness_mm(cloud) if len(cloud) >= 80 else float("nan")
+    # the scale: the median |d| over the cloud, at least the cloud's roughness (exact data: |d| ~ 0)
+    med = max(float(np.median(np.abs(dq))) if len(dq) else 0.0, rough if math.isfinite(rough) else 0.0)
+    outlier_share = float(np.mean(np.abs(dq) > outlier_factor * med)) if med > 0 else 0.0
+    if outlier_share > max_outlier_share:
+        problems.append(
+            f"the reference does not fit the cloud: {100 * outlier_share:.0f} % of the reference points over the cloud "
+            f"lie farther than {outlier_factor:g}x the median distance ({outlier_factor * med:.3g} mm) from it "
+            f"(allowed {100 * max_outlier_share:.0f} %): a mirrored axis, another object or a wrong start?"
+        )
+    ratio = float("nan")
+    if align_reference and math.isfinite(rough):
+        floor = 1e-9 * float(np.linalg.norm(cloud.max(axis=0) - cloud.min(axis=0)))
+        ratio = float(a_mean / max(rough, floor))
+        if ratio > max_residual_ratio:
+            problems.append(
+                f"the reference does not fit the cloud: the alignment's mean residual {a_mean:.3g} mm is {ratio:.3g}x "
+                f"the cloud's own roughness {rough:.3g} mm (allowed {max_residual_ratio:g}x): a mirrored axis, "
+                "another object or a wrong start?"
+            )
     s = distance_stats(d, "signed distances")
     a = distance_stats(np.abs(d), "absolute distances")
     spacing = cloud_spacing_mm(cloud, tree=tree)
@@ -204,6 +281,10 @@ def compare_cloud_to_reference(
         curvature_radius_mm=radius,
         facet_error_mm=e,
         reference_unit=reference_unit,
+        cloud_roughness_mm=rough,
+        outlier_share=outlier_share,
+        residual_ratio=ratio,
+        problems=tuple(problems),
         bands=bands,
         distances_mm=np.where(ok, pd_.distance_mm, np.nan),
         status=pd_.status,

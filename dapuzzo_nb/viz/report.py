@@ -19,6 +19,7 @@ from dapuzzo_nb.compare.distances import viewing_side
 from dapuzzo_nb.compare.pipeline import ComparisonResult
 from dapuzzo_nb.compare.stats import table_6_2, tolerance_bands
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import write_text_atomic
 from dapuzzo_nb.viz.deviation import deviation_image, error_histogram, png_bytes
 
 
@@ -41,8 +42,7 @@ def write_json(path, result: ComparisonResult, *, per_point: bool = False, extra
         data.update(extra)
     p = Path(path)
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(_clean(data), indent=2, allow_nan=False))
+        write_text_atomic(p, json.dumps(_clean(data), indent=2, allow_nan=False))
     except OSError as exc:
         raise InputError(f"{p}: cannot write the JSON report ({exc.strerror or exc})") from None
     return p
@@ -65,6 +65,9 @@ def summary_table(result: ComparisonResult) -> pd.DataFrame:
             "ICP iterations (converged)",
             f"{result.alignment_iterations} ({'yes' if result.alignment_converged else 'no'})",
         ),
+        ("cloud roughness [mm]", round(result.cloud_roughness_mm, 5)),
+        ("reference points off the cloud's surface [%]", round(100 * result.outlier_share, 1)),
+        ("fit problems", "; ".join(result.problems) or "none"),
     ]
     return pd.DataFrame(rows, columns=["quantity", "value"]).set_index("quantity")
 
@@ -133,8 +136,7 @@ def write_report(
     parts.append("</body></html>")
     p = Path(path)
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text("\n".join(parts), encoding="utf-8")
+        write_text_atomic(p, "\n".join(parts))
     except OSError as exc:
         raise InputError(f"{p}: cannot write the HTML report ({exc.strerror or exc})") from None
     return p
