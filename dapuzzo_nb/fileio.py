@@ -27,16 +27,35 @@ _MAGIC = b"DPZLOG1\n"
 _CHUNK = b"CHNK"
 
 
+def _umask() -> int:
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+#: the process's umask, read once (os.umask can only be read by setting it)
+_UMASK = _umask()
+
+
+def _file_mode(path: Path) -> int:
+    """The permissions the file would get if written in place: the existing target's, else 0o666 & ~umask."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except OSError:
+        return 0o666 & ~_UMASK
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode: str = "wb"):
     """Context manager: ``with atomic_write(p) as f: f.write(...)`` (``mode`` "wb" or "w"); with ``mode=None``
     it yields the temporary *path* instead of an open file (for writers that take a file name). The target is
-    replaced only when the block completes."""
+    replaced only when the block completes; it gets the permissions a plain write would give it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     tmp = Path(tmp)
     try:
+        os.chmod(tmp, _file_mode(path))
         if mode is None:
             os.close(fd)
             yield tmp

@@ -9,7 +9,6 @@ written to the JSON report with the statistics they come from (docs/trajectory_f
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -72,22 +71,22 @@ def _uniformity(text: str | None) -> dict:
 
 
 def _same_file(a: Path, b: Path) -> bool:
-    try:
-        return a.resolve() == b.resolve()
-    except OSError:
-        return False
+    from dapuzzo_nb.fileio import same_file
+
+    return same_file(a, b)
 
 
 def run(args) -> int:
+    from dapuzzo_nb.cli.outputs import RunFiles
     from dapuzzo_nb.errors import InputError
-    from dapuzzo_nb.status import status_counts
-    from dapuzzo_nb.tracking import table as T
-    from dapuzzo_nb.tracking.filter_thresholds import suggestions_table
-    from dapuzzo_nb.tracking.filters import UniformityFilterOptions, VelocityFilterOptions, filter_trajectories
 
     src, out = Path(args.trajectories), Path(args.out)
-    if _same_file(src, out):
-        raise InputError(f"{out}: the output would overwrite the input")
+    files = RunFiles("filter")
+    files.input(src, "trajectory table")
+    files.output(out, "filtered table")
+    files.output(args.cuts, "cuts file")
+    files.output(args.json, "JSON report")
+    files.check()
     if out.suffix.lower() not in (".parquet", ".csv"):
         raise InputError(f"{out}: unknown output format {out.suffix!r} (use .parquet or .csv)")
     if args.no_velocity_filter and args.no_uniformity_filter:
@@ -103,6 +102,18 @@ def run(args) -> int:
             raise InputError(f"{path}: the folder of the {what} does not exist")
     if cp is not None and cp.suffix.lower() not in (".csv", ".parquet"):
         raise InputError(f"{cp}: the cuts file must be .csv or .parquet")
+    with files.locked():
+        return _run(args, src, out, cp, jp)
+
+
+def _run(args, src, out, cp, jp) -> int:
+    from dapuzzo_nb.cli.outputs import emit_json
+    from dapuzzo_nb.errors import InputError
+    from dapuzzo_nb.status import status_counts
+    from dapuzzo_nb.tracking import table as T
+    from dapuzzo_nb.tracking.filter_thresholds import suggestions_table
+    from dapuzzo_nb.tracking.filters import UniformityFilterOptions, VelocityFilterOptions, filter_trajectories
+
     table = T.read_table(src)
     velocity = None
     if not args.no_velocity_filter:
@@ -164,33 +175,14 @@ def run(args) -> int:
     )
     print(f"wrote {out}", file=log)
     if args.json:
-        text = json.dumps(json_safe(report), indent=1, allow_nan=False)
-        if to_stdout:
-            sys.stdout.write(text + "\n")
-        else:
-            tmp = jp.with_name(f".{jp.name}.tmp")
-            tmp.write_text(text + "\n", encoding="utf-8")
-            tmp.replace(jp)
+        emit_json(args.json, report)
+        if not to_stdout:
             print(f"wrote {jp}", file=log)
     return 0
 
 
 def json_safe(o):
-    """Plain JSON values: numpy scalars and arrays converted, NaN and infinities as null."""
-    import math
+    """Plain JSON values (:func:`dapuzzo_nb.cli.outputs.json_safe`)."""
+    from dapuzzo_nb.cli.outputs import json_safe as _json_safe
 
-    import numpy as np
-
-    if isinstance(o, dict):
-        return {str(k): json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [json_safe(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return [json_safe(v) for v in o.tolist()]
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if o is None or isinstance(o, (str, int, float, bool)):
-        return o
-    return str(o)
+    return _json_safe(o)

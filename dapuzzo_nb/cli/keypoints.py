@@ -7,7 +7,6 @@ the key-point trajectories are written as TRC (OpenSim), C3D or Parquet (by the 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -30,17 +29,20 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from dataclasses import replace
 
-    from dapuzzo_nb.cli.filter import _same_file, json_safe
+    from dapuzzo_nb.cli.filter import _same_file
+    from dapuzzo_nb.cli.outputs import RunFiles
     from dapuzzo_nb.errors import InputError
-    from dapuzzo_nb.status import OK, status_counts
-    from dapuzzo_nb.tracking import table as T
-    from dapuzzo_nb.tracking.export import EXPORT_FORMATS, write_keypoints
-    from dapuzzo_nb.tracking.keypoints import KeyPointSet, track_keypoints
+    from dapuzzo_nb.tracking.export import EXPORT_FORMATS
 
     src, out, setp = Path(args.trajectories), Path(args.out), Path(args.keypoints)
     jp = Path(args.json) if args.json and args.json != "-" else None
+    files = RunFiles("keypoints")
+    files.input(src, "trajectory table")
+    files.input(setp, "key-point set")
+    files.output(out, "key-point trajectories")
+    files.output(args.json, "JSON summary")
+    files.check()
     if out.suffix.lower() not in EXPORT_FORMATS:
         raise InputError(f"{out}: unknown key-point format {out.suffix!r} (use {', '.join(EXPORT_FORMATS)})")
     for path, what in ((out, "output"), (jp, "JSON report")):
@@ -50,6 +52,20 @@ def run(args) -> int:
             raise InputError(f"{path}: the {what} would overwrite an input")
         if not path.parent.is_dir():
             raise InputError(f"{path}: the folder of the {what} does not exist")
+    with files.locked():
+        return _run(args, src, out, setp, jp)
+
+
+def _run(args, src, out, setp, jp) -> int:
+    from dataclasses import replace
+
+    from dapuzzo_nb.cli.outputs import emit_json
+    from dapuzzo_nb.errors import InputError
+    from dapuzzo_nb.status import OK, status_counts
+    from dapuzzo_nb.tracking import table as T
+    from dapuzzo_nb.tracking.export import write_keypoints
+    from dapuzzo_nb.tracking.keypoints import KeyPointSet, track_keypoints
+
     kset = KeyPointSet.load(setp)
     if args.size is not None:
         if not args.size > 0:
@@ -92,12 +108,7 @@ def run(args) -> int:
         print(f"  {r['keypoint']:<16} {r['frames_tracked']:>5}/{frames} frames, {span}", file=log)
     print(f"wrote {out}", file=log)
     if args.json:
-        text = json.dumps(json_safe(report), indent=1, allow_nan=False)
-        if to_stdout:
-            sys.stdout.write(text + "\n")
-        else:
-            tmp = jp.with_name(f".{jp.name}.tmp")
-            tmp.write_text(text + "\n", encoding="utf-8")
-            tmp.replace(jp)
+        emit_json(args.json, report)
+        if not to_stdout:
             print(f"wrote {jp}", file=log)
     return 0

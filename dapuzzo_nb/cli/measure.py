@@ -1,15 +1,19 @@
 """``dapuzzo measure SESSION``: dense multi-image matching and surface measurement of one frame.
 
 Fully automatic by default (automatic seeds, ROI where the template sees the other cameras'
-overlap); while matching, the matched grid nodes go every few seconds to ``<out>.partial`` (kept if the run is
-interrupted); at the end it writes the filtered cloud (PLY/CSV), optionally a mesh (OBJ/VRML) and a JSON of
-statistics, prints a progress bar and the table 6.1 row. Without calibration the matching runs unconstrained and the 2-D
-correspondences are written as CSV.
+overlap). While matching, the matched grid nodes go every few seconds to ``<out>.partial`` (a crash-safe log,
+kept if the run is interrupted); ``--resume`` continues from it (the nodes it holds are given to the growing as
+already matched), ``--restart`` discards it, and a run without either refuses to delete it. At the end it writes
+the filtered cloud (PLY or CSV, and a VTK ``.vtp`` beside it with every per-point array), optionally a mesh
+(OBJ/VRML) and a JSON of statistics (``--json -``: stdout, nothing else there), with a progress bar over the
+stages and the table 6.1 row. Every file is written to a temporary name and renamed when complete; an output that
+is an input of the run (calibration, ROI, seeds, images, reference) or another output is refused, and a lock file
+refuses a second run on the same output. Without calibration the matching runs unconstrained and the 2-D
+correspondences are written as CSV; a calibrated run that yields no 3-D point is an error (exit 3).
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -35,15 +39,31 @@ def register(sub) -> None:
     p.add_argument(
         "--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)"
     )
-    p.add_argument("--out", default=None, help="point cloud .ply or .csv (default SESSION/measure/frame_NNNNNN.ply)")
+    p.add_argument(
+        "--out", default=None, help="point cloud .ply, .csv or .vtp (default SESSION/measure/frame_NNNNNN.ply)"
+    )
+    p.add_argument(
+        "--no-vtp", action="store_true", help="do not write the VTK .vtp beside a .ply/.csv cloud (written by default)"
+    )
     p.add_argument("--mesh", default=None, help="also write a textured 2.5-D mesh (.obj or .wrl)")
-    p.add_argument("--json", default=None, help="write statistics (points, coverage, statuses, table 6.1 row, timings)")
+    p.add_argument(
+        "--json",
+        default=None,
+        help="write statistics (points, coverage, statuses, table 6.1 row, timings); '-': stdout, nothing else there",
+    )
+    again = p.add_mutually_exclusive_group()
+    again.add_argument(
+        "--resume", action="store_true", help="continue from <out>.partial, the matches an interrupted run kept"
+    )
+    again.add_argument("--restart", action="store_true", help="discard <out>.partial of an interrupted run")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def _matches_csv(path: Path, dense) -> Path:
     import pandas as pd
+
+    from dapuzzo_nb.fileio import atomic_write
 
     d = {
         "u_" + dense.template_name: dense.template_points[:, 0],
@@ -56,62 +76,115 @@ def _matches_csv(path: Path, dense) -> Path:
         d["sigma_u_" + name] = r.sigma_xy[:, 0]
         d["sigma_v_" + name] = r.sigma_xy[:, 1]
         d["status_" + name] = r.status
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pd.DataFrame(d).to_csv(path, index=False)
+    df = pd.DataFrame(d)
+    with atomic_write(path, "w") as f:
+        df.to_csv(f, index=False, lineterminator="\n")
     return path
+
+
+def _session_inputs(files, session, args) -> None:
+    """Every file of the session the run reads (never overwritten by an output)."""
+    from dapuzzo_nb.acquisition.session import CALIBRATION_FILE
+
+    files.input(session.path / CALIBRATION_FILE, "calibration")
+    files.input(session.roi_path, "ROI")
+    files.input(session.seeds_path, "seeds")
+    for key in ("roi", "seeds"):
+        v = getattr(args, key)
+        if v not in (None, "auto"):
+            files.input(v, key if key == "seeds" else "ROI")
+    for cam in session.camera_names:
+        for frame in session.frames:
+            files.input(session.image_path(cam, frame), f"image of camera {cam!r}, frame {frame}")
+    for d, what in ((session.reference_dir, "reference"), (session.truth_dir, "ground truth")):
+        if d is not None:
+            files.inputs_under(d, what)
 
 
 def run(args) -> int:
     from dapuzzo_nb.acquisition.session import Session
-    from dapuzzo_nb.matching.dense import MatchingWarning, status_summary
+    from dapuzzo_nb.cli.outputs import RunFiles, emit_json, log_stream
+    from dapuzzo_nb.errors import InputError, ResultError
+    from dapuzzo_nb.matching.dense import MatchingWarning
     from dapuzzo_nb.pipeline import measure_session
-    from dapuzzo_nb.viz.progress import progress
+    from dapuzzo_nb.surface.mesh import mesh_files
+    from dapuzzo_nb.viz.progress import StageProgress
 
+    log = log_stream(args.json)
     session = Session.open(args.session)
     out = Path(args.out) if args.out else None
-    if out is not None and out.suffix.lower() not in (".ply", ".csv"):
-        raise ValueError(f"--out {out}: use a .ply or .csv file name")
+    if out is not None and out.suffix.lower() not in (".ply", ".csv", ".vtp"):
+        raise InputError(f"--out {out}: use a .ply, .csv or .vtp file name")
     if args.mesh and Path(args.mesh).suffix.lower() not in (".obj", ".wrl"):
-        raise ValueError(f"--mesh {args.mesh}: use a .obj or .wrl file name")
+        raise InputError(f"--mesh {args.mesh}: use a .obj or .wrl file name")
     roi = "session" if args.roi is None else ("auto" if args.roi == "auto" else args.roi)
     seeds = "session" if args.seeds is None else ("auto" if args.seeds == "auto" else args.seeds)
-    bar = progress(total=100, desc="matching", disable=args.quiet)
-    state = {"done": 0}
-
-    def callback(fraction):
-        pct = int(round(100 * fraction))
-        if pct > state["done"]:
-            bar.update(pct - state["done"])
-            state["done"] = pct
-
     frame = args.frame if args.frame is not None else (session.frames[0] if session.frames else None)
     if out is None:
         out = session.path / "measure" / f"frame_{frame if frame is not None else 0:06d}.ply"
     partial = out.parent / (out.name + ".partial")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MatchingWarning)
-        m = measure_session(
-            session,
-            frame=args.frame,
-            template=args.template,
-            params=args.preset,
-            step=args.step,
-            roi=roi,
-            seeds=seeds,
-            min_images=args.min_images,
-            callback=callback,
-            partial_path=partial,
-        )
-    if state["done"] < 100:
-        bar.update(100 - state["done"])
-    bar.close()
-    seen = set()
-    for w in caught:
-        text = str(w.message)
-        if issubclass(w.category, MatchingWarning) and text not in seen:
-            seen.add(text)
-            print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
+    vtp = out.with_suffix(".vtp") if session.calibrated and out.suffix.lower() != ".vtp" and not args.no_vtp else None
+    files = RunFiles("measure")
+    _session_inputs(files, session, args)
+    files.output(out if session.calibrated else out.with_suffix(".csv"), "point cloud")
+    files.output(vtp, "VTK point cloud")
+    if args.mesh:
+        for p in mesh_files(args.mesh):
+            files.output(p, "mesh")
+    files.output(args.json, "JSON statistics")
+    files.output(partial, "partial results")
+    files.check()
+    with files.locked():
+        if partial.exists() and not (args.resume or args.restart):
+            raise InputError(
+                f"{partial}: the partial results of an interrupted run are kept there; continue it with --resume, "
+                "or discard it with --restart"
+            )
+        if args.resume and not partial.exists():
+            print(f"dapuzzo measure: no partial results at {partial}: starting from the beginning", file=sys.stderr)
+        weights = {"images": 2, "seeds": 8, "growing": 70, "filters": 2, "intersection": 8, "writing": 10}
+        bar = StageProgress(weights, desc="measure", disable=args.quiet)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", MatchingWarning)
+                m = measure_session(
+                    session,
+                    frame=args.frame,
+                    template=args.template,
+                    params=args.preset,
+                    step=args.step,
+                    roi=roi,
+                    seeds=seeds,
+                    min_images=args.min_images,
+                    partial_path=partial,
+                    resume=bool(args.resume),
+                    progress=bar.stage,
+                )
+            bar.stage("writing")
+            stats = _write_results(args, session, m, out, vtp, log)
+        except BaseException:
+            bar.close(complete=False)
+            raise
+        bar.close()
+        seen = set()
+        for w in caught:
+            text = str(w.message)
+            if issubclass(w.category, MatchingWarning) and text not in seen:
+                seen.add(text)
+                print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
+        if partial.exists():  # the complete result is written: the partial one is not needed any more
+            partial.unlink()
+        if args.json:
+            emit_json(args.json, stats)
+    if stats.get("error"):
+        raise ResultError(stats["error"])
+    return 0
+
+
+def _write_results(args, session, m, out: Path, vtp, log) -> dict:
+    from dapuzzo_nb.matching.dense import status_summary
+
     dense = m.dense
     stats = {
         "session": str(session.path),
@@ -123,43 +196,45 @@ def run(args) -> int:
         "constrained": dense.constrained,
         "seeds": {"mode": dense.seeds.mode, "given": len(dense.seeds), "accepted": int(dense.seeds.accepted.sum())},
         "matched_points": dense.n_points,
+        "resumed_nodes": m.resumed_nodes,
         "roi_coverage": dense.coverage(),
         "node_status": status_summary(dense),
         "timings_s": {k: round(v, 3) for k, v in dense.timings_s.items()},
         "messages": list(dense.messages),
     }
-    if m.cloud is None:
+    if not session.calibrated:
         path = _matches_csv(out.with_suffix(".csv"), dense)
-        print(f"{dense.n_points} correspondences (unconstrained, no 3-D) written to {path}")
-    else:
-        from dapuzzo_nb.surface import precision_table, write_point_cloud
+        stats["correspondences"] = str(path)
+        print(f"{dense.n_points} correspondences (unconstrained, no 3-D) written to {path}", file=log)
+        return stats
+    if m.cloud is None or len(m.cloud) == 0:
+        stats["error"] = (
+            f"{session.path}: no 3-D point: {dense.n_points} grid nodes matched (node status "
+            f"{', '.join(f'{k} {v}' for k, v in stats['node_status'].items())}); nothing written to {out}"
+        )
+        return stats
+    from dapuzzo_nb.batch.chapter6 import shift_label
+    from dapuzzo_nb.surface import precision_table, write_point_cloud
 
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_point_cloud(out, m.cloud)
-        from dapuzzo_nb.batch.chapter6 import shift_label
+    write_point_cloud(out, m.cloud)
+    stats["cloud"] = str(out)
+    if vtp is not None:
+        write_point_cloud(vtp, m.cloud)
+        stats["cloud_vtp"] = str(vtp)
+    table = precision_table({shift_label(int(stats["pixel_shift_px"])): m.cloud})
+    stats["table_6.1"] = {k: (v.item() if hasattr(v, "item") else v) for k, v in table.iloc[0].items()}
+    print(f"{len(m.cloud)} points written to {out}" + (f" (and {vtp})" if vtp is not None else ""), file=log)
+    print(table.to_string(), file=log)
+    if args.mesh:
+        from dapuzzo_nb.surface import mesh_from_cloud, write_obj, write_vrml
 
-        table = precision_table({shift_label(int(stats["pixel_shift_px"])): m.cloud})
-        stats["table_6.1"] = {k: (v.item() if hasattr(v, "item") else v) for k, v in table.iloc[0].items()}
-        stats["cloud"] = str(out)
-        print(f"{len(m.cloud)} points written to {out}")
-        print(table.to_string())
-        if args.mesh:
-            from dapuzzo_nb.surface import mesh_from_cloud, write_obj, write_vrml
-
-            colour = session.image(dense.template_name, m.frame, grey=False, dtype=None)
-            mesh = mesh_from_cloud(m.cloud, dense.template_name, texture_image=colour)
-            mp = Path(args.mesh)
-            mp.parent.mkdir(parents=True, exist_ok=True)
-            (write_obj if mp.suffix.lower() == ".obj" else write_vrml)(mp, mesh)
-            stats["mesh"] = str(mp)
-            print(f"mesh written to {mp}")
-    if partial.exists():  # the complete result is written: drop the partial one
-        partial.unlink()
-    if args.json:
-        jp = Path(args.json)
-        jp.parent.mkdir(parents=True, exist_ok=True)
-        jp.write_text(json.dumps(stats, indent=1, default=_json_default) + "\n", encoding="utf-8")
-    return 0
+        colour = session.image(dense.template_name, m.frame, grey=False, dtype=None)
+        mesh = mesh_from_cloud(m.cloud, dense.template_name, texture_image=colour)
+        mp = Path(args.mesh)
+        (write_obj if mp.suffix.lower() == ".obj" else write_vrml)(mp, mesh)
+        stats["mesh"] = str(mp)
+        print(f"mesh written to {mp}", file=log)
+    return stats
 
 
 def _json_default(o):

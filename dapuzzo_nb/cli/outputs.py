@@ -66,7 +66,7 @@ class RunFiles:
                 raise InputError(f"{p}: the {what} is a folder; give a file name")
             for q, qwhat in self.inputs:
                 if same_file(p, q):
-                    raise InputError(f"{p}: the {what} would overwrite an input of this run (the {qwhat})")
+                    raise InputError(f"{p}: the {what} would overwrite the input {qwhat} of this run")
             for q, qwhat in self.outputs[:i]:
                 if same_file(p, q):
                     raise InputError(f"{p}: the {what} and the {qwhat} are the same file; give two names")

@@ -1,8 +1,16 @@
-"""``dapuzzo synth dummy-head OUT`` / ``dapuzzo synth body OUT``: render synthetic sessions (docs/synth.md)."""
+"""``dapuzzo synth dummy-head OUT`` / ``dapuzzo synth body OUT``: render synthetic sessions (docs/synth.md).
+
+The session is rendered into a temporary folder beside OUT and renamed to OUT when complete, so an
+interrupted or failed run (a full disk) leaves no half session; a lock file refuses a second run on OUT.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
 import time
+from pathlib import Path
 
 
 def register(sub) -> None:
@@ -62,20 +70,48 @@ def _need_kind(args) -> int:
     raise InputError("choose what to render, e.g. 'dapuzzo synth dummy-head OUT'")
 
 
+@contextlib.contextmanager
+def _whole_folder(out):
+    """Yield a temporary folder beside ``out``; rename it to ``out`` when the block completes (remove it when it
+    fails). ``out`` must not exist or be an empty folder."""
+    from dapuzzo_nb.errors import InputError
+    from dapuzzo_nb.fileio import OutputLock
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        raise InputError(f"{out}: the folder is not empty (it may hold a session); choose a new or an empty folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        try:
+            yield tmp
+            if out.is_dir():
+                out.rmdir()  # empty (checked above)
+            os.rename(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+
 def run(args) -> int:
     from dapuzzo_nb.synth.session import write_dummy_head_session
 
     t0 = time.perf_counter()
-    out = write_dummy_head_session(
-        args.out,
-        rig=args.rig,
-        seed=args.seed,
-        projection=args.projection,
-        scale=args.scale,
-        frames=args.frames,
-        progress=args.frames > 1,
-    )
-    print(f"wrote {out} ({args.rig}, {args.frames} frame(s), {time.perf_counter() - t0:.1f} s)")
+    with _whole_folder(args.out) as tmp:
+        write_dummy_head_session(
+            tmp,
+            rig=args.rig,
+            seed=args.seed,
+            projection=args.projection,
+            scale=args.scale,
+            frames=args.frames,
+            progress=args.frames > 1,
+        )
+    print(f"wrote {args.out} ({args.rig}, {args.frames} frame(s), {time.perf_counter() - t0:.1f} s)")
     return 0
 
 
@@ -84,17 +120,19 @@ def run_body(args) -> int:
     from dapuzzo_nb.synth.body_session import write_body_session
 
     t0 = time.perf_counter()
-    out = write_body_session(
-        args.out,
-        args.motion,
-        rig=args.rig,
-        frames=args.frames,
-        scale=args.scale,
-        seed=args.seed,
-        settings=BodyRenderSettings(supersampling=args.supersampling),
-        truth_points=args.truth_points,
-        progress=args.frames is None or args.frames > 1,
-    )
+    with _whole_folder(args.out) as tmp:
+        write_body_session(
+            tmp,
+            args.motion,
+            rig=args.rig,
+            frames=args.frames,
+            scale=args.scale,
+            seed=args.seed,
+            settings=BodyRenderSettings(supersampling=args.supersampling),
+            truth_points=args.truth_points,
+            progress=args.frames is None or args.frames > 1,
+        )
+    out = Path(args.out)
     meta = __import__("json").loads((out / "truth" / "settings.json").read_text())
     print(f"wrote {out} ({meta['motion']}, {meta['rig']}, {meta['frames']} frame(s), {time.perf_counter() - t0:.1f} s)")
     return 0

@@ -122,6 +122,7 @@ def match_dense(
     callback=None,
     chunk_nodes: int = 4000,
     names=None,
+    prematched=None,
 ) -> DenseResult:
     """Dense matching of a template against k ≥ 1 search images (thesis ch. 4 strategy).
 
@@ -134,6 +135,7 @@ def match_dense(
     coverage 86-88 % instead of 97 % on the synthetic head). callback(fraction, grid): see
     :func:`~dapuzzo_nb.matching.growing.grow`.
     names: optional (template name, [search names]) for cameraless (unconstrained) runs.
+    prematched: grid nodes already matched (a resumed run), passed to :func:`~dapuzzo_nb.matching.growing.grow`.
     """
     t0 = time.perf_counter()
     timings = {}
@@ -275,6 +277,7 @@ def match_dense(
         min_images=min_images,
         callback=callback,
         chunk_nodes=chunk_nodes,
+        prematched=prematched,
     )
     timings["growing"] = time.perf_counter() - t1
     t2 = time.perf_counter()

@@ -486,6 +486,27 @@ def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
     return size
 
 
+@njit(cache=True, nogil=True)
+def _push_frontier(nodes, status, res, label, grid_nx, grid_ny, hc, hn, hp, off, size, cap):
+    """Push (neighbour ← node) on the neighbour's region heap for every not yet matched ROI neighbour of the
+    given matched ``nodes`` in the same Voronoi region (the pre-matched nodes of a resumed run)."""
+    for i in range(nodes.shape[0]):
+        node = nodes[i]
+        iy = node // grid_nx
+        ix = node - iy * grid_nx
+        cost = node_cost(res[node])
+        r = label[node]
+        for q in range(4):
+            jx = ix + (1 if q == 0 else (-1 if q == 1 else 0))
+            jy = iy + (1 if q == 2 else (-1 if q == 3 else 0))
+            if jx < 0 or jy < 0 or jx >= grid_nx or jy >= grid_ny:
+                continue
+            child = jy * grid_nx + jx
+            if status[child] == 0 or status[child] == S.OUTSIDE_ROI or label[child] != r:
+                continue
+            size[r] = _heap_push(hc, hn, hp, off[r], size[r], cap[r], cost, child, node)
+
+
 @dataclass(frozen=True)
 class GrowResult:
     """The dense grid after growing.
@@ -523,6 +544,27 @@ class GrowResult:
         return GrowResult(
             self.grid_u, self.grid_v, st, self.out, self.region, self.order, self.depth_mm, self.evaluations
         )
+
+
+def _check_prematched(prematched, n_nodes: int, k: int):
+    try:
+        nodes, out, depth = prematched
+    except (TypeError, ValueError):
+        raise InputError("grow: prematched must be (nodes, out, depth)") from None
+    nodes = np.asarray(nodes)
+    if nodes.ndim != 1 or (nodes.size and not np.issubdtype(nodes.dtype, np.integer)):
+        raise InputError(f"grow: prematched nodes must be a 1-D integer array, got {nodes.dtype} {nodes.shape}")
+    nodes = nodes.astype(np.int64)
+    m = len(nodes)
+    out = np.asarray(out, dtype=np.float64)
+    depth = np.asarray(depth, dtype=np.float64).reshape(-1)
+    if out.shape != (m, k, C.N_OUT) or depth.shape != (m,):
+        raise InputError(
+            f"grow: prematched out {out.shape} / depth {depth.shape} do not match {m} nodes x {k} search images"
+        )
+    if m and (nodes.min() < 0 or nodes.max() >= n_nodes or len(np.unique(nodes)) != m):
+        raise InputError(f"grow: prematched nodes must be distinct grid indices in 0..{n_nodes - 1}")
+    return nodes, out, depth
 
 
 def grid_nodes(size, params) -> tuple[np.ndarray, np.ndarray]:
@@ -564,6 +606,7 @@ def grow(
     chunk_nodes: int = 4000,
     callback=None,
     geometric_start_zncc: float = 0.6,
+    prematched=None,
 ) -> GrowResult:
     """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense`
     wraps it).
@@ -577,7 +620,12 @@ def grow(
     grid as it stands (views of the live arrays, not a copy: read it in the callback, keep nothing; the nodes
     matched in the last chunk have ``grid.order == chunk``). geometric_start_zncc: a search image lost at the
     parent is tried again from the geometry (parent's depth) only where the ZNCC of that start reaches this value
-    (else status ZNCC_LOW)."""
+    (else status ZNCC_LOW).
+
+    prematched: optional (nodes (m,) flat grid indices ``iv * nx + iu``, out (m, k, N_OUT), depth (m,) [mm]) of
+    nodes already matched, e.g. by an interrupted run (its partial-results log): they are marked matched with
+    that LSM output and depth, and the growing continues from their frontier (their unmatched neighbours are
+    pushed on the region heaps) as well as from the seeds. Nodes outside the ROI are ignored."""
     params = params.validated()
     tmpl = np.ascontiguousarray(template, dtype=np.float64)
     srch = np.ascontiguousarray(search, dtype=np.float64)
@@ -643,6 +691,14 @@ def grow(
             int(node),
             int(n_nodes + s),
         )
+    if prematched is not None:
+        pre_nodes, pre_out, pre_depth = _check_prematched(prematched, n_nodes, k)
+        pre_nodes, pre_out, pre_depth = (a[inroi[pre_nodes]] for a in (pre_nodes, pre_out, pre_depth))
+        status[pre_nodes] = 0
+        res[pre_nodes] = pre_out
+        depth[pre_nodes] = pre_depth
+        order[pre_nodes] = 0
+        _push_frontier(pre_nodes, status, res, label, nx, ny, *heaps)
     cfgs = _configs(params)
     ctrl = GrowControl(
         ns=float(params.no_search_shift * ps),

@@ -18,7 +18,7 @@ import numpy as np
 
 from dapuzzo_nb.acquisition.session import Roi, Seeds, Session, load_roi, load_seeds
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.fileio import ChunkLog
+from dapuzzo_nb.fileio import ChunkLog, read_chunk_log
 from dapuzzo_nb.matching import lsm_core as K
 from dapuzzo_nb.matching.dense import DenseResult, match_dense
 from dapuzzo_nb.matching.presets import DenseParams, dense_preset
@@ -28,7 +28,8 @@ from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 @dataclass(frozen=True)
 class SessionMeasurement:
     """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
-    calibration), the cameras (template first), the frame and the template image (grey)."""
+    calibration), the cameras (template first), the frame, the template image (grey) and the number of grid nodes
+    taken from the partial results of an interrupted run (``resume``)."""
 
     dense: DenseResult
     cloud: PointCloud | None
@@ -36,6 +37,7 @@ class SessionMeasurement:
     cameras: tuple
     frame: int
     template_image: np.ndarray
+    resumed_nodes: int = 0
 
 
 def default_template(session: Session) -> str:
@@ -48,13 +50,17 @@ def default_template(session: Session) -> str:
 
 class PartialMatches:
     """The growing's newly matched nodes into a :class:`~dapuzzo_nb.fileio.ChunkLog`, at most every ``flush_s``
-    seconds (and at the end): one row per node, (flat node index, depth [mm], k × N_OUT LSM output)."""
+    seconds (and at the end): one row per node, (flat node index, depth [mm], k × N_OUT LSM output).
 
-    def __init__(self, path, header: dict, k: int, flush_s: float = 5.0):
-        self.log = ChunkLog(path, header, 2 + k * K.N_OUT)
+    ``resume=True`` continues an existing log of the same run (same header); ``already`` are the nodes it holds
+    (they are not written again)."""
+
+    def __init__(self, path, header: dict, k: int, flush_s: float = 5.0, *, resume: bool = False, already=None):
+        self.log = ChunkLog(path, header, 2 + k * K.N_OUT, resume=resume)
         self.flush_s = float(flush_s)
         self._last = time.monotonic()
         self._written = None
+        self._already = None if already is None else np.asarray(already, np.int64)
 
     def update(self, grid, force: bool = False) -> None:
         now = time.monotonic()
@@ -64,6 +70,8 @@ class PartialMatches:
         matched = grid.status.ravel() == 0
         if self._written is None:
             self._written = np.zeros_like(matched)
+            if self._already is not None:
+                self._written[self._already[self._already < len(matched)]] = True
         new = np.flatnonzero(matched & ~self._written)
         if len(new) == 0:
             return
@@ -77,6 +85,34 @@ class PartialMatches:
 
     def close(self):
         self.log.close()
+
+
+def partial_header(session, frame: int, template: str, others, params) -> dict:
+    """The header of a partial-results log: what must be the same for a run to continue another's matches."""
+    return {
+        "session": str(Path(session.path).resolve()),
+        "frame": int(frame),
+        "template": template,
+        "search": list(others),
+        "params": repr(params),
+    }
+
+
+def read_partial_matches(path, header: dict, k: int):
+    """(nodes (m,), out (m, k, N_OUT), depth (m,)) of a partial-results log written by :class:`PartialMatches`
+    for the run described by ``header``; InputError naming the field when the log belongs to another run."""
+    old, rows = read_chunk_log(path)
+    for key in ("session", "frame", "template", "search", "params", "n_columns"):
+        want = header.get(key, 2 + k * K.N_OUT) if key == "n_columns" else header[key]
+        if old.get(key) != want:
+            raise InputError(
+                f"{path}: the partial results of another run ({key} {old.get(key)!r}, this run {want!r}); delete the "
+                "file or start again without resuming"
+            )
+    nodes = rows[:, 0].astype(np.int64)
+    nodes, first = np.unique(nodes, return_index=True)
+    rows = rows[first]
+    return nodes, rows[:, 2:].reshape(len(rows), k, K.N_OUT), rows[:, 1].copy()
 
 
 def _resolve_template(session, template, roi, seeds) -> str:
@@ -143,6 +179,8 @@ def measure_session(
     callback=None,
     partial_path=None,
     partial_flush_s: float = 5.0,
+    resume: bool = False,
+    progress=None,
 ) -> SessionMeasurement:
     """Dense surface measurement of one frame of a session folder (docs/formats.md).
 
@@ -151,9 +189,12 @@ def measure_session(
     template: default the camera of the session's seeds.json / roi.json, else :func:`default_template`.
     step: pixel shift [px] overriding the preset's. callback(fraction): progress of the growing (0..1).
     partial_path: a partial-results log that receives the matched nodes while the growing runs, at most every
-    ``partial_flush_s`` seconds (:class:`PartialMatches`). Without calibration the matching runs unconstrained
-    and ``cloud`` is None.
+    ``partial_flush_s`` seconds (:class:`PartialMatches`); with ``resume`` an existing log of the same run (an
+    interrupted one) is read back, its nodes are given to the growing as already matched and the log continues.
+    progress(stage, fraction): "images", "seeds", "growing", "filters", "intersection" (fraction 0..1).
+    Without calibration the matching runs unconstrained and ``cloud`` is None.
     """
+    report = progress if progress is not None else (lambda stage, fraction: None)
     if not isinstance(session, Session):
         session = Session.open(session)
     if isinstance(params, str):
@@ -176,20 +217,26 @@ def measure_session(
     cams = (session.camera(template), *[session.camera(n) for n in others]) if session.calibrated else None
     polygon = _resolve_roi(session, roi, template)
     seed_tp, given, mode = _resolve_seeds(session, seeds, template, others)
-    writer = None
+    report("images", 1.0)
+    writer = prematched = None
     if partial_path is not None:
-        header = {
-            "session": str(session.path),
-            "frame": int(frame),
-            "template": template,
-            "search": others,
-            "params": repr(params),
-        }
-        writer = PartialMatches(partial_path, header, len(others), flush_s=partial_flush_s)
+        header = partial_header(session, frame, template, others, params)
+        if resume and Path(partial_path).exists():
+            prematched = read_partial_matches(partial_path, header, len(others))
+        writer = PartialMatches(
+            partial_path,
+            header,
+            len(others),
+            flush_s=partial_flush_s,
+            resume=prematched is not None,
+            already=None if prematched is None else prematched[0],
+        )
+    report("seeds", 0.0)
 
     def grow_callback(fraction, grid):
         if writer is not None:
             writer.update(grid)
+        report("growing", fraction)
         if callback is not None:
             callback(fraction)
 
@@ -207,17 +254,29 @@ def measure_session(
             min_images=min_images,
             callback=grow_callback,
             names=(template, others),
+            prematched=prematched,
         )
         if writer is not None:
             writer.update(dense.grid, force=True)
     finally:
         if writer is not None:
             writer.close()
+    report("filters", 1.0)
     cloud = inter = None
     if cams is not None and dense.n_points:
+        report("intersection", 0.0)
         colour_img = session.image(template, frame, grey=False, dtype=None)
         cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
-    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
+        report("intersection", 1.0)
+    n_resumed = 0 if prematched is None else len(prematched[0])
+    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl, n_resumed)
 
 
-__all__ = ["SessionMeasurement", "PartialMatches", "measure_session", "default_template"]
+__all__ = [
+    "SessionMeasurement",
+    "PartialMatches",
+    "measure_session",
+    "default_template",
+    "partial_header",
+    "read_partial_matches",
+]

@@ -1,4 +1,8 @@
-"""Point-cloud files: PLY (binary little-endian written, ASCII/binary read) and CSV.
+"""Point-cloud files: PLY (binary little-endian written, ASCII/binary read), CSV and VTK PolyData (``.vtp``).
+
+Every writer writes to a temporary file in the target's folder and renames it over the target when
+complete (:func:`dapuzzo_nb.fileio.atomic_write`): a kill or a full disk never leaves a half-written file,
+and the previous file stays intact until the rename.
 
 PLY vertex properties written (all per point): ``x y z`` (double, mm), ``sigma`` (double, Helmert
 point error, mm), ``cov_xx cov_xy cov_xz cov_yy cov_yz cov_zz`` (double, mm²), ``red green blue``
@@ -7,6 +11,11 @@ diagnostic (double, int or uchar). A ``comment dapuzzo_nb {json}`` header line k
 names, the original diagnostic names and whether the colour is grey, so that a round trip returns
 the same :class:`PointCloud`. PLY files of other tools need only ``x y z``; unknown properties
 become diagnostics.
+
+VTP (VTK XML PolyData, read by PyVista, ParaView and every VTK reader with all per-point arrays; VTK's
+PLY reader keeps only coordinates, normals and colours): one vertex per point and the point arrays ``sigma``,
+``cov_xx … cov_zz``, ``RGB`` (uchar, 3 components) or ``grey``, ``u_<j> v_<j>`` and the diagnostics, with
+the same ``dapuzzo_nb`` JSON (camera names, diagnostic names) as a field-data string.
 
 CSV header: ``x_mm,y_mm,z_mm,sigma_mm,cov_xx,…,grey|red,green,blue,u_<camera>,v_<camera>,…,<diagnostics>``
 (:meth:`PointCloud.to_dataframe`); reading also accepts plain ``x,y,z`` (any case) or headerless
@@ -23,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import atomic_write
 
 from .cloud import COV_NAMES, PointCloud, cov_from_columns, cov_to_columns
 
@@ -33,6 +43,9 @@ __all__ = [
     "read_ply",
     "write_csv",
     "read_csv",
+    "write_vtp",
+    "read_vtp",
+    "cloud_columns",
 ]
 
 _PLY_TYPES = {
@@ -58,24 +71,31 @@ _META_TAG = "dapuzzo_nb"
 
 def _suffix(path: Path) -> str:
     s = path.suffix.lower()
-    if s not in (".ply", ".csv", ".txt", ".xyz"):
-        raise InputError(f"{path}: unknown point-cloud format {s!r} (use .ply or .csv)")
+    if s not in (".ply", ".csv", ".txt", ".xyz", ".vtp"):
+        raise InputError(f"{path}: unknown point-cloud format {s!r} (use .ply, .csv or .vtp)")
     return s
 
 
 def write_point_cloud(path, cloud: PointCloud, *, binary: bool = True) -> Path:
-    """Write ``cloud`` as PLY (``.ply``; binary little-endian unless ``binary=False``) or CSV (``.csv``)."""
+    """Write ``cloud`` as PLY (``.ply``; binary little-endian unless ``binary=False``), CSV (``.csv``) or VTK
+    PolyData (``.vtp``), atomically (see the module docstring)."""
     path = Path(path)
-    if _suffix(path) == ".ply":
+    s = _suffix(path)
+    if s == ".ply":
         return write_ply(path, cloud, binary=binary)
+    if s == ".vtp":
+        return write_vtp(path, cloud)
     return write_csv(path, cloud)
 
 
 def read_point_cloud(path) -> PointCloud:
-    """Read a PLY (ASCII or binary) or CSV point cloud (ours or another tool's plain x, y, z)."""
+    """Read a PLY (ASCII or binary), CSV (ours or another tool's plain x, y, z) or VTP point cloud."""
     path = Path(path)
-    if _suffix(path) == ".ply":
+    s = _suffix(path)
+    if s == ".ply":
         return read_ply(path)
+    if s == ".vtp":
+        return read_vtp(path)
     return read_csv(path)
 
 
@@ -95,10 +115,9 @@ def _diag_dtype(a: np.ndarray) -> tuple[str, str]:
     raise InputError(f"diagnostic of dtype {a.dtype} cannot be written to PLY (numeric arrays only)")
 
 
-def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
-    """PLY writer (numpy structured array, no extra dependency); see the module docstring for the properties."""
-    path = Path(path)
-    n = len(cloud)
+def cloud_columns(cloud: PointCloud) -> tuple[list[tuple[str, str, str, np.ndarray]], dict]:
+    """The per-point columns of a cloud as written to PLY and VTP: [(name, PLY type, numpy type, data)] and the
+    ``dapuzzo_nb`` metadata (camera names, original diagnostic names, grey colour)."""
     fields: list[tuple[str, str, str, np.ndarray]] = []  # (ply name, ply type, numpy type, data)
     for k, name in enumerate("xyz"):
         fields.append((name, "double", "f8", cloud.xyz[:, k]))
@@ -126,6 +145,14 @@ def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
         ptype, ntype = _diag_dtype(val)
         meta["diagnostics"][pname] = {"name": key, "bool": bool(val.dtype == bool)}
         fields.append((pname, ptype, ntype, val))
+    return fields, meta
+
+
+def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
+    """PLY writer (numpy structured array, no extra dependency); see the module docstring for the properties."""
+    path = Path(path)
+    n = len(cloud)
+    fields, meta = cloud_columns(cloud)
     fmt = "binary_little_endian" if binary else "ascii"
     header = [
         "ply",
@@ -138,7 +165,7 @@ def write_ply(path, cloud: PointCloud, *, binary: bool = True) -> Path:
     arr = np.empty(n, dtype=[(name, "<" + nt) for name, _, nt, _ in fields])
     for name, _, _, data in fields:
         arr[name] = data
-    with open(path, "wb") as f:
+    with atomic_write(path, "wb") as f:
         f.write(("\n".join(header) + "\n").encode("ascii"))
         if binary:
             f.write(arr.tobytes())
@@ -296,7 +323,9 @@ def _cloud_from_columns(path: Path, data: dict, meta: dict) -> PointCloud:
 def write_csv(path, cloud: PointCloud) -> Path:
     """CSV with the columns of :meth:`PointCloud.to_dataframe` (floats written round-trip exact)."""
     path = Path(path)
-    cloud.to_dataframe().to_csv(path, index=False)
+    df = cloud.to_dataframe()
+    with atomic_write(path, "w") as f:
+        df.to_csv(f, index=False, lineterminator="\n")
     return path
 
 
@@ -343,3 +372,68 @@ def read_csv(path) -> PointCloud:
         if key in data and not np.issubdtype(data[key].dtype, np.number):
             raise InputError(f"{path}: column {key!r} is not numeric")
     return _cloud_from_columns(path, data, {})
+
+
+# --- VTP (VTK XML PolyData) ------------------------------------------------------------------------
+def write_vtp(path, cloud: PointCloud) -> Path:
+    """VTK XML PolyData with one vertex per point and every per-point array (see the module docstring)."""
+    import pyvista as pv
+    import vtk
+
+    path = Path(path)
+    fields, meta = cloud_columns(cloud)
+    poly = pv.PolyData(np.ascontiguousarray(cloud.xyz, dtype=np.float64))
+    by_name = {f[0]: f for f in fields}
+    rgb = [by_name.pop(c, None) for c in ("red", "green", "blue")]
+    for name in "xyz":
+        by_name.pop(name)
+    if cloud.colour is not None:
+        if meta["grey"]:
+            poly.point_data["grey"] = np.asarray(rgb[0][3], np.uint8)
+        else:
+            poly.point_data["RGB"] = np.column_stack([np.asarray(c[3], np.uint8) for c in rgb])
+    for name, _, ntype, data in by_name.values():
+        poly.point_data[name] = np.ascontiguousarray(data, dtype=ntype)
+    poly.field_data[_META_TAG] = [json.dumps(meta, ensure_ascii=True)]
+    with atomic_write(path, None) as tmp:
+        w = vtk.vtkXMLPolyDataWriter()
+        w.SetFileName(str(tmp))
+        w.SetInputData(poly)
+        w.SetDataModeToBinary()
+        if w.Write() != 1:
+            raise OSError(f"VTK could not write {path}")
+    return path
+
+
+def read_vtp(path) -> PointCloud:
+    """Read a VTK XML PolyData file (ours with every array, or another tool's: points + any point arrays)."""
+    import pyvista as pv
+    import vtk
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: point-cloud file not found")
+    r = vtk.vtkXMLPolyDataReader()
+    r.SetFileName(str(path))
+    if not r.CanReadFile(str(path)):
+        raise InputError(f"{path}: not a VTK XML PolyData file")
+    r.Update()
+    poly = pv.wrap(r.GetOutput())
+    meta = {}
+    if _META_TAG in poly.field_data:
+        try:
+            meta = json.loads(str(np.asarray(poly.field_data[_META_TAG]).ravel()[0]))
+        except (json.JSONDecodeError, IndexError) as e:
+            raise InputError(f"{path}: corrupt dapuzzo_nb field data: {e}") from None
+    xyz = np.asarray(poly.points, dtype=np.float64).reshape(-1, 3)
+    data = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+    for name in poly.point_data.keys():
+        a = np.asarray(poly.point_data[name])
+        if a.ndim == 2 and a.shape[1] == 3 and name.upper() == "RGB":
+            data.update({"red": a[:, 0], "green": a[:, 1], "blue": a[:, 2]})
+        elif a.ndim == 1:
+            data[name] = a
+        else:
+            for j in range(a.shape[1]):
+                data[f"{name}_{j}"] = a[:, j]
+    return _cloud_from_columns(path, data, meta)

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import atomic_write, write_text_atomic
 
 from .cloud import PointCloud
 
@@ -141,7 +142,18 @@ def mesh_from_cloud(
 def _write_png(path: Path, img: np.ndarray) -> None:
     from PIL import Image
 
-    Image.fromarray(img).save(path)
+    with atomic_write(path, "wb") as f:
+        Image.fromarray(img).save(f, format="PNG")
+
+
+def mesh_files(path, textured: bool = True) -> list[Path]:
+    """The files :func:`write_obj` (``.obj``: OBJ, MTL, PNG) or :func:`write_vrml` (``.wrl``: VRML, PNG) write
+    for ``path`` (each written to a temporary name and renamed when complete)."""
+    path = Path(path)
+    png = path.with_name(path.stem + "_texture.png")
+    if path.suffix.lower() == ".obj":
+        return [path, path.with_suffix(".mtl"), png] if textured else [path]
+    return [path.with_suffix(".wrl"), png] if textured else [path.with_suffix(".wrl")]
 
 
 def write_obj(path, mesh: Mesh, texture_image=None) -> Path:
@@ -156,14 +168,14 @@ def write_obj(path, mesh: Mesh, texture_image=None) -> Path:
         mtl = path.with_suffix(".mtl")
         png = path.with_name(path.stem + "_texture.png")
         _write_png(png, tex)
-        mtl.write_text(f"newmtl template\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n", encoding="utf-8")
+        write_text_atomic(mtl, f"newmtl template\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n")
         lines.append(f"mtllib {mtl.name}")
     lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in mesh.vertices]
     lines += [f"vt {s:.17g} {t:.17g}" for s, t in mesh.uv]
     if tex is not None:
         lines.append("usemtl template")
     lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in mesh.faces + 1]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -202,7 +214,7 @@ def write_vrml(path, mesh: Mesh, texture_path=None) -> Path:
         "  }\n"
         "}\n"
     )
-    path.write_text(text, encoding="utf-8")
+    write_text_atomic(path, text)
     return path
 
 

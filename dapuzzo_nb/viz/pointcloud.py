@@ -10,6 +10,10 @@ cloud stays fixed and the camera moves.
 - :func:`select_in_polygon` (fig. A.20: hand-drawn region, here with ``matplotlib.path.Path`` on the
   back-projected points), :func:`delete_selected`, :func:`keep_selected`.
 
+Files: :func:`load_cloud` reads a PLY, CSV or VTP cloud with its σ, covariance, colour and diagnostics
+(``dapuzzo measure`` writes the VTP beside the PLY: VTK's own PLY reader keeps only the coordinates and
+colours); :func:`cloud_from_polydata` turns a PyVista / VTK point set back into a :class:`PointCloud`.
+
 PyVista (off-screen, static screenshots for batch runs): :func:`cloud_to_polydata`,
 :func:`plot_cloud` (coloured by σ, colour or any diagnostic), :func:`plot_clouds` (several side by
 side as fig. 6.8), :func:`plot_mesh` (textured mesh). Headless: with no ``DISPLAY`` this module sets
@@ -36,10 +40,12 @@ __all__ = [
     "PERSP",
     "anaglyph",
     "back_project",
+    "cloud_from_polydata",
     "cloud_to_polydata",
     "delete_selected",
     "initial_view",
     "keep_selected",
+    "load_cloud",
     "pan",
     "pick_point",
     "point_info",
@@ -288,8 +294,61 @@ def _pv():
     return pv
 
 
+def load_cloud(path) -> PointCloud:
+    """A point cloud file (PLY, CSV or VTP; :func:`dapuzzo_nb.surface.io.read_point_cloud`) with every per-point
+    quantity it holds (σ, covariance, colour, image points, diagnostics)."""
+    from dapuzzo_nb.surface.io import read_point_cloud
+
+    return read_point_cloud(path)
+
+
+def cloud_from_polydata(poly) -> PointCloud:
+    """A PyVista (or VTK) point set → :class:`PointCloud`: points, ``sigma``, ``cov_xx … cov_zz``, ``RGB`` /
+    ``grey``, image points and every other point array as a diagnostic (the inverse of :func:`cloud_to_polydata`
+    and of the VTP files of ``dapuzzo measure``; the derived ``sigma_x/y/z`` and ``z`` arrays are dropped)."""
+    pv = _pv()
+    poly = pv.wrap(poly)
+    xyz = np.asarray(poly.points, dtype=np.float64).reshape(-1, 3)
+    pd_ = {k: np.asarray(poly.point_data[k]) for k in poly.point_data.keys()}
+    for k in ("sigma_x", "sigma_y", "sigma_z", "z"):
+        pd_.pop(k, None)
+    from dapuzzo_nb.surface.cloud import COV_NAMES, cov_from_columns
+
+    sigma = pd_.pop("sigma", None)
+    cov = None
+    if all(c in pd_ for c in COV_NAMES):
+        cov = cov_from_columns(np.column_stack([pd_.pop(c) for c in COV_NAMES]))
+    colour = pd_.pop("RGB", None)
+    if colour is None:
+        colour = pd_.pop("grey", None)
+    cams = [k[2:] for k in pd_ if k.startswith("u_") and "v_" + k[2:] in pd_]
+    image_points = None
+    if cams:
+        image_points = np.stack([np.column_stack([pd_.pop("u_" + c), pd_.pop("v_" + c)]) for c in cams], 1)
+    diagnostics = {k: v for k, v in pd_.items() if v.ndim == 1}
+    return PointCloud(
+        xyz,
+        sigma=sigma,
+        cov=cov,
+        colour=None if colour is None else np.asarray(colour, np.uint8),
+        image_points=image_points,
+        camera_names=tuple(cams),
+        diagnostics=diagnostics,
+    )
+
+
+def _as_cloud(cloud) -> PointCloud:
+    if isinstance(cloud, PointCloud):
+        return cloud
+    if isinstance(cloud, (str, os.PathLike)):
+        return load_cloud(cloud)
+    return cloud_from_polydata(cloud)
+
+
 def cloud_to_polydata(cloud: PointCloud):
-    """pyvista.PolyData of the points with point data sigma, sigma_x/y/z, RGB or grey, diagnostics, z."""
+    """pyvista.PolyData of the points with point data sigma, sigma_x/y/z, RGB or grey, diagnostics, z
+    (``cloud`` may also be a file name: :func:`load_cloud`)."""
+    cloud = _as_cloud(cloud)
     pv = _pv()
     poly = pv.PolyData(np.asarray(cloud.xyz, dtype=np.float64))
     if cloud.sigma is not None:
@@ -307,6 +366,7 @@ def cloud_to_polydata(cloud: PointCloud):
 
 
 def _add_cloud(pl, cloud: PointCloud, scalars, clim, cmap, point_size):
+    cloud = _as_cloud(cloud)
     poly = cloud_to_polydata(cloud)
     if scalars in ("colour", "color", "rgb"):
         if cloud.colour is None:
@@ -361,8 +421,9 @@ def plot_cloud(
     view_up=(0.0, 0.0, 1.0),
     title: str | None = None,
 ) -> np.ndarray:
-    """Off-screen PyVista view of a cloud coloured by ``scalars`` ("sigma", "sigma_x", "colour", "z",
-    any diagnostic, or None); returns the image (h, w, 3) uint8 and saves it to ``screenshot`` if given.
+    """Off-screen PyVista view of a cloud (a :class:`PointCloud`, a PLY/CSV/VTP file name or a PyVista point
+    set) coloured by ``scalars`` ("sigma", "sigma_x", "colour", "z", any diagnostic, or None); returns the
+    image (h, w, 3) uint8 and saves it to ``screenshot`` if given.
     The default view looks from −Y (the rigs' cameras) with Z up."""
     pv = _pv()
     pl = pv.Plotter(off_screen=True, window_size=tuple(window_size))

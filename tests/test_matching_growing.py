@@ -1,0 +1,70 @@
+"""Region growing continued from pre-matched nodes (a resumed run): they are kept as given and the growing
+goes on from their frontier, so that the result equals an uninterrupted run's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching.dense import match_dense
+from dapuzzo_nb.matching.presets import dense_preset
+from dapuzzo_nb.synth import rig
+from tests.test_matching_dense import _plane_images
+
+
+@pytest.fixture(scope="module")
+def plane_full():
+    cams = rig("validation-triplet", scale=0.5)
+    imgs = _plane_images(cams)
+    kw = dict(
+        template_camera=cams[1],
+        search_cameras=[cams[0], cams[2]],
+        params=dense_preset("dummy").replace(pixel_shift=2),
+        seeds=np.array([[160.0, 120.0]]),
+        filters=False,
+        callback=lambda fraction, grid: None,  # grow in chunks (order = the chunk of each node)
+        chunk_nodes=1000,
+    )
+    full = match_dense(imgs[1], [imgs[0], imgs[2]], **kw)
+    return cams, imgs, kw, full
+
+
+def test_grow_continues_from_prematched_nodes(plane_full):
+    cams, imgs, kw, full = plane_full
+    g = full.grid
+    matched = np.flatnonzero(g.status.ravel() == 0)
+    assert len(matched) > 10000
+    # the nodes matched in the first half of the growing, as an interrupted run's log holds them
+    order = g.order.ravel()[matched]
+    early = matched[order <= np.median(order)]
+    assert order.max() >= 10 and 0.3 * len(matched) < len(early) < 0.7 * len(matched)
+    out = g.out.reshape(-1, 2, K.N_OUT)[early]
+    depth = g.depth_mm.ravel()[early]
+    res = match_dense(imgs[1], [imgs[0], imgs[2]], prematched=(early, out, depth), **kw)
+    r = res.grid
+    # the given nodes are kept as they were
+    assert (r.status.ravel()[early] == 0).all()
+    np.testing.assert_array_equal(r.out.reshape(-1, 2, K.N_OUT)[early], out)
+    np.testing.assert_array_equal(r.depth_mm.ravel()[early], depth)
+    # the growing went on from their frontier: the same nodes as without the interruption, in fewer evaluations
+    now = np.flatnonzero(r.status.ravel() == 0)
+    assert abs(len(now) - len(matched)) <= 0.01 * len(matched)
+    assert len(np.intersect1d(now, matched)) >= 0.99 * len(matched)
+    assert r.evaluations <= g.evaluations - 0.9 * len(early)
+    common = np.intersect1d(now, matched)
+    uv_full = g.out.reshape(-1, 2, K.N_OUT)[common][:, :, K.OUT_U]
+    uv_res = r.out.reshape(-1, 2, K.N_OUT)[common][:, :, K.OUT_U]
+    assert np.nanmax(np.abs(uv_full - uv_res)) < 0.05  # px: the same matches (a node's start may differ)
+
+
+def test_prematched_is_checked(plane_full):
+    cams, imgs, kw, full = plane_full
+    n = full.grid.status.size
+    with pytest.raises(InputError, match="distinct grid indices"):
+        match_dense(
+            imgs[1], [imgs[0], imgs[2]], prematched=(np.array([n + 5]), np.zeros((1, 2, K.N_OUT)), np.zeros(1)), **kw
+        )
+    with pytest.raises(InputError, match="do not match"):
+        match_dense(imgs[1], [imgs[0], imgs[2]], prematched=(np.array([3]), np.zeros((1, 3, K.N_OUT)), [0.0]), **kw)
