@@ -220,12 +220,18 @@ def read_image(path, grey: bool = True, dtype=np.float64) -> np.ndarray:
     """Read an image file: (h, w) grey or (h, w, 3) RGB; grey levels as stored (0–255 or 0–65535).
 
     ``dtype=None`` keeps the file's integer type. Colour is converted to grey by OpenCV's
-    luminance weights (0.299 R + 0.587 G + 0.114 B); an alpha channel is dropped.
+    luminance weights (0.299 R + 0.587 G + 0.114 B); an alpha channel is dropped. The file is read as bytes
+    by Python and decoded by OpenCV from memory, so any path the file system allows works (OpenCV's own path
+    handling fails on names that are not valid UTF-8).
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"image file not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise InputError(f"image file unreadable: {path} ({exc.strerror or exc})") from None
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None or img.size == 0:
         raise InputError(f"image file unreadable or corrupt: {path}")
     if img.dtype not in (np.uint8, np.uint16):

@@ -205,7 +205,7 @@ def _as_points(a, dim: int) -> np.ndarray:
     if arr.ndim == 1 and arr.shape[0] == dim:
         arr = arr.reshape(1, dim)
     if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ValueError(f"expected an array of shape (n, {dim}), got {arr.shape}")
+        raise InputError(f"points: expected an array of shape (n, {dim}), got {arr.shape}")
     return arr
 
 
@@ -217,7 +217,7 @@ def epipolar_curve(template: Camera, pixel, search: Camera, depth_range_mm, n: i
     """
     near, far = map(float, depth_range_mm)
     if not (0 < near < far):
-        raise ValueError("depth range must satisfy 0 < near < far")
+        raise InputError(f"depth_range_mm: must satisfy 0 < near < far, got {depth_range_mm!r}")
     ray = template.rays(np.asarray(pixel, float).reshape(1, 2))[0]
     cos_axis = float(ray @ template.viewing_direction)
     depths = np.linspace(near, far, n)
@@ -230,7 +230,10 @@ def epipolar_line(template: Camera, pixel, search: Camera, depth_range_mm) -> tu
     curve = epipolar_curve(template, pixel, search, depth_range_mm, n=32)
     curve = curve[np.isfinite(curve).all(axis=1)]
     if len(curve) < 2:
-        raise ValueError("the template ray does not appear in the search camera for that depth range")
+        raise InputError(
+            f"pixel {pixel!r} of camera {template.name!r}: its ray does not appear in camera {search.name!r} for the "
+            f"depths {depth_range_mm!r} mm"
+        )
     centre = curve.mean(axis=0)
     _, _, vt = np.linalg.svd(curve - centre)
     return centre, vt[0]
@@ -244,7 +247,7 @@ def undistort_image(image: np.ndarray, camera: Camera) -> np.ndarray:
     img = np.asarray(image)
     h, w = img.shape[:2]
     if (w, h) != camera.size:
-        raise ValueError(f"image size {(w, h)} differs from camera {camera.name!r} size {camera.size}")
+        raise InputError(f"image size {(w, h)} differs from camera {camera.name!r} size {camera.size}")
     if img.ndim == 2:
         out = K.undistort_image_kernel(camera.packed(), img.astype(np.float64))
     else:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from dapuzzo_nb.errors import InputError
+
 from .model import Camera
 
 _FLIP = np.diag([1.0, -1.0, -1.0])  # thesis camera frame (y up, z back) ↔ OpenCV (y down, z fwd)
@@ -75,11 +77,11 @@ def from_opencv(
     d = np.zeros(5)
     dd = np.asarray(dist, float).ravel()
     if dd.size > 5 and np.any(dd[5:] != 0):
-        raise ValueError(f"camera {name!r}: rational/thin-prism OpenCV distortion terms are not in the thesis model")
+        raise InputError(f"camera {name!r}: rational/thin-prism OpenCV distortion terms are not in the thesis model")
     d[: min(5, dd.size)] = dd[:5]
     if R is None:
         if rvec is None:
-            raise ValueError("give R or rvec")
+            raise InputError(f"camera {name!r}: give the rotation R or rvec")
         R = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
     R = np.asarray(R, float).reshape(3, 3)
     t = np.zeros(3) if t is None else np.asarray(t, float).reshape(3)

@@ -81,7 +81,8 @@ def _whole_folder(out):
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):
-        raise InputError(f"{out}: the folder is not empty (it may hold a session); choose a new or an empty folder")
+        what = "already holds a session (images/)" if (out / "images").exists() else "is not empty"
+        raise InputError(f"{out}: the folder {what}; choose a new or an empty folder")
     out.parent.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
         tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")

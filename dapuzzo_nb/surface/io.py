@@ -395,13 +395,16 @@ def write_vtp(path, cloud: PointCloud) -> Path:
     for name, _, ntype, data in by_name.values():
         poly.point_data[name] = np.ascontiguousarray(data, dtype=ntype)
     poly.field_data[_META_TAG] = [json.dumps(meta, ensure_ascii=True)]
-    with atomic_write(path, None) as tmp:
-        w = vtk.vtkXMLPolyDataWriter()
-        w.SetFileName(str(tmp))
-        w.SetInputData(poly)
-        w.SetDataModeToBinary()
-        if w.Write() != 1:
-            raise OSError(f"VTK could not write {path}")
+    # VTK writes to memory (base64 binary data, ASCII XML) and Python writes the file: any path works
+    w = vtk.vtkXMLPolyDataWriter()
+    w.SetInputData(poly)
+    w.SetDataModeToBinary()
+    w.WriteToOutputStringOn()
+    if w.Write() != 1:
+        raise OSError(f"VTK could not write {path}")
+    text = w.GetOutputString()
+    with atomic_write(path, "wb") as f:
+        f.write(text.encode("ascii") if isinstance(text, str) else bytes(text))
     return path
 
 
@@ -413,12 +416,16 @@ def read_vtp(path) -> PointCloud:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: point-cloud file not found")
-    r = vtk.vtkXMLPolyDataReader()
-    r.SetFileName(str(path))
-    if not r.CanReadFile(str(path)):
+    raw = path.read_bytes()
+    if b"<VTKFile" not in raw[:512] or b'type="PolyData"' not in raw[:512]:
         raise InputError(f"{path}: not a VTK XML PolyData file")
+    r = vtk.vtkXMLPolyDataReader()
+    r.ReadFromInputStringOn()
+    r.SetInputString(raw)
     r.Update()
     poly = pv.wrap(r.GetOutput())
+    if poly.n_points == 0 and b'NumberOfPoints="0"' not in raw:
+        raise InputError(f"{path}: corrupt or truncated VTK PolyData file")
     meta = {}
     if _META_TAG in poly.field_data:
         try:
