@@ -122,3 +122,27 @@ def test_partial_results_written_as_it_goes(session_dir, tmp_path):
     kept = g.matched.ravel()[nodes]
     out = rows[:, 2:].reshape(len(rows), 2, K.N_OUT)
     assert np.allclose(out[kept], g.out.reshape(-1, 2, K.N_OUT)[nodes[kept]], equal_nan=True)
+
+
+def test_measure_progress_moves_with_the_stages(session_dir, tmp_path, capsys, monkeypatch):
+    import sys
+
+    import dapuzzo_nb.viz.progress as P
+
+    monkeypatch.setitem(sys.modules, "papermill", object())  # plain progress lines on stderr
+    init = P._TextProgress.__init__
+    monkeypatch.setattr(
+        P._TextProgress, "__init__", lambda self, it, total, desc, every_s: init(self, it, total, desc, 0)
+    )
+    assert main(["measure", str(session_dir), "--step", "2", "--out", str(tmp_path / "c.ply")]) == 0
+    lines = [ln.split(":") for ln in capsys.readouterr().err.splitlines() if ln.startswith("measure:")]
+    stages = [p[1].strip() for p in lines]
+    done = [int(p[2].split("/")[0]) for p in lines]
+    # every stage shows, in the order of the work, and the bar only moves forward to 100 %
+    order = ["images", "seeds", "growing", "filters", "intersection", "writing"]
+    firsts = [stages.index(s) for s in order]
+    assert firsts == sorted(firsts), stages
+    assert done == sorted(done) and done[-1] == 100
+    assert 0 < done[stages.index("seeds")] < 15  # not at 0 % while the seeds are matched
+    growing = {d for s, d in zip(stages, done) if s == "growing"}
+    assert len(growing) >= 3  # it moves while the growing runs

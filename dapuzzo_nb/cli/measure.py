@@ -162,7 +162,7 @@ def run(args) -> int:
                     progress=bar.stage,
                 )
             bar.stage("writing")
-            stats = _write_results(args, session, m, out, vtp, log)
+            stats = _write_results(args, session, m, out, vtp, log, bar)
         except BaseException:
             bar.close(complete=False)
             raise
@@ -182,7 +182,7 @@ def run(args) -> int:
     return 0
 
 
-def _write_results(args, session, m, out: Path, vtp, log) -> dict:
+def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
     from dapuzzo_nb.matching.dense import status_summary
 
     dense = m.dense
@@ -219,6 +219,7 @@ def _write_results(args, session, m, out: Path, vtp, log) -> dict:
     write_point_cloud(out, m.cloud)
     stats["cloud"] = str(out)
     if vtp is not None:
+        bar.stage("writing", 0.4)
         write_point_cloud(vtp, m.cloud)
         stats["cloud_vtp"] = str(vtp)
     table = precision_table({shift_label(int(stats["pixel_shift_px"])): m.cloud})
@@ -228,6 +229,7 @@ def _write_results(args, session, m, out: Path, vtp, log) -> dict:
     if args.mesh:
         from dapuzzo_nb.surface import mesh_from_cloud, write_obj, write_vrml
 
+        bar.stage("writing", 0.7)
         colour = session.image(dense.template_name, m.frame, grey=False, dtype=None)
         mesh = mesh_from_cloud(m.cloud, dense.template_name, texture_image=colour)
         mp = Path(args.mesh)

@@ -109,13 +109,14 @@ class StageProgress:
             raise ValueError(f"StageProgress: unknown stage {name!r}")
         f = min(1.0, max(0.0, float(fraction)))
         pos = int(self.start[name] + f * self.width[name])
-        if name != self.current:
+        changed = name != self.current
+        if changed:
             self.current = name
             if hasattr(self.bar, "set_description"):
                 self.bar.set_description(f"{self.desc}: {name}" if self.desc else name)
-        if pos > self.done:
-            self.bar.update(pos - self.done)
-            self.done = pos
+        if pos > self.done or changed:  # a new stage is shown even where the bar does not move
+            self.bar.update(max(0, pos - self.done))
+            self.done = max(self.done, pos)
 
     def close(self, complete: bool = True) -> None:
         """Fill the bar (``complete``; not when the run failed) and close it."""
