@@ -7,10 +7,10 @@ Three methods, all per reference point, all in millimetres:
   machine precision as ties on a regular grid can be, takes the next closest point instead);
 - ``"3nn-robust"`` — a variant, not the thesis's: triangles of the closest points whose smallest angle
   is too small or whose normal is tilted from the local 12-neighbour PCA normal are skipped for the
-  next closest triple. The selection prefers triangles that lie along the surface and so *lowers* the
-  reported distances on noisy clouds (about 2.3× on a cloud with noise 0.6× its spacing along the
-  normal; docs/compare.md gives the measured bias): use it to look at a surface, never to report an
-  accuracy as the thesis's;
+  next closest triple. The selection prefers triangles that lie along the surface and so changes the
+  reported distances: 1.6× smaller mean |d| than the thesis's on the demo's 1-pixel cloud, up to 12× smaller
+  on clouds sampled in rows, slightly larger where the noise is large against the spacing (docs/compare.md,
+  ``bench/compare_3nn.py``): use it to look at a surface, never to report an accuracy as the thesis's;
 - ``"mesh"`` — the closest point on a 2.5-D mesh (Delaunay triangulation of the cloud projected on
   its best-fit plane, long edges removed; or faces given by the caller);
 - ``"plane"`` — the distance to a least-squares plane through the k nearest measured points;
