@@ -21,7 +21,6 @@ Every writer writes a temporary file in the target folder and renames it (nothin
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from pathlib import Path
 
@@ -114,18 +113,10 @@ def _atomic(path, write, mode="w"):
     p = Path(path)
     if not p.parent.is_dir():
         raise InputError(f"{p}: the output folder does not exist")
-    tmp = p.with_name(f".{p.name}.tmp")
-    try:
-        if mode == "w":
-            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-                write(fh)
-        else:
-            with open(tmp, "wb") as fh:
-                write(fh)
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    from dapuzzo_nb.fileio import atomic_write
+
+    with atomic_write(p, "wb" if mode != "w" else "w") as fh:
+        write(fh)
     return p
 
 

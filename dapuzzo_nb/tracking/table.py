@@ -224,9 +224,10 @@ def covariance_columns(table: pd.DataFrame) -> np.ndarray | None:
 def write_table(path, table: pd.DataFrame, metadata: dict | None = None) -> Path:
     """Write a trajectory table as Parquet (with the ``dapuzzo_nb`` metadata) or CSV, by the suffix of ``path``.
 
-    Written to a temporary file in the same folder and renamed: a failed write leaves nothing behind.
+    Written to a temporary file in the same folder and renamed (:func:`dapuzzo_nb.fileio.atomic_write`): a failed
+    write leaves nothing behind and the previous file intact.
     """
-    import os
+    from dapuzzo_nb.fileio import atomic_write
 
     p = Path(path)
     suffix = p.suffix.lower()
@@ -234,8 +235,7 @@ def write_table(path, table: pd.DataFrame, metadata: dict | None = None) -> Path
         raise InputError(f"{p}: unknown trajectory format {suffix!r} (use .parquet or .csv)")
     if not p.parent.is_dir():
         raise InputError(f"{p}: the output folder does not exist")
-    tmp = p.with_name(f".{p.name}.tmp")
-    try:
+    with atomic_write(p, None) as tmp:
         if suffix == ".parquet":
             import pyarrow as pa
             import pyarrow.parquet as pq
@@ -246,10 +246,6 @@ def write_table(path, table: pd.DataFrame, metadata: dict | None = None) -> Path
             pq.write_table(tbl.replace_schema_metadata(md), tmp)
         else:
             table.to_csv(tmp, index=False)
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return p
 
 
