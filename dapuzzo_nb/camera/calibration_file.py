@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.fileio import write_text_atomic
 
 from .model import Camera
 from .opencv import from_opencv, opencv_skew_residual_px, to_opencv
@@ -157,8 +158,7 @@ def write_calibration(path, cameras, metadata: dict | None = None) -> Path:
     meta = {"adjusted": False, "error": 0.0, "units": "mm", "written_by": "dapuzzo_nb"}
     meta.update(metadata or {})
     _write_table(lines, "metadata", meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
     return path
 
 
