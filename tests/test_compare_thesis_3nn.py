@@ -152,3 +152,17 @@ def _eager_init(init):
         init(self, iterable, total, desc, 0.0)  # print every update
 
     return wrapped
+
+
+def test_a_reference_of_another_surface_is_detected(files, capsys):
+    d, cloud, _ = files
+    # CMM-like profiles of a sphere of 15 mm radius: it "fits" somewhere on the ellipsoid, but not as a surface
+    from dapuzzo_nb.compare.analytic import sphere_cap
+
+    other = sphere_cap(15.0, 1.0, 1.0) + np.array([0.0, 0.0, 40.0])
+    pd.DataFrame(other, columns=["x", "y", "z"]).to_csv(d / "other.csv", index=False)
+    rc = main(["compare", str(d / "cloud.ply"), str(d / "other.csv"), "--quiet", "--json", str(d / "other.json")])
+    err = capsys.readouterr().err
+    assert rc in (2, 3) and len(err.strip().splitlines()) == 1, err  # no overlap (2) or no fit (3): never 0
+    assert any(m in err for m in ("overlap", "does not fit the cloud", "did not converge")), err
+    assert not (d / "other.json").exists()
