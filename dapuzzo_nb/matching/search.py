@@ -4,7 +4,10 @@
   ("search size x,y", "search step x,y" of section 7.5.3), refined at unit step around the best
   candidate and to sub-pixel by a parabola through the peak.
 - :func:`ncc_search_epipolar`: ZNCC along the epipolar curve of each template point for a depth range
-  (camera model with distortion), sampled about every pixel, sub-pixel by a parabola along the path.
+  (camera model with distortion), restricted to the part of the curve inside the search image and sampled
+  about every pixel there, sub-pixel by a parabola along the path. It also returns the best ZNCC away from
+  the peak (more than half a patch along the curve): a peak that does not stand out is ambiguous
+  (repetitive texture, a long search range).
 """
 
 from __future__ import annotations
@@ -28,11 +31,14 @@ ST_SEARCH_FAILED = S.SEARCH_FAILED
 
 @dataclass(frozen=True)
 class SearchResult:
-    """Best correlation per point: points (n, 2) [px], zncc (n,), status (n,) (0 = found)."""
+    """Best correlation per point: points (n, 2) [px], zncc (n,), status (n,) (0 = found); zncc_second (n,) the
+    best ZNCC more than half a patch from the peak along the search path (epipolar search only; NaN where
+    there is none)."""
 
     points: np.ndarray
     zncc: np.ndarray
     status: np.ndarray
+    zncc_second: np.ndarray | None = None
 
     @property
     def found(self) -> np.ndarray:
@@ -164,8 +170,9 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, ou
 
 
 @njit(cache=True, nogil=True)
-def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_st, lo, hi):
-    """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_st."""
+def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_z2, out_st, lo, hi):
+    """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_z2
+    (best ZNCC farther than ``hx`` px from the peak along the path), out_st."""
     m = paths.shape[1]
     patch = np.empty((2 * hy + 1, 2 * hx + 1))
     zs = np.empty(m)
@@ -173,6 +180,7 @@ def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_s
         out_pts[k, 0] = np.nan
         out_pts[k, 1] = np.nan
         out_z[k] = np.nan
+        out_z2[k] = np.nan
         pnorm = _template_patch(tmpl, tpts[k, 0], tpts[k, 1], hx, hy, patch)
         if pnorm < 0.0:
             out_st[k] = ST_TEMPLATE_BORDER
@@ -195,6 +203,15 @@ def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_s
             continue
         u = paths[k, bi, 0]
         v = paths[k, bi, 1]
+        second = -3.0
+        for i in range(m):
+            if zs[i] > second and zs[i] > -2.0:
+                du = paths[k, i, 0] - u
+                dv = paths[k, i, 1] - v
+                if du * du + dv * dv > hx * hx:
+                    second = zs[i]
+        if second > -2.0:
+            out_z2[k] = second
         if 0 < bi < m - 1:
             d = _parabola(zs[bi - 1], best, zs[bi + 1])
             j = bi + 1 if d > 0 else bi - 1
@@ -244,33 +261,61 @@ def ncc_search_box(
     return SearchResult(pts, z, st)
 
 
-def epipolar_paths(template_camera, search_camera, template_points, depth_range_mm, spacing_px=1.0, max_samples=2000):
+def epipolar_paths(
+    template_camera,
+    search_camera,
+    template_points,
+    depth_range_mm,
+    spacing_px=1.0,
+    max_samples=2000,
+    *,
+    clip_margin_px: float | None = None,
+):
     """Epipolar curves (n, m, 2) of the template points for the depth range, ~``spacing_px`` apart.
 
     Depths along the template viewing direction [mm]; NaN where behind the search camera. m is chosen
     from the longest curve so that neighbouring samples are at most about ``spacing_px`` apart.
+    clip_margin_px: keep of each curve only the depths at which it lies inside the search image (this far from
+    its border, one coarse step more at each end): a wide depth range (a scene of unknown depth) then costs
+    only the part of the curve that can match, sampled as densely as a short one.
     """
     tp = V.points(template_points, "template_points")
     near, far = map(float, depth_range_mm)
-    if not (0 < near < far):
-        raise InputError(f"depth_range_mm = {depth_range_mm}: must satisfy 0 < near < far")
+    if not (0 < near < far) or not np.isfinite(far):
+        raise InputError(f"depth_range_mm = {depth_range_mm}: must satisfy 0 < near < far < inf")
     rays = template_camera.rays(tp)
     cos_axis = rays @ template_camera.viewing_direction
+    n = len(tp)
 
-    def curves(m):
-        # uniform in inverse depth: image spacing along the curve is then nearly uniform
-        inv = np.linspace(1.0 / near, 1.0 / far, m)
+    def curves(inv):
+        # uniform in inverse depth: image spacing along the curve is then nearly uniform; inv (n, m) [1/mm]
         pts = (
             template_camera.projection_centre_mm[None, None, :]
-            + ((1.0 / inv)[None, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
+            + ((1.0 / inv)[:, :, None] / cos_axis[:, None, None]) * rays[:, None, :]
         )
-        return search_camera.project(pts.reshape(-1, 3)).reshape(len(tp), m, 2)
+        return search_camera.project(pts.reshape(-1, 3)).reshape(n, inv.shape[1], 2)
 
-    c = curves(16)
+    a = np.full(n, 1.0 / near)
+    b = np.full(n, 1.0 / far)
+    m0 = 16 if clip_margin_px is None else 257
+    inv0 = np.linspace(a, b, m0, axis=1)
+    c = curves(inv0)
+    if clip_margin_px is not None and n:
+        w, h = search_camera.size
+        e = float(clip_margin_px)
+        with np.errstate(invalid="ignore"):
+            inside = (c[..., 0] >= e) & (c[..., 0] <= w - 1 - e) & (c[..., 1] >= e) & (c[..., 1] <= h - 1 - e)
+        seen = inside.any(axis=1)
+        lo = np.where(seen, np.maximum(np.argmax(inside, axis=1) - 1, 0), 0)
+        hi = np.where(seen, np.minimum(m0 - np.argmax(inside[:, ::-1], axis=1), m0 - 1), 1)
+        rows = np.arange(n)
+        a, b = inv0[rows, lo], inv0[rows, hi]
+        inv0 = np.linspace(a, b, 64, axis=1)
+        c = curves(inv0)
     seg = np.linalg.norm(np.diff(c, axis=1), axis=2)
-    longest = np.nanmax(np.nansum(seg, axis=1)) if len(tp) else 0.0
+    longest = np.nanmax(np.nansum(seg, axis=1)) if n and np.isfinite(seg).any() else 0.0
     m = int(min(max_samples, max(2, np.ceil(1.3 * longest / spacing_px) + 1)))
-    return curves(m)
+    return curves(np.linspace(a, b, m, axis=1))
 
 
 def ncc_search_epipolar(
@@ -292,11 +337,15 @@ def ncc_search_epipolar(
     px, py = _xy(patch, "patch")
     if px < 3 or py < 3 or px % 2 == 0 or py % 2 == 0:
         raise InputError(f"ncc_search_epipolar: patch = {patch} must be odd and >= 3")
-    paths = np.ascontiguousarray(epipolar_paths(template_camera, search_camera, tp, depth_range_mm, spacing_px))
+    paths = epipolar_paths(
+        template_camera, search_camera, tp, depth_range_mm, spacing_px, clip_margin_px=max(px, py) // 2
+    )
+    paths = np.ascontiguousarray(paths)
     n = len(tp)
     pts = np.empty((n, 2))
     z = np.empty(n)
+    z2 = np.empty(n)
     st = np.empty(n, dtype=np.int32)
-    args = (tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, st)
+    args = (tmpl, srch, tp, paths, px // 2, py // 2, float(min_zncc), pts, z, z2, st)
     run_chunks(lambda lo, hi: _path_range(*args, lo, hi), n, min_chunk=64)
-    return SearchResult(pts, z, st)
+    return SearchResult(pts, z, st, z2)
