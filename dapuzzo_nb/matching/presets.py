@@ -24,6 +24,13 @@ from dapuzzo_nb.matching.lsm import LSMParams
 #: smoothing (measured on the head: 25 % more iterations, 1 % fewer points, mean |d| 0.0221 → 0.0213 mm)
 DENSE_LSM = LSMParams(warp="quadratic", max_iterations=10, matched_smoothing=False)
 
+#: the images the thesis's grey-level thresholds ("max sigma 0", table C.1: 20-25) were set for: 8-bit CCD images
+#: (white level 255) with a noise of about 2.5 grey levels (an assumption: typical of those cameras; the synthetic
+#: head, rendered like them, measures 2.2-2.5 with :func:`dapuzzo_nb.imaging.levels.noise_sigma`)
+THESIS_WHITE_LEVEL = 255.0
+THESIS_NOISE_GREY = 2.5
+SIGMA0_SCALES = ("image", "none")
+
 
 @dataclass(frozen=True)
 class DenseParams:
@@ -40,6 +47,13 @@ class DenseParams:
     small") [px]: agreement of the verification. bigger_patch_size [px] (odd). pixel_shift [px]: grid step of
     the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of the grid
     regularization and neighbourhood filter.
+
+    *(ours)* sigma0_scale: how ``lsm.max_sigma0`` (grey levels) is read — "image" (default): in the grey levels of
+    the thesis's images (8-bit, noise ≈ 2.5 grey), converted for each image set by :func:`sigma0_factor` (bit depth
+    and noise), so that the threshold means the same on 16-bit or noisier images; "none": in the images' own grey
+    levels. restarts: rounds of new automatic seeds inside the parts of the ROI that the growing did not reach
+    (0 = the thesis: the seeds only once); restart_min_patches: an unreached part gets new seeds when it covers at
+    least this many patch areas (``patch_size²``).
     """
 
     lsm: LSMParams = field(default_factory=lambda: DENSE_LSM)
@@ -54,6 +68,9 @@ class DenseParams:
     pixel_shift: int = 1
     voronoi: int = 5
     grid_size: int = 15
+    sigma0_scale: str = "image"
+    restarts: int = 6
+    restart_min_patches: float = 9.0
 
     def replace(self, **changes) -> DenseParams:
         """A copy with changed fields; ``lsm=dict(...)`` changes fields of the nested LSM options."""
@@ -79,6 +96,9 @@ class DenseParams:
             )
         for name in ("voronoi", "grid_size"):
             V.integer(getattr(self, name), f"DenseParams.{name}", minimum=1)
+        V.choice(self.sigma0_scale, "DenseParams.sigma0_scale", SIGMA0_SCALES)
+        V.integer(self.restarts, "DenseParams.restarts", minimum=0)
+        V.positive(self.restart_min_patches, "DenseParams.restart_min_patches")
         if not isinstance(self.lsm, LSMParams):
             raise InputError(f"DenseParams.lsm: expected LSMParams, got {type(self.lsm).__name__}")
         self.lsm.validated()
@@ -87,6 +107,30 @@ class DenseParams:
     def lsm_params(self, bigger: bool = False) -> LSMParams:
         """The LSM options of the dense points (``bigger``: the bigger-patch retry)."""
         return self.lsm.replace(patch=int(self.bigger_patch_size)) if bigger else self.lsm
+
+    def for_images(self, template_image, search_images) -> tuple[DenseParams, float]:
+        """(these options for one image set, factor): with ``sigma0_scale="image"`` ``lsm.max_sigma0`` multiplied by
+        :func:`sigma0_factor` of the images, else unchanged (factor 1)."""
+        if self.sigma0_scale == "none":
+            return self, 1.0
+        f = sigma0_factor(template_image, search_images)
+        return self.replace(lsm=dict(max_sigma0=float(self.lsm.max_sigma0) * f)), f
+
+
+def sigma0_factor(template_image, search_images) -> float:
+    """Factor from the thesis's grey levels to those of this image set for σ̂0 thresholds (σ̂0 is in the template's
+    grey levels): (white level of the template / 255) · max(1, ν / ν_thesis), where ν is the largest relative noise
+    (noise σ / white level, :mod:`dapuzzo_nb.imaging.levels`) of the template and search images and ν_thesis =
+    2.5 / 255. The same images in 16 bits (× 257) get a factor 257; 8-bit images with a noise of 5 grey levels 2;
+    the synthetic head and cleaner 8-bit images 1.
+    """
+    from dapuzzo_nb.imaging.levels import noise_sigma, white_level
+
+    white_t = white_level(template_image, "template_image")
+    nu = noise_sigma(template_image, "template_image") / white_t
+    for j, img in enumerate(search_images):
+        nu = max(nu, noise_sigma(img, f"search_images[{j}]") / white_level(img, f"search_images[{j}]"))
+    return (white_t / THESIS_WHITE_LEVEL) * max(1.0, nu / (THESIS_NOISE_GREY / THESIS_WHITE_LEVEL))
 
 
 # ---- the thesis tables as presets -------------------------------------------------------------------
@@ -214,4 +258,14 @@ def lsm_preset(name: str, **changes) -> LSMParams:
     return p.replace(**changes).validated() if changes else p
 
 
-__all__ = ["DenseParams", "DENSE_LSM", "dense_preset", "lsm_preset", "dense_preset_names", "lsm_preset_names"]
+__all__ = [
+    "DenseParams",
+    "DENSE_LSM",
+    "sigma0_factor",
+    "THESIS_WHITE_LEVEL",
+    "THESIS_NOISE_GREY",
+    "dense_preset",
+    "lsm_preset",
+    "dense_preset_names",
+    "lsm_preset_names",
+]
