@@ -35,6 +35,7 @@ ZNCC_LOW = 9  #: ZNCC of the final patches < min_zncc
 DIVERGED = 10  #: the affine warp degenerated (det <= 0, scale outside 1/4..4) or NaN appeared
 INVALID_INPUT = 11  #: NaN/inf approximation or template point
 SEARCH_FAILED = 12  #: approximation search: no correlation peak above the threshold / inside the image
+SEARCH_AMBIGUOUS = 13  #: approximation search: the correlation peak does not stand out (a second one nearly as high)
 
 # ---- dense growing (thesis 4.2.3) ----------------------------------------------------------------
 NO_PARENT = 20  #: the neighbour that would start this node was not matched in this search image
@@ -96,6 +97,7 @@ class Status(IntEnum):
     DIVERGED = DIVERGED
     INVALID_INPUT = INVALID_INPUT
     SEARCH_FAILED = SEARCH_FAILED
+    SEARCH_AMBIGUOUS = SEARCH_AMBIGUOUS
     NO_PARENT = NO_PARENT
     NOT_TRIED = NOT_TRIED
     OUTSIDE_ROI = OUTSIDE_ROI
@@ -127,6 +129,20 @@ class Status(IntEnum):
     KEYPOINT_NOT_DEFINED = KEYPOINT_NOT_DEFINED
 
 
+#: a step that discards more than this share of its input says so in its result's messages, naming the rule
+#: (seeds, filters, forward intersection; docs/matching.md "Messages")
+DISCARD_REPORT_SHARE = 0.02
+
+
+def discard_message(step: str, n_discarded: int, n_input: int, rule: str, share: float | None = None) -> str | None:
+    """``"<step>: <n> of <m> <…> (p %) removed by <rule>"`` when more than ``share`` (default
+    :data:`DISCARD_REPORT_SHARE`) of the input was discarded, else None."""
+    share = DISCARD_REPORT_SHARE if share is None else float(share)
+    if n_input <= 0 or n_discarded <= share * n_input:
+        return None
+    return f"{step}: {int(n_discarded)} of {int(n_input)} ({100.0 * n_discarded / n_input:.1f} %) removed by {rule}"
+
+
 def status_name(code) -> str:
     """Lower-case name of one code ('ok', 'sigma0_exceeded', …); unknown codes → 'unknown_<code>'."""
     try:
@@ -146,4 +162,4 @@ def status_counts(codes) -> dict[str, int]:
     return {status_name(v): int(c) for v, c in zip(vals, counts)}
 
 
-__all__ = ["Status", "status_name", "status_names", "status_counts"]
+__all__ = ["Status", "status_name", "status_names", "status_counts", "DISCARD_REPORT_SHARE", "discard_message"]

@@ -107,7 +107,9 @@ def test_outlier_is_flagged(cams):
     rng = np.random.default_rng(4)
     uv = _project(cams, X) + rng.normal(0, 0.05, (20, 3, 2))
     uv[7, 1, 0] += 25.0  # 25 px blunder in the centre camera
-    r = forward_intersection(cams, uv, 0.05)
+    # no absolute rule by default (scale-free rules: find_blunders); the thesis's 1.5 mm is an explicit option
+    assert forward_intersection(cams, uv, 0.05).status[7] == S.OK
+    r = forward_intersection(cams, uv, 0.05, blunder_mm=1.5)
     assert r.status[7] == S.BLUNDER
     assert r.sigma[7] > 1.5
     assert np.nanmax(np.abs(r.residuals_px[7])) > 5.0

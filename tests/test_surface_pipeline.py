@@ -7,6 +7,7 @@ from dapuzzo_nb.surface import (
     IntersectionStatus,
     cloud_from_intersection,
     edge_lengths_mm,
+    find_blunders,
     forward_intersection,
     mesh_from_cloud,
     precision_table,
@@ -56,6 +57,12 @@ def test_chain(scene, tmp_path):
     blunders = rng.choice(len(X), 5, replace=False)
     noisy[blunders, 0, 0] += 30.0
     res = forward_intersection(cams, noisy, sigma_px, variance="a-posteriori")
+    assert res.counts()["blunder"] == 0  # no absolute rule by default
+    # the thesis's absolute rule (σ > 1.5 mm) and the scale-free rules of the point set find the same five
+    thesis = forward_intersection(cams, noisy, sigma_px, variance="a-posteriori", blunder_mm=1.5)
+    res, counts = find_blunders(cams, noisy, res)
+    assert set(np.flatnonzero(thesis.status == IntersectionStatus.BLUNDER)) == set(blunders)
+    assert any(c == 5 for c in counts.values()) and res.messages == ()  # 5 of 2500: below the reported share
     assert res.counts()["blunder"] == 5 and set(np.flatnonzero(res.status == IntersectionStatus.BLUNDER)) == set(
         blunders
     )

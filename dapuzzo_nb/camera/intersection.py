@@ -19,11 +19,32 @@ Covariance (``variance=``):
   σ of the matched positions are trusted or when there are only two rays (r = 1).
 
 σX, σY, σZ = √diag(C); Helmert σ = √tr(C) (eq. 6.1).
+
+Blunders (:class:`BlunderRule`, :func:`find_blunders`): by default two rules relative to the point set itself, so
+that they mean the same for a face at 1 m, a room at 3 m or a calibration in metres:
+
+- the image residuals: a point whose a-posteriori σ̂0 (its residuals standardised by the σ of its observations,
+  the LSM σ of the matched positions) exceeds ``residual_factor`` (10) × the median σ̂0 of the set. With one
+  redundant observation (two rays) σ̂0 = |v|/σ is half-normal and the rule is a 6.7-sigma test, with three rays
+  9 sigma. Measured: it flags nothing on the synthetic head at full size (2 of 20 842 points at half size) and
+  2.1 % of the points of a real rectified pair (scikit-image's motorcycle), whose median disparity error is 0.56 px
+  against 0.11 px for all;
+- the precision: σ relative to the ray geometry, g = σ / σ_geom with σ_geom the Helmert σ of the same rays for a
+  1-px image precision (g is the point's effective image precision [px], free of distance, baseline and unit);
+  a point whose log g lies more than ``precision_spread`` (5) robust standard deviations (1.4826 · MAD) above
+  the set's median is a blunder (obliquely seen patches whose LSM σ is off the set's).
+
+Floors keep both rules quiet on exact data: σ̂0 ≤ 1 (residuals within the observations' own σ) and g within twice
+the median are never blunders.
+
+The thesis's absolute rule — σ above 1.5 mm is a blunder (table 6.1, the dummy head at 1 m) — is
+``BlunderRule.thesis()`` (``sigma_mm=1.5``; with our image-residual limit of 0.5 px), kept to reproduce the
+dummy-head tables; ``sigma_mm`` and ``residual_px`` are the absolute limits for users who know their scene.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 
 import numpy as np
@@ -33,7 +54,16 @@ from dapuzzo_nb import status as S
 from dapuzzo_nb.camera import kernels as K
 from dapuzzo_nb.errors import InputError
 
-__all__ = ["Intersection", "IntersectionStatus", "forward_intersection", "pack_cameras"]
+__all__ = [
+    "Intersection",
+    "IntersectionStatus",
+    "BlunderRule",
+    "BLUNDER_RULES",
+    "blunder_rule",
+    "find_blunders",
+    "forward_intersection",
+    "pack_cameras",
+]
 
 
 class IntersectionStatus(IntEnum):
@@ -43,7 +73,7 @@ class IntersectionStatus(IntEnum):
     TOO_FEW_RAYS = S.TOO_FEW_RAYS
     ILL_CONDITIONED = S.ILL_CONDITIONED  # near-parallel rays (intersection angle below ``min_angle_deg``)
     BEHIND_CAMERA = S.BEHIND_CAMERA
-    BLUNDER = S.BLUNDER  # σ above ``blunder_mm`` (table 6.1) or a residual above ``max_residual_px``
+    BLUNDER = S.BLUNDER  # the blunder rule (:class:`BlunderRule`; absolute: ``blunder_mm``, ``max_residual_px``)
 
 
 VARIANCES = ("a-posteriori", "a-priori", "pooled")
@@ -58,7 +88,8 @@ class Intersection:
     residuals_px (n, k, 2) observed − projected [px] (NaN where a camera does not see the point);
     n_rays (n,); redundancy (n,) = 2·n_rays − 3; status (n,) int8, see :class:`IntersectionStatus`;
     angle_deg (n,) intersection angle of the widest pair of rays (lines) [deg], in [0, 90];
-    camera_names (k,); variance: "a-posteriori" or "a-priori".
+    camera_names (k,); variance: "a-posteriori", "a-priori" or "pooled"; messages: what a blunder rule removed
+    (:func:`find_blunders`, when it is more than a small share).
     xyz and cov are NaN only where status is "too few rays" (or the normal matrix is singular).
     """
 
@@ -74,6 +105,7 @@ class Intersection:
     angle_deg: np.ndarray
     camera_names: tuple[str, ...]
     variance: str
+    messages: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
@@ -308,7 +340,7 @@ def forward_intersection(
     sigma_px=1.0,
     *,
     variance: str = "a-posteriori",
-    blunder_mm: float | None = 1.5,
+    blunder_mm: float | None = None,
     max_residual_px: float | None = None,
     min_angle_deg: float = 1.0,
     max_iter: int = 20,
@@ -321,7 +353,8 @@ def forward_intersection(
     precision [px], scalar, (n, k) or (n, k, 2) (σ of the LSM matched positions);
     variance: "a-posteriori" (C = σ̂0² Qxx with the point's own σ̂0, the thesis), "a-priori" (C = Qxx) or
     "pooled" (C = σ̂0² Qxx with one σ̂0² pooled over all points: Σ vᵀPv / Σ redundancy).
-    blunder_mm: Helmert σ above it → status "blunder" (1.5 mm in table 6.1; None: off);
+    blunder_mm: Helmert σ above it → status "blunder" (absolute; 1.5 mm in table 6.1 for the dummy head; None: off,
+    the default — the rules relative to the point set are :func:`find_blunders`);
     max_residual_px: any |residual| above it → "blunder" (None: off);
     min_angle_deg: widest pair of rays below this intersection angle → "ill-conditioned".
     """
@@ -412,3 +445,127 @@ def forward_intersection(
         camera_names=tuple(c.name for c in cams),
         variance=variance,
     )
+
+
+@dataclass(frozen=True)
+class BlunderRule:
+    """Which intersected points are blunders (module docstring). Each rule is off when None.
+
+    residual_factor: σ̂0 of a point above this multiple of the set's median σ̂0 (scale-free; default 10);
+    precision_spread: log(σ / σ_geom) above the set's median by this many robust standard deviations (default 5);
+    sigma_mm: Helmert σ above this [mm] (absolute; the thesis: 1.5 mm for the dummy head, table 6.1);
+    residual_px: an image residual above this [px] (absolute). min_points: the relative rules need at least this
+    many points (the set's median and spread are estimated from them).
+    """
+
+    residual_factor: float | None = 10.0
+    precision_spread: float | None = 5.0
+    sigma_mm: float | None = None
+    residual_px: float | None = None
+    min_points: int = 20
+
+    @classmethod
+    def thesis(cls) -> BlunderRule:
+        """The thesis's dummy-head rule (table 6.1): σ > 1.5 mm, with our image-residual limit of 0.5 px."""
+        return cls(residual_factor=None, precision_spread=None, sigma_mm=1.5, residual_px=0.5)
+
+    @classmethod
+    def off(cls) -> BlunderRule:
+        return cls(residual_factor=None, precision_spread=None)
+
+    def validated(self) -> BlunderRule:
+        for name in ("residual_factor", "precision_spread", "sigma_mm", "residual_px"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise InputError(f"BlunderRule.{name} = {v!r}: must be > 0 (or None: off)")
+        if int(self.min_points) < 3:
+            raise InputError(f"BlunderRule.min_points = {self.min_points}: must be >= 3")
+        return self
+
+
+#: the named blunder rules: "relative" (default, scale-free), "thesis" (σ > 1.5 mm, the dummy-head tables), "off"
+BLUNDER_RULES = {"relative": BlunderRule(), "thesis": BlunderRule.thesis(), "off": BlunderRule.off()}
+
+
+def blunder_rule(rule) -> BlunderRule:
+    """A :class:`BlunderRule` or one of the names of :data:`BLUNDER_RULES`."""
+    if isinstance(rule, BlunderRule):
+        return rule.validated()
+    if rule is None:
+        return BLUNDER_RULES["off"]
+    key = str(rule).strip().lower()
+    if key not in BLUNDER_RULES:
+        raise InputError(f"blunder rule {rule!r}: use a BlunderRule or one of {', '.join(BLUNDER_RULES)}")
+    return BLUNDER_RULES[key]
+
+
+def find_blunders(cameras, image_points_px, inter: Intersection, rule="relative", *, report_share=None):
+    """(intersection with the blunders' status set to BLUNDER, {rule text: points it flagged}).
+
+    cameras, image_points_px: those of the :func:`forward_intersection` that gave ``inter`` (the precision rule
+    intersects the same rays once more with a unit image precision). Only points with status OK are judged.
+    When the flagged points exceed ``report_share`` (default :data:`dapuzzo_nb.status.DISCARD_REPORT_SHARE`) of
+    them, ``inter.messages`` says so, naming the rules.
+    """
+    rule = blunder_rule(rule)
+    ok = inter.status == IntersectionStatus.OK
+    n_ok = int(ok.sum())
+    flagged = np.zeros(len(inter), bool)
+    counts = {}
+
+    def mark(text, m):
+        m = m & ok
+        counts[text] = int(m.sum())
+        flagged[m] = True
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if rule.sigma_mm is not None:
+            mark(f"sigma > {rule.sigma_mm:g} mm", inter.sigma > rule.sigma_mm)
+        if rule.residual_px is not None:
+            rmax = np.nanmax(np.abs(np.where(np.isfinite(inter.residuals_px), inter.residuals_px, 0.0)), axis=(1, 2))
+            mark(f"image residual > {rule.residual_px:g} px", rmax > rule.residual_px)
+        enough = n_ok >= int(rule.min_points)
+        if enough and rule.residual_factor is not None:
+            s0 = inter.sigma0
+            use = ok & np.isfinite(s0)
+            med = float(np.median(s0[use])) if use.any() else 0.0
+            if med > 0:
+                # never below 1: residuals within the observations' own σ are not blunders (exact data: median ≈ 0)
+                lim = max(rule.residual_factor * med, 1.0)
+                mark(f"sigma0 > {rule.residual_factor:g} x the median {med:.3g}", s0 > lim)
+        if enough and rule.precision_spread is not None:
+            geo = forward_intersection(cameras, image_points_px, 1.0, variance="a-priori")
+            g = np.log(inter.sigma / geo.sigma)
+            use = ok & np.isfinite(g)
+            if use.sum() >= int(rule.min_points):
+                med = float(np.median(g[use]))
+                mad = 1.4826 * float(np.median(np.abs(g[use] - med)))
+                # at least twice the typical precision (a set of equal precisions has no spread)
+                lim = med + max(rule.precision_spread * mad, np.log(2.0))
+                mark(f"sigma / ray-geometry sigma above the median by > {rule.precision_spread:g} robust SD", g > lim)
+    status = np.where(flagged, np.int8(IntersectionStatus.BLUNDER), inter.status).astype(inter.status.dtype)
+    cov, sigma_xyz, sigma = inter.cov, inter.sigma_xyz, inter.sigma
+    if inter.variance == "pooled" and flagged.any():
+        # the set's variance factor without the blunders (as the pooled factor of forward_intersection excludes
+        # the points its own rules flag)
+        red = inter.redundancy.astype(np.float64)
+        s02 = np.where(np.isfinite(inter.sigma0), inter.sigma0, 0.0) ** 2
+
+        def pooled(m):
+            m = m & (red > 0)
+            return float(np.sum(s02[m] * red[m]) / np.sum(red[m])) if m.any() else 0.0
+
+        f_old, f_new = pooled(ok), pooled(ok & ~flagged)
+        if f_old > 0 and f_new > 0:
+            r = f_new / f_old
+            cov, sigma_xyz, sigma = cov * r, sigma_xyz * np.sqrt(r), sigma * np.sqrt(r)
+    messages = list(inter.messages)
+    n_bad = int(flagged.sum())
+    share = S.DISCARD_REPORT_SHARE if report_share is None else float(report_share)
+    if n_ok and n_bad > share * n_ok:
+        rules = "; ".join(f"{t}: {c}" for t, c in counts.items() if c)
+        messages.append(
+            f"forward intersection: {n_bad} of {n_ok} points ({100.0 * n_bad / n_ok:.1f} %) are blunders ({rules})"
+        )
+    out = replace(inter, status=status, cov=cov, sigma_xyz=sigma_xyz, sigma=sigma, messages=tuple(messages))
+    return out, counts

@@ -3,7 +3,15 @@
 The forward intersection itself is camera geometry (:mod:`dapuzzo_nb.camera.intersection`, also used by the
 seed verification of the matching step); it is part of this step's public API."""
 
-from dapuzzo_nb.camera.intersection import Intersection, IntersectionStatus, forward_intersection, pack_cameras
+from dapuzzo_nb.camera.intersection import (
+    BLUNDER_RULES,
+    BlunderRule,
+    Intersection,
+    IntersectionStatus,
+    find_blunders,
+    forward_intersection,
+    pack_cameras,
+)
 
 from .cloud import COV_NAMES, PointCloud, cloud_from_intersection, colour_from_image
 from .from_matches import cloud_from_dense, cloud_from_matches, observations_from_matches
@@ -23,6 +31,9 @@ __all__ = [
     "colour_from_image",
     "edge_lengths_mm",
     "forward_intersection",
+    "find_blunders",
+    "BlunderRule",
+    "BLUNDER_RULES",
     "mesh_from_cloud",
     "mesh_to_polydata",
     "observations_from_matches",

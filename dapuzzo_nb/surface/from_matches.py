@@ -15,9 +15,11 @@ thesis) only the relative weights matter.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from dapuzzo_nb.camera.intersection import Intersection, forward_intersection
+from dapuzzo_nb.camera.intersection import Intersection, blunder_rule, find_blunders, forward_intersection
 from dapuzzo_nb.errors import InputError
 
 from .cloud import PointCloud, cloud_from_intersection, colour_from_image
@@ -80,7 +82,7 @@ def cloud_from_matches(
     *,
     template_image=None,
     variance: str = "a-posteriori",
-    blunder_mm: float | None = 1.5,
+    blunders="relative",
     keep: str = "ok",
     template_sigma_px=None,
     split_noise: bool = True,
@@ -88,10 +90,16 @@ def cloud_from_matches(
 ) -> tuple[PointCloud, Intersection]:
     """Forward intersection of matched points and the point cloud (colour from the template image).
 
+    blunders: a :class:`~dapuzzo_nb.camera.intersection.BlunderRule` or a name ("relative": scale-free rules of
+    the point set, the default; "thesis": σ > 1.5 mm as in table 6.1 for the dummy head, with image residuals
+    > 0.5 px; "off"). The absolute limits run inside the intersection, the relative ones after it
+    (:func:`~dapuzzo_nb.camera.intersection.find_blunders`). ``intersection.messages`` says what they removed when
+    it is more than a small share, and names a search camera that contributes to no point.
     Diagnostics per search camera ``<name>``: ``sigma0_<name>`` [grey levels], ``zncc_<name>``,
     ``a1_<name> a2_<name> b1_<name> b2_<name>``, ``lsm_status_<name>``; plus the intersection's
     status, sigma0, n_rays and angle_deg. Returns (cloud, intersection of all n points).
     """
+    rule = blunder_rule(blunders)
     cams = [template_camera, *search_cameras]
     names = [c.name for c in cams]
     if len(set(names)) != len(names):
@@ -104,7 +112,17 @@ def cloud_from_matches(
             f"cloud_from_matches: {uv.shape[1] - 1} search images matched but {len(search_cameras)} search "
             "cameras given"
         )
-    inter = forward_intersection(cams, uv, sig, variance=variance, blunder_mm=blunder_mm, **intersection_kw)
+    for key in ("blunder_mm", "max_residual_px"):
+        if key in intersection_kw:
+            raise InputError(
+                f"cloud_from_matches: give the absolute blunder limits in 'blunders' (BlunderRule), not {key}"
+            )
+    inter = forward_intersection(
+        cams, uv, sig, variance=variance, blunder_mm=rule.sigma_mm, max_residual_px=rule.residual_px, **intersection_kw
+    )
+    inter = _report_absolute(inter, rule)
+    inter, _ = find_blunders(cams, uv, inter, replace(rule, sigma_mm=None, residual_px=None))
+    inter = _report_cameras(inter, uv)
     diag = {}
     for j, cam in enumerate(search_cameras):
         r = multi.per_image[j]
@@ -126,6 +144,39 @@ def cloud_from_matches(
     return cloud_from_intersection(inter, uv, colour=colour, diagnostics=diag, keep=keep), inter
 
 
+def _report_absolute(inter: Intersection, rule) -> Intersection:
+    """A message when the absolute limits (inside the intersection) flagged more than a small share."""
+    from dapuzzo_nb import status as S
+
+    if rule.sigma_mm is None and rule.residual_px is None:
+        return inter
+    n_bad = int((inter.status == S.BLUNDER).sum())
+    n_in = n_bad + int((inter.status == S.OK).sum())
+    limits = [f"sigma > {rule.sigma_mm:g} mm"] if rule.sigma_mm is not None else []
+    limits += [f"image residual > {rule.residual_px:g} px"] if rule.residual_px is not None else []
+    msg = S.discard_message(
+        "forward intersection", n_bad, n_in, "the absolute blunder rule (" + ", ".join(limits) + ")"
+    )
+    return replace(inter, messages=inter.messages + (msg,)) if msg else inter
+
+
+def _report_cameras(inter: Intersection, uv) -> Intersection:
+    """A message naming each camera whose observations are in no accepted point."""
+    import numpy as np
+
+    from dapuzzo_nb import status as S
+
+    ok = inter.status == S.OK
+    seen = np.isfinite(uv).all(axis=2)  # (n, k)
+    msgs = [
+        f"camera {name!r} contributes to no point ({int(seen[:, j].sum())} matched observations, none in an accepted "
+        "point)"
+        for j, name in enumerate(inter.camera_names)
+        if not (seen[:, j] & ok).any()
+    ]
+    return replace(inter, messages=inter.messages + tuple(msgs)) if msgs else inter
+
+
 def cloud_from_dense(
     result,
     template_camera,
@@ -133,8 +184,7 @@ def cloud_from_dense(
     template_image=None,
     *,
     variance: str = "pooled",
-    blunder_mm: float | None = 1.5,
-    max_residual_px: float | None = 0.5,
+    blunders="relative",
 ):
     """Forward intersection of dense matches (a :class:`~dapuzzo_nb.matching.DenseResult`) → (PointCloud,
     Intersection) (thesis 5.1.1).
@@ -143,8 +193,8 @@ def cloud_from_dense(
     the synthetic head: median |d|/σ_n 0.59-0.77); "a-posteriori" (the thesis) by each point's own σ̂0² (with 2-3
     rays it rests on 1-3 residuals: median |d|/σ_n 0.92-0.96, too optimistic); "a-priori" takes the LSM σ of the
     matched positions as true (C = Qxx; measured ≈ 25 % optimistic on the exact plane: median |e|/σ 0.85-0.89
-    instead of 0.674). max_residual_px: a point whose rays miss each other by more (any image residual, px) is a
-    blunder (status, not in the cloud).
+    instead of 0.674). blunders: the blunder rule (:func:`cloud_from_matches`): by default relative to the point set
+    (scale-free), "thesis" for the dummy-head tables (σ > 1.5 mm; image residuals > 0.5 px).
     """
     if result.n_points == 0:
         raise InputError("no matched points to intersect")
@@ -155,6 +205,5 @@ def cloud_from_dense(
         result.multi,
         template_image=template_image,
         variance=variance,
-        blunder_mm=blunder_mm,
-        max_residual_px=max_residual_px,
+        blunders=blunders,
     )
