@@ -26,8 +26,15 @@ from dapuzzo_nb.matching.growing import GrowResult, grow
 from dapuzzo_nb.matching.lsm import LSMResult, prepare_image
 from dapuzzo_nb.matching.multi import MultiResult
 from dapuzzo_nb.matching.presets import DenseParams, dense_preset
-from dapuzzo_nb.matching.roi import overlap_mask, polygon_mask
-from dapuzzo_nb.matching.seeds import SeedMatches, automatic_seed_candidates, default_depth_range_mm, match_seeds
+from dapuzzo_nb.matching.roi import overlap_mask, polygon_mask, unmatched_regions
+from dapuzzo_nb.matching.seeds import (
+    SeedMatches,
+    automatic_seed_candidates,
+    depth_range_from_disparity_px,
+    match_seeds,
+    search_depth_range_mm,
+    unreached_seed_candidates,
+)
 
 
 class MatchingWarning(UserWarning):
@@ -40,8 +47,10 @@ class DenseResult:
 
     grid: the :class:`GrowResult` after the filters (status per grid node); template_points (m, 2) [px]
     of the matched nodes; multi: :class:`MultiResult` (k, m) with the per-image LSM diagnostics;
-    seeds: the matched seeds; roi_mask (h, w) bool; template / search camera names; constrained:
-    epipolar geometry used; messages: warnings issued; timings_s: seconds per stage.
+    seeds: the matched seeds (of every round); roi_mask (h, w) bool; template / search camera names; constrained:
+    epipolar geometry used; messages: warnings issued; timings_s: seconds per stage; params: the options used (the
+    grey-level threshold converted for these images, ``sigma0_factor``); depth_range_mm: the seeds' search range
+    (None without cameras); restarts: per restart round {candidates, accepted, new_nodes}.
     """
 
     grid: GrowResult
@@ -54,6 +63,10 @@ class DenseResult:
     constrained: bool
     messages: tuple[str, ...] = ()
     timings_s: dict = field(default_factory=dict)
+    params: DenseParams | None = None
+    depth_range_mm: tuple[float, float] | None = None
+    sigma0_factor: float = 1.0
+    restarts: tuple = ()
 
     @property
     def n_points(self) -> int:
@@ -117,6 +130,7 @@ def match_dense(
     roi_mask=None,
     roi_polygon=None,
     depth_range_mm=None,
+    disparity_range_px=None,
     min_images: int | None = 1,
     filters: bool = True,
     callback=None,
@@ -127,13 +141,20 @@ def match_dense(
 
     seeds: None (automatic: Förstner points) or (n, 2) template pixels; seeds_given: optional (k, n, 2)
     search positions (NaN = find it; all given = manual mode). roi_mask (h, w) bool or roi_polygon
-    (m, 2) [px]; default with cameras: where every search camera sees the template for the seeds'
-    depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
+    (m, 2) [px]; default with cameras: where every search camera sees the template at some depth of the
+    seeds' depth range, without: the whole image. params: DenseParams or a preset name ("dummy", …).
+    depth_range_mm (near, far) along the template viewing direction, or disparity_range_px (min, max) [px]
+    (:func:`~dapuzzo_nb.matching.seeds.depth_range_from_disparity_px`; without cameras it sizes the box search):
+    where the seeds are searched; default the whole image overlap
+    (:func:`~dapuzzo_nb.matching.seeds.search_depth_range_mm`).
     min_images: search images a point must be matched in (default 1: two rays make a 3-D point, thesis
     5.1.1; None = all, so that every point has k + 1 rays — fewer points where one view is oblique:
     coverage 86-88 % instead of 97 % on the synthetic head). callback(fraction, grid): see
     :func:`~dapuzzo_nb.matching.growing.grow`.
     names: optional (template name, [search names]) for cameraless (unconstrained) runs.
+    After the growing, ``params.restarts`` rounds of new automatic seeds inside the large parts of the ROI that
+    it did not reach grow again from there (already matched nodes are kept): a depth discontinuity or an
+    occlusion ends a region, not the measurement.
     """
     t0 = time.perf_counter()
     timings = {}
@@ -153,6 +174,8 @@ def match_dense(
     min_images = k if min_images is None else int(min_images)
     if not 1 <= min_images <= k:
         raise InputError(f"min_images = {min_images}: must be in 1..{k} (the number of search images)")
+    if depth_range_mm is not None and disparity_range_px is not None:
+        raise InputError("match_dense: give a depth range or a disparity range, not both")
     if has_cams:
         search_cameras = list(search_cameras)
         if len(search_cameras) != k:
@@ -170,6 +193,8 @@ def match_dense(
         if params.use_epipolar:
             _warn(messages, "no calibration: matching unconstrained (no epipolar line, no 3-D points)")
         params = params.replace(use_epipolar=False)
+    # grey-level thresholds in the grey levels of these images (bit depth, noise)
+    params, grey_factor = params.for_images(tmpl_raw, search_images)
     # ROI (explicit)
     if roi_polygon is not None:
         roi_mask = polygon_mask(roi_polygon, (w, h))
@@ -179,24 +204,31 @@ def match_dense(
             raise InputError(f"ROI mask shape {roi_mask.shape} differs from the template image {(h, w)}")
         if not roi_mask.any():
             raise InputError("ROI is empty: no template pixel inside the region of interest")
-    if has_cams and depth_range_mm is None:
-        depth_range_mm = default_depth_range_mm(template_camera, search_cameras)
-        if roi_mask is None:
-            broad = overlap_mask(
-                template_camera, search_cameras, depth_range_mm, margin_px=0.0, n_depths=7, require="any", step_px=16
+    box_px = None
+    user_range = depth_range_mm is not None or disparity_range_px is not None
+    if has_cams:
+        if disparity_range_px is not None:
+            ranges = [
+                depth_range_from_disparity_px(template_camera, c, disparity_range_px, mask=roi_mask)
+                for c in search_cameras
+            ]
+            depth_range_mm = (min(r[0] for r in ranges), max(r[1] for r in ranges))
+        if not user_range:
+            depth_range_mm = search_depth_range_mm(
+                template_camera, search_cameras, mask=roi_mask, margin_px=params.patch_size / 2
             )
-            if not broad.any():
-                raise InputError(
-                    f"cameras do not overlap: no template pixel of {template_camera.name!r} is seen by "
-                    f"{', '.join(c.name for c in search_cameras)} for depths "
-                    f"{depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm"
-                )
+        near, far = map(float, depth_range_mm)
+        if not (0 < near < far < np.inf):
+            raise InputError(f"depth range {depth_range_mm}: must satisfy 0 < near < far < inf (units of the cameras)")
+        depth_range_mm = (near, far)
+    elif disparity_range_px is not None:
+        dmax = float(np.max(np.abs(np.asarray(disparity_range_px, float))))
+        box_px = 2 * int(np.ceil(dmax)) + params.patch_size
     # seeds
+    seed_border = params.bigger_patch_size // 2 + 2
     if seeds is None:
         mode = "automatic"
-        cand = automatic_seed_candidates(
-            tmpl_raw, n_seeds=n_auto_seeds, mask=roi_mask, border=params.bigger_patch_size // 2 + 2
-        )
+        cand = automatic_seed_candidates(tmpl_raw, n_seeds=n_auto_seeds, mask=roi_mask, border=seed_border)
         if len(cand) == 0:
             raise InputError("automatic seeds: no interest point found in the template (untextured image?)")
         tp = cand
@@ -212,24 +244,24 @@ def match_dense(
                 _warn(messages, f"{int((~inside).sum())} of {len(tp)} seed points lie outside the ROI and are ignored")
                 tp = tp[inside]
                 given = None if given is None else given[:, inside]
-    sm = match_seeds(
-        tmpl_raw,
-        search_images,
-        tp,
+    seed_kw = dict(
         template_camera=template_camera if has_cams else None,
         search_cameras=search_cameras if has_cams else None,
-        given=given,
         params=params,
         depth_range_mm=depth_range_mm,
         min_images=min_images,
-        mode=mode,
+        box_search_px=box_px,
     )
+    sm = match_seeds(tmpl_raw, search_images, tp, given=given, mode=mode, **seed_kw)
     timings["seeds"] = time.perf_counter() - t0
     if not sm.accepted.any():
+        rng = f" along the depths {depth_range_mm[0]:.4g}-{depth_range_mm[1]:.4g}" if has_cams else ""
         raise InputError(
-            f"none of the {len(sm)} {mode} seed points could be matched "
-            f"(statuses {np.unique(sm.status).tolist()}): untextured images or non-overlapping cameras?"
+            f"none of the {len(sm)} {mode} seed points could be matched{rng} "
+            f"(statuses {S.status_counts(sm.status)}): untextured images, non-overlapping cameras, or a wrong "
+            "depth / disparity range?"
         )
+    _note_seeds(messages, sm, "seeds")
     # automatic ROI from the seeds' depth range
     if roi_mask is None:
         if has_cams:
@@ -237,12 +269,13 @@ def match_dense(
             d = d[np.isfinite(d)]
             lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
             rng = (0.9 * lo, 1.1 * hi)
-            if (
-                min_images < k
-            ):  # a point seen by fewer cameras is still wanted: union over subsets is costly, use the broad mask
+            if min_images < k:
+                # a point seen by fewer cameras is still wanted: union over subsets is costly, use the whole image
                 roi_mask = np.ones((h, w), bool)
             else:
-                roi_mask = overlap_mask(template_camera, search_cameras, rng, margin_px=params.patch_size / 2 + 1)
+                roi_mask = overlap_mask(
+                    template_camera, search_cameras, rng, margin_px=params.patch_size / 2 + 1, n_depths=9, require="any"
+                )
             if not roi_mask.any():
                 raise InputError("cameras do not overlap for the seeds' depths: the automatic ROI is empty")
         else:
@@ -261,27 +294,83 @@ def match_dense(
         cams[0] = template_camera.packed()
         for j, c in enumerate(search_cameras):
             cams[j + 1] = c.packed()
-    g = grow(
-        tmpl,
-        stack,
-        sizes,
-        cams,
-        sm_ok.template,
-        sm_ok.out,
-        sm_ok.depth_mm,
-        roi_mask,
-        params,
-        has_cameras=has_cams,
-        min_images=min_images,
-        callback=callback,
-        chunk_nodes=chunk_nodes,
-    )
+
+    def grow_from(seed_matches, initial=None, retry=None):
+        return grow(
+            tmpl,
+            stack,
+            sizes,
+            cams,
+            seed_matches.template,
+            seed_matches.out,
+            seed_matches.depth_mm,
+            roi_mask,
+            params,
+            has_cameras=has_cams,
+            min_images=min_images,
+            callback=callback,
+            chunk_nodes=chunk_nodes,
+            initial=initial,
+            retry=retry,
+        )
+
+    g = grow_from(sm_ok)
     timings["growing"] = time.perf_counter() - t1
+    # restarts: new seeds where the growing did not reach
+    t_r = time.perf_counter()
+    rounds = []
+    all_seeds = [sm]
+    tried = np.zeros((h, w), bool)
+    _mark_tried(tried, sm.template, params.patch_size)
+    cell = max(8.0, float(np.sqrt(roi_mask.sum() / max(1, n_auto_seeds))))
+    restart_kw = dict(seed_kw)
+    if has_cams and not user_range:
+        restart_kw["depth_range_mm"] = matched_depth_range_mm(g, depth_range_mm)
+    for _ in range(params.restarts):
+        regions = unmatched_regions(g.status, params.pixel_shift, params.restart_min_patches * params.patch_size**2)
+        cand = unreached_seed_candidates(
+            tmpl_raw,
+            g,
+            roi_mask,
+            regions,
+            cell_px=cell,
+            exclude=tried,
+            border=seed_border,
+            erode_px=params.patch_size // 2,
+        )
+        if len(cand) == 0:
+            break
+        _mark_tried(tried, cand, params.patch_size)
+        sm_r = match_seeds(tmpl_raw, search_images, cand, mode="automatic", **restart_kw)
+        all_seeds.append(sm_r)
+        n_before = int(g.matched.sum())
+        if sm_r.accepted.any():
+            g = grow_from(sm_r.subset(sm_r.accepted), initial=g, retry=regions)
+        rounds.append(
+            {
+                "candidates": len(cand),
+                "accepted": int(sm_r.accepted.sum()),
+                "new_nodes": int(g.matched.sum()) - n_before,
+            }
+        )
+    timings["restarts"] = time.perf_counter() - t_r
+    sm_all = _concat_seeds(all_seeds)
     t2 = time.perf_counter()
     if filters:
+        n0 = int(g.matched.sum())
         st = grid_regularization(g.status, g.out, params.pixel_shift)
+        n1 = int((st == 0).sum())
         st = neighbourhood_filter(st, g.out, params.pixel_shift, params.grid_size, tol_px=params.lsm.max_shift_xy)
+        n2 = int((np.asarray(st) == 0).sum())
         g = g.replace_status(st)
+        msg = S.discard_message(
+            "filters",
+            n0 - n2,
+            n0,
+            f"grid regularization ({n0 - n1}) and the neighbourhood filter ({n1 - n2}) of the matched nodes",
+        )
+        if msg:
+            _warn(messages, msg)
     timings["filters"] = time.perf_counter() - t2
     tp_m, multi = _grid_to_multi(g)
     n_roi = int((g.status != S.OUTSIDE_ROI).sum())
@@ -291,21 +380,101 @@ def match_dense(
             f"only {len(tp_m)} of {n_roi} grid nodes in the ROI matched: untextured images or a poor ROI/seeds? "
             "(see the node status in the result)",
         )
+    t_names = template_camera.name if has_cams else (names[0] if names else "template")
+    s_names = (
+        tuple(c.name for c in search_cameras)
+        if has_cams
+        else (tuple(names[1]) if names else tuple(f"search{j}" for j in range(k)))
+    )
+    for j, name in enumerate(s_names):
+        if len(tp_m) and not (multi.status[j] == 0).any():
+            st_j = g.out[..., j, K.OUT_STATUS][np.isfinite(g.out[..., j, K.OUT_STATUS])]
+            _warn(
+                messages,
+                f"search camera {name!r} contributes to no point (its LSM statuses: {S.status_counts(st_j)})",
+            )
     timings["total"] = time.perf_counter() - t0
     return DenseResult(
         grid=g,
         template_points=tp_m,
         multi=multi,
-        seeds=sm,
+        seeds=sm_all,
         roi_mask=roi_mask,
-        template_name=template_camera.name if has_cams else (names[0] if names else "template"),
-        search_names=tuple(c.name for c in search_cameras)
-        if has_cams
-        else (tuple(names[1]) if names else tuple(f"search{j}" for j in range(k))),
+        template_name=t_names,
+        search_names=s_names,
         constrained=bool(has_cams and params.use_epipolar),
         messages=tuple(messages),
         timings_s=timings,
+        params=params,
+        depth_range_mm=depth_range_mm,
+        sigma0_factor=float(grey_factor),
+        restarts=tuple(rounds),
     )
+
+
+def matched_depth_range_mm(grid, bounds, spread: float = 0.25) -> tuple[float, float]:
+    """(near, far) [mm] of the matched nodes (0.5-99.5 percentiles of their depths), widened in inverse depth by
+    ``spread`` of its width on either side (at least ± 10 % of the mean inverse depth), within ``bounds``: the
+    search range of the restart seeds *(ours)* — the whole overlap again would make their correlation peaks
+    ambiguous (a parallel pair's epipolar line crosses the whole image), the first seeds' range is a measured
+    fact about the scene."""
+    d = np.asarray(grid.depth_mm)[np.asarray(grid.status) == 0]
+    d = d[np.isfinite(d) & (d > 0)]
+    if len(d) < 10:
+        return bounds
+    inv = 1.0 / np.percentile(d, [99.5, 0.5])
+    width = max(spread * (inv[1] - inv[0]), 0.1 * 0.5 * (inv[0] + inv[1]))
+    lo_inv = max(inv[0] - width, 1.0 / bounds[1])
+    hi_inv = min(inv[1] + width, 1.0 / bounds[0])
+    if not hi_inv > lo_inv:
+        return bounds
+    return (1.0 / hi_inv, 1.0 / lo_inv)
+
+
+def _mark_tried(tried, pts, radius):
+    """Mark disks of ``radius`` px around the template points (n, 2) in the (h, w) bool image ``tried``."""
+    h, w = tried.shape
+    r = int(radius)
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    disk = xx * xx + yy * yy <= r * r
+    for u, v in np.rint(np.asarray(pts, float).reshape(-1, 2)).astype(int):
+        u0, u1, v0, v1 = max(0, u - r), min(w, u + r + 1), max(0, v - r), min(h, v + r + 1)
+        if u0 < u1 and v0 < v1:
+            tried[v0:v1, u0:u1] |= disk[v0 - v + r : v1 - v + r, u0 - u + r : u1 - u + r]
+
+
+def _concat_seeds(parts) -> SeedMatches:
+    if len(parts) == 1:
+        return parts[0]
+    return SeedMatches(
+        np.concatenate([p.template for p in parts]),
+        np.concatenate([p.points for p in parts], axis=1),
+        np.concatenate([p.out for p in parts]),
+        np.concatenate([p.status for p in parts], axis=1),
+        np.concatenate([p.accepted for p in parts]),
+        np.concatenate([p.depth_mm for p in parts]),
+        np.concatenate([p.residual_px for p in parts]),
+        parts[0].mode,
+    )
+
+
+def _note_seeds(messages, sm: SeedMatches, step: str):
+    """A message when more than a small share of the seeds was rejected, with the reasons."""
+    rej = ~sm.accepted
+    if not rej.any():
+        return
+    st = sm.status[:, rej]
+    first_bad = np.where((st != 0).any(axis=0), st[np.argmax(st != 0, axis=0), np.arange(st.shape[1])], 0)
+    reasons = S.status_counts(first_bad)
+    reasons.pop("ok", None)
+    unverified = int((first_bad == 0).sum())
+    rule = ", ".join(f"{k} {v}" for k, v in reasons.items())
+    if unverified:
+        rule += (", " if rule else "") + f"the multi-image verification {unverified}"
+    # automatic seeds fail at corners on occlusion edges as a rule: said only when more than a quarter failed
+    msg = S.discard_message(step, int(rej.sum()), len(sm), f"LSM / search ({rule})", share=0.25)
+    if msg:
+        _warn(messages, msg)
 
 
 def status_summary(result: DenseResult) -> dict:

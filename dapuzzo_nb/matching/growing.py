@@ -262,7 +262,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
             st = st_norm
         else:
             st = lsm_match(kind, im.search[j], init, c_norm, epi, o, ws)
-        if st == 0 and not _inside_real(o, w, h, hxb, hyb):
+        if st == 0 and not _inside_real(o, w, h, c_norm.half_x, c_norm.half_y):
             st = S.LEFT_IMAGE
         if st == 0:
             d = max(abs(o[C.OUT_SHIFT_U]), abs(o[C.OUT_SHIFT_V]))
@@ -527,10 +527,11 @@ class GrowResult:
 
 def grid_nodes(size, params) -> tuple[np.ndarray, np.ndarray]:
     """The template grid (grid_u (nx,), grid_v (ny,)) [px] of ``params.pixel_shift`` inside the border that the
-    bigger patch needs, for an image of size (w, h)."""
+    normal patch needs, for an image of size (w, h) (nearer the border than the bigger patch allows, a node is
+    matched with the normal patch only: its bigger-patch verification and retry fail with TEMPLATE_BORDER)."""
     w, h = size
     ps = int(params.pixel_shift)
-    hb = max(params.patch_size, params.bigger_patch_size) // 2 + 2
+    hb = params.patch_size // 2 + 2
     return np.arange(hb, w - hb, ps, dtype=np.float64), np.arange(hb, h - hb, ps, dtype=np.float64)
 
 
@@ -564,6 +565,8 @@ def grow(
     chunk_nodes: int = 4000,
     callback=None,
     geometric_start_zncc: float = 0.6,
+    initial: GrowResult | None = None,
+    retry=None,
 ) -> GrowResult:
     """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense`
     wraps it).
@@ -577,7 +580,11 @@ def grow(
     grid as it stands (views of the live arrays, not a copy: read it in the callback, keep nothing; the nodes
     matched in the last chunk have ``grid.order == chunk``). geometric_start_zncc: a search image lost at the
     parent is tried again from the geometry (parent's depth) only where the ZNCC of that start reaches this value
-    (else status ZNCC_LOW)."""
+    (else status ZNCC_LOW).
+    initial: the grid of an earlier growing of the same images and grid (a restart from new seeds): its matched
+    nodes are kept as they are (never matched again, they stop the new regions), its failed nodes keep their
+    status and are tried again only where ``retry`` (ny, nx) bool allows (default: all of them); the new chunks are
+    numbered after its last."""
     params = params.validated()
     tmpl = np.ascontiguousarray(template, dtype=np.float64)
     srch = np.ascontiguousarray(search, dtype=np.float64)
@@ -611,6 +618,27 @@ def grow(
     depth[n_nodes:] = np.asarray(seeds_depth, float).reshape(ns)
     tries = np.zeros(n_nodes + ns, np.int64)
     order = np.full(n_nodes + ns, -1, np.int64)
+    chunk0 = 0
+    if initial is not None:
+        if initial.status.shape != (ny, nx) or initial.out.shape[2] != k:
+            raise InputError(
+                f"grow: the initial grid {initial.status.shape} with {initial.out.shape[2]} search images does not "
+                f"fit this grid {(ny, nx)} with {k}"
+            )
+        prev = np.asarray(initial.status).ravel()
+        kept = prev == 0
+        status[:n_nodes] = np.where(inroi, np.where(kept | (prev > 0), prev, S.NOT_REACHED), S.OUTSIDE_ROI)
+        have = inroi & (kept | (prev > 0))  # matched or failed: their LSM results (diagnostics) come along
+        res[:n_nodes][have] = np.asarray(initial.out).reshape(n_nodes, k, C.N_OUT)[have]
+        depth[:n_nodes][have] = np.asarray(initial.depth_mm).ravel()[have]
+        order[:n_nodes] = np.asarray(initial.order).ravel()
+        if retry is not None:
+            again = np.asarray(retry, bool).reshape(n_nodes)
+            tries[:n_nodes][(prev > 0) & ~again] = int(max_tries) + 1  # past every attempt, the gap closing's too
+        chunk0 = int(max(0, order.max() + 1))
+        previous_evaluations = int(initial.evaluations)
+    else:
+        previous_evaluations = 0
     # Voronoi labels of the nodes (nearest seed on the voronoi raster)
     lab_img = voronoi_labels(seeds_uv, (w, h), params.voronoi)
     label = np.concatenate([lab_img[gv.astype(int), gu.astype(int)].ravel(), np.arange(ns)]).astype(np.int64)
@@ -661,8 +689,8 @@ def grow(
     g = Grid(nodes_uv, nx, ny, label, status, res, depth, tries, order)
     grow_region = GROW_REGION[params.lsm.kind]
     n_in = max(1, int(inroi.sum()))
-    evaluations = 0
-    chunk = 0
+    evaluations = previous_evaluations
+    chunk = chunk0
     budget = max(1, int(chunk_nodes) // max(1, ns))
 
     def view() -> GrowResult:

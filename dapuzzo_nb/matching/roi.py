@@ -73,6 +73,25 @@ def overlap_mask(
     return coarse[iv][:, iu]
 
 
+def unmatched_regions(status, pixel_shift_px: float, min_area_px: float) -> np.ndarray:
+    """(ny, nx) bool: the grid nodes of the connected parts (4-neighbours) of the ROI without a match (status neither
+    0 nor OUTSIDE_ROI: never reached or failed) that cover at least ``min_area_px`` template pixels — where new seeds
+    may restart the growing (a depth discontinuity or an occlusion ended the regions around them)."""
+    from scipy import ndimage
+
+    from dapuzzo_nb import status as S
+
+    st = np.asarray(status)
+    free = (st != 0) & (st != S.OUTSIDE_ROI)
+    if not free.any():
+        return np.zeros(st.shape, bool)
+    lab, n = ndimage.label(free)
+    area = np.bincount(lab.ravel(), minlength=n + 1) * float(pixel_shift_px) ** 2
+    keep = area >= float(min_area_px)
+    keep[0] = False
+    return keep[lab]
+
+
 def voronoi_labels(seeds_px, size_wh, raster_px: int = 5) -> np.ndarray:
     """(h, w) int32: index of the nearest seed (template pixels), evaluated on a ``raster_px`` raster
     (table C.1 "voronoi x,y"; each pixel takes the label of its raster cell's centre)."""
@@ -91,4 +110,4 @@ def voronoi_labels(seeds_px, size_wh, raster_px: int = 5) -> np.ndarray:
     return lab[(np.arange(h) // r)][:, (np.arange(w) // r)]
 
 
-__all__ = ["polygon_mask", "overlap_mask", "voronoi_labels"]
+__all__ = ["polygon_mask", "overlap_mask", "voronoi_labels", "unmatched_regions"]

@@ -8,6 +8,13 @@
   spread over the image, matched as semi-automatic seeds and verified in every search image: the
   forward intersection of all accepted rays must reproject within ``max_residual_px``.
 
+The depth range of the search, without knowledge of the object (:func:`search_depth_range_mm`): every depth at
+which a template pixel can be seen by a search camera, from the image overlap — for converging cameras as for a
+rectified (parallel) pair, whose axes never meet. Along such a long epipolar curve a correlation peak must stand
+out: a seed whose best ZNCC away from its peak comes too close (``max_ambiguity``) is rejected (repetitive
+texture). A user who knows the scene gives the depth range, or a disparity range
+(:func:`depth_range_from_disparity_px`).
+
 Every seed gets a status per search image (LSM codes, SEARCH_FAILED) and a verdict.
 """
 
@@ -86,9 +93,108 @@ def convergence_depth_mm(template_camera, search_cameras) -> float:
 
 
 def default_depth_range_mm(template_camera, search_cameras, factor: float = 0.5) -> tuple[float, float]:
-    """(near, far) [mm]: the convergence depth ± ``factor`` of it (no knowledge of the object)."""
+    """(near, far) [mm]: the convergence depth ± ``factor`` of it. Not the default any more (a parallel pair has no
+    convergence): see :func:`search_depth_range_mm`."""
     d0 = convergence_depth_mm(template_camera, search_cameras)
     return (d0 * (1.0 - factor), d0 * (1.0 + factor))
+
+
+def _depth_samples(template_camera, search_cameras, n: int = 241) -> np.ndarray:
+    """Depths [mm] from 1 % of the shortest baseline to where a parallel pair of the longest baseline has a
+    disparity of 1/4 px (4 · focal length [px] · baseline), log-spaced."""
+    base = [np.linalg.norm(c.projection_centre_mm - template_camera.projection_centre_mm) for c in search_cameras]
+    if not base or min(base) <= 0:
+        raise InputError(
+            f"search cameras {[c.name for c in search_cameras]}: a search camera has the template's projection centre"
+        )
+    f_px = max(float(template_camera.focal_px[0]), *(float(c.focal_px[0]) for c in search_cameras))
+    return np.geomspace(0.01 * min(base), 4.0 * f_px * max(base), n)
+
+
+def _raster(template_camera, step: int = 24) -> np.ndarray:
+    w, h = template_camera.size
+    us = np.linspace(0, w - 1, max(2, int(w // step) + 1))
+    vs = np.linspace(0, h - 1, max(2, int(h // step) + 1))
+    uu, vv = np.meshgrid(us, vs)
+    return np.c_[uu.ravel(), vv.ravel()]
+
+
+def _projections(template_camera, cam, uv, depths):
+    """(projections (d, n, 2) [px] into ``cam`` of the template pixels' rays at the depths along the template viewing
+    direction, in front of ``cam`` (d, n) bool)."""
+    rays = template_camera.rays(uv)
+    cos_axis = rays @ template_camera.viewing_direction
+    front = cos_axis > 1e-6
+    t = depths[:, None] / np.where(front, cos_axis, 1.0)[None, :]
+    pts = template_camera.projection_centre_mm + t[..., None] * rays[None]
+    flat = pts.reshape(-1, 3)
+    p = cam.project(flat).reshape(len(depths), len(uv), 2)
+    fr = (cam.depth(flat) > 0).reshape(len(depths), len(uv)) & front[None, :]
+    return p, fr
+
+
+def search_depth_range_mm(template_camera, search_cameras, *, mask=None, margin_px: float = 0.0) -> tuple[float, float]:
+    """(near, far) [mm] along the template viewing direction: every depth at which some template pixel (inside
+    ``mask`` (h, w) bool, if given) projects into some search image (``margin_px`` from its border), over the
+    depths of :func:`_depth_samples`; far is at most 4 · focal length [px] · the longest baseline (beyond it a
+    parallel pair's disparity changes by less than 1/4 px). The widest range the image overlap allows: the seed
+    search runs along the part of each epipolar curve inside the search image (:func:`ncc_search_epipolar`)."""
+    search_cameras = list(search_cameras)
+    depths = _depth_samples(template_camera, search_cameras)
+    uv = _raster(template_camera)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        inside = m[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)]
+        if inside.any():
+            uv = uv[inside]
+    seen = np.zeros(len(depths), bool)
+    for cam in search_cameras:
+        p, front = _projections(template_camera, cam, uv, depths)
+        w, h = cam.size
+        with np.errstate(invalid="ignore"):
+            ins = front & (p[..., 0] >= margin_px) & (p[..., 0] <= w - 1 - margin_px)
+            ins &= (p[..., 1] >= margin_px) & (p[..., 1] <= h - 1 - margin_px)
+        seen |= ins.any(axis=1)
+    if not seen.any():
+        names = ", ".join(c.name for c in search_cameras)
+        raise InputError(
+            f"cameras do not overlap: no template pixel of {template_camera.name!r} is seen by {names} at any depth "
+            f"from {depths[0]:.3g} to {depths[-1]:.3g} (units of the calibration)"
+        )
+    i = np.nonzero(seen)[0]
+    lo = depths[max(i[0] - 1, 0)]
+    hi = depths[min(i[-1] + 1, len(depths) - 1)]
+    return float(lo), float(hi)
+
+
+def depth_range_from_disparity_px(
+    template_camera, search_camera, disparity_range_px, *, mask=None
+) -> tuple[float, float]:
+    """(near, far) [mm] along the template viewing direction of the points whose disparity — the distance [px]
+    between a template pixel and its match in ``search_camera`` (for a rectified pair |u_template − u_search|) —
+    lies in ``disparity_range_px`` (min, max) for some template pixel (inside ``mask``). Raises InputError when
+    no depth gives such a disparity."""
+    dmin, dmax = map(float, disparity_range_px)
+    if not (np.isfinite(dmin) and np.isfinite(dmax) and 0 <= dmin < dmax):
+        raise InputError(f"disparity range {disparity_range_px}: must satisfy 0 <= min < max [px]")
+    depths = _depth_samples(template_camera, [search_camera], n=961)
+    uv = _raster(template_camera)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        inside = m[np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)]
+        if inside.any():
+            uv = uv[inside]
+    p, front = _projections(template_camera, search_camera, uv, depths)
+    with np.errstate(invalid="ignore"):
+        disp = np.linalg.norm(p - uv[None], axis=2)
+        hit = front & (disp >= dmin) & (disp <= dmax)
+    rows = np.nonzero(hit.any(axis=1))[0]
+    if len(rows) == 0:
+        raise InputError(
+            f"disparity range {dmin:g}-{dmax:g} px: no depth of camera {template_camera.name!r} gives such a "
+            f"disparity in {search_camera.name!r}"
+        )
+    return float(depths[max(rows[0] - 1, 0)]), float(depths[min(rows[-1] + 1, len(depths) - 1)])
 
 
 def automatic_seed_candidates(
@@ -124,6 +230,48 @@ def automatic_seed_candidates(
     return refine_corners(img, chosen) if len(chosen) else chosen
 
 
+def unreached_seed_candidates(
+    template_image,
+    grid,
+    roi_mask,
+    regions,
+    *,
+    cell_px: float,
+    exclude=None,
+    border: int = 12,
+    erode_px: int = 0,
+) -> np.ndarray:
+    """Seed candidates (m, 2) [px] inside ``regions`` (ny, nx) bool grid nodes (the parts of the ROI the growing did
+    not match, :func:`dapuzzo_nb.matching.roi.unmatched_regions`), shrunk by ``erode_px`` (away from the failures at
+    their edges): the Förstner points of :func:`automatic_seed_candidates`, one per cell of ``cell_px``, not inside
+    ``exclude`` (h, w) bool (the places already tried)."""
+    from scipy import ndimage
+
+    img = np.asarray(template_image, float)
+    h, w = img.shape
+    nodes = np.asarray(regions, bool)
+    if not nodes.any():
+        return np.zeros((0, 2))
+    gu = np.asarray(grid.grid_u, float)
+    gv = np.asarray(grid.grid_v, float)
+    ps = float(gu[1] - gu[0]) if len(gu) > 1 else 1.0
+    # node mask → template pixels (nearest node), inside the ROI and the grid
+    iu = np.clip(np.rint((np.arange(w) - gu[0]) / ps).astype(int), 0, len(gu) - 1)
+    iv = np.clip(np.rint((np.arange(h) - gv[0]) / ps).astype(int), 0, len(gv) - 1)
+    mask = nodes[iv][:, iu] & np.asarray(roi_mask, bool)
+    mask[: int(gv[0]), :] = False
+    mask[int(gv[-1]) + 1 :, :] = False
+    mask[:, : int(gu[0])] = False
+    mask[:, int(gu[-1]) + 1 :] = False
+    if erode_px > 0:
+        mask = ndimage.binary_erosion(mask, iterations=int(erode_px))
+    if exclude is not None:
+        mask &= ~np.asarray(exclude, bool)
+    if not mask.any():
+        return np.zeros((0, 2))
+    return automatic_seed_candidates(img, mask=mask, border=border, min_distance_px=cell_px)
+
+
 def match_seeds(
     template_image,
     search_images,
@@ -137,6 +285,7 @@ def match_seeds(
     min_images: int = 1,
     max_residual_px: float = 1.0,
     min_zncc: float = 0.6,
+    max_ambiguity: float = 0.5,
     box_search_px: int | None = None,
     mode: str = "semi-automatic",
 ) -> SeedMatches:
@@ -144,8 +293,12 @@ def match_seeds(
 
     given: optional (k, n, 2) search positions [px] (NaN rows = not given → searched): manual seeds.
     With cameras the search follows the epipolar curve of ``depth_range_mm`` (default
-    :func:`default_depth_range_mm`) and LSM uses the epipolar constraint; without cameras ZNCC in a
-    box of ``box_search_px`` (default half the smaller image side) around the same pixel.
+    :func:`search_depth_range_mm`, the image overlap) and LSM uses the epipolar constraint; without cameras ZNCC
+    in a box of ``box_search_px`` (default half the smaller image side) around the same pixel.
+    max_ambiguity *(ours)*: along the epipolar curve, (1 − best ZNCC) / (1 − best ZNCC more than half a patch away)
+    must not exceed it (the peak stands out; 0.5: its dissimilarity at most half the runner-up's); 1 = off.
+    The seeds' LSM may take twice the iterations of the growing's (``lsm.max_iterations``): it starts from a
+    1-px correlation peak at a corner, not from a matched neighbour's warp.
     """
     params = (params or DenseParams()).validated()
     if mode not in SEED_MODES:
@@ -161,11 +314,15 @@ def match_seeds(
     if has_cams and len(search_cameras) != k:
         raise InputError(f"match_seeds: {k} search images but {len(search_cameras)} search cameras")
     if has_cams and depth_range_mm is None:
-        depth_range_mm = default_depth_range_mm(template_camera, search_cameras)
+        depth_range_mm = search_depth_range_mm(template_camera, search_cameras)
+    if not 0 < float(max_ambiguity) <= 1:
+        raise InputError(f"match_seeds: max_ambiguity = {max_ambiguity}: must be in (0, 1]")
     g = None if given is None else np.asarray(given, float).reshape(k, n, 2)
-    lsm = params.lsm_params()
-    lsm_big = params.lsm_params(bigger=True)
+    iters = 2 * int(params.lsm.max_iterations)
+    lsm = params.lsm_params().replace(max_iterations=iters)
+    lsm_big = params.lsm_params(bigger=True).replace(max_iterations=iters)
     out = failed_rows(n * k, S.SEARCH_FAILED).reshape(n, k, K.N_OUT)
+    ambiguous = np.zeros((n, k), bool)
     box = int(box_search_px or (min(w, h) // 2)) | 1
     for j in range(k):
         img = np.asarray(search_images[j], float)
@@ -189,8 +346,14 @@ def match_seeds(
                 s = ncc_search_box(
                     tmpl, img, tp[todo], tp[todo], patch=params.patch_size, search_size=box, step=2, min_zncc=min_zncc
                 )
+            found = s.found.copy()
+            if s.zncc_second is not None and max_ambiguity < 1:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    amb = (1.0 - s.zncc) / (1.0 - s.zncc_second)
+                ambiguous[todo, j] = found & np.isfinite(s.zncc_second) & (amb > max_ambiguity)
+                found &= ~ambiguous[todo, j]
             a = np.full((int(todo.sum()), 2), np.nan)
-            a[s.found] = s.points[s.found]
+            a[found] = s.points[found]
             approx[todo] = a
         ok = np.isfinite(approx).all(axis=1)
         if not ok.any():
@@ -218,6 +381,7 @@ def match_seeds(
                 serial=True,
             )
         out[idx, j] = rows
+    out[ambiguous, K.OUT_STATUS] = S.SEARCH_AMBIGUOUS
     status = out[:, :, K.OUT_STATUS].T.astype(np.int32)
     n_ok = (status == 0).sum(axis=0)
     accepted = n_ok >= max(1, min(int(min_images), k))
@@ -252,4 +416,7 @@ __all__ = [
     "automatic_seed_candidates",
     "default_depth_range_mm",
     "convergence_depth_mm",
+    "search_depth_range_mm",
+    "depth_range_from_disparity_px",
+    "unreached_seed_candidates",
 ]
