@@ -97,7 +97,8 @@ def run_chapter6(
             cloud = read_point_cloud(path)
             log(f"{label}: {len(cloud)} points (reused {path})")
         else:
-            m = measure_session(session, frame=frame, template=template, params=preset, step=step)
+            # the thesis's blunder rule (σ > 1.5 mm, table 6.1) for the dummy-head tables
+            m = measure_session(session, frame=frame, template=template, params=preset, step=step, blunders="thesis")
             cloud = m.cloud
             if cloud is None or len(cloud) == 0:
                 raise InputError(f"{session_dir}: no 3-D points at a pixel shift of {step}")

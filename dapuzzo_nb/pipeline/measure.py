@@ -28,7 +28,9 @@ from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 @dataclass(frozen=True)
 class SessionMeasurement:
     """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
-    calibration), the cameras (template first), the frame and the template image (grey)."""
+    calibration), the cameras (template first), the frame and the template image (grey); messages: what the
+    user should know (the matching's and the intersection's: a step that discarded more than a small share, naming
+    its rule; a camera that contributes to no point)."""
 
     dense: DenseResult
     cloud: PointCloud | None
@@ -36,6 +38,7 @@ class SessionMeasurement:
     cameras: tuple
     frame: int
     template_image: np.ndarray
+    messages: tuple[str, ...] = ()
 
 
 def default_template(session: Session) -> str:
@@ -140,6 +143,9 @@ def measure_session(
     seeds="session",
     min_images: int | None = 1,
     variance: str = "pooled",
+    blunders="relative",
+    depth_range_mm=None,
+    disparity_range_px=None,
     callback=None,
     partial_path=None,
     partial_flush_s: float = 5.0,
@@ -152,7 +158,11 @@ def measure_session(
     step: pixel shift [px] overriding the preset's. callback(fraction): progress of the growing (0..1).
     partial_path: a partial-results log that receives the matched nodes while the growing runs, at most every
     ``partial_flush_s`` seconds (:class:`PartialMatches`). Without calibration the matching runs unconstrained
-    and ``cloud`` is None.
+    and ``cloud`` is None. depth_range_mm (near, far) [units of the calibration] or disparity_range_px (min, max):
+    where the seeds are searched (default: the whole image overlap, :func:`~dapuzzo_nb.matching.match_dense`).
+    blunders: the blunder rule of the forward intersection (:func:`~dapuzzo_nb.surface.cloud_from_dense`):
+    "relative" (scale-free, default), "thesis" (σ > 1.5 mm: the dummy-head tables) or a ``BlunderRule``. The grey
+    threshold ``max sigma 0`` is converted to the images' bit depth and noise (``DenseParams.sigma0_scale``).
     """
     if not isinstance(session, Session):
         session = Session.open(session)
@@ -205,6 +215,8 @@ def measure_session(
             seed_mode=mode,
             roi_polygon=polygon,
             min_images=min_images,
+            depth_range_mm=depth_range_mm,
+            disparity_range_px=disparity_range_px,
             callback=grow_callback,
             names=(template, others),
         )
@@ -214,10 +226,14 @@ def measure_session(
         if writer is not None:
             writer.close()
     cloud = inter = None
+    messages = list(dense.messages)
     if cams is not None and dense.n_points:
         colour_img = session.image(template, frame, grey=False, dtype=None)
-        cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
-    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl)
+        cloud, inter = cloud_from_dense(
+            dense, cams[0], cams[1:], template_image=colour_img, variance=variance, blunders=blunders
+        )
+        messages += [m for m in inter.messages if m not in messages]
+    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl, tuple(messages))
 
 
 __all__ = ["SessionMeasurement", "PartialMatches", "measure_session", "default_template"]
