@@ -35,6 +35,26 @@ def register(sub) -> None:
     p.add_argument(
         "--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)"
     )
+    p.add_argument(
+        "--depth-range",
+        default=None,
+        metavar="NEAR,FAR",
+        help="depths along the template camera's viewing direction (units of the calibration) where the seeds are "
+        "searched (default: every depth at which the cameras overlap)",
+    )
+    p.add_argument(
+        "--disparity-range",
+        default=None,
+        metavar="MIN,MAX",
+        help="the same as a disparity range [px] (for a rectified pair |u_template - u_search|)",
+    )
+    p.add_argument(
+        "--blunders",
+        default="relative",
+        choices=["relative", "thesis", "off"],
+        help="blunder rule of the forward intersection: relative to the point set (default, scale-free), 'thesis' "
+        "(sigma > 1.5 mm, the dummy-head tables) or off",
+    )
     p.add_argument("--out", default=None, help="point cloud .ply or .csv (default SESSION/measure/frame_NNNNNN.ply)")
     p.add_argument("--mesh", default=None, help="also write a textured 2.5-D mesh (.obj or .wrl)")
     p.add_argument("--json", default=None, help="write statistics (points, coverage, statuses, table 6.1 row, timings)")
@@ -61,6 +81,20 @@ def _matches_csv(path: Path, dense) -> Path:
     return path
 
 
+def _range(text, option: str):
+    """'A,B' → (A, B) floats (None passes through)."""
+    if text is None:
+        return None
+    parts = str(text).split(",")
+    try:
+        a, b = (float(x) for x in parts)
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: expected two numbers A,B (e.g. 1500,4000)") from None
+    if not (np.isfinite(a) and np.isfinite(b) and 0 <= a < b):
+        raise ValueError(f"{option} {text!r}: expected 0 <= A < B")
+    return a, b
+
+
 def run(args) -> int:
     from dapuzzo_nb.acquisition.session import Session
     from dapuzzo_nb.matching.dense import MatchingWarning, status_summary
@@ -73,6 +107,10 @@ def run(args) -> int:
         raise ValueError(f"--out {out}: use a .ply or .csv file name")
     if args.mesh and Path(args.mesh).suffix.lower() not in (".obj", ".wrl"):
         raise ValueError(f"--mesh {args.mesh}: use a .obj or .wrl file name")
+    depth_range = _range(args.depth_range, "--depth-range")
+    disparity_range = _range(args.disparity_range, "--disparity-range")
+    if depth_range is not None and depth_range[0] <= 0:
+        raise ValueError(f"--depth-range {args.depth_range}: the near depth must be > 0")
     roi = "session" if args.roi is None else ("auto" if args.roi == "auto" else args.roi)
     seeds = "session" if args.seeds is None else ("auto" if args.seeds == "auto" else args.seeds)
     bar = progress(total=100, desc="matching", disable=args.quiet)
@@ -100,6 +138,9 @@ def run(args) -> int:
             roi=roi,
             seeds=seeds,
             min_images=args.min_images,
+            depth_range_mm=depth_range,
+            disparity_range_px=disparity_range,
+            blunders=args.blunders,
             callback=callback,
             partial_path=partial,
         )
@@ -110,6 +151,10 @@ def run(args) -> int:
     for w in caught:
         text = str(w.message)
         if issubclass(w.category, MatchingWarning) and text not in seen:
+            seen.add(text)
+            print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
+    for text in m.messages:
+        if text not in seen:
             seen.add(text)
             print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
     dense = m.dense
@@ -123,10 +168,13 @@ def run(args) -> int:
         "constrained": dense.constrained,
         "seeds": {"mode": dense.seeds.mode, "given": len(dense.seeds), "accepted": int(dense.seeds.accepted.sum())},
         "matched_points": dense.n_points,
+        "seed_depth_range": list(dense.depth_range_mm) if dense.depth_range_mm is not None else None,
+        "restarts": list(dense.restarts),
+        "max_sigma0": dense.params.lsm.max_sigma0 if dense.params is not None else None,
         "roi_coverage": dense.coverage(),
         "node_status": status_summary(dense),
         "timings_s": {k: round(v, 3) for k, v in dense.timings_s.items()},
-        "messages": list(dense.messages),
+        "messages": list(m.messages),
     }
     if m.cloud is None:
         path = _matches_csv(out.with_suffix(".csv"), dense)
