@@ -131,7 +131,7 @@ class Status(IntEnum):
 
 #: a step that discards more than this share of its input says so in its result's messages, naming the rule
 #: (seeds, filters, forward intersection; docs/matching.md "Messages")
-DISCARD_REPORT_SHARE = 0.02
+DISCARD_REPORT_SHARE = 0.05
 
 
 def discard_message(step: str, n_discarded: int, n_input: int, rule: str, share: float | None = None) -> str | None:

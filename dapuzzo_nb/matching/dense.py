@@ -323,9 +323,9 @@ def match_dense(
     tried = np.zeros((h, w), bool)
     _mark_tried(tried, sm.template, params.patch_size)
     cell = max(8.0, float(np.sqrt(roi_mask.sum() / max(1, n_auto_seeds))))
-    restart_kw = dict(seed_kw)
-    if has_cams and not user_range:
-        restart_kw["depth_range_mm"] = matched_depth_range_mm(g, depth_range_mm)
+    # the restart seeds search the same range as the first ones: an object beyond a discontinuity may lie at any
+    # depth (the range of the depths matched so far was tried: it found the same seeds on a real pair and missed a
+    # plate in front of a wall)
     for _ in range(params.restarts):
         regions = unmatched_regions(g.status, params.pixel_shift, params.restart_min_patches * params.patch_size**2)
         cand = unreached_seed_candidates(
@@ -341,7 +341,7 @@ def match_dense(
         if len(cand) == 0:
             break
         _mark_tried(tried, cand, params.patch_size)
-        sm_r = match_seeds(tmpl_raw, search_images, cand, mode="automatic", **restart_kw)
+        sm_r = match_seeds(tmpl_raw, search_images, cand, mode="automatic", **seed_kw)
         all_seeds.append(sm_r)
         n_before = int(g.matched.sum())
         if sm_r.accepted.any():
@@ -410,25 +410,6 @@ def match_dense(
         sigma0_factor=float(grey_factor),
         restarts=tuple(rounds),
     )
-
-
-def matched_depth_range_mm(grid, bounds, spread: float = 0.25) -> tuple[float, float]:
-    """(near, far) [mm] of the matched nodes (0.5-99.5 percentiles of their depths), widened in inverse depth by
-    ``spread`` of its width on either side (at least ± 10 % of the mean inverse depth), within ``bounds``: the
-    search range of the restart seeds *(ours)* — the whole overlap again would make their correlation peaks
-    ambiguous (a parallel pair's epipolar line crosses the whole image), the first seeds' range is a measured
-    fact about the scene."""
-    d = np.asarray(grid.depth_mm)[np.asarray(grid.status) == 0]
-    d = d[np.isfinite(d) & (d > 0)]
-    if len(d) < 10:
-        return bounds
-    inv = 1.0 / np.percentile(d, [99.5, 0.5])
-    width = max(spread * (inv[1] - inv[0]), 0.1 * 0.5 * (inv[0] + inv[1]))
-    lo_inv = max(inv[0] - width, 1.0 / bounds[1])
-    hi_inv = min(inv[1] + width, 1.0 / bounds[0])
-    if not hi_inv > lo_inv:
-        return bounds
-    return (1.0 / hi_inv, 1.0 / lo_inv)
 
 
 def _mark_tried(tried, pts, radius):

@@ -48,10 +48,10 @@ class DenseParams:
     the dense points. voronoi [px]: raster of the Voronoi regions. grid_size [px]: cell of the grid
     regularization and neighbourhood filter.
 
-    *(ours)* sigma0_scale: how ``lsm.max_sigma0`` (grey levels) is read — "image" (default): in the grey levels of
-    the thesis's images (8-bit, noise ≈ 2.5 grey), converted for each image set by :func:`sigma0_factor` (bit depth
-    and noise), so that the threshold means the same on 16-bit or noisier images; "none": in the images' own grey
-    levels. restarts: rounds of new automatic seeds inside the parts of the ROI that the growing did not reach
+    *(ours)* sigma0_scale: how ``lsm.max_sigma0`` (grey levels) and ``lsm.epi_weight`` (against unit-weight grey
+    observations) are read — "image" (default): for the thesis's images (8-bit, noise ≈ 2.5 grey), converted for
+    each image set by :func:`sigma0_factor` f (bit depth and noise; the weight by f²), so that they mean the same
+    on 16-bit or noisier images; "none": as given, in the images' own grey levels. restarts: rounds of new automatic seeds inside the parts of the ROI that the growing did not reach
     (0 = the thesis: the seeds only once); restart_min_patches: an unreached part gets new seeds when it covers at
     least this many patch areas (``patch_size²``).
     """
@@ -110,11 +110,16 @@ class DenseParams:
 
     def for_images(self, template_image, search_images) -> tuple[DenseParams, float]:
         """(these options for one image set, factor): with ``sigma0_scale="image"`` ``lsm.max_sigma0`` multiplied by
-        :func:`sigma0_factor` of the images, else unchanged (factor 1)."""
+        :func:`sigma0_factor` f of the images and ``lsm.epi_weight`` by f² (the epipolar pseudo-observation is
+        weighted against grey-level observations of unit weight: in grey levels f times larger its weight must be f²
+        times larger to mean the same), else unchanged (factor 1)."""
         if self.sigma0_scale == "none":
             return self, 1.0
         f = sigma0_factor(template_image, search_images)
-        return self.replace(lsm=dict(max_sigma0=float(self.lsm.max_sigma0) * f)), f
+        if f == 1.0:
+            return self, f
+        lsm = dict(max_sigma0=float(self.lsm.max_sigma0) * f, epi_weight=float(self.lsm.epi_weight) * f * f)
+        return self.replace(lsm=lsm), f
 
 
 def sigma0_factor(template_image, search_images) -> float:

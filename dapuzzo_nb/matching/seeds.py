@@ -172,8 +172,8 @@ def depth_range_from_disparity_px(
 ) -> tuple[float, float]:
     """(near, far) [mm] along the template viewing direction of the points whose disparity — the distance [px]
     between a template pixel and its match in ``search_camera`` (for a rectified pair |u_template − u_search|) —
-    lies in ``disparity_range_px`` (min, max) for some template pixel (inside ``mask``). Raises InputError when
-    no depth gives such a disparity."""
+    lies in ``disparity_range_px`` (min, max) for some template pixel (inside ``mask``) whose match lies inside the
+    search image. Raises InputError when no depth gives such a disparity."""
     dmin, dmax = map(float, disparity_range_px)
     if not (np.isfinite(dmin) and np.isfinite(dmax) and 0 <= dmin < dmax):
         raise InputError(f"disparity range {disparity_range_px}: must satisfy 0 <= min < max [px]")
@@ -185,14 +185,16 @@ def depth_range_from_disparity_px(
         if inside.any():
             uv = uv[inside]
     p, front = _projections(template_camera, search_camera, uv, depths)
+    w, h = search_camera.size
     with np.errstate(invalid="ignore"):
         disp = np.linalg.norm(p - uv[None], axis=2)
-        hit = front & (disp >= dmin) & (disp <= dmax)
+        inside = (p[..., 0] >= 0) & (p[..., 0] <= w - 1) & (p[..., 1] >= 0) & (p[..., 1] <= h - 1)
+        hit = front & inside & (disp >= dmin) & (disp <= dmax)
     rows = np.nonzero(hit.any(axis=1))[0]
     if len(rows) == 0:
         raise InputError(
             f"disparity range {dmin:g}-{dmax:g} px: no depth of camera {template_camera.name!r} gives such a "
-            f"disparity in {search_camera.name!r}"
+            f"disparity inside the image of {search_camera.name!r}"
         )
     return float(depths[max(rows[0] - 1, 0)]), float(depths[min(rows[-1] + 1, len(depths) - 1)])
 
