@@ -51,9 +51,10 @@ class DenseParams:
     *(ours)* sigma0_scale: how ``lsm.max_sigma0`` (grey levels) and ``lsm.epi_weight`` (against unit-weight grey
     observations) are read — "image" (default): for the thesis's images (8-bit, noise ≈ 2.5 grey), converted for
     each image set by :func:`sigma0_factor` f (bit depth and noise; the weight by f²), so that they mean the same
-    on 16-bit or noisier images; "none": as given, in the images' own grey levels. restarts: rounds of new automatic seeds inside the parts of the ROI that the growing did not reach
-    (0 = the thesis: the seeds only once); restart_min_patches: an unreached part gets new seeds when it covers at
-    least this many patch areas (``patch_size²``).
+    on 16-bit or noisier images; "none": as given, in the images' own grey levels. restarts: rounds of new
+    automatic seeds inside the parts of the ROI that the growing did not reach (0 = the thesis: the seeds only
+    once); restart_min_patches: an unreached part gets new seeds when it covers at least this many patch areas
+    (``patch_size²``).
     """
 
     lsm: LSMParams = field(default_factory=lambda: DENSE_LSM)
