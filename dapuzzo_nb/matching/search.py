@@ -5,9 +5,9 @@
   candidate and to sub-pixel by a parabola through the peak.
 - :func:`ncc_search_epipolar`: ZNCC along the epipolar curve of each template point for a depth range
   (camera model with distortion), restricted to the part of the curve inside the search image and sampled
-  about every pixel there, sub-pixel by a parabola along the path. It also returns the best ZNCC away from
-  the peak (more than half a patch along the curve): a peak that does not stand out is ambiguous
-  (repetitive texture, a long search range).
+  about every pixel there, sub-pixel by a parabola along the path. It also returns the second peak: the best
+  other local maximum of the ZNCC along the curve, more than half a patch from the peak; a peak that does not
+  stand out is ambiguous (repetitive texture, a long search range).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ ST_SEARCH_FAILED = S.SEARCH_FAILED
 @dataclass(frozen=True)
 class SearchResult:
     """Best correlation per point: points (n, 2) [px], zncc (n,), status (n,) (0 = found); zncc_second (n,) the
-    best ZNCC more than half a patch from the peak along the search path (epipolar search only; NaN where
-    there is none)."""
+    second peak: the best other local maximum of the ZNCC more than half a patch from the peak along the search
+    path (epipolar search only; NaN where there is none)."""
 
     points: np.ndarray
     zncc: np.ndarray
@@ -172,7 +172,7 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, ou
 @njit(cache=True, nogil=True)
 def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_z2, out_st, lo, hi):
     """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_z2
-    (best ZNCC farther than ``hx`` px from the peak along the path), out_st."""
+    (the best other local maximum of the ZNCC along the path, farther than ``hx`` px from the peak), out_st."""
     m = paths.shape[1]
     patch = np.empty((2 * hy + 1, 2 * hx + 1))
     zs = np.empty(m)
@@ -203,9 +203,13 @@ def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_z
             continue
         u = paths[k, bi, 0]
         v = paths[k, bi, 1]
+        # the second peak: the best local maximum of the curve more than hx px from the peak (the main peak's
+        # shoulders are not peaks)
         second = -3.0
         for i in range(m):
             if zs[i] > second and zs[i] > -2.0:
+                if (i > 0 and zs[i - 1] > zs[i]) or (i < m - 1 and zs[i + 1] > zs[i]):
+                    continue
                 du = paths[k, i, 0] - u
                 dv = paths[k, i, 1] - v
                 if du * du + dv * dv > hx * hx:
