@@ -161,12 +161,12 @@ def _report_absolute(inter: Intersection, rule) -> Intersection:
 
 
 def _report_cameras(inter: Intersection, uv) -> Intersection:
-    """A message naming each camera whose observations are in no accepted point."""
-    import numpy as np
-
+    """A message naming each camera whose observations are in no accepted point (when some points are accepted)."""
     from dapuzzo_nb import status as S
 
     ok = inter.status == S.OK
+    if not ok.any():
+        return inter  # no point at all: the blunder message says why
     seen = np.isfinite(uv).all(axis=2)  # (n, k)
     msgs = [
         f"camera {name!r} contributes to no point ({int(seen[:, j].sum())} matched observations, none in an accepted "
