@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dapuzzo_nb.errors import InputError
+
 
 def register(sub) -> None:
     p = sub.add_parser("measure", help="dense matching + forward intersection of one frame (thesis ch. 4-6)")
@@ -38,6 +40,26 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--min-images", type=int, default=1, help="search images a point must be matched in (default 1: two rays)"
+    )
+    p.add_argument(
+        "--depth-range",
+        default=None,
+        metavar="NEAR,FAR",
+        help="depths along the template camera's viewing direction (units of the calibration) where the seeds are "
+        "searched (default: every depth at which the cameras overlap)",
+    )
+    p.add_argument(
+        "--disparity-range",
+        default=None,
+        metavar="MIN,MAX",
+        help="the same as a disparity range [px] (for a rectified pair |u_template - u_search|)",
+    )
+    p.add_argument(
+        "--blunders",
+        default="relative",
+        choices=["relative", "thesis", "off"],
+        help="blunder rule of the forward intersection: relative to the point set (default, scale-free), 'thesis' "
+        "(sigma > 1.5 mm, the dummy-head tables) or off",
     )
     p.add_argument(
         "--out", default=None, help="point cloud .ply, .csv or .vtp (default SESSION/measure/frame_NNNNNN.ply)"
@@ -101,10 +123,24 @@ def _session_inputs(files, session, args) -> None:
             files.inputs_under(d, what)
 
 
+def _range(text, option: str):
+    """'A,B' → (A, B) floats (None passes through)."""
+    if text is None:
+        return None
+    parts = str(text).split(",")
+    try:
+        a, b = (float(x) for x in parts)
+    except ValueError:
+        raise InputError(f"{option} {text!r}: expected two numbers A,B (e.g. 1500,4000)") from None
+    if not (np.isfinite(a) and np.isfinite(b) and 0 <= a < b):
+        raise InputError(f"{option} {text!r}: expected 0 <= A < B")
+    return a, b
+
+
 def run(args) -> int:
     from dapuzzo_nb.acquisition.session import Session
     from dapuzzo_nb.cli.outputs import RunFiles, emit_json, log_stream
-    from dapuzzo_nb.errors import InputError, ResultError
+    from dapuzzo_nb.errors import ResultError
     from dapuzzo_nb.matching.dense import MatchingWarning
     from dapuzzo_nb.pipeline import measure_session
     from dapuzzo_nb.surface.mesh import mesh_files
@@ -117,6 +153,10 @@ def run(args) -> int:
         raise InputError(f"--out {out}: use a .ply, .csv or .vtp file name")
     if args.mesh and Path(args.mesh).suffix.lower() not in (".obj", ".wrl"):
         raise InputError(f"--mesh {args.mesh}: use a .obj or .wrl file name")
+    depth_range = _range(args.depth_range, "--depth-range")
+    disparity_range = _range(args.disparity_range, "--disparity-range")
+    if depth_range is not None and depth_range[0] <= 0:
+        raise InputError(f"--depth-range {args.depth_range}: the near depth must be > 0")
     roi = "session" if args.roi is None else ("auto" if args.roi == "auto" else args.roi)
     seeds = "session" if args.seeds is None else ("auto" if args.seeds == "auto" else args.seeds)
     frame = args.frame if args.frame is not None else (session.frames[0] if session.frames else None)
@@ -157,6 +197,9 @@ def run(args) -> int:
                     roi=roi,
                     seeds=seeds,
                     min_images=args.min_images,
+                    depth_range_mm=depth_range,
+                    disparity_range_px=disparity_range,
+                    blunders=args.blunders,
                     partial_path=partial,
                     resume=bool(args.resume),
                     progress=bar.stage,
@@ -171,6 +214,10 @@ def run(args) -> int:
         for w in caught:
             text = str(w.message)
             if issubclass(w.category, MatchingWarning) and text not in seen:
+                seen.add(text)
+                print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
+        for text in m.messages:
+            if text not in seen:
                 seen.add(text)
                 print(f"dapuzzo measure: warning: {text}", file=sys.stderr)
         if partial.exists():  # the complete result is written: the partial one is not needed any more
@@ -197,10 +244,13 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
         "seeds": {"mode": dense.seeds.mode, "given": len(dense.seeds), "accepted": int(dense.seeds.accepted.sum())},
         "matched_points": dense.n_points,
         "resumed_nodes": m.resumed_nodes,
+        "seed_depth_range": list(dense.depth_range_mm) if dense.depth_range_mm is not None else None,
+        "restarts": list(dense.restarts),
+        "max_sigma0": dense.params.lsm.max_sigma0 if dense.params is not None else None,
         "roi_coverage": dense.coverage(),
         "node_status": status_summary(dense),
         "timings_s": {k: round(v, 3) for k, v in dense.timings_s.items()},
-        "messages": list(dense.messages),
+        "messages": list(m.messages),
     }
     if not session.calibrated:
         path = _matches_csv(out.with_suffix(".csv"), dense)

@@ -28,8 +28,10 @@ from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 @dataclass(frozen=True)
 class SessionMeasurement:
     """Result of :func:`measure_session`: dense matches, the cloud and intersection (None without
-    calibration), the cameras (template first), the frame, the template image (grey) and the number of grid nodes
-    taken from the partial results of an interrupted run (``resume``)."""
+    calibration), the cameras (template first), the frame, the template image (grey), the number of grid nodes
+    taken from the partial results of an interrupted run (``resume``); messages: what the user should know (the
+    matching's and the intersection's: a step that discarded more than a small share, naming its rule; a camera
+    that contributes to no point)."""
 
     dense: DenseResult
     cloud: PointCloud | None
@@ -38,6 +40,7 @@ class SessionMeasurement:
     frame: int
     template_image: np.ndarray
     resumed_nodes: int = 0
+    messages: tuple[str, ...] = ()
 
 
 def default_template(session: Session) -> str:
@@ -176,6 +179,9 @@ def measure_session(
     seeds="session",
     min_images: int | None = 1,
     variance: str = "pooled",
+    blunders="relative",
+    depth_range_mm=None,
+    disparity_range_px=None,
     callback=None,
     partial_path=None,
     partial_flush_s: float = 5.0,
@@ -193,7 +199,12 @@ def measure_session(
     ``partial_flush_s`` seconds (:class:`PartialMatches`); with ``resume`` an existing log of the same run (an
     interrupted one) is read back, its nodes are given to the growing as already matched and the log continues.
     progress(stage, fraction): "images", "seeds", "growing", "filters", "intersection" (fraction 0..1).
-    Without calibration the matching runs unconstrained and ``cloud`` is None.
+    Without calibration the matching runs unconstrained and ``cloud`` is None. depth_range_mm (near, far) [units
+    of the calibration] or disparity_range_px (min, max): where the seeds are searched (default: the whole image
+    overlap, :func:`~dapuzzo_nb.matching.match_dense`). blunders: the blunder rule of the forward intersection
+    (:func:`~dapuzzo_nb.surface.cloud_from_dense`): "relative" (scale-free, default), "thesis" (σ > 1.5 mm: the
+    dummy-head tables) or a ``BlunderRule``. The grey threshold ``max sigma 0`` is converted to the images' bit
+    depth and noise (``DenseParams.sigma0_scale``).
     """
     report = progress if progress is not None else (lambda stage, fraction: None)
     if not isinstance(session, Session):
@@ -253,6 +264,8 @@ def measure_session(
             seed_mode=mode,
             roi_polygon=polygon,
             min_images=min_images,
+            depth_range_mm=depth_range_mm,
+            disparity_range_px=disparity_range_px,
             callback=grow_callback,
             names=(template, others),
             prematched=prematched,
@@ -264,13 +277,25 @@ def measure_session(
             writer.close()
     report("filters", 1.0)
     cloud = inter = None
+    messages = list(dense.messages)
     if cams is not None and dense.n_points:
         report("intersection", 0.0)
         colour_img = session.image(template, frame, grey=False, dtype=None)
-        cloud, inter = cloud_from_dense(dense, cams[0], cams[1:], template_image=colour_img, variance=variance)
+        cloud, inter = cloud_from_dense(
+            dense, cams[0], cams[1:], template_image=colour_img, variance=variance, blunders=blunders
+        )
+        messages += [m for m in inter.messages if m not in messages]
         report("intersection", 1.0)
-    n_resumed = 0 if prematched is None else len(prematched[0])
-    return SessionMeasurement(dense, cloud, inter, tuple(cams) if cams else (), int(frame), tmpl, n_resumed)
+    return SessionMeasurement(
+        dense,
+        cloud,
+        inter,
+        tuple(cams) if cams else (),
+        int(frame),
+        tmpl,
+        resumed_nodes=0 if prematched is None else len(prematched[0]),
+        messages=tuple(messages),
+    )
 
 
 __all__ = [
