@@ -144,3 +144,35 @@ def test_untextured_frames_end_every_trajectory_with_a_status(head_sequence, tmp
     t = pd.read_parquet(tmp_path / "f.parquet")
     assert (t[t.frame >= 2].status != 0).all() and "every trajectory ended at frame 2" in summary.messages
     assert set(summary.ends) & {"track_search_failed", "track_temporal_rejected"}
+
+
+def test_sessions_whose_cameras_disagree_on_frames_are_refused(head_sequence, tmp_path):
+    s, cloud = head_sequence
+    missing = tmp_path / "missing"
+    shutil.copytree(s, missing)
+    (missing / "images" / "right" / "000003.png").unlink()
+    with pytest.raises(InputError, match="frames missing that other cameras have: 000003"):
+        track_session(missing, out=tmp_path / "m.parquet", cloud=cloud)
+    shifted = tmp_path / "shifted"
+    shutil.copytree(s, shifted)
+    d = shifted / "images" / "left"
+    for f in sorted(d.glob("*.png"), reverse=True):
+        f.rename(d / f"{int(f.stem) + 10:06d}.png")
+    with pytest.raises(InputError, match="frames missing"):
+        track_session(shifted, out=tmp_path / "s.parquet", cloud=cloud)
+
+
+def test_a_camera_that_sees_no_tracked_point_is_named(head_sequence, tmp_path):
+    s, cloud = head_sequence
+    blind = tmp_path / "blind"
+    shutil.copytree(s, blind)
+    for f in range(1, 5):
+        write_image(blind, "right", f, np.full((192, 256), 90, np.uint8))
+    summary = track_session(blind, out=tmp_path / "b.parquet", cloud=cloud)
+    assert "camera 'right' sees no tracked point from frame 1 on" in summary.messages
+    t = pd.read_parquet(tmp_path / "b.parquet")
+    later = T.tracked_rows(t)
+    later = later[later.frame >= 1]
+    # the others go on: every later point-frame is a two-ray intersection of left and centre
+    assert len(later) > 0.5 * len(t[t.frame == 0]) and later.u_right.isna().all()
+    assert later[["u_left", "u_centre"]].notna().all().all()

@@ -290,6 +290,7 @@ def track_session(
             _save_state(state_path, st, {"chunks": 1, "next_id": next_id, "refilled": refilled})
         chunks = int(np.load(state_path)["chunks"])
         ends: dict = {}
+        blind: set = set()
         for q in range(pos, len(sel) - 1):
             f_next = sel[q + 1]
             t0 = time.perf_counter()
@@ -322,6 +323,10 @@ def track_session(
             if len(st) == 0:
                 messages.append(f"every trajectory ended at frame {f_next}")
                 break
+            for c, name in enumerate(names):
+                if c != t_idx and name not in blind and not np.isfinite(st.uv[:, c, 0]).any():
+                    blind.add(name)
+                    messages.append(f"camera {name!r} sees no tracked point from frame {f_next} on")
         if len(st):
             ends[S.status_name(S.TRACK_END_OF_SEQUENCE)] = len(st)  # still tracked at the last frame
         log.close()

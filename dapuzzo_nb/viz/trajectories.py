@@ -9,7 +9,8 @@ at the current frame; for few trajectories) and ``"trajs with tail"`` (the curre
   of a table, the ``u, v`` of a 2-D table, or X, Y, Z projected by a :class:`~dapuzzo_nb.camera.Camera` — over
   an image or alone, and updates its artists per frame (fast enough to play).
 - 3-D (PyVista): :func:`trajectory_lines`, :func:`tail_lines`, :func:`points_at`, :func:`keypoint_lines` build
-  meshes; :func:`draw_scene` puts the current state into a plotter (named actors, replaced on update).
+  meshes; :func:`draw_scene` puts the current state into a plotter (named actors, replaced on update);
+  :func:`displacement_lines` the displacement vectors from the previous frame (fig. 7.7, 7.23).
 - Three views (matplotlib): :func:`plot_keypoint_views` projects key-point trajectories and their
   connections on front / half / lateral / top planes (fig. 7.28, 7.30); :func:`plot_before_after` shows a
   trajectory field before and after filtering (fig. 7.9).
@@ -34,6 +35,8 @@ __all__ = [
     "tail_lines",
     "points_at",
     "keypoint_lines",
+    "displacements",
+    "displacement_lines",
     "draw_scene",
     "plot_keypoint_views",
     "plot_before_after",
@@ -230,6 +233,30 @@ def keypoint_lines(keypoints: pd.DataFrame, frame: int, connections) -> np.ndarr
     pos = {k: p for k, p in zip(kp["keypoint"], kp[list(T.XYZ)].to_numpy(float))}
     segs = [(pos[a], pos[b]) for a, b in connections if a in pos and b in pos]
     return np.asarray(segs, float).reshape(-1, 2, 3)
+
+
+def displacements(table: pd.DataFrame, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(point_id (n,), position at ``frame`` − 1 (n, 3), displacement to ``frame`` (n, 3) [mm]) of the points
+    tracked at both frames."""
+    t = T.tracked_rows(table)
+    a = t[t["frame"].to_numpy() == frame - 1].set_index("point_id")[list(T.XYZ)]
+    b = t[t["frame"].to_numpy() == frame].set_index("point_id")[list(T.XYZ)]
+    both = a.index.intersection(b.index)
+    p0 = a.loc[both].to_numpy(float)
+    return both.to_numpy(), p0, b.loc[both].to_numpy(float) - p0
+
+
+def displacement_lines(table: pd.DataFrame, frame: int, exaggeration: float = 1.0):
+    """pv.PolyData of the displacement vectors from ``frame`` − 1 to ``frame`` (fig. 7.7, 7.23): one line per point
+    from its previous position, ``exaggeration`` times its length; point data "displacement_mm" (the true
+    length)."""
+    if not (float(exaggeration) > 0):
+        raise InputError(f"displacement_lines: exaggeration must be > 0, got {exaggeration}")
+    _, p0, d = displacements(table, frame)
+    lines = _lines_polydata(np.stack([p0, p0 + float(exaggeration) * d], axis=1))
+    if lines.n_points:
+        lines.point_data["displacement_mm"] = np.repeat(np.linalg.norm(d, axis=1), 2)
+    return lines
 
 
 def draw_scene(
