@@ -176,3 +176,26 @@ def test_a_camera_that_sees_no_tracked_point_is_named(head_sequence, tmp_path):
     # the others go on: every later point-frame is a two-ray intersection of left and centre
     assert len(later) > 0.5 * len(t[t.frame == 0]) and later.u_right.isna().all()
     assert later[["u_left", "u_centre"]].notna().all().all()
+
+
+def test_sixteen_bit_images_track_as_their_eight_bit_originals(head_sequence, tmp_path):
+    """The σ̂0 thresholds follow the images' grey levels: the same frames × 257 in 16 bits track the same points."""
+    from dapuzzo_nb.acquisition.session import Session
+
+    s, cloud = head_sequence
+    deep = tmp_path / "deep"
+    shutil.copytree(s, deep)
+    session = Session.open(s)
+    for cam in session.camera_names:
+        for f in session.frames[:3]:
+            write_image(deep, cam, f, session.image(cam, f).astype(np.uint16) * 257)
+    summary = track_session(deep, out=tmp_path / "d.parquet", cloud=cloud, frames="0:2")
+    assert any("max sigma 0 x 257" in m for m in summary.messages), summary.messages
+    t16 = T.tracked_rows(pd.read_parquet(tmp_path / "d.parquet"))
+    track_session(s, out=tmp_path / "e.parquet", cloud=cloud, frames="0:2")
+    t8 = T.tracked_rows(pd.read_parquet(tmp_path / "e.parquet"))
+    assert abs(len(t16) - len(t8)) <= 0.01 * len(t8)
+    both = t16.merge(t8, on=["point_id", "frame"], suffixes=("_16", "_8"))
+    assert len(both) >= 0.98 * len(t8)
+    d = np.linalg.norm(both[["X_16", "Y_16", "Z_16"]].to_numpy() - both[["X_8", "Y_8", "Z_8"]].to_numpy(), axis=1)
+    assert np.median(d) < 1e-3

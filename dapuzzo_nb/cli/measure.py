@@ -27,7 +27,9 @@ def register(sub) -> None:
     p = sub.add_parser("measure", help="dense matching + forward intersection of one frame (thesis ch. 4-6)")
     p.add_argument("session", help="session folder (docs/formats.md)")
     p.add_argument("--frame", type=int, default=None, help="frame number (default: the first)")
-    p.add_argument("--template", default=None, help="template camera (default: the middle camera)")
+    p.add_argument(
+        "--template", default=None, help="template camera (default: the central camera, nearest to the others)"
+    )
     p.add_argument(
         "--preset", default="dummy", help="table C.1 parameter set: max, naoko, naomi, dummy, walking, baseball"
     )

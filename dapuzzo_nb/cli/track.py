@@ -21,7 +21,7 @@ def register(sub) -> None:
     p = sub.add_parser("track", help="surface tracking through the sequence: temporal + spatial LSM (thesis ch. 7)")
     p.add_argument("session", help="session folder (docs/formats.md)")
     p.add_argument("--out", required=True, help="trajectory table (.parquet or .csv)")
-    p.add_argument("--template", default=None, help="template camera (default: the cloud's, else the middle one)")
+    p.add_argument("--template", default=None, help="template camera (default: the cloud's, else the central one)")
     p.add_argument("--frames", default=None, metavar="A:B", help="first and last frame, inclusive (default: all)")
     p.add_argument("--preset", default="walking", help="table C.2 parameter set: walking, baseball (default walking)")
     p.add_argument("--step", type=int, default=None, metavar="PX", help="pixel shift of the surface measurements")

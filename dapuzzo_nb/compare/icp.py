@@ -419,7 +419,9 @@ def align(
             raise InputError(
                 f"reference: looks mirrored (one axis flipped): the best rotation leaves a mean residual of "
                 f"{proper.mean_abs_mm:.3g} mm, the reference mirrored in x fits with {imp.mean_abs_mm:.3g} mm; "
-                "check the sign of one reference axis (left- vs right-handed coordinates)"
+                "check the sign of one reference axis (left- vs right-handed coordinates), or, where the cloud covers "
+                "only a part of the reference (a mirrored part then fits the other side of a symmetric surface), give "
+                "a start transform"
             )
     return proper
 

@@ -44,11 +44,19 @@ class SessionMeasurement:
 
 
 def default_template(session: Session) -> str:
-    """The middle camera of the session's camera order (the thesis uses the central camera)."""
+    """The central camera (the thesis's template): with a calibration, the camera whose projection centre is
+    nearest to the others (smallest sum of baselines; for a row of cameras the middle one, whatever their order in
+    the files), ties and uncalibrated sessions by the middle of the session's camera order."""
     names = list(session.camera_names)
     if not names:
         raise InputError(f"{session.path}: no cameras")
-    return names[(len(names) - 1) // 2]
+    middle = (len(names) - 1) // 2
+    if len(names) < 3 or not session.calibrated:
+        return names[middle]
+    centres = np.array([session.camera(n).projection_centre_mm for n in names], float)
+    spread = np.linalg.norm(centres[:, None] - centres[None], axis=2).sum(axis=1)
+    best = np.flatnonzero(spread <= spread.min() * (1 + 1e-6))
+    return names[int(best[np.argmin(np.abs(best - middle))])]
 
 
 class PartialMatches:
@@ -119,7 +127,7 @@ def read_partial_matches(path, header: dict, k: int):
 
 
 def _resolve_template(session, template, roi, seeds) -> str:
-    if template is None:  # the camera the session's seeds.json / roi.json were drawn in, else the middle one
+    if template is None:  # the camera the session's seeds.json / roi.json were drawn in, else the central one
         if isinstance(seeds, str) and seeds == "session" and session.seeds() is not None:
             template = session.seeds().template
         elif isinstance(roi, str) and roi == "session" and session.roi() is not None:

@@ -163,11 +163,11 @@ def track_session(
 ) -> TrackSummary:
     """Track the surface through the session's frames and write the trajectory table ``out`` (.parquet / .csv).
 
-    template: the template camera (default: the cloud's, else the middle camera). frames: "A:B" (inclusive) or
-    None (all). params: :class:`TrackParams` or a table C.2 preset name; measure_every, mode, step (the pixel
-    shift of the surface measurements) override its fields. cloud: the first frame's measured cloud (a
-    :class:`PointCloud` or a ``dapuzzo measure`` PLY/CSV with image coordinates), None: measured here with
-    ``measure_preset``. A session with one camera (or without calibration) is tracked in 2-D (image space of the
+    template: the template camera (default: the cloud's, else the central camera, ``default_template``).
+    frames: "A:B" (inclusive) or None (all). params: :class:`TrackParams` or a table C.2 preset name;
+    measure_every, mode, step (the pixel shift of the surface measurements) override its fields. cloud: the
+    first frame's measured cloud (a :class:`PointCloud` or a ``dapuzzo measure`` PLY/CSV with image coordinates),
+    None: measured here with ``measure_preset``. A session with one camera (or without calibration) is tracked in 2-D (image space of the
     template camera, thesis 7.8). callback(fraction): progress. resume: continue an interrupted run of the same
     output.
     """
@@ -212,12 +212,26 @@ def track_session(
         except FileNotFoundError as e:
             raise InputError(f"{session.path}: frame {frame} is missing in a camera ({e})") from None
 
+    # σ̂0 thresholds in the grey levels of this sequence (bit depth, noise), from its first images
+    try:
+        raw0 = [session.image(n, sel[0]) for n in names]
+    except FileNotFoundError as e:
+        raise InputError(f"{session.path}: frame {sel[0]} is missing in a camera ({e})") from None
+    params, grey_factor = params.for_images(raw0[t_idx], [im for c, im in enumerate(raw0) if c != t_idx])
+    if grey_factor != 1.0:
+        messages.append(f"grey levels: the LSM's max sigma 0 x {grey_factor:.3g} (white level and noise of the images)")
+    del raw0
+    # the refill measurements: the measurement defaults without restarts (a refill only fills sparse tessels of a
+    # surface the tracked points already cover; the first frame's measurement keeps them)
     dense_params = dense_preset(measure_preset, pixel_shift=params.pixel_shift)
+    refill_params = dense_params.replace(restarts=0)
 
     def measure(frame, refill=False):
         t0 = time.perf_counter()
         try:
-            m = measure_session(session, frame=frame, template=template, params=dense_params)
+            m = measure_session(
+                session, frame=frame, template=template, params=refill_params if refill else dense_params
+            )
         except InputError as e:
             if not refill:
                 raise

@@ -15,7 +15,7 @@ from dapuzzo_nb import thesis_tables
 from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching.lsm import LSMParams
-from dapuzzo_nb.matching.presets import dense_preset, used_lsm_parameters
+from dapuzzo_nb.matching.presets import SIGMA0_SCALES, dense_preset, sigma0_factor, used_lsm_parameters
 
 MODES = ("reference", "frame-to-frame")
 FIRST_SEARCH = ("sparse", "all")
@@ -47,7 +47,10 @@ class TrackParams:
     "frame-to-frame" (the thesis: frame i against i+1). first_search: "all" (every point searched in the first
     search box, the thesis) or "sparse" (a sample of points, about one per tessel, searched in the first box, the
     others predicted from the sample's image motion and searched in the small box). min_cameras: cameras a
-    3-D point needs (≥ 2 rays); 1 in 2-D mode.
+    3-D point needs (≥ 2 rays); 1 in 2-D mode. sigma0_scale: "image" (default) multiplies ``max_sigma0`` of both
+    LSMs by :func:`~dapuzzo_nb.matching.presets.sigma0_factor` of the sequence's first images (white level and
+    noise; the spatial epipolar weight by its square), so that table C.2's 25 grey levels mean the same on 16-bit or
+    noisier images (:meth:`for_images`); "none": as given.
     """
 
     lsm: LSMParams = field(default_factory=lambda: TRACK_LSM)
@@ -67,6 +70,7 @@ class TrackParams:
     min_cameras: int = 2
     min_zncc: float = 0.5
     spatial_retry: bool = True
+    sigma0_scale: str = "image"
 
     def replace(self, **changes) -> TrackParams:
         """A copy with changed fields; ``lsm=dict(...)`` / ``spatial=dict(...)`` change nested LSM fields."""
@@ -74,6 +78,22 @@ class TrackParams:
             if isinstance(changes.get(k), dict):
                 changes[k] = getattr(self, k).replace(**changes[k])
         return replace(self, **changes)
+
+    def for_images(self, template_image, search_images) -> tuple[TrackParams, float]:
+        """(these options for a sequence whose first images are given, factor f): with ``sigma0_scale="image"``
+        ``max_sigma0`` of the temporal and the spatial LSM multiplied by f and the spatial ``epi_weight`` by f²
+        (as :meth:`DenseParams.for_images <dapuzzo_nb.matching.presets.DenseParams.for_images>`), else unchanged."""
+        if self.sigma0_scale == "none":
+            return self, 1.0
+        f = sigma0_factor(template_image, search_images)
+        if f == 1.0:
+            return self, f
+        return self.replace(
+            lsm=dict(max_sigma0=float(self.lsm.max_sigma0) * f),
+            spatial=dict(
+                max_sigma0=float(self.spatial.max_sigma0) * f, epi_weight=float(self.spatial.epi_weight) * f * f
+            ),
+        ), f
 
     @property
     def density_fraction(self) -> float:
@@ -94,6 +114,7 @@ class TrackParams:
         V.integer(self.measure_every, "TrackParams.measure_every", minimum=1)
         V.choice(self.mode, "TrackParams.mode", MODES)
         V.choice(self.first_search_mode, "TrackParams.first_search_mode", FIRST_SEARCH)
+        V.choice(self.sigma0_scale, "TrackParams.sigma0_scale", SIGMA0_SCALES)
         if not isinstance(self.spatial_retry, bool):
             raise InputError(f"TrackParams.spatial_retry = {self.spatial_retry!r}: must be true or false")
         V.integer(self.min_cameras, "TrackParams.min_cameras", minimum=1)
