@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.acquisition.grab import CameraError, CameraSettings, MultiCamera, open_camera
-from dapuzzo_nb.acquisition.virtual import VirtualRig
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.synth.virtual_rig import VirtualRig
 
 SMALL = dict(scale=0.15, key_poses=3, projection=False)
 

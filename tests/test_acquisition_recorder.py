@@ -13,7 +13,7 @@ import pytest
 from dapuzzo_nb.acquisition import Session
 from dapuzzo_nb.acquisition import recorder as R
 from dapuzzo_nb.acquisition.grab import CameraSettings, MultiCamera
-from dapuzzo_nb.acquisition.virtual import VirtualRig
+from dapuzzo_nb.synth.virtual_rig import VirtualRig
 
 SMALL = dict(scale=0.15, key_poses=3, projection=False)
 

@@ -271,3 +271,22 @@ def test_moved_field_rendered_check_points_within_1_50000(tmp_path, triplet):
     io = df[df.parameter.isin(["c", "xh", "yh", "k1", "k2", "p1", "p2", "sc", "sh"])]
     assert (io.error_sigma.abs() < 3.0).all(), io
     assert res.sigma0_px < 0.01
+
+
+def test_cli_calibrate_refuses_one_file_for_two_outputs_and_a_held_lock(field_session, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    out = tmp_path / "cal.toml"
+    args = ["calibrate", str(field_session.folder), "--target", "field:reference_field.csv", "--out", str(out)]
+    assert main([*args, "--report", str(out)]) == 2
+    assert "same file" in capsys.readouterr().err and not out.exists()
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / "cal.toml.lock").write_text(str(other.pid))
+        assert main(args) == 2
+        assert f"process {other.pid}" in capsys.readouterr().err and not out.exists()
+    finally:
+        other.kill()
+        other.wait()
+    assert main(args) == 0 and out.exists() and not list(tmp_path.glob("*.lock"))

@@ -127,7 +127,7 @@ def test_partial_results_written_as_it_goes(session_dir, tmp_path):
 def test_measure_progress_moves_with_the_stages(session_dir, tmp_path, capsys, monkeypatch):
     import sys
 
-    import dapuzzo_nb.viz.progress as P
+    import dapuzzo_nb.progress as P
 
     monkeypatch.setitem(sys.modules, "papermill", object())  # plain progress lines on stderr
     init = P._TextProgress.__init__

@@ -132,7 +132,7 @@ def test_json_to_stdout_holds_only_the_json(files, capsys):
 
 
 def test_compare_shows_progress_on_stderr(files, capsys, monkeypatch):
-    import dapuzzo_nb.viz.progress as P
+    import dapuzzo_nb.progress as P
 
     monkeypatch.setitem(__import__("sys").modules, "papermill", object())  # plain text progress lines
     monkeypatch.setattr(P._TextProgress, "__init__", _eager_init(P._TextProgress.__init__))

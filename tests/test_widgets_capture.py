@@ -10,7 +10,7 @@ import numpy as np
 from dapuzzo_nb.acquisition import Session
 from dapuzzo_nb.acquisition.grab import MultiCamera
 from dapuzzo_nb.acquisition.recorder import read_timestamps
-from dapuzzo_nb.acquisition.virtual import VirtualRig
+from dapuzzo_nb.synth.virtual_rig import VirtualRig
 from dapuzzo_nb.widgets.capture import CaptureWidget, preview_jpeg
 
 

@@ -1,5 +1,6 @@
 """acquisition step: session folders (docs/formats.md), images, ROI and seed files, fields, video, the
-synchronized multi-camera grab and recording, virtual cameras, import and camcorder sync (docs/acquisition.md)."""
+synchronized multi-camera grab and recording, import and camcorder sync (docs/acquisition.md); the virtual cameras
+on the synthetic lab are :mod:`dapuzzo_nb.synth.virtual_rig`."""
 
 from .fields import field_camera, merge_fields, split_fields
 from .grab import CameraError, CameraSettings, FrameSet, MultiCamera, open_camera
@@ -20,7 +21,6 @@ from .session import (
 )
 from .sync import common_instants, estimate_lags
 from .video import video_info, video_to_session
-from .virtual import VirtualRig
 
 __all__ = [
     "CameraError",
@@ -29,7 +29,6 @@ __all__ = [
     "MultiCamera",
     "RecordingStopped",
     "RecordingSummary",
-    "VirtualRig",
     "common_instants",
     "estimate_lags",
     "grab_one",

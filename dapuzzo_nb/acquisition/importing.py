@@ -305,7 +305,7 @@ def import_sources(
 
 
 def _import_images(session, srcs, fields, field_order, grey, show_progress) -> ImportSummary:
-    from dapuzzo_nb.viz.progress import progress
+    from dapuzzo_nb.progress import progress
 
     frames = set(srcs[0].files)
     for s in srcs[1:]:
@@ -369,7 +369,7 @@ def _import_images(session, srcs, fields, field_order, grey, show_progress) -> I
 
 
 def _import_videos(session, srcs, fields, field_order, grey, sync, resample, reference, show_progress):
-    from dapuzzo_nb.viz.progress import progress
+    from dapuzzo_nb.progress import progress
 
     from . import sync as S
 

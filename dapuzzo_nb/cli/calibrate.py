@@ -166,16 +166,31 @@ def _summary_json(res, loo) -> dict:
 
 
 def run(args) -> int:
+    from dapuzzo_nb.cli.outputs import RunFiles
+
+    session = Path(args.session)
+    if not session.is_dir():
+        raise InputError(f"session folder not found: {session}")
+    _check_outputs(args, session)
+    out = Path(args.out) if args.out else session / "calibration.toml"
+    files = RunFiles("calibrate")
+    files.inputs_under(session / "images", "image")
+    files.input(args.initial, "initial calibration")
+    files.output(out, "calibration")
+    files.output(args.report, "report")
+    files.output(args.json, "JSON summary")
+    files.check()
+    with files.locked():
+        return _calibrate(args, session, out)
+
+
+def _calibrate(args, session: Path, out: Path) -> int:
     from dapuzzo_nb.calibration.chessboard import ChessboardOptions
     from dapuzzo_nb.calibration.export import write_opencv, write_openptv_all, write_report, write_result_toml
     from dapuzzo_nb.calibration.session import calibrate_session
     from dapuzzo_nb.calibration.validate import leave_one_pose_out
     from dapuzzo_nb.camera import read_calibration
 
-    session = Path(args.session)
-    if not session.is_dir():
-        raise InputError(f"session folder not found: {session}")
-    _check_outputs(args, session)
     free = (
         () if args.free.strip().lower() in ("", "none") else tuple(s.strip() for s in args.free.split(",") if s.strip())
     )
@@ -201,7 +216,6 @@ def run(args) -> int:
     )
     loo = leave_one_pose_out(res)[1] if args.leave_one_out else None
     text = sys.stderr if args.json == "-" else sys.stdout
-    out = Path(args.out) if args.out else session / "calibration.toml"
     _atomic(out, lambda p: write_result_toml(res, p))
     print(res.summary(), file=text)
     print(f"written: {out}", file=text)

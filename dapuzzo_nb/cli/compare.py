@@ -87,8 +87,8 @@ def run(args) -> int:
     from dapuzzo_nb.compare.pipeline import compare_cloud_to_reference
     from dapuzzo_nb.compare.reference import read_reference
     from dapuzzo_nb.errors import InputError
+    from dapuzzo_nb.progress import StageProgress
     from dapuzzo_nb.surface.io import read_point_cloud
-    from dapuzzo_nb.viz.progress import StageProgress
     from dapuzzo_nb.viz.report import write_report
 
     log = log_stream(args.json)

@@ -145,8 +145,8 @@ def run(args) -> int:
     from dapuzzo_nb.errors import ResultError
     from dapuzzo_nb.matching.dense import MatchingWarning
     from dapuzzo_nb.pipeline import measure_session
+    from dapuzzo_nb.progress import StageProgress
     from dapuzzo_nb.surface.mesh import mesh_files
-    from dapuzzo_nb.viz.progress import StageProgress
 
     log = log_stream(args.json)
     session = Session.open(args.session)

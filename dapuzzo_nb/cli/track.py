@@ -39,7 +39,7 @@ def run(args) -> int:
     from dapuzzo_nb.errors import InputError
     from dapuzzo_nb.fileio import same_file, write_text_atomic
     from dapuzzo_nb.pipeline.track import track_session
-    from dapuzzo_nb.viz.progress import progress
+    from dapuzzo_nb.progress import progress
 
     out = Path(args.out)
     jp = None if args.json in (None, "-") else Path(args.json)

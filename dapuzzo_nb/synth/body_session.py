@@ -236,7 +236,7 @@ def write_body_session(
 
     rng_frames = range(frames)
     if progress:
-        from dapuzzo_nb.viz.progress import progress as _progress
+        from dapuzzo_nb.progress import progress as _progress
 
         rng_frames = _progress(rng_frames, total=frames, desc="rendering frames")
     joint_rows, track_parts = [], []

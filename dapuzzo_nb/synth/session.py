@@ -143,7 +143,7 @@ def write_dummy_head_session(
     motions = []
     rng_frames = range(frames)
     if progress:
-        from dapuzzo_nb.viz.progress import progress as _progress
+        from dapuzzo_nb.progress import progress as _progress
 
         rng_frames = _progress(rng_frames, total=frames, desc="rendering frames")
     for f in rng_frames:

@@ -37,6 +37,11 @@ import cv2
 import numpy as np
 
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.progress import progress as progress_bar
+
+from . import rigs
+from .head import DummyHead
+from .render import RenderSettings, render_views
 
 SYNC_MODES = ("bus", "free")
 _KEY_FRAMES: dict = {}  # (rig, scale, key poses, projection, seed) -> rendered key poses (shared by rigs alike)
@@ -80,8 +85,6 @@ class VirtualRig:
         stall_after: dict | None = None,
         clock=time.perf_counter,
     ):
-        from dapuzzo_nb.synth import rigs
-
         if sync not in SYNC_MODES:
             raise InputError(f"VirtualRig: sync must be one of {SYNC_MODES}, got {sync!r}")
         if not (fps > 0 and period_s > 0 and int(key_poses) >= 2 and 0 < scale <= 1 and jitter_s >= 0):
@@ -132,17 +135,13 @@ class VirtualRig:
                 self._frames = _KEY_FRAMES[key]
                 self.t0 = self.clock()
                 return
-            from dapuzzo_nb.synth import DummyHead, RenderSettings, render_views
-
             settings = RenderSettings(supersampling=1, noise_sigma_grey=0.0, quantize=False)
             head = DummyHead()
             h, w = self.cameras[0].size[1], self.cameras[0].size[0]
             frames = np.empty((self.key_poses, len(self.cameras), h, w), np.float32)
             poses = range(self.key_poses)
             if progress:
-                from dapuzzo_nb.viz.progress import progress as bar
-
-                poses = bar(poses, total=self.key_poses, desc="virtual rig: rendering key poses")
+                poses = progress_bar(poses, total=self.key_poses, desc="virtual rig: rendering key poses")
             for j in poses:
                 pose = cycle_pose(j / self.key_poses)
                 hd = head.replace(mouth_open=pose["mouth_open"]).with_pose(pose["rotation"], (0.0, 0.0, 0.0))
