@@ -83,3 +83,57 @@ def test_track_bad_input_is_one_line_and_writes_nothing(head_sequence, tmp_path,
         assert rc == 2, (argv, err)
         assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert cloud.read_bytes() == before and not list(tmp_path.iterdir())
+
+
+def test_wallis_prefilter_from_the_cli_into_the_outputs(head_sequence, tmp_path, capsys):
+    """--wallis on measure and track: the parameters in the JSON summary and the table's metadata; the baseball
+    preset turns it on, as the thesis did; bad parameters are one line."""
+    from dapuzzo_nb.imaging.wallis import WallisParams
+    from dapuzzo_nb.pipeline.track import track_session
+
+    s, cloud = head_sequence
+    rc = main(
+        [
+            "measure",
+            str(s),
+            "--step",
+            "4",
+            "--wallis",
+            "window=31",
+            "--out",
+            str(tmp_path / "w.ply"),
+            "--json",
+            "-",
+            "--quiet",
+        ]
+    )
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["wallis"]["window"] == 31 and d["matched_points"] > 500
+    rc = main(
+        [
+            "track",
+            str(s),
+            "--cloud",
+            str(cloud),
+            "--frames",
+            "0:2",
+            "--wallis",
+            "on",
+            "--out",
+            str(tmp_path / "w.parquet"),
+            "--quiet",
+        ]
+    )
+    assert rc == 0 and T.read_metadata(tmp_path / "w.parquet")["wallis"] == WallisParams().to_dict()
+    t = T.tracked_rows(pd.read_parquet(tmp_path / "w.parquet"))
+    assert t.groupby("frame").size().min() > 0.8 * (t.frame == 0).sum()
+    capsys.readouterr()
+    summary = track_session(s, out=tmp_path / "b.parquet", cloud=cloud, frames="0:1", params="baseball")
+    assert T.read_metadata(tmp_path / "b.parquet")["wallis"] == WallisParams().to_dict() and summary.frames == 2
+    for argv in (
+        ["measure", str(s), "--wallis", "window=4"],
+        ["track", str(s), "--out", str(tmp_path / "x.parquet"), "--wallis", "strength=2"],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "--wallis" in err and len(err.splitlines()) == 1, err

@@ -117,3 +117,30 @@ def test_bad_images():
     bad[3, 3] = np.nan
     with pytest.raises(InputError, match="NaN"):
         wallis_filter(bad)
+
+
+def test_wallis_params_mean_the_same_on_any_bit_depth():
+    from dapuzzo_nb.imaging.wallis import WallisParams
+
+    rng = np.random.default_rng(4)
+    img8 = np.clip(rng.normal(60, 6, (80, 90)), 0, 255).round()
+    img8[0, 0] = 255.0  # a highlight: the white level of the data is 255, of the 16-bit copy 65535
+    img16 = img8 * 257.0
+    p = WallisParams(window=15)
+    out8, out16 = p.apply(img8), p.apply(img16)
+    assert np.allclose(out16, out8 * 257.0, rtol=1e-9, atol=1e-6)
+    # the local statistics forced toward the targets, 127 / 40 grey levels of an 8-bit image: the mean reached
+    # (b = 1), the std expanded from 6 to c s_f s_g / (c s_g + (1 - c) s_f) = 28.1 (c = 0.94)
+    inner = out8[20:-20, 20:-20]
+    assert abs(inner.mean() - 127.0) < 3.0 and abs(inner.std() / 28.1 - 1.0) < 0.1
+    assert out8.min() >= 0.0 and out8.max() <= 255.0
+
+
+def test_parse_wallis():
+    from dapuzzo_nb.imaging.wallis import WallisParams, parse_wallis
+
+    assert parse_wallis("off") is None and parse_wallis("on") == WallisParams()
+    assert parse_wallis("window=31, c=0.8") == WallisParams(window=31, c=0.8)
+    for bad, needle in (("window=30", "odd"), ("size=3", "keys"), ("c=high", "not a float"), ("b=2", "b")):
+        with pytest.raises(InputError, match=needle):
+            parse_wallis(bad)

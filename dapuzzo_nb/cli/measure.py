@@ -80,6 +80,13 @@ def register(sub) -> None:
         "--resume", action="store_true", help="continue from <out>.partial, the matches an interrupted run kept"
     )
     again.add_argument("--restart", action="store_true", help="discard <out>.partial of an interrupted run")
+    p.add_argument(
+        "--wallis",
+        default="preset",
+        metavar="on|off|KEY=VALUE,...",
+        help="Wallis prefilter of the images (thesis 7.7.3): on, off, or its parameters (window, b, c, mean_fraction, "
+        "std_fraction), e.g. window=31,c=0.8; default: the preset's (on for baseball, as the thesis)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -143,12 +150,14 @@ def run(args) -> int:
     from dapuzzo_nb.acquisition.session import Session
     from dapuzzo_nb.cli.outputs import RunFiles, emit_json, log_stream
     from dapuzzo_nb.errors import ResultError
+    from dapuzzo_nb.imaging.wallis import parse_wallis
     from dapuzzo_nb.matching.dense import MatchingWarning
     from dapuzzo_nb.pipeline import measure_session
     from dapuzzo_nb.progress import StageProgress
     from dapuzzo_nb.surface.mesh import mesh_files
 
     log = log_stream(args.json)
+    wallis = "preset" if args.wallis == "preset" else parse_wallis(args.wallis)
     session = Session.open(args.session)
     out = Path(args.out) if args.out else None
     if out is not None and out.suffix.lower() not in (".ply", ".csv", ".vtp"):
@@ -202,6 +211,7 @@ def run(args) -> int:
                     depth_range_mm=depth_range,
                     disparity_range_px=disparity_range,
                     blunders=args.blunders,
+                    wallis=wallis,
                     partial_path=partial,
                     resume=bool(args.resume),
                     progress=bar.stage,
@@ -253,6 +263,7 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
         "node_status": status_summary(dense),
         "timings_s": {k: round(v, 3) for k, v in dense.timings_s.items()},
         "messages": list(m.messages),
+        "wallis": None if m.wallis is None else m.wallis.to_dict(),
     }
     if not session.calibrated:
         path = _matches_csv(out.with_suffix(".csv"), dense)

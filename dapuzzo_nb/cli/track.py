@@ -31,6 +31,13 @@ def register(sub) -> None:
     p.add_argument("--frame-rate", type=float, default=None, metavar="HZ", help="adds time_s and mm/s columns")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same output")
     p.add_argument("--json", default=None, metavar="FILE", help="summary as JSON ('-': stdout, nothing else there)")
+    p.add_argument(
+        "--wallis",
+        default="preset",
+        metavar="on|off|KEY=VALUE,...",
+        help="Wallis prefilter of every image (thesis 7.7.3): on, off, or its parameters (window, b, c, "
+        "mean_fraction, std_fraction); default: the preset's (on for baseball, as the thesis)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -38,9 +45,11 @@ def register(sub) -> None:
 def run(args) -> int:
     from dapuzzo_nb.errors import InputError
     from dapuzzo_nb.fileio import same_file, write_text_atomic
+    from dapuzzo_nb.imaging.wallis import parse_wallis
     from dapuzzo_nb.pipeline.track import track_session
     from dapuzzo_nb.progress import progress
 
+    wallis = "preset" if args.wallis == "preset" else parse_wallis(args.wallis)
     out = Path(args.out)
     jp = None if args.json in (None, "-") else Path(args.json)
     if jp is not None and same_file(jp, out):
@@ -70,6 +79,7 @@ def run(args) -> int:
             frame_rate_hz=args.frame_rate,
             resume=args.resume,
             callback=callback,
+            wallis=wallis,
         )
     finally:
         bar.close()

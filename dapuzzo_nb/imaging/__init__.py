@@ -3,6 +3,15 @@
 from dapuzzo_nb.camera import undistort_image
 
 from .interest import InterestPoints, forstner, forstner_points
-from .wallis import local_mean_std, wallis_filter
+from .wallis import WallisParams, local_mean_std, parse_wallis, wallis_filter
 
-__all__ = ["InterestPoints", "forstner", "forstner_points", "local_mean_std", "undistort_image", "wallis_filter"]
+__all__ = [
+    "InterestPoints",
+    "WallisParams",
+    "forstner",
+    "forstner_points",
+    "local_mean_std",
+    "parse_wallis",
+    "undistort_image",
+    "wallis_filter",
+]

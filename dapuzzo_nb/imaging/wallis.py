@@ -12,10 +12,14 @@ borders), computed on the image minus its global mean for numerical stability.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, replace
+
 import numpy as np
 from scipy import ndimage
 
+from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.imaging.levels import white_level
 
 MIN_STD = 1e-3  # local std floor [grey levels]: keeps r1 finite on flat patches when c = 1
 
@@ -62,6 +66,65 @@ def wallis_filter(
     r1 = c * target_std / (c * s_g + (1.0 - c) * target_std)
     # g' = r1 g + r0 with r0 = b m_f + (1 − b − r1) m_g, written around m_g for stability
     return r1 * (g - m_g) + b * target_mean + (1.0 - b) * m_g
+
+
+@dataclass(frozen=True)
+class WallisParams:
+    """The Wallis prefilter of a measurement or tracking run (thesis 7.7.3, fig. 7.19: the baseball sequence).
+
+    window: odd box size [px] of the local statistics; b: brightness forcing; c: contrast expansion (see
+    :func:`wallis_filter`). mean_fraction / std_fraction: the target local mean and standard deviation as fractions
+    of the image's white level (:func:`~dapuzzo_nb.imaging.levels.white_level`; 127/255 and 40/255: 127 and 40 grey
+    levels of an 8-bit image, 33 000 and 10 300 of a 16-bit one), so the same parameters mean the same on any bit
+    depth. The result is clipped to [0, white level], as an 8-bit frame grabber's output would be.
+    """
+
+    window: int = 21
+    b: float = 1.0
+    c: float = 0.94
+    mean_fraction: float = 127.0 / 255.0
+    std_fraction: float = 40.0 / 255.0
+
+    def validated(self) -> WallisParams:
+        V.integer(self.window, "WallisParams.window", minimum=3, odd=True)
+        V.number(self.b, "WallisParams.b", minimum=0.0, maximum=1.0, strict=False)
+        V.number(self.c, "WallisParams.c", minimum=0.0, maximum=1.0, strict=False)
+        V.number(self.mean_fraction, "WallisParams.mean_fraction", minimum=0.0, maximum=1.0)
+        V.number(self.std_fraction, "WallisParams.std_fraction", minimum=0.0, maximum=1.0)
+        return self
+
+    def apply(self, image, name: str = "image") -> np.ndarray:
+        """The filtered image (float64, the image's grey-level scale, clipped to [0, white level])."""
+        white = white_level(image, name)
+        out = wallis_filter(image, self.window, self.b, self.c, self.mean_fraction * white, self.std_fraction * white)
+        return np.clip(out, 0.0, white)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def parse_wallis(text, name: str = "--wallis") -> WallisParams | None:
+    """``"off"`` → None; ``"on"`` → the defaults; ``"window=31,c=0.8"`` → the defaults with those changed."""
+    t = str(text).strip()
+    if t.lower() in ("off", "none", "no"):
+        return None
+    if t.lower() in ("on", "", "yes", "default"):
+        return WallisParams()
+    fields = {f: type(getattr(WallisParams(), f)) for f in WallisParams.__dataclass_fields__}
+    changes = {}
+    for part in t.split(","):
+        key, sep, value = part.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise InputError(f"{name} {t!r}: expected on, off or KEY=VALUE,... with keys {', '.join(fields)}")
+        try:
+            changes[key] = fields[key](value.strip())
+        except ValueError:
+            raise InputError(f"{name}: {key}={value.strip()!r} is not a {fields[key].__name__}") from None
+    try:
+        return replace(WallisParams(), **changes).validated()
+    except InputError as e:
+        raise InputError(f"{name} {t!r}: {e}") from None
 
 
 def _as_grey(image) -> np.ndarray:

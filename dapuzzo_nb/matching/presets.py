@@ -16,6 +16,7 @@ from functools import cache
 from dapuzzo_nb import thesis_tables
 from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching.lsm import LSMParams
 
 #: what the dense strategy changes in the LSM defaults: the second-order shape function (no curvature bias on
@@ -254,6 +255,16 @@ def dense_preset(name: str, **changes) -> DenseParams:
     return p.replace(**changes).validated() if changes else p
 
 
+#: the parameter sets whose images the thesis Wallis-filtered before matching and tracking (7.7.3, fig. 7.19)
+WALLIS_PRESETS = ("baseball",)
+
+
+def wallis_preset(name) -> WallisParams | None:
+    """The Wallis prefilter of a table C.1 / C.2 column: the defaults of :class:`WallisParams` for the columns of
+    :data:`WALLIS_PRESETS`, else None (a parameter object instead of a name: None)."""
+    return WallisParams() if isinstance(name, str) and name.strip().lower() in WALLIS_PRESETS else None
+
+
 def lsm_preset(name: str, **changes) -> LSMParams:
     """The LSM options of a table C.1 column or of table C.2 ("tracking-walking", "tracking-baseball")."""
     key = str(name).strip().lower()
@@ -268,6 +279,8 @@ __all__ = [
     "DenseParams",
     "DENSE_LSM",
     "sigma0_factor",
+    "wallis_preset",
+    "WALLIS_PRESETS",
     "THESIS_WHITE_LEVEL",
     "THESIS_NOISE_GREY",
     "dense_preset",

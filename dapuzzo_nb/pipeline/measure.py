@@ -19,9 +19,10 @@ import numpy as np
 from dapuzzo_nb.acquisition.session import Roi, Seeds, Session, load_roi, load_seeds
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import ChunkLog, read_chunk_log
+from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching import lsm_core as K
 from dapuzzo_nb.matching.dense import DenseResult, match_dense
-from dapuzzo_nb.matching.presets import DenseParams, dense_preset
+from dapuzzo_nb.matching.presets import DenseParams, dense_preset, wallis_preset
 from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 
 
@@ -31,7 +32,7 @@ class SessionMeasurement:
     calibration), the cameras (template first), the frame, the template image (grey), the number of grid nodes
     taken from the partial results of an interrupted run (``resume``); messages: what the user should know (the
     matching's and the intersection's: a step that discarded more than a small share, naming its rule; a camera
-    that contributes to no point)."""
+    that contributes to no point); wallis: the Wallis prefilter applied to the images (None: none)."""
 
     dense: DenseResult
     cloud: PointCloud | None
@@ -41,6 +42,7 @@ class SessionMeasurement:
     template_image: np.ndarray
     resumed_nodes: int = 0
     messages: tuple[str, ...] = ()
+    wallis: WallisParams | None = None
 
 
 def default_template(session: Session) -> str:
@@ -98,7 +100,7 @@ class PartialMatches:
         self.log.close()
 
 
-def partial_header(session, frame: int, template: str, others, params) -> dict:
+def partial_header(session, frame: int, template: str, others, params, wallis=None) -> dict:
     """The header of a partial-results log: what must be the same for a run to continue another's matches."""
     return {
         "session": str(Path(session.path).resolve()),
@@ -106,6 +108,7 @@ def partial_header(session, frame: int, template: str, others, params) -> dict:
         "template": template,
         "search": list(others),
         "params": repr(params),
+        "wallis": None if wallis is None else wallis.to_dict(),
     }
 
 
@@ -113,8 +116,8 @@ def read_partial_matches(path, header: dict, k: int):
     """(nodes (m,), out (m, k, N_OUT), depth (m,)) of a partial-results log written by :class:`PartialMatches`
     for the run described by ``header``; InputError naming the field when the log belongs to another run."""
     old, rows = read_chunk_log(path)
-    for key in ("session", "frame", "template", "search", "params", "n_columns"):
-        want = header.get(key, 2 + k * K.N_OUT) if key == "n_columns" else header[key]
+    for key in ("session", "frame", "template", "search", "params", "wallis", "n_columns"):
+        want = header.get(key, 2 + k * K.N_OUT) if key == "n_columns" else header.get(key)
         if old.get(key) != want:
             raise InputError(
                 f"{path}: the partial results of another run ({key} {old.get(key)!r}, this run {want!r}); delete the "
@@ -195,6 +198,7 @@ def measure_session(
     partial_flush_s: float = 5.0,
     resume: bool = False,
     progress=None,
+    wallis: WallisParams | str | None = "preset",
 ) -> SessionMeasurement:
     """Dense surface measurement of one frame of a session folder (docs/formats.md).
 
@@ -207,6 +211,8 @@ def measure_session(
     ``partial_flush_s`` seconds (:class:`PartialMatches`); with ``resume`` an existing log of the same run (an
     interrupted one) is read back, its nodes are given to the growing as already matched and the log continues.
     progress(stage, fraction): "images", "seeds", "growing", "filters", "intersection" (fraction 0..1).
+    wallis: the Wallis prefilter of the images (:class:`~dapuzzo_nb.imaging.wallis.WallisParams`), None for none,
+    "preset": the preset's (:func:`~dapuzzo_nb.matching.presets.wallis_preset`: on for "baseball", as the thesis).
     Without calibration the matching runs unconstrained and ``cloud`` is None. depth_range_mm (near, far) [units
     of the calibration] or disparity_range_px (min, max): where the seeds are searched (default: the whole image
     overlap, :func:`~dapuzzo_nb.matching.match_dense`). blunders: the blunder rule of the forward intersection
@@ -217,6 +223,14 @@ def measure_session(
     report = progress if progress is not None else (lambda stage, fraction: None)
     if not isinstance(session, Session):
         session = Session.open(session)
+    if isinstance(wallis, str):
+        if wallis != "preset":
+            raise InputError(f"wallis = {wallis!r}: give WallisParams, None or 'preset'")
+        wallis = wallis_preset(params)
+    if wallis is not None:
+        if not isinstance(wallis, WallisParams):
+            raise InputError(f"wallis: expected WallisParams, got {type(wallis).__name__}")
+        wallis = wallis.validated()
     if isinstance(params, str):
         params = dense_preset(params)
     if step is not None:
@@ -234,13 +248,16 @@ def measure_session(
     others = [n for n in names if n != template]
     tmpl = session.image(template, frame)
     search = [session.image(n, frame) for n in others]
+    if wallis is not None:
+        tmpl = wallis.apply(tmpl, f"{template} frame {frame}")
+        search = [wallis.apply(img, f"{n} frame {frame}") for n, img in zip(others, search)]
     cams = (session.camera(template), *[session.camera(n) for n in others]) if session.calibrated else None
     polygon = _resolve_roi(session, roi, template)
     seed_tp, given, mode = _resolve_seeds(session, seeds, template, others)
     report("images", 1.0)
     writer = prematched = None
     if partial_path is not None:
-        header = partial_header(session, frame, template, others, params)
+        header = partial_header(session, frame, template, others, params, wallis)
         if resume and Path(partial_path).exists():
             prematched = read_partial_matches(partial_path, header, len(others))
         writer = PartialMatches(
@@ -303,6 +320,7 @@ def measure_session(
         tmpl,
         resumed_nodes=0 if prematched is None else len(prematched[0]),
         messages=tuple(messages),
+        wallis=wallis,
     )
 
 

@@ -25,8 +25,9 @@ from dapuzzo_nb.acquisition.session import Session
 from dapuzzo_nb.camera.intersection import forward_intersection
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import OutputLock, atomic_write, read_chunk_log, same_file, truncate_chunk_log
+from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, prepare_image
-from dapuzzo_nb.matching.presets import dense_preset
+from dapuzzo_nb.matching.presets import dense_preset, wallis_preset
 from dapuzzo_nb.pipeline.measure import default_template, measure_session
 from dapuzzo_nb.surface import PointCloud, read_point_cloud
 from dapuzzo_nb.tracking.density import refill_candidates
@@ -160,6 +161,7 @@ def track_session(
     frame_rate_hz: float | None = None,
     resume: bool = False,
     callback=None,
+    wallis: WallisParams | str | None = "preset",
 ) -> TrackSummary:
     """Track the surface through the session's frames and write the trajectory table ``out`` (.parquet / .csv).
 
@@ -169,13 +171,23 @@ def track_session(
     first frame's measured cloud (a :class:`PointCloud` or a ``dapuzzo measure`` PLY/CSV with image coordinates),
     None: measured here with ``measure_preset``. A session with one camera (or without calibration) is tracked in
     2-D (image space of the template camera, thesis 7.8). callback(fraction): progress. resume: continue an
-    interrupted run of the same output.
+    interrupted run of the same output. wallis: the Wallis prefilter of every image, tracked and measured
+    (:class:`~dapuzzo_nb.imaging.wallis.WallisParams`), None for none, "preset": the preset's (on for "baseball",
+    the thesis's baseball sequence, 7.7.3).
     """
     t_start = time.perf_counter()
     timings = {"measure": 0.0, "track": 0.0, "write": 0.0}
     messages: list[str] = []
     if not isinstance(session, Session):
         session = Session.open(session)
+    if isinstance(wallis, str):
+        if wallis != "preset":
+            raise InputError(f"wallis = {wallis!r}: give WallisParams, None or 'preset'")
+        wallis = wallis_preset(params)
+    if wallis is not None:
+        if not isinstance(wallis, WallisParams):
+            raise InputError(f"wallis: expected WallisParams, got {type(wallis).__name__}")
+        wallis = wallis.validated()
     if isinstance(params, str):
         params = track_preset(params)
     changes = {k: v for k, v in (("measure_every", measure_every), ("mode", mode), ("pixel_shift", step)) if v}
@@ -206,17 +218,18 @@ def track_session(
     t_idx = names.index(template)
     interp = params.lsm.interpolation
 
-    def load(frame):
+    def raw_image(name, frame):
         try:
-            return [prepare_image(session.image(n, frame), interp, f"{n} frame {frame}") for n in names]
+            img = session.image(name, frame)
         except FileNotFoundError as e:
             raise InputError(f"{session.path}: frame {frame} is missing in a camera ({e})") from None
+        return img if wallis is None else wallis.apply(img, f"{name} frame {frame}")
+
+    def load(frame):
+        return [prepare_image(raw_image(n, frame), interp, f"{n} frame {frame}") for n in names]
 
     # σ̂0 thresholds in the grey levels of this sequence (bit depth, noise), from its first images
-    try:
-        raw0 = [session.image(n, sel[0]) for n in names]
-    except FileNotFoundError as e:
-        raise InputError(f"{session.path}: frame {sel[0]} is missing in a camera ({e})") from None
+    raw0 = [raw_image(n, sel[0]) for n in names]
     params, grey_factor = params.for_images(raw0[t_idx], [im for c, im in enumerate(raw0) if c != t_idx])
     if grey_factor != 1.0:
         messages.append(f"grey levels: the LSM's max sigma 0 x {grey_factor:.3g} (white level and noise of the images)")
@@ -230,7 +243,11 @@ def track_session(
         t0 = time.perf_counter()
         try:
             m = measure_session(
-                session, frame=frame, template=template, params=refill_params if refill else dense_params
+                session,
+                frame=frame,
+                template=template,
+                params=refill_params if refill else dense_params,
+                wallis=wallis,
             )
         except InputError as e:
             if not refill:
@@ -251,6 +268,7 @@ def track_session(
         "three_d": three_d,
         "frames": [int(sel[0]), int(sel[-1])],
         "params": repr(params),
+        "wallis": None if wallis is None else wallis.to_dict(),
     }
     lock = OutputLock(out)
     lock.__enter__()
@@ -263,7 +281,7 @@ def track_session(
             z = np.load(state_path)
             n_chunks = int(z["chunks"])
             truncate_chunk_log(log_path, n_chunks)
-            st = _restore(z, session, names, params, interp)
+            st = _restore(z, raw_image, names, params, interp)
             next_id = int(z["next_id"])
             refilled = int(z["refilled"])
             messages.append(f"resumed after frame {st.frame}")
@@ -349,6 +367,7 @@ def track_session(
             "session": str(session.path),
             "template": template,
             "parameters": repr(params),
+            "wallis": None if wallis is None else wallis.to_dict(),
             "software": _version(),
         }
         summary = finalize(log_path, out, frame_rate_hz=frame_rate_hz, metadata=metadata)
@@ -414,7 +433,7 @@ def _intersect(cams, st: TrackState):
     return inter.xyz, inter.cov
 
 
-def _restore(z, session, names, params, interp) -> TrackState:
+def _restore(z, raw_image, names, params, interp) -> TrackState:
     """The tracker's state from a saved state file: arrays as saved, the reference patches extracted again from
     the images of their reference frames."""
     arrays = {f: z[f] for f in TrackState.ARRAYS}
@@ -427,7 +446,7 @@ def _restore(z, session, names, params, interp) -> TrackState:
     for c, name in enumerate(names):
         for f in np.unique(arrays["ref_frame"][:, c]):
             sel = np.nonzero(arrays["ref_frame"][:, c] == f)[0]
-            img = prepare_image(session.image(name, int(f)), interp, f"{name} frame {f}")
+            img = prepare_image(raw_image(name, int(f)), interp, f"{name} frame {f}")
             p, _ = extract_patches(img, arrays["ref_uv"][sel, c], half, INTERPOLATIONS[interp])
             pool.patches[c][arrays["slot"][sel]] = p
     return TrackState(frame=frame, pool=pool, **arrays)
