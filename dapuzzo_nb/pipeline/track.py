@@ -167,9 +167,9 @@ def track_session(
     frames: "A:B" (inclusive) or None (all). params: :class:`TrackParams` or a table C.2 preset name;
     measure_every, mode, step (the pixel shift of the surface measurements) override its fields. cloud: the
     first frame's measured cloud (a :class:`PointCloud` or a ``dapuzzo measure`` PLY/CSV with image coordinates),
-    None: measured here with ``measure_preset``. A session with one camera (or without calibration) is tracked in 2-D (image space of the
-    template camera, thesis 7.8). callback(fraction): progress. resume: continue an interrupted run of the same
-    output.
+    None: measured here with ``measure_preset``. A session with one camera (or without calibration) is tracked in
+    2-D (image space of the template camera, thesis 7.8). callback(fraction): progress. resume: continue an
+    interrupted run of the same output.
     """
     t_start = time.perf_counter()
     timings = {"measure": 0.0, "track": 0.0, "write": 0.0}
