@@ -146,3 +146,21 @@ def test_measure_progress_moves_with_the_stages(session_dir, tmp_path, capsys, m
     assert 0 < done[stages.index("seeds")] < 15  # not at 0 % while the seeds are matched
     growing = {d for s, d in zip(stages, done) if s == "growing"}
     assert len(growing) >= 3  # it moves while the growing runs
+
+
+def test_cli_writes_exactly_the_library_result(session_dir, tmp_path):
+    """The CLI (lazy parser, partial-results log, writing) changes nothing: its PLY and VTP are byte for byte the
+    files ``write_point_cloud`` makes of ``measure_session``'s cloud with the same options."""
+    from dapuzzo_nb.pipeline import measure_session
+    from dapuzzo_nb.surface import write_point_cloud
+
+    out = tmp_path / "cli.ply"
+    assert main(["measure", str(session_dir), "--step", "3", "--out", str(out), "--quiet"]) == 0
+    m = measure_session(session_dir, step=3)
+    write_point_cloud(tmp_path / "lib.ply", m.cloud)
+    write_point_cloud(tmp_path / "lib.vtp", m.cloud)
+    assert len(m.cloud) > 3000
+    assert out.read_bytes() == (tmp_path / "lib.ply").read_bytes()
+    assert out.with_suffix(".vtp").read_bytes() == (tmp_path / "lib.vtp").read_bytes()
+    back = read_point_cloud(out.with_suffix(".vtp"))
+    np.testing.assert_array_equal(back.xyz, m.cloud.xyz)

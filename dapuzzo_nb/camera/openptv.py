@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from dapuzzo_nb.errors import InputError
 
@@ -173,6 +172,8 @@ def _residual_px(src, q_src, dst, q_dst, tx, ty, pixel_mm):
 
 def _fit(src, q_src, dst, q0, size, pixel_mm):
     """Least-squares fit of the interior + additional parameters of ``dst`` to reproduce ``src``."""
+    from scipy.optimize import least_squares  # here, not at import: scipy.optimize costs every process ~0.5 s
+
     tx, ty = _fit_tangents(size, pixel_mm, q_src[0], q_src[1], q_src[2])
     res = least_squares(
         lambda q: _residual_px(src, q_src, dst, q, tx, ty, pixel_mm),

@@ -23,7 +23,13 @@ import traceback
 SUBCOMMANDS = ("import_", "synth", "calibrate", "lsm", "measure", "compare", "track", "filter", "keypoints", "info")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_name(module: str) -> str:
+    return module.rstrip("_")  # import_ -> import
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or with ``only`` (a subcommand name) of that one alone: a run imports the
+    modules of its own step, not those of every step (seconds of imports per process)."""
     parser = argparse.ArgumentParser(
         prog="dapuzzo",
         description="Surface measurement and tracking of human body parts from multi-station images (D'Apuzzo 2003).",
@@ -33,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dapuzzo_nb {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
+        if only is not None and _command_name(name) != only:
+            continue
         try:
             mod = importlib.import_module(f"dapuzzo_nb.cli.{name}")
         except ModuleNotFoundError as exc:
@@ -52,8 +60,15 @@ def _file_problem(exc: OSError) -> str:
     return what
 
 
+def _requested(argv) -> str | None:
+    """The subcommand a command line names (its first word that is not an option), when it is a known one."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in {_command_name(n) for n in SUBCOMMANDS} else None
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=_requested(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -378,7 +378,7 @@ def read_csv(path) -> PointCloud:
 def write_vtp(path, cloud: PointCloud) -> Path:
     """VTK XML PolyData with one vertex per point and every per-point array (see the module docstring)."""
     import pyvista as pv
-    import vtk
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter  # not ``import vtk``: that loads every VTK module (~1 s)
 
     path = Path(path)
     fields, meta = cloud_columns(cloud)
@@ -396,7 +396,7 @@ def write_vtp(path, cloud: PointCloud) -> Path:
         poly.point_data[name] = np.ascontiguousarray(data, dtype=ntype)
     poly.field_data[_META_TAG] = [json.dumps(meta, ensure_ascii=True)]
     # VTK writes to memory (base64 binary data, ASCII XML) and Python writes the file: any path works
-    w = vtk.vtkXMLPolyDataWriter()
+    w = vtkXMLPolyDataWriter()
     w.SetInputData(poly)
     w.SetDataModeToBinary()
     w.WriteToOutputStringOn()
@@ -411,7 +411,7 @@ def write_vtp(path, cloud: PointCloud) -> Path:
 def read_vtp(path) -> PointCloud:
     """Read a VTK XML PolyData file (ours with every array, or another tool's: points + any point arrays)."""
     import pyvista as pv
-    import vtk
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
     path = Path(path)
     if not path.is_file():
@@ -419,7 +419,7 @@ def read_vtp(path) -> PointCloud:
     raw = path.read_bytes()
     if b"<VTKFile" not in raw[:512] or b'type="PolyData"' not in raw[:512]:
         raise InputError(f"{path}: not a VTK XML PolyData file")
-    r = vtk.vtkXMLPolyDataReader()
+    r = vtkXMLPolyDataReader()
     r.ReadFromInputStringOn()
     r.SetInputString(raw)
     r.Update()

@@ -1,0 +1,46 @@
+"""The `dapuzzo` entry point: a run builds the parser of its own subcommand only, with the same options."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from dapuzzo_nb.cli import main as M
+
+
+def _sub(parser, name):
+    action = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return action.choices[name]
+
+
+def test_requested_subcommand():
+    assert M._requested(["measure", "S", "--step", "1"]) == "measure"
+    assert M._requested(["--quiet", "import", "x"]) == "import"  # the module import_ is the command import
+    assert M._requested(["--version"]) is None and M._requested([]) is None
+    assert M._requested(["measur", "S"]) is None  # a typo gets the whole parser and its usual error
+
+
+@pytest.mark.parametrize("name", ["measure", "compare", "calibrate", "track", "import", "synth"])
+def test_one_subcommand_parser_is_the_same(name):
+    full, one = M.build_parser(), M.build_parser(only=name)
+    assert _sub(one, name).format_help() == _sub(full, name).format_help()
+    assert list(_sub(one, name)._option_string_actions) == list(_sub(full, name)._option_string_actions)
+
+
+def test_help_lists_every_subcommand_and_a_typo_is_refused():
+    r = subprocess.run([sys.executable, "-m", "dapuzzo_nb.cli.main", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and all(c in r.stdout for c in ("measure", "compare", "calibrate", "track", "info"))
+    r = subprocess.run([sys.executable, "-m", "dapuzzo_nb.cli.main", "measur", "x"], capture_output=True, text=True)
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_measure_process_does_not_import_other_steps():
+    code = (
+        "import sys; from dapuzzo_nb.cli.main import build_parser; build_parser(only='measure'); "
+        "heavy = ('dapuzzo_nb.synth', 'dapuzzo_nb.tracking', 'scipy.optimize', 'vtk'); "
+        "print(sorted(m for m in heavy if m in sys.modules))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]"
