@@ -24,8 +24,10 @@ test: $(STAMP)
 	$(PY) -m ruff check dapuzzo_nb tests bench
 	$(PY) -m pytest -n 2 --dist loadfile tests notebooks --nbmake
 
+# the kernels beside OpenCV, and the whole `dapuzzo` processes beside the in-process calls (bench/README.md)
 bench: $(STAMP)
 	$(PY) bench/lsm.py --json bench/out/lsm.json
+	$(PY) bench/process.py --json bench/out/process.json
 
 clean: clean-cache
 	rm -rf demo_output bench/out .pytest_cache
