@@ -47,6 +47,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 OUT = Path(__file__).resolve().parent / "out"
@@ -126,7 +127,7 @@ def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True,
     point-frames) or None; outputs: the files a run writes (removed before each run)."""
     logs = work / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    name = Path(str(argv[1])).name if len(argv) > 1 else "run"
+    name = "_".join(Path(str(a)).name for a in argv[1:3] if not str(a).startswith("-"))  # command_input
     _remove(outputs)
     first = run_child(argv, log=logs / f"{name}_first.log")  # fills the numba cache (or loads it)
     first_call = time_call(in_process)  # compiles / loads in this process
@@ -352,6 +353,7 @@ def table(rows: list[dict]):
     flat = []
     for r in rows:
         d = {k: r.get(k) for k in ROW_COLUMNS}
+        d["error"] = "yes (see JSON)" if r.get("error") else ""
         d["per_s_whole"] = r.get("points_per_s_whole", r.get("point_frames_per_s_whole"))
         d["per_s_in_process"] = r.get("points_per_s_in_process", r.get("point_frames_per_s_in_process"))
         d.update(r.get("targets", {}))
@@ -374,6 +376,7 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true", help="also cProfile one dapuzzo measure process")
     args = ap.parse_args(argv)
     commands = [c.strip() for c in args.commands.split(",") if c.strip()]
+    warnings.filterwarnings("ignore", message="seeds: |filters: |intersection: ")  # the in-process runs' notes
     root = OUT / "sequences"
     work = OUT / "process_work"
     work.mkdir(parents=True, exist_ok=True)
@@ -392,8 +395,13 @@ def main(argv=None) -> int:
             rows.append(m)
             if "compare" in commands:
                 print(f"compare: {label}", flush=True)
-                c = bench_compare(Path(m["cloud"]), ses / "reference" / "cmm_profiles.csv", work, **kw)
-                c.update(command="compare", session=label, targets=judge(c, dense=False))
+                try:
+                    c = bench_compare(Path(m["cloud"]), ses / "reference" / "cmm_profiles.csv", work, **kw)
+                    c.update(targets=judge(c, dense=False))
+                except RuntimeError as exc:  # the command refused this input: a finding, reported as such
+                    c = {"error": " ".join(str(exc).split())[-600:]}
+                    print(f"compare failed: {c['error']}", flush=True)
+                c.update(command="compare", session=label)
                 rows.append(c)
     if "calibrate" in commands:
         print("calibrate: reference field", flush=True)
