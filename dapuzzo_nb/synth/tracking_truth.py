@@ -72,6 +72,67 @@ def tracking_errors(table: pd.DataFrame, session_dir, template: str) -> pd.DataF
     return tab
 
 
+def body_tracking_errors(table: pd.DataFrame, session_dir, template: str) -> pd.DataFrame:
+    """:func:`tracking_errors` for a full-body session of :func:`~dapuzzo_nb.synth.body_session.write_body_session`:
+    a trajectory starts on the point its template pixel sees at its first tracked frame (the per-pixel truth,
+    bilinear between pixel centres). On the body that point is rigidly attached to one part's bone (the dominant
+    part) and its true position at a later frame is where the bone takes it; on the static background (wall,
+    floor) it stays where it is. Points in a joint's blend zone (not rigidly attached to one bone), on pixels
+    that mix body and background, or off everything get NaN truth. Columns as :func:`tracking_errors` plus
+    ``on_body`` (the trajectory started on the body) and ``judged`` (its truth is defined)."""
+    from .body import HumanBody
+    from .body_motion import motion_pose
+    from .body_session import read_body_truth
+
+    session_dir = Path(session_dir)
+    settings = json.loads((session_dir / "truth" / "settings.json").read_text())
+    spec = json.loads((session_dir / "truth" / "body.json").read_text())
+    body = HumanBody(**{k: spec[k] for k in ("height_mm", "girth", "margin_mm", "min_step_mm")})
+    motion = settings["motion"]
+    uc, vc = T.uv_columns(template)
+    if uc not in table:
+        raise InputError(f"trajectory table: no {uc}, {vc} columns for the template camera {template!r}")
+    tab = T.tracked_rows(table)[["point_id", "frame", *T.XYZ]].copy()
+    first = T.tracked_rows(table).sort_values(["point_id", "frame"]).groupby("point_id", sort=False).head(1)
+    n = len(first)
+    start_xyz = np.full((n, 3), np.nan)
+    material = np.full((n, 3), np.nan)
+    part = np.zeros(n, np.int64)
+    on_body = np.zeros(n, bool)
+    judged = np.zeros(n, bool)
+    for f, rows in first.groupby("frame"):
+        truth = read_body_truth(session_dir, template, int(f))
+        u, v = rows[uc].to_numpy(), rows[vc].to_numpy()
+        sel = first.index.get_indexer(rows.index)
+        body_px = _bilinear(np.where(truth["body"] & ~truth["blend"], 1.0, 0.0)[..., None], u, v)[:, 0]
+        back_px = _bilinear(np.where(~truth["body"] & ~truth["blend"], 1.0, 0.0)[..., None], u, v)[:, 0]
+        xyz = _bilinear(truth["xyz_mm"], u, v)
+        finite = np.isfinite(xyz).all(axis=1)
+        b = finite & (body_px == 1.0)
+        g = finite & (back_px == 1.0)
+        start_xyz[sel] = xyz
+        on_body[sel[b]] = True
+        judged[sel[g]] = True
+        if b.any():
+            m, p, w = motion_pose(body, motion, int(f)).material_points(xyz[b])
+            material[sel[b]], part[sel[b]], judged[sel[b]] = m, p, w == 1.0
+    k = pd.Series(np.arange(n), index=first["point_id"].to_numpy()).loc[tab["point_id"].to_numpy()].to_numpy()
+    true_xyz = np.full((len(tab), 3), np.nan)
+    for f, idx in tab.groupby("frame").indices.items():
+        kk = k[idx]
+        static = judged[kk] & ~on_body[kk]
+        true_xyz[idx[static]] = start_xyz[kk[static]]
+        moving = judged[kk] & on_body[kk]
+        if moving.any():
+            true_xyz[idx[moving]] = motion_pose(body, motion, int(f)).to_world(material[kk[moving]], part[kk[moving]])
+    tab[["X_true", "Y_true", "Z_true"]] = true_xyz
+    tab["error_mm"] = np.linalg.norm(tab[list(T.XYZ)].to_numpy() - true_xyz, axis=1)
+    tab["on_body"] = on_body[k]
+    tab["judged"] = judged[k]
+    tab["age"] = tab["frame"] - tab.groupby("point_id")["frame"].transform("min")
+    return tab
+
+
 def error_summary(errors: pd.DataFrame, blunder_mm: float = 1.0) -> dict:
     """Median, 95th percentile and blunder share (> ``blunder_mm``) of the errors, and the drift ratio: the median
     error at the last frame over the median error at the second frame."""
@@ -91,4 +152,4 @@ def error_summary(errors: pd.DataFrame, blunder_mm: float = 1.0) -> dict:
     }
 
 
-__all__ = ["start_materials", "tracking_errors", "error_summary"]
+__all__ = ["start_materials", "tracking_errors", "body_tracking_errors", "error_summary"]
