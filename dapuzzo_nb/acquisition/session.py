@@ -282,10 +282,11 @@ class Session:
 
     Attributes: ``path``; ``cameras`` (list of :class:`Camera` in calibration order, empty when not
     calibrated); ``calibrated``; ``camera_names``; ``frames`` (sorted ints common to all cameras);
-    ``reference_dir`` / ``truth_dir`` (Path or None).
+    ``reference_dir`` / ``truth_dir`` (Path or None); ``incomplete_frames``: frame → the cameras that lack it
+    (empty unless opened with ``incomplete="keep"``).
     """
 
-    def __init__(self, path, cameras, camera_names, frames, files, *, ignored_folders=()):
+    def __init__(self, path, cameras, camera_names, frames, files, *, ignored_folders=(), incomplete_frames=None):
         self.path = Path(path)
         self.cameras: list[Camera] = list(cameras)
         self.calibrated = bool(self.cameras)
@@ -293,10 +294,11 @@ class Session:
         self.frames: list[int] = list(frames)
         self._files: dict[tuple[str, int], Path] = dict(files)
         self.ignored_folders = tuple(ignored_folders)
+        self.incomplete_frames: dict[int, tuple[str, ...]] = dict(incomplete_frames or {})
 
     # --- opening -------------------------------------------------------------------------------
     @classmethod
-    def open(cls, path, *, check_sizes: str = "first") -> Session:
+    def open(cls, path, *, check_sizes: str = "first", incomplete: str = "error") -> Session:
         """Open and validate a session folder.
 
         check_sizes: "first" (default) compares the first frame of every camera with the calibration
@@ -304,9 +306,14 @@ class Session:
         Raises InputError naming the folder/file for a missing folder, a camera folder missing,
         misnamed or duplicated frame files, frames missing in some cameras, image sizes different
         from the calibration, unreadable images.
+        incomplete: "error" (default) refuses frames missing in some cameras; "keep" opens the session with the
+        frames common to all cameras and lists the others in ``incomplete_frames`` (a sequence measurement
+        reports them per frame).
         """
         if check_sizes not in ("first", "all", "none"):
             raise InputError(f"check_sizes must be 'first', 'all' or 'none', got {check_sizes!r}")
+        if incomplete not in ("error", "keep"):
+            raise InputError(f"incomplete must be 'error' or 'keep', got {incomplete!r}")
         root = Path(path)
         if not root.is_dir():
             raise InputError(f"session folder not found: {root}")
@@ -346,16 +353,22 @@ class Session:
                 raise InputError(f"image folder {images / n}: no images (.png, .tif, .jpg)")
             per_cam[n] = frames
         all_frames = set().union(*per_cam.values())
+        lacking: dict[int, tuple[str, ...]] = {}
         for n in names:
             missing = sorted(all_frames - per_cam[n])
-            if missing:
+            if missing and incomplete == "keep":
+                for k in missing:
+                    lacking[k] = (*lacking.get(k, ()), n)
+            elif missing:
                 shown = ", ".join(f"{k:06d}" for k in missing[:5]) + (" ..." if len(missing) > 5 else "")
                 raise InputError(
                     f"image folder {images / n}: frames missing that other cameras have: {shown} ({len(missing)} "
                     "in all)"
                 )
-        frames = sorted(all_frames)
-        s = cls(root, cameras, names, frames, files, ignored_folders=ignored)
+        frames = sorted(all_frames - set(lacking))
+        if not frames:
+            raise InputError(f"session {root}: no frame is in every camera's image folder")
+        s = cls(root, cameras, names, frames, files, ignored_folders=ignored, incomplete_frames=lacking)
         if check_sizes != "none":
             todo = frames[:1] if check_sizes == "first" else frames
             for n in names:

@@ -28,6 +28,28 @@ def register(sub) -> None:
     p.add_argument("session", help="session folder (docs/formats.md)")
     p.add_argument("--frame", type=int, default=None, help="frame number (default: the first)")
     p.add_argument(
+        "--frames",
+        default=None,
+        metavar="A:B",
+        help="measure a sequence: frames A to B inclusive (either may be empty), one cloud per frame in the folder "
+        "--out (frame_NNNNNN.ply and sequence.json); frames already there are skipped",
+    )
+    p.add_argument("--every", type=int, default=1, metavar="N", help="with --frames: every N-th frame (default 1)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="with --frames: a Dask scheduler (tcp://host:8786) or 'serial' (this process); default a local "
+        "cluster of --workers processes",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --frames: local worker processes (default 2; 0: serial)",
+    )
+    p.add_argument(
         "--template", default=None, help="template camera (default: the central camera, nearest to the others)"
     )
     p.add_argument(
@@ -64,7 +86,9 @@ def register(sub) -> None:
         "(sigma > 1.5 mm, the dummy-head tables) or off",
     )
     p.add_argument(
-        "--out", default=None, help="point cloud .ply, .csv or .vtp (default SESSION/measure/frame_NNNNNN.ply)"
+        "--out",
+        default=None,
+        help="point cloud .ply, .csv or .vtp (default SESSION/measure/frame_NNNNNN.ply); with --frames a folder",
     )
     p.add_argument(
         "--no-vtp", action="store_true", help="do not write the VTK .vtp beside a .ply/.csv cloud (written by default)"
@@ -149,6 +173,11 @@ def run(args) -> int:
     from dapuzzo_nb.surface.mesh import mesh_files
 
     log = log_stream(args.json)
+    if args.frames is not None:
+        return _run_sequence(args, log)
+    for flag, given in (("--every", args.every != 1), ("--scheduler", args.scheduler), ("--workers", args.workers)):
+        if given:
+            raise InputError(f"{flag}: only with --frames A:B (a sequence)")
     session = Session.open(args.session)
     out = Path(args.out) if args.out else None
     if out is not None and out.suffix.lower() not in (".ply", ".csv", ".vtp"):
@@ -228,6 +257,71 @@ def run(args) -> int:
             emit_json(args.json, stats)
     if stats.get("error"):
         raise ResultError(stats["error"])
+    return 0
+
+
+def _run_sequence(args, log) -> int:
+    """``--frames A:B``: one cloud per frame into the folder ``--out`` (dapuzzo_nb.pipeline.sequence)."""
+    from dapuzzo_nb.acquisition.session import Session
+    from dapuzzo_nb.cli.outputs import emit_json
+    from dapuzzo_nb.errors import ResultError
+    from dapuzzo_nb.fileio import same_file
+    from dapuzzo_nb.pipeline.sequence import measure_sequence
+
+    for flag, given in (("--frame", args.frame is not None), ("--mesh", args.mesh)):
+        if given:
+            raise InputError(f"{flag}: not with --frames (a sequence writes one cloud per frame into --out)")
+    if args.out is None:
+        raise InputError("--frames: give the clouds' folder with --out DIR")
+    out = Path(args.out)
+    if out.suffix.lower() in (".ply", ".csv", ".vtp") and not out.is_dir():
+        raise InputError(f"--out {out}: with --frames a folder, not a file name")
+    if args.json not in (None, "-") and (
+        Path(args.json).parent.resolve() == out.resolve() or same_file(args.json, out)
+    ):
+        raise InputError(f"--json {args.json}: not inside the clouds folder {out}")
+    session = Session.open(args.session, incomplete="keep")
+    options = {
+        "roi": "session" if args.roi is None else args.roi,
+        "seeds": "session" if args.seeds is None else args.seeds,
+        "min_images": args.min_images,
+        "blunders": args.blunders,
+    }
+    if args.depth_range is not None:
+        options["depth_range_mm"] = _range(args.depth_range, "--depth-range")
+    if args.disparity_range is not None:
+        options["disparity_range_px"] = _range(args.disparity_range, "--disparity-range")
+    res = measure_sequence(
+        session,
+        out_dir=out,
+        frames=args.frames,
+        every=args.every,
+        params=args.preset,
+        step=args.step,
+        template=args.template,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        resume=not args.restart,
+        show_progress=not args.quiet,
+        **options,
+    )
+    d = res.to_dict()
+    d["session"] = str(session.path)
+    pts = sorted(v["points"] for v in res.written.values())
+    secs = sorted(v["time_s"] for v in res.written.values())
+    text = f"{len(res.written)} frame(s) measured into {out} ({len(res.skipped)} already there)"
+    if pts:
+        text += f", median {pts[len(pts) // 2]} points and {secs[len(secs) // 2]:.2f} s per frame ({res.scheduler})"
+    print(text, file=log)
+    if args.json:
+        emit_json(args.json, d)
+    if res.errors:
+        frames = sorted(res.errors)
+        first = res.errors[frames[0]]
+        line = f"frames {', '.join(str(f) for f in frames)} failed (the other frames are written): {first}"
+        if all(res.error_kinds.get(f) == "result" for f in frames):
+            raise ResultError(line)
+        raise InputError(line)
     return 0
 
 

@@ -26,6 +26,13 @@ def register(sub) -> None:
     p.add_argument("--preset", default="walking", help="table C.2 parameter set: walking, baseball (default walking)")
     p.add_argument("--step", type=int, default=None, metavar="PX", help="pixel shift of the surface measurements")
     p.add_argument("--cloud", default=None, help="measured cloud of the first frame (dapuzzo measure PLY/CSV)")
+    p.add_argument(
+        "--clouds",
+        default=None,
+        metavar="DIR",
+        help="per-frame clouds of this session (dapuzzo measure --frames A:B --out DIR): the density refill reads "
+        "a frame's cloud there when present instead of measuring it",
+    )
     p.add_argument("--measure-every", type=int, default=None, metavar="N", help="surface measurement every N frames")
     p.add_argument("--mode", default=None, choices=MODES, help="temporal LSM against the reference or previous frame")
     p.add_argument("--frame-rate", type=float, default=None, metavar="HZ", help="adds time_s and mm/s columns")
@@ -70,6 +77,7 @@ def run(args) -> int:
             frame_rate_hz=args.frame_rate,
             resume=args.resume,
             callback=callback,
+            clouds=args.clouds,
         )
     finally:
         bar.close()

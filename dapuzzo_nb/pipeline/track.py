@@ -27,6 +27,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import OutputLock, atomic_write, read_chunk_log, same_file, truncate_chunk_log
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, prepare_image
 from dapuzzo_nb.matching.presets import dense_preset
+from dapuzzo_nb.pipeline.clouds import MANIFEST, cloud_path, read_manifest
 from dapuzzo_nb.pipeline.measure import default_template, measure_session
 from dapuzzo_nb.surface import PointCloud, read_point_cloud
 from dapuzzo_nb.tracking.density import refill_candidates
@@ -160,6 +161,7 @@ def track_session(
     frame_rate_hz: float | None = None,
     resume: bool = False,
     callback=None,
+    clouds=None,
 ) -> TrackSummary:
     """Track the surface through the session's frames and write the trajectory table ``out`` (.parquet / .csv).
 
@@ -169,7 +171,10 @@ def track_session(
     first frame's measured cloud (a :class:`PointCloud` or a ``dapuzzo measure`` PLY/CSV with image coordinates),
     None: measured here with ``measure_preset``. A session with one camera (or without calibration) is tracked in
     2-D (image space of the template camera, thesis 7.8). callback(fraction): progress. resume: continue an
-    interrupted run of the same output.
+    interrupted run of the same output. clouds: a folder of per-frame clouds of this session
+    (:func:`dapuzzo_nb.pipeline.sequence.measure_sequence`, ``dapuzzo measure --frames``): the density refill reads
+    a frame's cloud there when present instead of measuring it (the same observations,
+    :func:`cloud_observations`), else measures.
     """
     t_start = time.perf_counter()
     timings = {"measure": 0.0, "track": 0.0, "write": 0.0}
@@ -226,8 +231,17 @@ def track_session(
     dense_params = dense_preset(measure_preset, pixel_shift=params.pixel_shift)
     refill_params = dense_params.replace(restarts=0)
 
+    clouds = _clouds_folder(clouds, session, names, repr(refill_params), messages)
+
     def measure(frame, refill=False):
         t0 = time.perf_counter()
+        if refill and clouds is not None and cloud_path(clouds, frame).exists():
+            try:
+                return cloud_observations(
+                    read_point_cloud(cloud_path(clouds, frame)), names, cams, only_known=not three_d
+                )
+            finally:
+                timings["measure"] += time.perf_counter() - t0
         try:
             m = measure_session(
                 session, frame=frame, template=template, params=refill_params if refill else dense_params
@@ -369,6 +383,26 @@ def track_session(
         timings,
         tuple(messages),
     )
+
+
+def _clouds_folder(clouds, session, names, refill_params: str, messages: list):
+    """The clouds folder for the refill (None when not given), checked against this session (its manifest)."""
+    if clouds is None:
+        return None
+    clouds = Path(clouds)
+    if not clouds.is_dir():
+        raise InputError(f"clouds {clouds}: not a folder")
+    m = read_manifest(clouds)
+    if m is None:
+        raise InputError(f"clouds {clouds}: no {MANIFEST}; give a folder written by `dapuzzo measure --frames`")
+    if m.get("session") != str(session.path.resolve()) or m.get("cameras") != list(session.camera_names):
+        raise InputError(
+            f"{clouds / MANIFEST}: clouds of another session or camera set ({m.get('session')}, cameras "
+            f"{m.get('cameras')}; this run {session.path.resolve()}, cameras {list(session.camera_names)})"
+        )
+    if not set(names) <= set(m.get("cameras", ())) or m.get("params") != refill_params:
+        messages.append(f"clouds {clouds}: measured with other options than the refill's (its params differ)")
+    return clouds
 
 
 def _refill(st: TrackState, obs, xyz, cov, next_id: int, images, cams, params: TrackParams, t_idx: int, size):
