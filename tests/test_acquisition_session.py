@@ -116,6 +116,11 @@ def test_frames_missing_in_some_camera(tmp_path):
     (tmp_path / "images" / "left" / "000002.png").unlink()
     with pytest.raises(InputError, match=r"images/left: frames missing.*000002"):
         Session.open(tmp_path)
+    # a sequence measurement opens it anyway: the complete frames, the others listed with the cameras lacking them
+    s = Session.open(tmp_path, incomplete="keep")
+    assert 2 not in s.frames and s.incomplete_frames == {2: ("left",)} and len(s.frames) >= 2
+    with pytest.raises(InputError, match="no frame 2 for camera 'left'"):
+        s.image("left", 2)
 
 
 def test_image_size_differs_from_calibration(tmp_path):
