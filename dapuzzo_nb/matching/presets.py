@@ -265,6 +265,20 @@ def wallis_preset(name) -> WallisParams | None:
     return WallisParams() if isinstance(name, str) and name.strip().lower() in WALLIS_PRESETS else None
 
 
+def resolve_wallis(wallis, preset) -> WallisParams | None:
+    """The Wallis prefilter of a run: ``"preset"`` → :func:`wallis_preset` of ``preset`` (a table column name or
+    a parameter object), None → none, a :class:`WallisParams` → checked."""
+    if isinstance(wallis, str):
+        if wallis != "preset":
+            raise InputError(f"wallis = {wallis!r}: give WallisParams, None or 'preset'")
+        return wallis_preset(preset)
+    if wallis is None:
+        return None
+    if not isinstance(wallis, WallisParams):
+        raise InputError(f"wallis: expected WallisParams, got {type(wallis).__name__}")
+    return wallis.validated()
+
+
 def lsm_preset(name: str, **changes) -> LSMParams:
     """The LSM options of a table C.1 column or of table C.2 ("tracking-walking", "tracking-baseball")."""
     key = str(name).strip().lower()
@@ -280,6 +294,7 @@ __all__ = [
     "DENSE_LSM",
     "sigma0_factor",
     "wallis_preset",
+    "resolve_wallis",
     "WALLIS_PRESETS",
     "THESIS_WHITE_LEVEL",
     "THESIS_NOISE_GREY",

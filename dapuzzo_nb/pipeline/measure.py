@@ -22,7 +22,7 @@ from dapuzzo_nb.fileio import ChunkLog, read_chunk_log
 from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching import lsm_core as K
 from dapuzzo_nb.matching.dense import DenseResult, match_dense
-from dapuzzo_nb.matching.presets import DenseParams, dense_preset, wallis_preset
+from dapuzzo_nb.matching.presets import DenseParams, dense_preset, resolve_wallis
 from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 
 
@@ -223,14 +223,7 @@ def measure_session(
     report = progress if progress is not None else (lambda stage, fraction: None)
     if not isinstance(session, Session):
         session = Session.open(session)
-    if isinstance(wallis, str):
-        if wallis != "preset":
-            raise InputError(f"wallis = {wallis!r}: give WallisParams, None or 'preset'")
-        wallis = wallis_preset(params)
-    if wallis is not None:
-        if not isinstance(wallis, WallisParams):
-            raise InputError(f"wallis: expected WallisParams, got {type(wallis).__name__}")
-        wallis = wallis.validated()
+    wallis = resolve_wallis(wallis, params)
     if isinstance(params, str):
         params = dense_preset(params)
     if step is not None:

@@ -31,7 +31,7 @@ from pathlib import Path
 from dapuzzo_nb.acquisition.session import CALIBRATION_FILE, Session
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import OutputLock
-from dapuzzo_nb.matching.presets import DenseParams, dense_preset, wallis_preset
+from dapuzzo_nb.matching.presets import DenseParams, dense_preset, resolve_wallis
 from dapuzzo_nb.pipeline.clouds import MANIFEST, check_manifest, cloud_frames, cloud_path
 from dapuzzo_nb.pipeline.measure import _resolve_template, measure_session
 from dapuzzo_nb.pipeline.track import parse_frames
@@ -213,8 +213,7 @@ def measure_sequence(
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise TypeError(f"measure_sequence: unknown options {unknown}")
-    if options.get("wallis", "preset") == "preset":  # the preset's Wallis prefilter, resolved by its name
-        options["wallis"] = wallis_preset(params)
+    options["wallis"] = resolve_wallis(options.get("wallis", "preset"), params)  # a preset's by its name
     if not isinstance(session, Session):
         session = Session.open(session, incomplete="keep")
     if not session.calibrated:

@@ -27,7 +27,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import OutputLock, atomic_write, read_chunk_log, same_file, truncate_chunk_log
 from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, prepare_image
-from dapuzzo_nb.matching.presets import dense_preset, wallis_preset
+from dapuzzo_nb.matching.presets import dense_preset, resolve_wallis
 from dapuzzo_nb.pipeline.clouds import MANIFEST, cloud_path, read_manifest
 from dapuzzo_nb.pipeline.measure import default_template, measure_session
 from dapuzzo_nb.surface import PointCloud, read_point_cloud
@@ -185,14 +185,7 @@ def track_session(
     messages: list[str] = []
     if not isinstance(session, Session):
         session = Session.open(session)
-    if isinstance(wallis, str):
-        if wallis != "preset":
-            raise InputError(f"wallis = {wallis!r}: give WallisParams, None or 'preset'")
-        wallis = wallis_preset(params)
-    if wallis is not None:
-        if not isinstance(wallis, WallisParams):
-            raise InputError(f"wallis: expected WallisParams, got {type(wallis).__name__}")
-        wallis = wallis.validated()
+    wallis = resolve_wallis(wallis, params)
     if isinstance(params, str):
         params = track_preset(params)
     changes = {k: v for k, v in (("measure_every", measure_every), ("mode", mode), ("pixel_shift", step)) if v}
