@@ -6,6 +6,7 @@ import pytest
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import LSMParams, epipolar_lines, lsm_preset, match_points
 from dapuzzo_nb.matching import lsm_core as K
+from dapuzzo_nb.matching import lsm_forward as LF
 from dapuzzo_nb.matching import lsm_kernels as LK
 from dapuzzo_nb.matching.testing import speckle_pattern, warp_from_search
 from dapuzzo_nb.status import Status
@@ -186,12 +187,12 @@ def test_forward_kernel_with_epipolar_line_and_workspace_check(pattern):
     out = np.empty(K.N_OUT)
     ws = np.empty(K.workspace_size(6, 6))
     assert LK.forward_template(T, 60.0, 60.0, cfg, ws) == 0
-    st = LK.forward_match_affine(S, init, cfg, epi, out, ws)
+    st = LF.forward_match_affine(S, init, cfg, epi, out, ws)
     assert st == 0 and abs(out[K.OUT_U] - truth[0]) < 0.02 and abs(out[K.OUT_V] - truth[1]) < 0.02
     assert abs(out[K.OUT_EPI_DIST]) < 0.01
     # too small a workspace is refused, never overrun
     assert LK.forward_template(T, 60.0, 60.0, cfg, np.empty(10)) == Status.INVALID_INPUT
-    st = LK.forward_match_affine(S, init, cfg, epi, out, np.empty(10))
+    st = LF.forward_match_affine(S, init, cfg, epi, out, np.empty(10))
     assert st == Status.INVALID_INPUT and out[K.OUT_STATUS] == Status.INVALID_INPUT
     # a workspace that was never prepared by the template side is refused
     st = LK.ic_match_affine(S, init, cfg, epi, out, np.zeros(K.workspace_size(6, 6)))

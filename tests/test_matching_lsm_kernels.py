@@ -334,7 +334,7 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
 
     code = (
         "import numpy as np\n"
-        "from dapuzzo_nb.matching import lsm_kernels as LK\n"
+        "from dapuzzo_nb.matching import lsm_forward as LF, lsm_kernels as LK\n"
         "from dapuzzo_nb.matching.dense import match_dense\n"
         "from dapuzzo_nb.matching.testing import speckle_pattern\n"
         "pat = speckle_pattern(200, seed=4)\n"
@@ -342,7 +342,7 @@ def test_grower_compiles_only_the_kernel_in_use(tmp_path):
         "r = match_dense(T, [S], seeds=[[60.0, 50.0]], seeds_given=[[[62.0, 50.0]]], roi_polygon=[[30, 30], "
         "[90, 30], [90, 70], [30, 70]])\n"
         "assert r.n_points > 500, r.n_points\n"
-        "print(len(LK._forward_match.signatures), len(LK.ic_match_affine.signatures), len(LK._ic_match.signatures), "
+        "print(len(LF.forward_match.signatures), len(LK.ic_match_affine.signatures), len(LK._ic_match.signatures), "
         "[str(s[0]) for s in LK._ic_match.signatures])\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))

@@ -2,10 +2,10 @@
 
 One skeleton serves every LSM of the toolkit: the affine and the second-order shape function (``ORDER_*``),
 each in the inverse compositional (IC-GN, template gradients, constant Hessian; Baker & Matthews 2004, Gao
-et al. 2015) and the forward Gruen formulation (``FORM_*``). :mod:`dapuzzo_nb.matching.lsm_kernels` builds
-the four kernels (one per order × formulation) from the helpers here; the pieces that differ between the
-orders (:func:`resample_residuals`, :func:`jtl`, :func:`template_rows`, :func:`compose_inverse`,
-:func:`quad_change`) take the order as a flag ``quad``.
+et al. 2015) and the forward Gruen formulation (``FORM_*``). :mod:`dapuzzo_nb.matching.lsm_kernels` (the
+inverse compositional kernels and the dispatch) and :mod:`dapuzzo_nb.matching.lsm_forward` (the forward ones)
+build the four kernels (one per order × formulation) from the helpers here and from the pieces that differ
+between the orders, :mod:`dapuzzo_nb.matching.lsm_shape` (they take the order as a flag ``quad``).
 
 - Options reach numba as :class:`LSMConfig`, a named tuple built by ``LSMParams.kernel_config``.
 - Parameters, in the order of the normal equations (a0 b0 first: judged on their own by the adaptive
@@ -314,6 +314,37 @@ def shift_cofactors(L, active, e, y, m):
     return q00, 0.5 * (q01 + q10), q11
 
 
+# ---- epipolar pseudo-observation, σ̂0, step control (both formulations) ------------------------------
+@njit(cache=True, nogil=True, inline="always")
+def epi_rows(N, b, epi_w, c0, c1, d):
+    """Add the epipolar pseudo-observation c·Δ = −d (weight epi_w) to N (shift block) and b; returns w d²."""
+    N[0, 0] += epi_w * c0 * c0
+    N[0, 1] += epi_w * c0 * c1
+    N[1, 0] += epi_w * c0 * c1
+    N[1, 1] += epi_w * c1 * c1
+    b[0] += epi_w * c0 * d
+    b[1] += epi_w * c1 * d
+    return epi_w * d * d
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sigma0_estimate(ltl, xtb, n_obs, n_used):
+    """σ̂0 from lᵀl − xᵀb of the last iteration and the redundancy n_obs − n_used (0 without redundancy)."""
+    vtv = ltl - xtb
+    if vtv < 0.0:
+        vtv = 0.0
+    redundancy = n_obs - n_used
+    return np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def halve_reversal(dx, du_prev, dv_prev, m):
+    """Halve a step that reverses the previous shift step (2-cycles of Gauss-Newton on bilinear resampling)."""
+    if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
+        for r in range(m):
+            dx[r] *= 0.5
+
+
 # ---- shared result pieces --------------------------------------------------------------------------
 @njit(cache=True, nogil=True, inline="always")
 def fail_out(out, status):
@@ -422,261 +453,6 @@ def select_parameters(dev, q, s0, active, use, t_crit, m):
             use[r] = 0.0
             mask |= 1 << r
     return mask
-
-
-# ---- pieces that differ between the orders ---------------------------------------------------------
-# ``quad``: False for the affine, True for the second-order shape function. Plain compiled functions (numba's
-# IR inlining costs more compile time than the branch costs at run time).
-@njit(cache=True, nogil=True, inline="always")
-def n_params(quad):
-    """Number of parameters of the order: 8 (affine) or 14 (second order)."""
-    return N_PARAMS if quad else N_PARAMS_AFFINE
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def template_rows(quad, fr, Jm, hx, hy):
-    """IC Jacobian rows of every template pixel from the patch ``fr`` (with a one-pixel frame; central
-    differences) into Jm (m, n): a0 b0 a1 a2 b1 b2 → gx gy gx·x gx·y gy·x gy·y; rt → f; rs → 1; second
-    order a3 a4 a5 b3 b4 b5 → gx·x² gx·xy gx·y² gy·x² gy·xy gy·y². Returns (Σf, Σf²)."""
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    sf = 0.0
-    sff = 0.0
-    p = 0
-    for i in range(ny):
-        y = float(i - hy)
-        for j in range(nx):
-            x = float(j - hx)
-            fp = fr[i + 1, j + 1]
-            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            Jm[0, p] = gx
-            Jm[1, p] = gy
-            Jm[2, p] = gx * x
-            Jm[3, p] = gx * y
-            Jm[4, p] = gy * x
-            Jm[5, p] = gy * y
-            Jm[6, p] = fp
-            Jm[7, p] = 1.0
-            sf += fp
-            sff += fp * fp
-            if quad:
-                Jm[8, p] = gx * x * x
-                Jm[9, p] = gx * x * y
-                Jm[10, p] = gx * y * y
-                Jm[11, p] = gy * x * x
-                Jm[12, p] = gy * x * y
-                Jm[13, p] = gy * y * y
-            p += 1
-    return sf, sff
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
-    """IC residuals: the search patch resampled under the warp ``wp`` into gv (n,), lv = g − α F − β.
-    Returns False when the patch leaves the valid sample region (then gv, lv are incomplete)."""
-    a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
-    b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
-    lo, hi = interp_margin(mode)
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    p = 0
-    if not quad:
-        # affine: the patch is inside when its corners are
-        if not patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
-            return False
-        if mode == INTERP_BILINEAR:
-            for i in range(ny):
-                y = float(i - hy)
-                u_row = a0 + a2 * y - a1 * hx
-                v_row = b0 + b2 * y - b1 * hx
-                for j in range(nx):
-                    gval = bilinear_fast(search, u_row + a1 * j, v_row + b1 * j)
-                    gv[p] = gval
-                    lv[p] = gval - alpha * Fr[p] - beta
-                    p += 1
-        else:
-            for i in range(ny):
-                y = float(i - hy)
-                for j in range(nx):
-                    x = float(j - hx)
-                    gval = sample(search, a0 + a1 * x + a2 * y, b0 + b1 * x + b2 * y, mode)
-                    gv[p] = gval
-                    lv[p] = gval - alpha * Fr[p] - beta
-                    p += 1
-        return True
-    h, w = search.shape
-    umax = w - 1.0 - hi
-    vmax = h - 1.0 - hi
-    for i in range(ny):
-        y = float(i - hy)
-        ub = a0 + a2 * y + a5 * y * y
-        vb = b0 + b2 * y + b5 * y * y
-        uc = a1 + a4 * y
-        vc = b1 + b4 * y
-        for j in range(nx):
-            x = float(j - hx)
-            u = ub + (uc + a3 * x) * x
-            v = vb + (vc + b3 * x) * x
-            if not (u >= lo and u <= umax and v >= lo and v <= vmax):
-                return False
-            if mode == INTERP_BILINEAR:
-                gval = sample(search, u, v, INTERP_BILINEAR)
-            else:
-                gval = sample(search, u, v, mode)
-            gv[p] = gval
-            lv[p] = gval - alpha * Fr[p] - beta
-            p += 1
-    return True
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def jtl(quad, Jm, lv, acc, n):
-    """acc[r] = Σ_q Jm[r, q] lv[q] for the order's m rows (row 7 is 1); returns Σ lv²."""
-    # two fused passes over the pixels: the affine rows (and Σl, Σl²), then the second-order rows
-    j0r, j1r, j2r, j3r, j4r, j5r, j6r = Jm[0], Jm[1], Jm[2], Jm[3], Jm[4], Jm[5], Jm[6]
-    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
-    ltl = 0.0
-    for q in range(n):
-        lq = lv[q]
-        s0 += j0r[q] * lq
-        s1 += j1r[q] * lq
-        s2 += j2r[q] * lq
-        s3 += j3r[q] * lq
-        s4 += j4r[q] * lq
-        s5 += j5r[q] * lq
-        s6 += j6r[q] * lq
-        s7 += lq
-        ltl += lq * lq
-    acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7] = s0, s1, s2, s3, s4, s5, s6, s7
-    if quad:
-        j8r, j9r, j10r, j11r, j12r, j13r = Jm[8], Jm[9], Jm[10], Jm[11], Jm[12], Jm[13]
-        s8 = s9 = s10 = s11 = s12 = s13 = 0.0
-        for q in range(n):
-            lq = lv[q]
-            s8 += j8r[q] * lq
-            s9 += j9r[q] * lq
-            s10 += j10r[q] * lq
-            s11 += j11r[q] * lq
-            s12 += j12r[q] * lq
-            s13 += j13r[q] * lq
-        acc[8], acc[9], acc[10], acc[11], acc[12], acc[13] = s8, s9, s10, s11, s12, s13
-    return ltl
-
-
-@njit(cache=True, nogil=True)
-def compose_inverse(quad, wp, d, Mm, Mi):
-    """wp ← W(wp) ∘ W_Δ⁻¹ for the IC update d (normal-equation order); False if W_Δ is degenerate."""
-    if quad:
-        return compose_inverse_quadratic(wp, d, Mm, Mi)
-    m11 = 1.0 + d[2]
-    m12 = d[3]
-    m21 = d[4]
-    m22 = 1.0 + d[5]
-    mdet = m11 * m22 - m12 * m21
-    if not (mdet > 0.0625):
-        return False
-    w11 = m22 / mdet
-    w12 = -m12 / mdet
-    w21 = -m21 / mdet
-    w22 = m11 / mdet
-    a1, a2, b1, b2 = wp[1], wp[2], wp[7], wp[8]
-    na1 = a1 * w11 + a2 * w21
-    na2 = a1 * w12 + a2 * w22
-    nb1 = b1 * w11 + b2 * w21
-    nb2 = b1 * w12 + b2 * w22
-    wp[0] -= na1 * d[0] + na2 * d[1]
-    wp[6] -= nb1 * d[0] + nb2 * d[1]
-    wp[1], wp[2], wp[7], wp[8] = na1, na2, nb1, nb2
-    return True
-
-
-@njit(cache=True, nogil=True, inline="always")
-def quad_change(quad, wp, prev, hs):
-    """hs · max |Δ| of the second-order terms between ``prev`` and ``wp`` (0 for the affine order)."""
-    d = 0.0
-    if quad:
-        for q in (3, 4, 5, 9, 10, 11):
-            d = max(d, abs(wp[q] - prev[q]))
-    return hs * d
-
-
-@njit(cache=True, nogil=True)
-def compose_inverse_quadratic(wp, d, Mm, Mi):
-    """wp (12: a0..a5, b0..b5) ← W(wp) ∘ W_Δ⁻¹, second order (Gao et al. 2015).
-
-    W_Δ: x → x + Δu, y → y + Δv with d = (Δa0, Δb0, Δa1, Δa2, Δb1, Δb2, ·, ·, Δa3, Δa4, Δa5, Δb3, Δb4, Δb5)
-    (the normal-equation order). Second-order warps as 6×6 matrices on ξ = (x², xy, y², x, y, 1) (truncated
-    to second order); exact at convergence (Δ = 0). Returns False if W_Δ is degenerate.
-    """
-    A1, A2, A3, A4, A5, A6 = d[8], d[9], d[10], 1.0 + d[2], d[3], d[0]
-    B1, B2, B3, B4, B5, B6 = d[11], d[12], d[13], d[4], 1.0 + d[5], d[1]
-    if not (A4 * B5 - A5 * B4 > 0.0625):
-        return False
-    Mm[0, 0] = A4 * A4 + 2.0 * A1 * A6
-    Mm[0, 1] = 2.0 * A4 * A5 + 2.0 * A2 * A6
-    Mm[0, 2] = A5 * A5 + 2.0 * A3 * A6
-    Mm[0, 3] = 2.0 * A4 * A6
-    Mm[0, 4] = 2.0 * A5 * A6
-    Mm[0, 5] = A6 * A6
-    Mm[1, 0] = A4 * B4 + A1 * B6 + B1 * A6
-    Mm[1, 1] = A4 * B5 + A5 * B4 + A2 * B6 + B2 * A6
-    Mm[1, 2] = A5 * B5 + A3 * B6 + B3 * A6
-    Mm[1, 3] = A4 * B6 + B4 * A6
-    Mm[1, 4] = A5 * B6 + B5 * A6
-    Mm[1, 5] = A6 * B6
-    Mm[2, 0] = B4 * B4 + 2.0 * B1 * B6
-    Mm[2, 1] = 2.0 * B4 * B5 + 2.0 * B2 * B6
-    Mm[2, 2] = B5 * B5 + 2.0 * B3 * B6
-    Mm[2, 3] = 2.0 * B4 * B6
-    Mm[2, 4] = 2.0 * B5 * B6
-    Mm[2, 5] = B6 * B6
-    Mm[3, 0], Mm[3, 1], Mm[3, 2], Mm[3, 3], Mm[3, 4], Mm[3, 5] = A1, A2, A3, A4, A5, A6
-    Mm[4, 0], Mm[4, 1], Mm[4, 2], Mm[4, 3], Mm[4, 4], Mm[4, 5] = B1, B2, B3, B4, B5, B6
-    for c in range(5):
-        Mm[5, c] = 0.0
-    Mm[5, 5] = 1.0
-    # Gauss-Jordan inverse with partial pivoting
-    for i in range(6):
-        for j in range(6):
-            Mi[i, j] = 1.0 if i == j else 0.0
-    for c in range(6):
-        piv = c
-        best = abs(Mm[c, c])
-        for r in range(c + 1, 6):
-            if abs(Mm[r, c]) > best:
-                best = abs(Mm[r, c])
-                piv = r
-        if not (best > 1e-12):
-            return False
-        if piv != c:
-            for j in range(6):
-                t = Mm[c, j]
-                Mm[c, j] = Mm[piv, j]
-                Mm[piv, j] = t
-                t = Mi[c, j]
-                Mi[c, j] = Mi[piv, j]
-                Mi[piv, j] = t
-        inv = 1.0 / Mm[c, c]
-        for j in range(6):
-            Mm[c, j] *= inv
-            Mi[c, j] *= inv
-        for r in range(6):
-            if r != c:
-                f = Mm[r, c]
-                if f != 0.0:
-                    for j in range(6):
-                        Mm[r, j] -= f * Mm[c, j]
-                        Mi[r, j] -= f * Mi[c, j]
-    # new rows: (a3 a4 a5 a1 a2 a0) · Mi and (b3 b4 b5 b1 b2 b0) · Mi
-    ru0, ru1, ru2, ru3, ru4, ru5 = wp[3], wp[4], wp[5], wp[1], wp[2], wp[0]
-    rv0, rv1, rv2, rv3, rv4, rv5 = wp[9], wp[10], wp[11], wp[7], wp[8], wp[6]
-    for j in range(6):  # Mm (now the identity) holds the new rows
-        Mm[0, j] = ru0 * Mi[0, j] + ru1 * Mi[1, j] + ru2 * Mi[2, j] + ru3 * Mi[3, j] + ru4 * Mi[4, j] + ru5 * Mi[5, j]
-        Mm[1, j] = rv0 * Mi[0, j] + rv1 * Mi[1, j] + rv2 * Mi[2, j] + rv3 * Mi[3, j] + rv4 * Mi[4, j] + rv5 * Mi[5, j]
-    wp[3], wp[4], wp[5], wp[1], wp[2], wp[0] = Mm[0, 0], Mm[0, 1], Mm[0, 2], Mm[0, 3], Mm[0, 4], Mm[0, 5]
-    wp[9], wp[10], wp[11], wp[7], wp[8], wp[6] = Mm[1, 0], Mm[1, 1], Mm[1, 2], Mm[1, 3], Mm[1, 4], Mm[1, 5]
-    return True
 
 
 # ---- workspace -------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ from numba.extending import overload
 
 from dapuzzo_nb import status as S
 from dapuzzo_nb.matching import lsm_core as C
+from dapuzzo_nb.matching import lsm_shape as W
 from dapuzzo_nb.matching.lsm_core import (
     _FAST,
     FORM_FORWARD,
@@ -51,36 +52,7 @@ from dapuzzo_nb.matching.lsm_core import (
     OUT_SIGMA_V,
     OUT_STATUS,
 )
-
-
-# ---- epipolar pseudo-observation -----------------------------------------------------------------
-@njit(cache=True, nogil=True, inline="always")
-def _epi_rows(N, b, epi_w, c0, c1, d):
-    """Add the epipolar pseudo-observation c·Δ = −d (weight epi_w) to N (shift block) and b; returns w d²."""
-    N[0, 0] += epi_w * c0 * c0
-    N[0, 1] += epi_w * c0 * c1
-    N[1, 0] += epi_w * c0 * c1
-    N[1, 1] += epi_w * c1 * c1
-    b[0] += epi_w * c0 * d
-    b[1] += epi_w * c1 * d
-    return epi_w * d * d
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _sigma0(ltl, xtb, n_obs, n_used):
-    vtv = ltl - xtb
-    if vtv < 0.0:
-        vtv = 0.0
-    redundancy = n_obs - n_used
-    return np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _halve_reversal(dx, du_prev, dv_prev, m):
-    """Halve a step that reverses the previous shift step (2-cycles of Gauss-Newton on bilinear resampling)."""
-    if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
-        for r in range(m):
-            dx[r] *= 0.5
+from dapuzzo_nb.matching.lsm_forward import forward_match
 
 
 # ---- template side -------------------------------------------------------------------------------
@@ -96,9 +68,9 @@ def _template(quad, ic, template, tu, tv, cfg, ws):
     st = C.fill_template_patch(template, tu, tv, hx, hy, cfg.interp, fr)
     if st != S.OK:
         return st
-    m = C.n_params(quad)
+    m = W.n_params(quad)
     n = (2 * hx + 1) * (2 * hy + 1)
-    sf, sff = C.template_rows(quad, fr, Jm, hx, hy)
+    sf, sff = W.template_rows(quad, fr, Jm, hx, hy)
     if ic:
         for r in range(m):
             jr = Jm[r]
@@ -226,7 +198,7 @@ def _ic_second_stage(
     b, dx, use, active, e, y_tmp, qd, dev = vec[0], vec[1], vec[2], vec[3], vec[5], vec[6], vec[7], vec[8]
     excluded = 0
     if cfg.adaptive_t > 0.0:
-        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        s0 = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
         C.cofactor_diagonal(L, active, e, y_tmp, qd, m)
         if fixed_hessian:
             for r in range(m):
@@ -269,7 +241,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
     if not (sc[2] == 1.0 and C.init_ok(0.0, 0.0, init)):
         out[OUT_STATUS] = S.INVALID_INPUT
         return S.INVALID_INPUT
-    m = C.n_params(quad)
+    m = W.n_params(quad)
     mode = cfg.interp
     max_iter = cfg.max_iter
     n = (2 * hx + 1) * (2 * hy + 1)
@@ -330,10 +302,10 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             it += 1
             for q in range(12):
                 wp_prev[q] = wp[q]
-            if not C.resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
+            if not W.resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
                 status = S.LEFT_IMAGE
                 break
-            ltl = C.jtl(quad, Jm, lv, acc, n)
+            ltl = W.jtl(quad, Jm, lv, acc, n)
             for r in range(m):
                 sr = 1.0 if (r == 6 or r == 7) else alpha
                 b[r] = sr * acc[r]
@@ -345,7 +317,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             if use_epi:
                 # new point t' ~ t - A dt: constraint n.(t - A dt - x_e) = 0
                 d = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
-                ltl += _epi_rows(N, b, epi_w, nu_e * wp[1] + nv_e * wp[7], nu_e * wp[2] + nv_e * wp[8], d)
+                ltl += C.epi_rows(N, b, epi_w, nu_e * wp[1] + nv_e * wp[7], nu_e * wp[2] + nv_e * wp[8], d)
             if fixed_hessian:
                 C.substitute(L, active, acc, e, m)  # H0 (D dx) = D⁻¹ b = acc
                 for r in range(m):
@@ -358,16 +330,16 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             xtb = 0.0
             for r in range(m):
                 xtb += dx[r] * b[r]
-            _halve_reversal(dx, du_prev, dv_prev, m)
+            C.halve_reversal(dx, du_prev, dv_prev, m)
             du_prev = dx[0]
             dv_prev = dx[1]
-            if not C.compose_inverse(quad, wp, dx, Mm, Mi):
+            if not W.compose_inverse(quad, wp, dx, Mm, Mi):
                 status = S.DIVERGED
                 break
             du = wp[0] - wp_prev[0]
             dv = wp[6] - wp_prev[6]
             da = max(abs(wp[1] - wp_prev[1]), abs(wp[2] - wp_prev[2]), abs(wp[7] - wp_prev[7]), abs(wp[8] - wp_prev[8]))
-            da = max(da, C.quad_change(quad, wp, wp_prev, hs))
+            da = max(da, W.quad_change(quad, wp, wp_prev, hs))
             alpha += dx[6]
             beta += dx[7]
             if not (alpha > 1e-3):
@@ -429,7 +401,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
         out[OUT_EPI_DIST] = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
     if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
         out[OUT_N_PARAMS] = n_used
-        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        s0 = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
         q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
         if fixed_hessian:
             q00 /= alpha * alpha
@@ -464,276 +436,6 @@ def ic_match_quadratic(search, init, cfg, epi, out, ws):
     return _ic_match(True, search, init, cfg, epi, out, ws)
 
 
-# ---- forward (Gruen) match -------------------------------------------------------------------------
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _frame_rows(quad, search, wp, rt, rs, Ft, gw, Jm, lv, hx, hy, mode):
-    """Forward formulation: resample the search patch with a one-pixel frame into gw, then per pixel the
-    Jacobian rows (search-image gradients through the warp's inverse Jacobian) into Jm and the residuals
-    l = f − rs − rt g into lv. Returns (status, Σl², Σg, Σg², Σfg): LEFT_IMAGE, DIVERGED (degenerate warp)."""
-    a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
-    b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
-    lo, hi = C.interp_margin(mode)
-    h, w = search.shape
-    umax = w - 1.0 - hi
-    vmax = h - 1.0 - hi
-    nx = 2 * hx + 1
-    ny = 2 * hy + 1
-    if not quad and not C.patch_inside(search, a0, a1, a2, b0, b1, b2, hx + 1, hy + 1, lo, hi):
-        return S.LEFT_IMAGE, 0.0, 0.0, 0.0, 0.0
-    for i in range(ny + 2):
-        y = float(i - hy - 1)
-        for j in range(nx + 2):
-            x = float(j - hx - 1)
-            u = a0 + a1 * x + a2 * y
-            v = b0 + b1 * x + b2 * y
-            if quad:
-                u += (a3 * x + a4 * y) * x + a5 * y * y
-                v += (b3 * x + b4 * y) * x + b5 * y * y
-                if not (u >= lo and u <= umax and v >= lo and v <= vmax):
-                    return S.LEFT_IMAGE, 0.0, 0.0, 0.0, 0.0
-            gw[i, j] = C.sample(search, u, v, mode)
-    ltl = 0.0
-    sg = 0.0
-    sgg = 0.0
-    sfg = 0.0
-    p = 0
-    for i in range(ny):
-        y = float(i - hy)
-        for j in range(nx):
-            x = float(j - hx)
-            g = gw[i + 1, j + 1]
-            gxx = 0.5 * (gw[i + 1, j + 2] - gw[i + 1, j])
-            gyy = 0.5 * (gw[i + 2, j + 1] - gw[i, j + 1])
-            # local Jacobian d(u, v)/d(x, y) of the warp; d/du = J⁻ᵀ d/dx
-            j11 = a1 + (2.0 * a3 * x + a4 * y if quad else 0.0)
-            j12 = a2 + (a4 * x + 2.0 * a5 * y if quad else 0.0)
-            j21 = b1 + (2.0 * b3 * x + b4 * y if quad else 0.0)
-            j22 = b2 + (b4 * x + 2.0 * b5 * y if quad else 0.0)
-            det = j11 * j22 - j12 * j21
-            if not (det > 0.0625 and det < 16.0):
-                return S.DIVERGED, 0.0, 0.0, 0.0, 0.0
-            s = rt / det
-            gdu = s * (j22 * gxx - j21 * gyy)
-            gdv = s * (j11 * gyy - j12 * gxx)
-            fp = Ft[p]
-            l = fp - rs - rt * g
-            Jm[0, p] = gdu
-            Jm[1, p] = gdv
-            Jm[2, p] = gdu * x
-            Jm[3, p] = gdu * y
-            Jm[4, p] = gdv * x
-            Jm[5, p] = gdv * y
-            Jm[6, p] = g
-            Jm[7, p] = 1.0
-            if quad:
-                Jm[8, p] = gdu * x * x
-                Jm[9, p] = gdu * x * y
-                Jm[10, p] = gdu * y * y
-                Jm[11, p] = gdv * x * x
-                Jm[12, p] = gdv * x * y
-                Jm[13, p] = gdv * y * y
-            lv[p] = l
-            ltl += l * l
-            sg += g
-            sgg += g * g
-            sfg += fp * g
-            p += 1
-    return S.OK, ltl, sg, sgg, sfg
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def _forward_match(quad, search, init, cfg, epi, out, ws):
-    C.fail_out(out, S.NOT_CONVERGED)
-    hx = cfg.half_x
-    hy = cfg.half_y
-    if hx < 1 or hy < 1 or ws.shape[0] < C.workspace_size(hx, hy):
-        out[OUT_STATUS] = S.INVALID_INPUT
-        return S.INVALID_INPUT
-    fr, gw, Jm, gv, lv, Ft, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp = C.workspace_views(ws, hx, hy)
-    if not (sc[2] == 1.0 and C.init_ok(0.0, 0.0, init)):
-        out[OUT_STATUS] = S.INVALID_INPUT
-        return S.INVALID_INPUT
-    m = C.n_params(quad)
-    mode = cfg.interp
-    max_iter = cfg.max_iter
-    n = (2 * hx + 1) * (2 * hy + 1)
-    b, dx, use, active, e, y_tmp, qd, dev = vec[0], vec[1], vec[2], vec[3], vec[5], vec[6], vec[7], vec[8]
-    C.warp_from_init(init, wp)
-    rs = init[6]
-    rt = init[7]
-    u_start = wp[0]
-    v_start = wp[6]
-    sf = sc[0]
-    sff = sc[1]
-    C.used_parameters(cfg, use, m)
-    epi_w = cfg.epi_weight * n
-    use_epi = epi_w > 0.0
-    nu_e = -epi[3]
-    nv_e = epi[2]
-    for r in range(m):
-        dx[r] = 0.0
-        b[r] = 0.0
-        active[r] = 0.0
-    hs = float(max(hx, hy))
-    status = S.NOT_CONVERGED
-    ltl = 0.0
-    xtb = 0.0
-    sg = 0.0
-    sgg = 0.0
-    sfg = 0.0
-    n_used = 0
-    it = 0
-    big_shift = 3.0 * cfg.max_shift_xy + 2.0
-    du_prev = 0.0
-    dv_prev = 0.0
-    adapt = cfg.adaptive_t > 0.0
-    stage = 0
-    excluded = 0
-    conv_s = cfg.conv_shift * (25.0 if adapt else 1.0)
-    conv_a = cfg.conv_affine * (25.0 if adapt else 1.0)
-    while True:
-        while it < max_iter:
-            it += 1
-            st, ltl, sg, sgg, sfg = _frame_rows(quad, search, wp, rt, rs, Ft, gw, Jm, lv, hx, hy, mode)
-            if st != S.OK:
-                status = st
-                break
-            for r in range(m):
-                active[r] = use[r]
-                jr = Jm[r]
-                s = 0.0
-                for q in range(n):
-                    s += jr[q] * lv[q]
-                b[r] = s
-                if use[r] == 0.0:
-                    for c in range(r, m):
-                        N[r, c] = 0.0
-                        N[c, r] = 0.0
-                    continue
-                for c in range(r, m):
-                    if use[c] == 0.0:
-                        N[r, c] = 0.0
-                        N[c, r] = 0.0
-                        continue
-                    jc = Jm[c]
-                    s = 0.0
-                    for q in range(n):
-                        s += jr[q] * jc[q]
-                    N[r, c] = s
-                    N[c, r] = s
-            if use_epi:
-                d = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
-                ltl += _epi_rows(N, b, epi_w, -nu_e, -nv_e, d)
-            n_used = C.solve_adaptive(N, b, active, cfg.det_tol, L, dx, m)
-            if n_used < 0:
-                status = S.SINGULAR
-                break
-            xtb = 0.0
-            for r in range(m):
-                xtb += dx[r] * b[r]
-            _halve_reversal(dx, du_prev, dv_prev, m)
-            du_prev = dx[0]
-            dv_prev = dx[1]
-            da = max(abs(dx[2]), abs(dx[3]), abs(dx[4]), abs(dx[5]))
-            wp[0] += dx[0]
-            wp[6] += dx[1]
-            wp[1] += dx[2]
-            wp[2] += dx[3]
-            wp[7] += dx[4]
-            wp[8] += dx[5]
-            rt += dx[6]
-            rs += dx[7]
-            for q in range(m - 8):
-                da = max(da, hs * abs(dx[8 + q]))
-                if q < 3:
-                    wp[3 + q] += dx[8 + q]
-                else:
-                    wp[6 + q] += dx[8 + q]
-            if not (rt > 1e-3):
-                status = S.DIVERGED
-                break
-            det = wp[1] * wp[8] - wp[2] * wp[7]
-            if not (det > 0.0625 and det < 16.0 and np.isfinite(wp[0]) and np.isfinite(wp[6])):
-                status = S.DIVERGED
-                break
-            if abs(wp[0] - u_start) > big_shift or abs(wp[6] - v_start) > big_shift:
-                status = S.SHIFT_EXCEEDED
-                break
-            if abs(dx[0]) < conv_s and abs(dx[1]) < conv_s and da < conv_a:
-                status = S.OK
-                break
-        if stage == 0 and adapt and status == S.OK:
-            stage = 1
-            conv_s = cfg.conv_shift
-            conv_a = cfg.conv_affine
-            s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
-            C.cofactor_diagonal(L, active, e, y_tmp, qd, m)
-            dev[0] = dev[1] = 0.0
-            dev[2], dev[3], dev[4], dev[5] = wp[1] - init[1], wp[2] - init[2], wp[7] - init[4], wp[8] - init[5]
-            dev[6] = rt - init[7]
-            dev[7] = rs - init[6]
-            for q in range(3):
-                dev[8 + q] = wp[3 + q] - init[8 + q]
-                dev[11 + q] = wp[9 + q] - init[11 + q]
-            excluded = C.select_parameters(dev, qd, s0, active, use, cfg.adaptive_t, m)
-            if excluded != 0:
-                _forward_reset(wp, init, excluded)
-                if excluded & (1 << 6):
-                    rt = init[7]
-                if excluded & (1 << 7):
-                    rs = init[6]
-                status = S.NOT_CONVERGED
-                max_iter = it + cfg.max_iter  # a fresh budget for the second stage
-                du_prev = 0.0
-                dv_prev = 0.0
-                continue
-        break
-    C.write_warp(out, wp, rs, rt, u_start, v_start, it)
-    out[OUT_EXCLUDED] = excluded
-    if use_epi:
-        out[OUT_EPI_DIST] = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
-    if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
-        out[OUT_N_PARAMS] = n_used
-        s0 = _sigma0(ltl, xtb, n + (1 if use_epi else 0), n_used)
-        q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
-        out[OUT_SIGMA0] = s0
-        out[OUT_SIGMA_U] = s0 * np.sqrt(max(q00, 0.0))
-        out[OUT_SIGMA_V] = s0 * np.sqrt(max(q11, 0.0))
-        status = C.quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg)
-    out[OUT_STATUS] = status
-    return status
-
-
-@njit(cache=True, nogil=True)
-def _forward_reset(wp, init, mask):
-    """The excluded parameters (bit mask, normal-equation order) back to their start values."""
-    # (normal-equation index, warp index, init index)
-    for r, k, s in (
-        (2, 1, 1),
-        (3, 2, 2),
-        (4, 7, 4),
-        (5, 8, 5),
-        (8, 3, 8),
-        (9, 4, 9),
-        (10, 5, 10),
-        (11, 9, 11),
-        (12, 10, 12),
-        (13, 11, 13),
-    ):
-        if mask & (1 << r):
-            wp[k] = init[s]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def forward_match_affine(search, init, cfg, epi, out, ws):
-    return _forward_match(False, search, init, cfg, epi, out, ws)
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def forward_match_quadratic(search, init, cfg, epi, out, ws):
-    return _forward_match(True, search, init, cfg, epi, out, ws)
-
-
 # ---- the one compile-time dispatch ---------------------------------------------------------------
 def _kind_of(kind):
     if not isinstance(kind, types.IntegerLiteral):
@@ -766,7 +468,7 @@ def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
 def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
     k = _kind_of(kind)
     quad = k in (KIND_QUADRATIC_IC, KIND_QUADRATIC_FORWARD)
-    fn = _ic_match if k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC) else _forward_match
+    fn = _ic_match if k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC) else forward_match
     return lambda kind, search, init, cfg, epi, out, ws: fn(quad, search, init, cfg, epi, out, ws)
 
 
