@@ -75,6 +75,7 @@ FILTER_ACCELERATION = 82  #: truncated where the acceleration exceeds max accele
 FILTER_UNIFORMITY_MAGNITUDE = 83  #: truncated: |v| differs from the voxel mean by more than max difference
 FILTER_UNIFORMITY_ANGLE = 84  #: truncated: the direction differs from the voxel mean by more than max angle
 FILTER_UNIFORMITY_NEIGHBOURS = 85  #: truncated: velocity significantly off its neighbours' median ("neighbours")
+FILTER_UNIFORMITY_DRIFT = 86  #: truncated: displacement over a window significantly off its neighbours' ("neighbours")
 
 # ---- key-points (thesis 7.3) ---------------------------------------------------------------------
 KEYPOINT_EMPTY = 90  #: no trajectory inside the key-point's cube: the key-point stops
@@ -125,6 +126,7 @@ class Status(IntEnum):
     FILTER_UNIFORMITY_MAGNITUDE = FILTER_UNIFORMITY_MAGNITUDE
     FILTER_UNIFORMITY_ANGLE = FILTER_UNIFORMITY_ANGLE
     FILTER_UNIFORMITY_NEIGHBOURS = FILTER_UNIFORMITY_NEIGHBOURS
+    FILTER_UNIFORMITY_DRIFT = FILTER_UNIFORMITY_DRIFT
     KEYPOINT_EMPTY = KEYPOINT_EMPTY
     KEYPOINT_NOT_DEFINED = KEYPOINT_NOT_DEFINED
 

@@ -1,5 +1,6 @@
 """Trajectory filters (thesis 7.2.2, 7.5.4) against known labels: exact cuts on small fields, precision and
-recall on the synthetic head (tuned on) and the articulated arm (not tuned on), scale invariance, bad input."""
+recall on the synthetic head and the articulated arm (both tuned on), a slow, noisier head with twice the drift
+(held out), scale invariance, bad input."""
 
 import numpy as np
 import pandas as pd
@@ -8,7 +9,7 @@ import pytest
 from dapuzzo_nb import status as S
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.synth.false_tracks import inject_errors, recall_by_size, removal_scores
-from dapuzzo_nb.synth.trajectories import arm_trajectories, head_trajectories
+from dapuzzo_nb.synth.trajectories import TrackingNoise, arm_trajectories, head_trajectories
 from dapuzzo_nb.thesis_tables import load
 from dapuzzo_nb.tracking.filter_thresholds import suggestions_table, tail_fence, tukey_fence
 from dapuzzo_nb.tracking.filters import (
@@ -125,32 +126,42 @@ def test_injected_errors_removed_on_the_head(head_set):
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.93
+    assert sc.attrs["recall"] >= 0.96  # the issue's target: >= 95 % of the false point-frames
     for kind in ("jump", "frozen", "erratic"):
-        assert frac[kind] >= 0.97, (kind, frac[kind])
-    assert frac["correct: in clean trajectories"] <= 0.015
+        assert frac[kind] >= 0.98, (kind, frac[kind])
+    assert frac["correct: in clean trajectories"] <= 0.003
+    assert frac["correct: in injected trajectories"] <= 0.07  # the cut lands on the frame of the error
     assert frac["correct: input shorter than min frame"] == 1.0  # min frame 3 (by design)
-    assert frac["correct"] <= 0.035
-    assert sc.attrs["precision"] >= 0.6
+    assert frac["correct"] <= 0.018  # the issue's target: <= 2 %
+    assert sc.attrs["precision"] >= 0.75
     # slips: the small ones are below the per-frame detection limit, the large ones are found
     rb = recall_by_size(res.removed, inj).set_index(["kind", "size_px"])
     assert rb.loc[("slip", "(1.0, 2.0]"), "recall"] >= 0.9
 
 
-def test_injected_errors_removed_on_the_arm_not_tuned_on(arm_set):
+def test_injected_errors_removed_on_the_arm(arm_set):
     _, inj = arm_set
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.88
+    assert sc.attrs["recall"] >= 0.91  # 92.4 % on this 30-frame set (95.1 % on 3 x 40 frames, docs)
     for kind in ("jump", "frozen", "erratic"):
-        assert frac[kind] >= 0.93, (kind, frac[kind])
-    assert frac["correct: in clean trajectories"] <= 0.02
-    assert frac["correct"] <= 0.035
+        assert frac[kind] >= 0.95, (kind, frac[kind])
+    assert frac["correct: in clean trajectories"] <= 0.008
+    assert frac["correct"] <= 0.018
     # the thesis's grid filter with its derived thresholds removes far more correct rows (docs)
     grid = filter_trajectories(inj.table, uniformity=UniformityFilterOptions(method="grid"))
     sg = removal_scores(grid.removed, inj)
     assert sg.attrs["false_positive_rate"] > 2 * sc.attrs["false_positive_rate"]
+
+
+def test_injected_errors_removed_on_a_slow_noisy_head_held_out():
+    noise = TrackingNoise(sigma_px=0.2, drift_px=0.06)  # twice the noise and the drift, half the speed
+    inj = inject_errors(head_trajectories(20, 1200, speed=0.5, noise=noise, seed=3), fraction=0.1, seed=12)
+    sc = removal_scores(filter_trajectories(inj.table).removed, inj)
+    frac = sc["fraction_removed"]
+    assert sc.attrs["recall"] >= 0.93  # 94.5 % here, 95.6 % on 3 x 30 frames (docs)
+    assert frac["correct"] <= 0.02 and frac["correct: in clean trajectories"] <= 0.003
 
 
 def test_scale_free_same_cuts_in_metres():
@@ -198,3 +209,57 @@ def test_bad_input_is_one_clear_message():
         filter_trajectories(tab, None, None)
     with pytest.raises(InputError, match="uniformity method"):
         UniformityFilterOptions(method="voxels")
+
+
+def test_neighbours_cuts_a_jump_where_it_happens_and_finds_a_slow_slip_over_the_window():
+    tab = _field(frames=14, n=14)
+    tab.loc[_rows(tab, 40, range(6, 14)), "X"] += 0.3  # a jump of 30 sigma between frames 5 and 6
+    slip = _rows(tab, 100, range(4, 14))
+    tab.loc[slip, "Z"] += 0.015 * np.arange(1, 11)  # 1.5 sigma per frame: below the per-frame test
+    res = filter_trajectories(tab, None)  # the uniformity filter alone (the velocity filter is the thesis's)
+    cut = res.cuts[res.cuts["filter"] == "uniformity"].set_index("point_id")
+    # the central velocity at frame 5 holds the jump, but the step 4 -> 5 agrees with the neighbours: frame 5 is kept
+    assert cut.loc[40, "frame"] == 6 and cut.loc[40, "status"] == S.FILTER_UNIFORMITY_NEIGHBOURS
+    kept40 = res.table.loc[~res.removed & (res.table.point_id == 40).to_numpy(), "frame"]
+    assert list(kept40) == list(range(6))
+    # the slip is found by the window test (drift_window frames), which the per-frame test alone misses
+    assert cut.loc[100, "status"] == S.FILTER_UNIFORMITY_DRIFT and 8 <= cut.loc[100, "frame"] <= 13
+    off = filter_trajectories(tab, None, UniformityFilterOptions(drift_window=0))
+    assert 100 not in set(off.cuts["point_id"])
+    assert set(cut.index) == {40, 100}
+
+
+def test_neighbours_noise_test_uses_the_full_covariance():
+    # pure noise, depth 4x worse determined than the other axes (as a forward intersection gives)
+    rng = np.random.default_rng(3)
+    tab = _field(frames=12, n=20, noise=0.0)
+    sig = np.array([0.01, 0.04, 0.01])
+    tab[["X", "Y", "Z"]] += rng.standard_normal((len(tab), 3)) * sig
+    tab["sigma_X"], tab["sigma_Y"], tab["sigma_Z"] = sig
+    res = filter_trajectories(tab, uniformity=UniformityFilterOptions(drift_window=0, support=0))
+    cut = res.cuts[res.cuts["filter"] == "uniformity"]
+    # nominal: 1 % of the trajectories; a test on |v - m|^2 over the mean variance would cut ~13 % of them
+    assert len(cut) <= 0.02 * 400
+
+
+def test_neighbours_support_keeps_points_that_move_with_their_own_part():
+    # a narrow part sliding past a wide one (a forearm past the body): its points have more neighbours on the
+    # other part than on their own, and every point moves with its own part
+    tab = _field(frames=10, n=16)
+    x0 = tab.groupby("point_id")["X"].transform("first")
+    strip = (x0 > 15.0) & (x0 < 17.0)  # one column of the grid
+    tab.loc[strip, "Y"] += 0.2 * tab.loc[strip, "frame"]
+    res = filter_trajectories(tab)
+    assert not res.removed.any()
+    bare = filter_trajectories(tab, uniformity=UniformityFilterOptions(support=0))
+    assert bare.removed.any()  # without the support rule the points along the border are cut
+
+
+def test_neighbours_options_check_themselves():
+    with pytest.raises(InputError, match="drift_window must be > 0"):
+        UniformityFilterOptions(drift_window=-1)
+    with pytest.raises(InputError, match="support must be an integer"):
+        UniformityFilterOptions(support=1.5)
+    with pytest.raises(InputError, match="drift_factor must be > 0"):
+        UniformityFilterOptions(drift_factor=0)
+    assert UniformityFilterOptions(drift_window=None).drift_window == 0

@@ -118,7 +118,11 @@ def test_accuracy_of_small_and_large_cubes_against_truth():
     ks, truth = marker_keypoints(head, 12, f0, 4 * h, seed=1, table=hf)
     _, acc = keypoint_accuracy(track_keypoints(hf, ks), truth)
     sigma = float(np.median(np.linalg.norm(head.sigma, axis=1)))  # 3-D position noise
-    assert acc["frames"].min() >= 12 and acc["mean"].mean() < 2 * sigma and acc["max"].max() < 6 * sigma
+    assert acc["frames"].min() >= 12 and acc["mean"].mean() < 2 * sigma and acc["max"].median() < 4 * sigma
+    # a marker on a non-rigid part (the mouth) drifts with the mean motion of its cube even on clean data;
+    # after injecting errors and filtering, no marker is worse than it is on the clean, unfiltered set
+    _, clean = keypoint_accuracy(track_keypoints(head.table, ks), truth)
+    assert (acc["max"].to_numpy() < clean["max"].to_numpy() + 2 * sigma).all()
     arm = arm_trajectories(24, 900, seed=4)
     af = filter_trajectories(inject_errors(arm, seed=5).table).filtered()
     ks, truth = marker_keypoints(arm, 12, 12, 4 * point_spacing(arm, 12), seed=1, table=af)

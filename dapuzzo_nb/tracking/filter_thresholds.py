@@ -40,7 +40,7 @@ from dapuzzo_nb.errors import InputError
 
 from . import table as T
 from .kinematics import KIND_CENTRAL
-from .local_motion import frame_deviation, kinematics_of, normalised_deviation2, voxel_keys
+from .local_motion import frame_deviation, kinematics_of, normalised_deviation2, velocity_covariance, voxel_keys
 
 __all__ = [
     "DEFAULT_MIN_DENSITY",
@@ -227,13 +227,13 @@ def suggest_uniformity_parameters(
         # the local velocities once (min velocity 0), then the noise calibration from the normalised deviations
         _, _, _, m0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0)
         ok = has_v & np.isfinite(m0).all(axis=1)
-        d2 = normalised_deviation2(v[ok], m0[ok], row_sigma[ok], md)
+        d2 = normalised_deviation2(v[ok], m0[ok], velocity_covariance(tab, alive, seg)[ok], md)
         ns = float(np.sqrt(np.median(d2) / CHI2_3DOF_MEDIAN)) if d2.size else float("nan")
         if not (np.isfinite(ns) and ns > 0):
             raise InputError("cannot calibrate the velocity noise (no trajectory with neighbours); give noise_scale")
         out["noise_scale"] = {
             "suggested": ns,
-            "rule": "sqrt(median(|v - m|^2 / sigma^2) / median of chi2_3)",
+            "rule": "sqrt(median(|v - m|^2 in the metric of the velocity covariance) / median of chi2_3)",
             "sigma_source": "point covariances" if "var_v" in k else "data only (no sigma columns)",
         }
         ns = float(noise_scale) if noise_scale is not None else ns

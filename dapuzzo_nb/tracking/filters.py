@@ -55,7 +55,17 @@ from dapuzzo_nb.errors import InputError
 from . import filter_thresholds as FT
 from . import table as T
 from .kinematics import KIND_CENTRAL
-from .local_motion import frame_deviation, kinematics_of, noise_test, voxel_keys
+from .local_motion import (
+    frame_deviation,
+    kinematics_of,
+    noise_test,
+    position_covariance,
+    relative_deviation,
+    support_count,
+    velocity_covariance,
+    voxel_keys,
+    window_deviation,
+)
 
 __all__ = [
     "VelocityFilterOptions",
@@ -70,6 +80,9 @@ __all__ = [
 
 #: "neighbours" (default; a variant, see the module docstring) and "grid" (the thesis's flowchart, fig. 7.12)
 UNIFORMITY_METHODS = ("neighbours", "grid")
+
+#: "neighbours" parameters with documented defaults, never derived from the data
+NOT_DERIVED = ("drift_window", "drift_factor", "support")
 
 CUT_COLUMNS = ["trajectory", "point_id", "frame", "status", "reason", "value", "threshold", "filter"]
 
@@ -129,8 +142,20 @@ class UniformityFilterOptions:
     method: str = "neighbours"
     noise_scale: float | None = None
     significance: float | None = None
+    drift_window: int = 8
+    drift_factor: float = 2.0
+    support: int = 2
 
     def __post_init__(self):
+        if self.drift_window is None or self.drift_window == 0:
+            object.__setattr__(self, "drift_window", 0)
+        else:
+            object.__setattr__(self, "drift_window", _positive("drift_window", self.drift_window, integer=True))
+        object.__setattr__(self, "drift_factor", _positive("drift_factor", self.drift_factor, allow_none=False))
+        if self.support is None or self.support == 0:
+            object.__setattr__(self, "support", 0)
+        else:
+            object.__setattr__(self, "support", _positive("support", self.support, integer=True))
         object.__setattr__(self, "noise_scale", _positive("noise_scale", self.noise_scale))
         object.__setattr__(self, "significance", _positive("significance", self.significance))
         if self.significance is not None and self.significance >= 1:
@@ -151,8 +176,8 @@ class UniformityFilterOptions:
         """The numeric parameters (None where not given; the noise test's only for "neighbours")."""
         d = {k: v for k, v in asdict(self).items() if k != "method"}
         if self.method == "grid":
-            d.pop("noise_scale")
-            d.pop("significance")
+            for key in ("noise_scale", "significance", *NOT_DERIVED):
+                d.pop(key)
         return d
 
 
@@ -325,9 +350,11 @@ def uniformity_filter(
     """
     xyz = tab[list(T.XYZ)].to_numpy(float)
     frame = tab["frame"].to_numpy()
-    k = kinematics_of(tab, alive, seg, with_cov=opts.method == "neighbours")
+    k = kinematics_of(tab, alive, seg)
     v = k["v"]
-    sigma_v = np.sqrt(np.mean(k["var_v"], axis=1)) if "var_v" in k else np.ones(len(tab))
+    if opts.method == "neighbours":
+        cov_pos = position_covariance(tab)
+        cov_v = velocity_covariance(tab, alive, seg)
     origin = xyz[alive].min(axis=0)
     keys = voxel_keys(np.where(alive[:, None], xyz, origin), origin, opts.voxel_size)
     has_v = alive & (k["kind"] == KIND_CENTRAL)
@@ -343,9 +370,17 @@ def uniformity_filter(
         idx = idx[cut_frame[seg[idx]] > t]
         if idx.size <= opts.min_density:
             continue
-        pct, ang, _, _, m, spread2 = frame_deviation(
-            opts.method, xyz[idx], v[idx], keys[idx], opts.voxel_size, opts.min_density, opts.min_velocity
+        pct, ang, _, _, m, spread2, *nb = frame_deviation(
+            opts.method,
+            xyz[idx],
+            v[idx],
+            keys[idx],
+            opts.voxel_size,
+            opts.min_density,
+            opts.min_velocity,
+            return_neighbours=opts.method == "neighbours",
         )
+        shift = np.zeros(len(idx), np.int64)  # where the cut goes: the row (0) or the next one (1)
         maxd, maxa = opts.max_difference_pct, opts.max_angle_deg
         with np.errstate(invalid="ignore"):
             bad_m = (pct > maxd) if maxd is not None else np.zeros(len(idx), bool)
@@ -357,18 +392,33 @@ def uniformity_filter(
             bad = bad_m | bad_a
         else:
             relative = maxd is not None or maxa is not None
-            checked = np.isfinite(pct)
             d2, lim = noise_test(
-                v[idx], np.nan_to_num(m), sigma_v[idx], spread2, opts.min_density, opts.noise_scale, opts.significance
+                v[idx], np.nan_to_num(m), cov_v[idx], spread2, opts.min_density, opts.noise_scale, opts.significance
             )
-            sig = checked & (d2 > lim)
+            sig = np.isfinite(pct) & (d2 > lim)
+            if opts.support and sig.any():
+                # a trajectory that moves like `support` of its neighbours is not an isolated wrong one
+                rows = np.flatnonzero(sig)
+                sup = support_count(v[idx], cov_v[idx], nb[0], opts.noise_scale**2, SUPPORT_LIMIT, rows=rows)
+                sig[rows[sup >= opts.support]] = False
             bad = sig & (bad_m | bad_a) if relative else sig
             if not relative:
                 value, limit = d2, np.full(len(idx), lim)
                 code = np.full(len(idx), S.FILTER_UNIFORMITY_NEIGHBOURS)
+                shift = _localise(bad, idx, xyz, cov_pos, seg, nb[0], opts.min_density)
+                if opts.drift_window:
+                    d2w = _drift_deviation(
+                        idx, opts.drift_window, xyz, cov_pos, seg, opts.voxel_size, opts.min_density, opts.support
+                    )
+                    with np.errstate(invalid="ignore"):
+                        sw = (d2w > opts.drift_factor * lim) & ~bad
+                    bad |= sw
+                    value = np.where(sw, d2w, value)
+                    limit = np.where(sw, opts.drift_factor * lim, limit)
+                    code = np.where(sw, S.FILTER_UNIFORMITY_DRIFT, code)
         if bad.any():
-            r = idx[bad]
-            cut_frame[seg[r]] = t
+            r = idx[bad] + shift[bad]
+            cut_frame[seg[r]] = frame[r]
             cut_rows.append(r)
             cut_codes.append(code[bad])
             cut_vals.append(value[bad])
@@ -396,6 +446,59 @@ def uniformity_filter(
         )
     )
     _remove_from(alive, seg, first, codes, row_status)
+
+
+#: χ²(3) 95 % quantile: the step before a flagged central velocity "agrees with its neighbours" below it
+LOCALISE_LIMIT = 7.814727903251178
+#: χ²(3) 99 % quantile: two velocities "move alike" below it (the support test)
+SUPPORT_LIMIT = 11.344866730144373
+
+
+def _displacements(idx, span, xyz, seg):
+    """x(t) − x(t − span) of the rows ``idx`` (NaN where the trajectory is younger) and the rows t − span."""
+    back = idx - span
+    ok = back >= 0
+    ok[ok] = seg[back[ok]] == seg[idx[ok]]
+    d = np.full((len(idx), 3), np.nan)
+    d[ok] = xyz[idx[ok]] - xyz[back[ok]]
+    return d, np.where(ok, back, idx)
+
+
+def _localise(bad, idx, xyz, cov_pos, seg, nb, k):
+    """Per flagged row: 1 where the cut belongs on the next row. The central velocity at t spans t − 1 … t + 1;
+    where the step t − 1 → t agrees with the neighbours' steps (below the χ²(3) 95 % quantile) the error lies in
+    the step t → t + 1 and row t is kept."""
+    shift = np.zeros(len(idx), np.int64)
+    if bad.any():
+        d, back = _displacements(idx, 1, xyz, seg)
+        d2b, _ = relative_deviation(d, cov_pos[idx] + cov_pos[back], nb, k)
+        with np.errstate(invalid="ignore"):
+            shift[bad & (d2b < LOCALISE_LIMIT)] = 1
+    return shift
+
+
+def _drift_deviation(idx, window, xyz, cov_pos, seg, reach, k, support):
+    """The window test of the "neighbours" variant: the displacement over ``window`` frames against that of
+    the k of the 2k nearest trajectories whose distance changed least (:func:`window_deviation`); NaN (not
+    flagged) where ``support`` of those 2k moved alike over the window."""
+    from scipy.spatial import cKDTree
+
+    n = len(idx)
+    kc = min(2 * k, n - 1)
+    if kc < k:
+        return np.full(n, np.nan)
+    dist, cand = cKDTree(xyz[idx]).query(xyz[idx], k=kc + 1, distance_upper_bound=reach)
+    cand = np.where(np.isfinite(dist), cand, n)[:, 1:]
+    d, back = _displacements(idx, window, xyz, seg)
+    cov_d = cov_pos[idx] + cov_pos[back]
+    xb = np.where(np.isfinite(d), xyz[back], np.nan)
+    d2, s2 = window_deviation(xyz[idx], xb, cov_d, cand, k)
+    if support and np.isfinite(s2):
+        with np.errstate(invalid="ignore"):
+            flagged = np.flatnonzero(d2 > LOCALISE_LIMIT)  # only where the test can matter
+        sup = support_count(d, cov_d, cand, s2, SUPPORT_LIMIT, rows=flagged)
+        d2[flagged[sup >= support]] = np.nan
+    return d2
 
 
 def filter_trajectories(
@@ -437,11 +540,12 @@ def filter_trajectories(
         given = uniformity.thresholds()
         if given["voxel_size"] is not None:
             FT.check_voxel_size(tab, alive, given["voxel_size"], name)
+        fixed = {k: given.pop(k) for k in NOT_DERIVED if k in given}
         sug = FT.suggest_uniformity_parameters(
             tab, alive, seg, method=uniformity.method, **{k: v for k, v in given.items() if v is not None}
         )
         suggestions["uniformity"] = sug
-        used = {k: (given[k] if given[k] is not None else sug[k]["suggested"]) for k in given}
+        used = {k: (given[k] if given[k] is not None else sug[k]["suggested"]) for k in given} | fixed
         FT.check_voxel_size(tab, alive, used["voxel_size"], name)
         thresholds["uniformity"] = {**used, "method": uniformity.method}
         used = {k: v for k, v in used.items() if k in UniformityFilterOptions.__dataclass_fields__}
