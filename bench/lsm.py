@@ -7,7 +7,8 @@ same approximations (truth + uniform ±0.7 px per axis, i.e. within 1 px) for ev
 (``--texture``): ``speckle`` (analytic Gaussian blobs, σ 1.6 px, density 0.12 / px²: the pair the kernels were
 developed on), ``speckle-fine`` (σ 1.1, 0.30), ``speckle-coarse`` (σ 3.0, 0.04), ``speckle-sparse`` (σ 1.6,
 0.03), and natural images of scikit-image (``camera``, ``brick``, ``grass``, ``gravel``, ``moon``, ``astronaut``:
-band-limited by a σ = 0.7 px blur, the search image resampled from it by a quintic spline). Methods:
+``immunohistochemistry``, ``cell``, ``retina``, ``hubble_deep_field``: band-limited by a σ = 0.7 px blur, the
+search image resampled from it by a quintic spline). Methods:
 - ours: dapuzzo_nb.matching.match_points, 8 parameters (affine + radiometric), 13×13, bilinear and
   B-spline (inverse compositional), and the forward Gruen formulation (bilinear); and, as a control,
   the same bilinear IC kernel with the shift only (LK's model);
@@ -42,7 +43,18 @@ SPECKLES = {
     "speckle-coarse": dict(sigma_px=3.0, density=0.04),
     "speckle-sparse": dict(sigma_px=1.6, density=0.03),
 }
-NATURAL = ("camera", "brick", "grass", "gravel", "moon", "astronaut")
+NATURAL = (
+    "camera",
+    "brick",
+    "grass",
+    "gravel",
+    "moon",
+    "astronaut",
+    "immunohistochemistry",
+    "cell",
+    "retina",
+    "hubble_deep_field",
+)
 TEXTURES = (*SPECKLES, *NATURAL)
 
 

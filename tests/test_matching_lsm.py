@@ -216,3 +216,60 @@ def test_every_kernel_kind_serial_equals_threaded(pattern, warp, formulation):
     assert np.allclose(a.points[a.accepted], b.points[a.accepted], atol=1e-12, rtol=0)
     rms = np.sqrt(np.mean((a.points[a.accepted] - (tp + t)[a.accepted]) ** 2))
     assert rms < (0.02 if warp == "affine" else 0.06), rms  # 14 parameters pay their variance on a pure shift
+
+
+def _adaptive_pair(strain=0.0, rotation_deg=0.0, size=256, n=3000, seed=5):
+    """Coarse sparse speckle (σ 3 px, 0.04 blobs / px², 8-bit, noise 2 grey): few blobs per 13 × 13 patch, where
+    the shape parameters are poorly determined and strongly correlated with the shift."""
+    pat = speckle_pattern(size, seed=seed, sigma_px=3.0, density=0.04)
+    a = np.deg2rad(rotation_deg)
+    A = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ np.diag([1.0 + strain, 1.0])
+    t = np.array([1.37, -0.61]) + (np.eye(2) - A) @ np.array([size / 2, size / 2])
+    rng = np.random.default_rng(seed + 1)
+    T = np.rint(pat.render((size, size)) + rng.normal(0, 2.0, (size, size)))
+    S = np.rint(pat.render((size, size), warp_from_search(A, t)) + rng.normal(0, 2.0, (size, size)))
+    tp = rng.integers(20, size - 20, size=(n, 2)).astype(float)
+    truth = tp @ A.T + t
+    return T, S, tp, truth, truth + rng.uniform(-0.7, 0.7, tp.shape)
+
+
+def _rms(res, truth):
+    e = (res.points - truth)[res.accepted]
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def test_adaptive_lsm_drops_the_parameters_a_pure_translation_does_not_need():
+    T, S, tp, truth, approx = _adaptive_pair()
+    full = match_points(T, S, tp, approx, params=LSMParams())
+    shift_only = LSMParams(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False)
+    two = match_points(T, S, tp, approx, params=shift_only)
+    ad = match_points(T, S, tp, approx, params=LSMParams(adaptive=True))
+    assert ad.accepted.mean() > 0.99
+    # 8 parameters pay the variance of six they do not need; the adaptive matcher nearly does not
+    assert _rms(full, truth) > 1.4 * _rms(two, truth)
+    assert _rms(ad, truth) < 1.15 * _rms(two, truth)
+    ok = ad.accepted
+    excluded = np.array([(ad.excluded[ok] >> b) & 1 for b in range(2, 8)]).mean(axis=1)  # a1 a2 b1 b2 rt rs
+    assert (excluded > 0.85).all(), excluded
+    assert ad.n_params[ok].mean() < 2.5
+
+
+def test_adaptive_lsm_keeps_the_shape_parameters_a_strain_needs():
+    T, S, tp, truth, approx = _adaptive_pair(strain=0.02, rotation_deg=3.0)
+    full = match_points(T, S, tp, approx, params=LSMParams())
+    two = match_points(
+        T, S, tp, approx, params=LSMParams(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False)
+    )
+    ad = match_points(T, S, tp, approx, params=LSMParams(adaptive=True))
+    ok = ad.accepted
+    assert ok.mean() > 0.99 and ad.n_params[ok].mean() > 3.5
+    assert _rms(ad, truth) < 1.2 * _rms(full, truth)
+    assert _rms(ad, truth) < 0.6 * _rms(two, truth)  # a translation-only model (LK's) is biased by the strain
+
+
+def test_adaptive_options_check_themselves():
+    with pytest.raises(InputError, match="max_correlation"):
+        LSMParams(adaptive=True, max_correlation=1.5).validated()
+    cfg = LSMParams(adaptive=True, max_correlation=0.9).kernel_config()
+    assert cfg.det_tol == pytest.approx(1 - 0.81) and cfg.adaptive_t == 2.5
+    assert LSMParams().kernel_config().det_tol == 1e-3  # the suppression threshold is unchanged without adaptive

@@ -44,9 +44,11 @@ class LSMParams:
     matched_smoothing: with bilinear resampling and the IC formulation, a second stage from the converged
     warp in which the residuals' template values are smoothed as bilinear resampling smooths the search
     patch (docs/lsm.md; template points on pixel centres).
-    adaptive: Gruen's adaptive parameter selection — after a first convergence every shape and radiometric
-    parameter whose change from its start is not significant (|Δp| < significance · σ_p) is excluded and
-    the point is adjusted again without it (docs/lsm.md "Adaptive LSM").
+    adaptive: Gruen's adaptive parameter selection — a shape or radiometric parameter whose multiple
+    correlation with the parameters before it (shifts first) exceeds ``max_correlation`` is not determinable
+    and is suppressed from the start; after a first convergence every remaining one whose change from its start
+    is not significant (|Δp| < significance · σ_p) is excluded and the point is adjusted again without it
+    (docs/lsm.md "Adaptive LSM").
     """
 
     patch: int | tuple[int, int] = 13
@@ -69,7 +71,8 @@ class LSMParams:
     interpolation: str = "bilinear"
     matched_smoothing: bool = True
     adaptive: bool = False
-    significance: float = 2.0
+    significance: float = 2.5
+    max_correlation: float = 0.95
 
     def replace(self, **changes) -> LSMParams:
         return replace(self, **changes)
@@ -99,6 +102,7 @@ class LSMParams:
         V.choice(self.formulation, "LSMParams.formulation", tuple(FORMULATIONS))
         V.choice(self.interpolation, "LSMParams.interpolation", tuple(INTERPOLATIONS))
         V.positive(self.significance, "LSMParams.significance")
+        V.number(self.max_correlation, "LSMParams.max_correlation", minimum=0.0, maximum=1.0, strict=False)
         if not self.use_shift:
             raise InputError("LSMParams.use_shift = False: the shift a0, b0 is always estimated")
         return self
@@ -124,7 +128,10 @@ class LSMParams:
             max_epi=float(self.max_epipolar_px),
             interp=int(INTERPOLATIONS[self.interpolation]),
             min_zncc=float(self.min_zncc),
-            det_tol=float(self.det_tol),
+            # adaptive: R > max_correlation with the earlier parameters ⟺ pivot < (1 − max_correlation²) N_ii
+            det_tol=max(float(self.det_tol), 1.0 - float(self.max_correlation) ** 2)
+            if self.adaptive
+            else float(self.det_tol),
             matched_smoothing=bool(self.matched_smoothing),
             adaptive_t=float(self.significance) if self.adaptive else 0.0,
         )

@@ -191,14 +191,26 @@ def _ic_second_stage(
     F2,
     hx,
     hy,
+    select,
+    s0_select,
 ):
-    """The switch to the second IC stage after a first convergence: the adaptive selection (the parameters that
-    are not significant excluded, put back to their start, the fixed Hessian refactored) and the matched
-    smoothing of the template values (into F2). Returns (excluded mask, α, β, n_used, Σf, Σf²)."""
+    """A switch between IC stages after a convergence: with ``select`` the adaptive selection (the parameters
+    that are not significant excluded, put back to their start, the fixed Hessian refactored), with ``smooth2``
+    the matched smoothing of the template values (into F2). ``s0_select`` > 0: the σ̂0 the significance test
+    uses (that of the residuals before the matched smoothing: the smoothed template values carry less noise
+    than what drives the estimates). Returns (excluded mask, α, β, n_used, Σf, Σf²)."""
     b, dx, use, active, e, y_tmp, qd, dev = vec[0], vec[1], vec[2], vec[3], vec[5], vec[6], vec[7], vec[8]
     excluded = 0
-    if cfg.adaptive_t > 0.0:
-        s0 = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
+    if select:
+        s0 = s0_select if s0_select > 0.0 else C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
+        if cfg.interp == INTERP_BILINEAR:
+            # bilinear resampling at the fractions (fx, fy) scales the search image's noise variance in the
+            # residuals by ρ = ((1-fx)² + fx²)((1-fy)² + fy²), while both images' noise drives the estimates:
+            # with equal noise in both, σ_estimate = σ̂0 √(2 / (1 + ρ))
+            fx = wp[0] - np.floor(wp[0])
+            fy = wp[6] - np.floor(wp[6])
+            rho = ((1.0 - fx) ** 2 + fx * fx) * ((1.0 - fy) ** 2 + fy * fy)
+            s0 *= np.sqrt(2.0 / (1.0 + rho))
         C.cofactor_diagonal(L, active, e, y_tmp, qd, m)
         if fixed_hessian:
             for r in range(m):
@@ -206,6 +218,13 @@ def _ic_second_stage(
                     qd[r] /= alpha * alpha
         _ic_deviations(wp, init, alpha, beta, alpha0, beta0, dev)
         excluded = C.select_parameters(dev, qd, s0, active, use, cfg.adaptive_t, m)
+        # a parameter that was not determinable at the selection stays out: it was not tested, and would come
+        # back once a correlated one is excluded (the radiometric offset, once the scale of uncentred grey
+        # values is gone)
+        for r in range(2, m):
+            if use[r] != 0.0 and active[r] == 0.0:
+                use[r] = 0.0
+                excluded |= 1 << r
         if excluded != 0:
             _ic_reset(wp, init, excluded)
             if excluded & (1 << 6):
@@ -290,6 +309,8 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
     smooth2 = cfg.matched_smoothing and mode == INTERP_BILINEAR and sc[3] == 1.0
     adapt = cfg.adaptive_t > 0.0
     two_stage = smooth2 or adapt
+    last_stage = 2 if adapt else (1 if smooth2 else 0)
+    s0_raw = 0.0  # σ̂0 before the matched smoothing (the adaptive selection's)
     Fr = F
     stage = 0
     excluded = 0
@@ -355,17 +376,25 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
                 status = S.OK
                 break
-        if stage == 0 and two_stage and status == S.OK:
-            stage = 1
-            conv_s = cfg.conv_shift
-            conv_a = cfg.conv_affine
-            excluded, alpha, beta, n_used, sf, sff = _ic_second_stage(
+        if stage < last_stage and status == S.OK:
+            # stages: 0 coarse; then the matched smoothing (1); then the adaptive selection (2), taken on
+            # estimates that no longer hold the resampling's loss of contrast (which the radiometric parameters
+            # would otherwise absorb, and be kept as significant)
+            smooth_now = smooth2 and stage == 0
+            select_now = adapt and not smooth_now
+            if smooth_now:
+                s0_raw = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
+            stage = 1 if smooth_now else 2
+            if stage == last_stage:
+                conv_s = cfg.conv_shift
+                conv_a = cfg.conv_affine
+            new_excluded, alpha, beta, n_used, sf, sff = _ic_second_stage(
                 cfg,
                 m,
                 n,
                 use_epi,
                 fixed_hessian,
-                smooth2,
+                smooth_now,
                 ltl,
                 xtb,
                 n_used,
@@ -385,15 +414,18 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
                 F2,
                 hx,
                 hy,
+                select_now,
+                s0_raw,
             )
-            if smooth2:
+            excluded |= new_excluded
+            if smooth_now:
                 Fr = F2
-            if smooth2 or excluded != 0:
-                status = S.NOT_CONVERGED
-                max_iter = it + cfg.max_iter  # a fresh budget for the second stage
-                du_prev = 0.0
-                dv_prev = 0.0
-                continue
+            # every switch goes on: a change (smoothing, exclusion) or a convergence to the coarse thresholds only
+            status = S.NOT_CONVERGED
+            max_iter = it + cfg.max_iter  # a fresh budget for the next stage
+            du_prev = 0.0
+            dv_prev = 0.0
+            continue
         break
     C.write_warp(out, wp, -beta / alpha, 1.0 / alpha, u_start, v_start, it)
     out[OUT_EXCLUDED] = excluded
