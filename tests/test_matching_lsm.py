@@ -273,3 +273,15 @@ def test_adaptive_options_check_themselves():
     cfg = LSMParams(adaptive=True, max_correlation=0.9).kernel_config()
     assert cfg.det_tol == pytest.approx(1 - 0.81) and cfg.adaptive_t == 2.5
     assert LSMParams().kernel_config().det_tol == 1e-3  # the suppression threshold is unchanged without adaptive
+
+
+def test_a_clipped_dark_patch_diverges_with_a_status_not_an_exception():
+    # a black, clipped region (the night side of a moon): the search patch is all zeros, so the radiometric scale
+    # fits exactly 0 in the first iteration; once it divided by that scale (ZeroDivisionError from numba)
+    T = np.zeros((64, 64))
+    T[:, :25] = 60.0
+    T[:, 25] = 20.0
+    T[33:38, 26] = (5.0, 13.0, 17.0, 1.0, 1.0)
+    S = np.zeros((64, 64))
+    r = match_points(T, S, np.array([[32.0, 32.0]]), np.array([[36.05, 29.9]]))
+    assert not r.accepted[0] and r.status_names[0] in ("diverged", "singular"), r.status_names

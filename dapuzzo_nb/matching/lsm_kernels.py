@@ -427,7 +427,10 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             dv_prev = 0.0
             continue
         break
-    C.write_warp(out, wp, -beta / alpha, 1.0 / alpha, u_start, v_start, it)
+    if alpha > 1e-3:
+        C.write_warp(out, wp, -beta / alpha, 1.0 / alpha, u_start, v_start, it)
+    else:  # diverged through the radiometric scale (a clipped, flat search patch fits α = 0 exactly)
+        C.write_warp(out, wp, np.nan, np.nan, u_start, v_start, it)
     out[OUT_EXCLUDED] = excluded
     if use_epi:
         out[OUT_EPI_DIST] = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
