@@ -375,39 +375,80 @@ def read_csv(path) -> PointCloud:
 
 
 # --- VTP (VTK XML PolyData) ------------------------------------------------------------------------
-def write_vtp(path, cloud: PointCloud) -> Path:
-    """VTK XML PolyData with one vertex per point and every per-point array (see the module docstring)."""
-    import pyvista as pv
-    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter  # not ``import vtk``: that loads every VTK module (~1 s)
+_VTK_TYPES = {"f8": "Float64", "u1": "UInt8", "i4": "Int32", "i8": "Int64"}
 
+
+def write_vtp(path, cloud: PointCloud) -> Path:
+    """VTK XML PolyData with one vertex per point and every per-point array (see the module docstring).
+
+    Written by numpy, not VTK: uncompressed little-endian binary in the appended section (``encoding="raw"``,
+    UInt64 block headers), as ParaView and VTK read it. VTK's own writer needs pyvista and VTK imported (~0.4 s)
+    and base64 + LZ4 (0.26 s) for a 147 k-point cloud, and its file was no smaller (39.4 MB against 38 MB raw
+    data: base64 takes back what LZ4 gains on doubles).
+    """
     path = Path(path)
     fields, meta = cloud_columns(cloud)
-    poly = pv.PolyData(np.ascontiguousarray(cloud.xyz, dtype=np.float64))
+    n = len(cloud)
     by_name = {f[0]: f for f in fields}
     rgb = [by_name.pop(c, None) for c in ("red", "green", "blue")]
     for name in "xyz":
         by_name.pop(name)
+    point_arrays = []  # (name, VTK type, components, little-endian bytes)
     if cloud.colour is not None:
         if meta["grey"]:
-            poly.point_data["grey"] = np.asarray(rgb[0][3], np.uint8)
+            point_arrays.append(("grey", "UInt8", 1, np.asarray(rgb[0][3], np.uint8)))
         else:
-            poly.point_data["RGB"] = np.column_stack([np.asarray(c[3], np.uint8) for c in rgb])
+            point_arrays.append(("RGB", "UInt8", 3, np.column_stack([np.asarray(c[3], np.uint8) for c in rgb])))
     for name, _, ntype, data in by_name.values():
-        poly.point_data[name] = np.ascontiguousarray(data, dtype=ntype)
-    poly.field_data[_META_TAG] = [json.dumps(meta, ensure_ascii=True)]
-    # VTK writes to memory (base64 binary data, ASCII XML) and Python writes the file: any path works
-    w = vtkXMLPolyDataWriter()
-    w.SetInputData(poly)
-    w.SetDataModeToBinary()
-    # LZ4 (read by VTK >= 8.1 and ParaView >= 5.5): 0.26 s where zlib took 1.46 s for a 147 k-point cloud
-    w.SetCompressorTypeToLZ4()
-    w.WriteToOutputStringOn()
-    if w.Write() != 1:
-        raise OSError(f"VTK could not write {path}")
-    text = w.GetOutputString()
+        point_arrays.append((name, _VTK_TYPES[ntype], 1, np.asarray(data, dtype="<" + ntype)))
+    blocks: list[np.ndarray] = []
+
+    def appended(a: np.ndarray) -> int:
+        offset = sum(8 + b.nbytes for b in blocks)
+        blocks.append(np.ascontiguousarray(a))
+        return offset
+
+    def data_array(name, vtype, ncomp, a) -> str:
+        comp = f' NumberOfComponents="{ncomp}"' if ncomp > 1 else ""
+        nm = f' Name="{_xml_attr(name)}"' if name else ""
+        return f'<DataArray type="{vtype}"{nm}{comp} format="appended" offset="{appended(a)}"/>'
+
+    lines = [
+        '<?xml version="1.0"?>',
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
+        "<PolyData>",
+        "<FieldData>",
+        # a string array in ASCII is the character codes, each string ended by a 0
+        f'<Array type="String" Name="{_META_TAG}" NumberOfTuples="1" format="ascii">',
+        " ".join(str(c) for c in json.dumps(meta, ensure_ascii=True).encode("ascii")) + " 0",
+        "</Array>",
+        "</FieldData>",
+        f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" NumberOfStrips="0" NumberOfPolys="0">',
+        "<PointData>",
+        *(data_array(*a) for a in point_arrays),
+        "</PointData>",
+        "<Points>",
+        data_array("Points", "Float64", 3, np.asarray(cloud.xyz, dtype="<f8")),
+        "</Points>",
+        "<Verts>",
+        data_array("connectivity", "Int64", 1, np.arange(n, dtype="<i8")),
+        data_array("offsets", "Int64", 1, np.arange(1, n + 1, dtype="<i8")),
+        "</Verts>",
+        "</Piece>",
+        "</PolyData>",
+        '<AppendedData encoding="raw">',
+    ]
     with atomic_write(path, "wb") as f:
-        f.write(text.encode("ascii") if isinstance(text, str) else bytes(text))
+        f.write(("\n".join(lines) + "\n_").encode("ascii"))
+        for b in blocks:
+            f.write(np.uint64(b.nbytes).astype("<u8").tobytes())
+            f.write(memoryview(b).cast("B"))
+        f.write(b"\n</AppendedData>\n</VTKFile>\n")
     return path
+
+
+def _xml_attr(s: str) -> str:
+    return str(s).replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;").replace(">", "&gt;")
 
 
 def read_vtp(path) -> PointCloud:
