@@ -226,3 +226,25 @@ def test_synth_writes_the_session_folder_whole_or_not_at_all(tmp_path, capsys, m
     assert main(["synth", "dummy-head", str(out), "--scale", "0.25"]) == 0
     assert (out / "calibration.toml").exists() and (out / "images").is_dir()
     assert [p.name for p in tmp_path.iterdir()] == ["session"]
+
+
+def test_console_script_ends_fast_with_every_output_complete(session_dir, tmp_path):  # noqa: F811
+    # `dapuzzo` (cli.main:entry) ends with os._exit after main(): the cloud, its VTP and the JSON on stdout are
+    # complete, the lock and the partial log are gone, and the exit code is main()'s
+    out = tmp_path / "fast.ply"
+    argv = ["measure", str(session_dir), "--step", "4", "--out", str(out), "--quiet", "--json", "-"]
+    code = f"import sys; sys.argv = ['dapuzzo'] + {argv!r}; from dapuzzo_nb.cli.main import entry; entry()"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    cloud = read_point_cloud(out)
+    assert len(cloud) > 100 and summary["cloud"] == str(out) and summary["table_6.1"]["points"] == len(cloud)
+    assert len(read_point_cloud(out.with_suffix(".vtp"))) == len(cloud)
+    assert not (tmp_path / "fast.ply.lock").exists() and not (tmp_path / "fast.ply.partial").exists()
+    bad = subprocess.run(
+        [sys.executable, "-c", code.replace(str(session_dir), str(tmp_path / "missing"))],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode == 2 and "error" in bad.stderr

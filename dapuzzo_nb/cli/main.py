@@ -10,12 +10,19 @@ parser and sets ``func``). Exit codes (:mod:`dapuzzo_nb.errors`):
   alignment that did not converge): one line on stderr;
 - 70: an internal error, a bug: the traceback is printed, with a line asking to report it;
 - 130: interrupted; results written so far are kept.
+
+The ``dapuzzo`` console script is :func:`entry`: it runs :func:`main`, flushes stdout and stderr and ends the
+process with ``os._exit``, skipping the interpreter's teardown (0.35–0.55 s after a measurement of an 800 × 600
+triplet: freeing the modules, numba's and LLVM's finalizers). Every output is complete and renamed, and every
+lock released, before :func:`main` returns. ``DAPUZZO_CLEAN_EXIT=1`` keeps the normal teardown (for tools that
+need it, such as coverage).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import traceback
 
@@ -97,9 +104,22 @@ def main(argv=None) -> int:
     return int(rc or 0)
 
 
+def entry() -> None:
+    """The ``dapuzzo`` console script (see the module docstring)."""
+    rc = main()
+    if os.environ.get("DAPUZZO_CLEAN_EXIT", "") not in ("", "0"):
+        sys.exit(rc)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    os._exit(rc)
+
+
 def _one_line(msg) -> str:
     return " ".join(str(msg).split())
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
