@@ -21,7 +21,11 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 from dapuzzo_nb import status as S
 
@@ -456,6 +460,36 @@ def select_parameters(dev, q, s0, active, use, t_crit, m):
 
 
 # ---- workspace -------------------------------------------------------------------------------------
+@intrinsic
+def view2d(typingctx, arr, o, rows, cols):
+    """The C-ordered (rows, cols) view of the 1-D C array ``arr`` from element ``o``, sharing its memory; no
+    bounds check (the callers check the workspace size first). ``arr[o : o + rows * cols].reshape(...)`` does
+    the same through a call into numba's runtime: ~41 ns against 0.6 ns, and the workspace's ten 2-D views, carved
+    on the template side and again for each match, were 19–22 % of a point's time (docs/performance.md)."""
+    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
+        return None
+    retty = types.Array(arr.dtype, 2, "C")
+    sig = retty(arr, o, rows, cols)
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        o_, r_, c_ = (context.cast(builder, a, t, types.intp) for a, t in zip(args[1:], sig.args[1:]))
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        out = make_array(retty)(context, builder)
+        populate_array(
+            out,
+            data=builder.gep(src.data, [o_]),
+            shape=cgutils.pack_array(builder, [r_, c_]),
+            strides=cgutils.pack_array(builder, [builder.mul(c_, itemsize), itemsize]),
+            itemsize=itemsize,
+            meminfo=src.meminfo,
+            parent=src.parent,
+        )
+        return impl_ret_borrowed(context, builder, retty, out._getvalue())
+
+    return sig, codegen
+
+
 @njit(cache=True, nogil=True)
 def workspace_size(hx, hy):
     """float64 workspace length of every kernel kind for half patch sizes hx, hy [px]."""
@@ -478,11 +512,11 @@ def workspace_views(ws, hx, hy):
     n = nx * ny
     nf = (nx + 2) * (ny + 2)
     o = 0
-    fr = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    fr = view2d(ws, o, ny + 2, nx + 2)
     o += nf
-    gw = ws[o : o + nf].reshape((ny + 2, nx + 2))
+    gw = view2d(ws, o, ny + 2, nx + 2)
     o += nf
-    Jm = ws[o : o + m * n].reshape((m, n))
+    Jm = view2d(ws, o, m, n)
     o += m * n
     gv = ws[o : o + n]
     o += n
@@ -491,17 +525,17 @@ def workspace_views(ws, hx, hy):
     F2 = ws[o : o + n]
     o += n
     o += 2 * n  # spare
-    H0 = ws[o : o + m * m].reshape((m, m))
+    H0 = view2d(ws, o, m, m)
     o += m * m
-    N = ws[o : o + m * m].reshape((m, m))
+    N = view2d(ws, o, m, m)
     o += m * m
-    L = ws[o : o + m * m].reshape((m, m))
+    L = view2d(ws, o, m, m)
     o += m * m
-    vec = ws[o : o + 10 * m].reshape((10, m))
+    vec = view2d(ws, o, 10, m)
     o += 10 * m
-    Mm = ws[o : o + 36].reshape((6, 6))
+    Mm = view2d(ws, o, 6, 6)
     o += 36
-    Mi = ws[o : o + 36].reshape((6, 6))
+    Mi = view2d(ws, o, 6, 6)
     o += 36
     wp = ws[o : o + 12]
     o += 12
@@ -509,7 +543,7 @@ def workspace_views(ws, hx, hy):
     o += 12
     sc = ws[o : o + 16]
     o += 16
-    tmp = ws[o : o + (ny + 2) * nx].reshape((ny + 2, nx))
+    tmp = view2d(ws, o, ny + 2, nx)
     return fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp
 
 
