@@ -100,6 +100,8 @@ def test_csv_with_given_thresholds_and_json_to_stdout(files, capsys):
         (["--uniformity", "1e6,10,,,"], "not smaller than the scene"),
         (["--uniformity", "1,2,3"], "needs 5 comma-separated values"),
         (["--no-velocity-filter", "--no-uniformity-filter"], "nothing to do"),
+        (["--drift-window", "-3"], "drift_window must be > 0"),
+        (["--uniformity-method", "grid", "--support", "3"], "belong to --uniformity-method neighbours"),
     ],
 )
 def test_bad_options_one_line_nothing_written(files, capsys, extra, message):
@@ -128,3 +130,15 @@ def test_bad_tables(files, tmp_path, capsys):
     assert not (tmp_path / "o.csv").exists()
     rc = main(["filter", str(d / "traj.csv"), "--out", str(d / "traj.csv")])
     assert rc == 2 and "overwrite the input" in capsys.readouterr().err
+
+
+def test_neighbours_window_and_support_from_the_cli(files, capsys):
+    d, _ = files
+    for window, support in ((8, 2), (0, 0)):
+        out = d / f"w{window}.parquet"
+        argv = ["filter", str(d / "traj.parquet"), "--out", str(out), "--json", "-"]
+        rc = main([*argv, "--drift-window", str(window), "--support", str(support)])
+        rep = json.loads(capsys.readouterr().out)
+        assert rc == 0 and out.exists()
+        u = rep["thresholds"]["uniformity"]
+        assert (u["drift_window"], u["support"], u["method"]) == (window, support, "neighbours")

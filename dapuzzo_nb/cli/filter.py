@@ -39,6 +39,20 @@ def register(sub) -> None:
         default="neighbours",
         help="'neighbours' (default: neighbour median and noise test, a variant) or 'grid' (the thesis's fig. 7.12)",
     )
+    p.add_argument(
+        "--drift-window",
+        type=int,
+        default=8,
+        metavar="FRAMES",
+        help="neighbours: the window test for slow slips over this many frames (0: off; default 8)",
+    )
+    p.add_argument(
+        "--support",
+        type=int,
+        default=2,
+        metavar="N",
+        help="neighbours: a trajectory moving like N of its neighbours is not cut (0: off; default 2)",
+    )
     p.add_argument("--no-velocity-filter", action="store_true", help="skip the velocity/acceleration filter")
     p.add_argument("--no-uniformity-filter", action="store_true", help="skip the uniformity filter")
     p.add_argument(
@@ -127,7 +141,12 @@ def _run(args, src, out, cp, jp) -> int:
             if u["min_density"] != int(u["min_density"]):
                 raise InputError(f"--uniformity: min_density must be an integer, got {u['min_density']}")
             u["min_density"] = int(u["min_density"])
-        uniformity = UniformityFilterOptions(**u, method=args.uniformity_method)
+        extra = {}
+        if args.uniformity_method == "neighbours":
+            extra = {"drift_window": args.drift_window, "support": args.support}
+        elif (args.drift_window, args.support) != (8, 2):
+            raise InputError("--drift-window and --support belong to --uniformity-method neighbours")
+        uniformity = UniformityFilterOptions(**u, **extra, method=args.uniformity_method)
     elif args.uniformity is not None:
         raise InputError("--uniformity given with --no-uniformity-filter")
     try:
