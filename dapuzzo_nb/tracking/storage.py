@@ -214,7 +214,7 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
             "mode": "3d" if three_d else "2d",
         }
     )
-    per_point_frames = {}
+    tracked_ids: list[np.ndarray] = []
     n_rows = 0
     with atomic_write(out_path, None) as tmp:
         writer = None
@@ -226,8 +226,7 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
             nxt = _frame_table(cols, rows[frames[i + 1][1] : frames[i + 1][2]]) if i + 1 < len(frames) else None
             t = _table_columns(_kinematics_of_frame(prev, cur, nxt, three_d), cameras, three_d, frame_rate_hz)
             tracked = t[T.STATUS].to_numpy() == S.OK
-            for pid in t["point_id"].to_numpy()[tracked]:
-                per_point_frames[pid] = per_point_frames.get(pid, 0) + 1
+            tracked_ids.append(t["point_id"].to_numpy()[tracked])
             n_rows += int(tracked.sum())
             if suffix == ".parquet":
                 at = pa.Table.from_pandas(t, preserve_index=False)
@@ -240,7 +239,8 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
             tables = [cur, nxt]
         if writer is not None:
             writer.close()
-    lengths = np.fromiter(per_point_frames.values(), dtype=np.int64, count=len(per_point_frames))
+    ids = np.concatenate(tracked_ids) if tracked_ids else np.empty(0, np.int64)
+    lengths = np.unique(ids, return_counts=True)[1]  # tracked frames per point
     return {
         "frames": len(frames),
         "trajectories": int(len(lengths)),
