@@ -279,3 +279,52 @@ def undistort_image_kernel(cam, img):
             if not np.isnan(g):
                 out[i, j] = g
     return out
+
+
+# ---- two-camera ray geometry (the grower's and the tracker's depth predictions) ------------------------
+@njit(cache=True, nogil=True)
+def unit_ray(cam, u, v):
+    """Unit direction of the ray through pixel (u, v)."""
+    return pixel_to_ray_point(cam, u, v, 1e-4)
+
+
+@njit(cache=True, nogil=True)
+def ray_depth(tcam, scam, tu, tv, su, sv):
+    """Distance [mm] along the template ray of the midpoint of the two rays (NaN if parallel)."""
+    d1x, d1y, d1z = unit_ray(tcam, tu, tv)
+    d2x, d2y, d2z = unit_ray(scam, su, sv)
+    wx = tcam[P_X0] - scam[P_X0]
+    wy = tcam[P_X0 + 1] - scam[P_X0 + 1]
+    wz = tcam[P_X0 + 2] - scam[P_X0 + 2]
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    d = d1x * wx + d1y * wy + d1z * wz
+    e = d2x * wx + d2y * wy + d2z * wz
+    den = 1.0 - b * b
+    if den < 1e-12:
+        return np.nan
+    t = (b * e - d) / den
+    if t <= 0.0:
+        return np.nan
+    return t
+
+
+@njit(cache=True, nogil=True)
+def epipolar_line_at_depth(tcam, scam, tu, tv, t, epi):
+    """Local epipolar line (u, v, du, dv) in the search image at depth t [mm] along the template ray."""
+    if not np.isfinite(t):
+        return False
+    dx, dy, dz = unit_ray(tcam, tu, tv)
+    cx, cy, cz = tcam[P_X0], tcam[P_X0 + 1], tcam[P_X0 + 2]
+    u1, v1 = project_point(scam, cx + t * dx, cy + t * dy, cz + t * dz)
+    t2 = t * 1.002
+    u2, v2 = project_point(scam, cx + t2 * dx, cy + t2 * dy, cz + t2 * dz)
+    du = u2 - u1
+    dv = v2 - v1
+    n = np.sqrt(du * du + dv * dv)
+    if not (np.isfinite(n) and n > 1e-9):
+        return False
+    epi[0] = u1
+    epi[1] = v1
+    epi[2] = du / n
+    epi[3] = dv / n
+    return True

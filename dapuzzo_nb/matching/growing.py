@@ -57,53 +57,6 @@ Heaps = namedtuple("Heaps", ["cost", "node", "parent", "off", "size", "cap"])
 
 
 @njit(cache=True, nogil=True)
-def _ray(cam, u, v):
-    return CK.pixel_to_ray_point(cam, u, v, 1e-4)
-
-
-@njit(cache=True, nogil=True)
-def ray_depth(tcam, scam, tu, tv, su, sv):
-    """Distance [mm] along the template ray of the midpoint of the two rays (NaN if parallel)."""
-    d1x, d1y, d1z = _ray(tcam, tu, tv)
-    d2x, d2y, d2z = _ray(scam, su, sv)
-    wx = tcam[CK.P_X0] - scam[CK.P_X0]
-    wy = tcam[CK.P_X0 + 1] - scam[CK.P_X0 + 1]
-    wz = tcam[CK.P_X0 + 2] - scam[CK.P_X0 + 2]
-    b = d1x * d2x + d1y * d2y + d1z * d2z
-    d = d1x * wx + d1y * wy + d1z * wz
-    e = d2x * wx + d2y * wy + d2z * wz
-    den = 1.0 - b * b
-    if den < 1e-12:
-        return np.nan
-    t = (b * e - d) / den
-    if t <= 0.0:
-        return np.nan
-    return t
-
-
-@njit(cache=True, nogil=True)
-def epipolar_line_at_depth(tcam, scam, tu, tv, t, epi):
-    """Local epipolar line (u, v, du, dv) in the search image at depth t [mm] along the template ray."""
-    if not np.isfinite(t):
-        return False
-    dx, dy, dz = _ray(tcam, tu, tv)
-    cx, cy, cz = tcam[CK.P_X0], tcam[CK.P_X0 + 1], tcam[CK.P_X0 + 2]
-    u1, v1 = CK.project_point(scam, cx + t * dx, cy + t * dy, cz + t * dz)
-    t2 = t * 1.002
-    u2, v2 = CK.project_point(scam, cx + t2 * dx, cy + t2 * dy, cz + t2 * dz)
-    du = u2 - u1
-    dv = v2 - v1
-    n = np.sqrt(du * du + dv * dv)
-    if not (np.isfinite(n) and n > 1e-9):
-        return False
-    epi[0] = u1
-    epi[1] = v1
-    epi[2] = du / n
-    epi[3] = dv / n
-    return True
-
-
-@njit(cache=True, nogil=True)
 def _inside_real(out, w, h, hx, hy):
     """The matched (affine part of the) search patch lies inside the real image size (w, h) (padded stacks)."""
     a0 = out[C.OUT_A0]
@@ -157,9 +110,9 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
     if not np.isfinite(t):
         return False
     cx, cy, cz = tcam[CK.P_X0], tcam[CK.P_X0 + 1], tcam[CK.P_X0 + 2]
-    d0x, d0y, d0z = _ray(tcam, tu, tv)
-    d1x, d1y, d1z = _ray(tcam, tu + 1.0, tv)
-    d2x, d2y, d2z = _ray(tcam, tu, tv + 1.0)
+    d0x, d0y, d0z = CK.unit_ray(tcam, tu, tv)
+    d1x, d1y, d1z = CK.unit_ray(tcam, tu + 1.0, tv)
+    d2x, d2y, d2z = CK.unit_ray(tcam, tu, tv + 1.0)
     u0, v0 = CK.project_point(scam, cx + t * d0x, cy + t * d0y, cz + t * d0z)
     u1, v1 = CK.project_point(scam, cx + t * d1x, cy + t * d1y, cz + t * d1z)
     u2, v2 = CK.project_point(scam, cx + t * d2x, cy + t * d2y, cz + t * d2z)
@@ -250,7 +203,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
             continue
         use_epi = False
         if ctrl.has_cam:
-            use_epi = epipolar_line_at_depth(im.cams[0], im.cams[j + 1], tu, tv, pdepth, epi)
+            use_epi = CK.epipolar_line_at_depth(im.cams[0], im.cams[j + 1], tu, tv, pdepth, epi)
         c_norm = cfgs[0] if use_epi else cfgs[2]
         c_big = cfgs[1] if use_epi else cfgs[3]
         w = im.sizes[j, 0]
@@ -312,7 +265,7 @@ def node_cost(out):
 def node_depth(cams, tu, tv, out):
     for j in range(out.shape[0]):
         if out[j, C.OUT_STATUS] == 0.0:
-            return ray_depth(cams[0], cams[j + 1], tu, tv, out[j, C.OUT_U], out[j, C.OUT_V])
+            return CK.ray_depth(cams[0], cams[j + 1], tu, tv, out[j, C.OUT_U], out[j, C.OUT_V])
     return np.nan
 
 
@@ -798,6 +751,4 @@ __all__ = [
     "match_node",
     "predict",
     "GrowControl",
-    "ray_depth",
-    "epipolar_line_at_depth",
 ]

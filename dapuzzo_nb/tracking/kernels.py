@@ -16,8 +16,8 @@ import numpy as np
 from numba import literally, njit
 
 from dapuzzo_nb import status as S
+from dapuzzo_nb.camera.kernels import epipolar_line_at_depth, ray_depth
 from dapuzzo_nb.matching import lsm_core as C
-from dapuzzo_nb.matching.growing import epipolar_line_at_depth, ray_depth
 from dapuzzo_nb.matching.lsm_core import KIND_AFFINE_FORWARD, KIND_AFFINE_IC, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
 from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template
 from dapuzzo_nb.threads import run_chunks
