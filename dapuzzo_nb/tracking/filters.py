@@ -29,13 +29,15 @@ that a velocity gradient, a grid border or one wrong vector moves (docs/trajecto
 measured difference). Per frame, the local velocity m of a trajectory is the component-wise median of its
 *min density* nearest other trajectories within *voxel size*; a trajectory is checked when it or its
 neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among moving neighbours is checked)
-and truncated where |v − m| is significant — beyond the χ²(3) quantile 1 − *significance* of the larger of
-the velocity noise (σ_v from the point covariances × *noise scale*) and the spread of the neighbours'
-velocities (:func:`noise_test`) — and, where they are given, also beyond *max difference magnitude* or
-*max angle*.
+and truncated where v − m is significant: its squared Mahalanobis distance in the metric of the velocity
+covariance (× *noise scale*², plus the neighbours' spread that the noise does not explain) beyond the χ²(3)
+quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max difference
+magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut goes on
+the next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift
+window* frames (limit *drift factor* × the χ² limit) finds slow slips (docs/trajectory_filters.md).
 
 After both filters the remaining parts shorter than *min frame* are removed as well. Every removed tracked
-row gets a status code (:mod:`dapuzzo_nb.status` 80–85) and every cut is recorded: trajectory, point,
+row gets a status code (:mod:`dapuzzo_nb.status` 80–86) and every cut is recorded: trajectory, point,
 frame, reason, the value and the threshold (:attr:`FilterResult.cuts`).
 
 Thresholds not given are derived from the data (:mod:`dapuzzo_nb.tracking.filter_thresholds`).
@@ -130,8 +132,11 @@ class UniformityFilterOptions:
     voxel_size [length]; min_density [trajectories per voxel]; min_velocity [length/frame];
     max_difference_pct [%]; max_angle_deg [deg] (≥ 180 never truncates by angle); method: "grid" (the
     thesis's flowchart) or "neighbours" (the variant, see :data:`UNIFORMITY_METHODS`). For "neighbours" only:
-    noise_scale (factor on the velocity σ, derived: calibrated on the data) and significance (false-alarm
-    probability of the noise test per trajectory-frame, derived: 1 % per average trajectory).
+    noise_scale (factor on the velocity σ, derived: calibrated on the data), significance (false-alarm
+    probability of the noise test per trajectory-frame, derived: 1 % per average trajectory), and, never
+    derived: drift_window (frames of the window test for slow slips, 0 = off; 8), drift_factor (its limit in
+    units of the noise test's; 2) and support (a trajectory moving like this many of its neighbours is not cut,
+    0 = off; 2).
     """
 
     voxel_size: float | None = None
@@ -185,7 +190,7 @@ class UniformityFilterOptions:
 class FilterResult:
     """Outcome of the filters over the rows of ``table`` (validated, sorted by point_id and frame).
 
-    removed: (n,) bool, tracked rows the filters removed. row_status: (n,) status per row: 0 kept, 80–84
+    removed: (n,) bool, tracked rows the filters removed. row_status: (n,) status per row: 0 kept, 80–86
     removed by a filter, the original code on rows that were not tracked. cuts: one row per cut
     (:data:`CUT_COLUMNS`). thresholds: the values used ({"velocity": {...}, "uniformity": {...}}) and
     suggestions: the derived ones with the statistics they come from.
