@@ -11,6 +11,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.synth.false_tracks import inject_errors, recall_by_size, removal_scores
 from dapuzzo_nb.synth.trajectories import TrackingNoise, arm_trajectories, head_trajectories
 from dapuzzo_nb.thesis_tables import load
+from dapuzzo_nb.tracking import local_motion as LM
 from dapuzzo_nb.tracking.filter_thresholds import suggestions_table, tail_fence, tukey_fence
 from dapuzzo_nb.tracking.filters import (
     UniformityFilterOptions,
@@ -126,7 +127,7 @@ def test_injected_errors_removed_on_the_head(head_set):
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.96  # the issue's target: >= 95 % of the false point-frames
+    assert sc.attrs["recall"] >= 0.97  # 98.6 % here; the issue's target: >= 95 % of the false point-frames
     for kind in ("jump", "frozen", "erratic"):
         assert frac[kind] >= 0.98, (kind, frac[kind])
     assert frac["correct: in clean trajectories"] <= 0.003
@@ -144,7 +145,9 @@ def test_injected_errors_removed_on_the_arm(arm_set):
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.91  # 92.4 % on this 30-frame set (95.1 % on 3 x 40 frames, docs)
+    # 98.3 % on this 30-frame set (98.8 % on 3 x 40 frames, docs); 92.4 % with the neighbours' median as the
+    # local velocity (the velocity gradient of a bending arm hid the slips in the spread)
+    assert sc.attrs["recall"] >= 0.97
     for kind in ("jump", "frozen", "erratic"):
         assert frac[kind] >= 0.95, (kind, frac[kind])
     assert frac["correct: in clean trajectories"] <= 0.008
@@ -160,7 +163,7 @@ def test_injected_errors_removed_on_a_slow_noisy_head_held_out():
     inj = inject_errors(head_trajectories(20, 1200, speed=0.5, noise=noise, seed=3), fraction=0.1, seed=12)
     sc = removal_scores(filter_trajectories(inj.table).removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.93  # 94.5 % here, 95.6 % on 3 x 30 frames (docs)
+    assert sc.attrs["recall"] >= 0.93  # 93.9 % here, 96.2 % on 3 x 30 frames (docs)
     assert frac["correct"] <= 0.02 and frac["correct: in clean trajectories"] <= 0.003
 
 
@@ -263,3 +266,59 @@ def test_neighbours_options_check_themselves():
     with pytest.raises(InputError, match="drift_factor must be > 0"):
         UniformityFilterOptions(drift_factor=0)
     assert UniformityFilterOptions(drift_window=None).drift_window == 0
+
+
+def _door(frames=12, n=16, spacing=2.0, noise=0.01, omega=0.02, seed=0):
+    """n × n points on the plane Y = 0 turning like a door about the Z axis (velocity along Y grows with X: a
+    gradient of ``omega`` per frame, 0.6 per frame across the plate at the defaults), white noise σ = noise."""
+    rng = np.random.default_rng(seed)
+    gx, gz = np.meshgrid(np.arange(n) * spacing, np.arange(n) * spacing)
+    x, z = gx.ravel(), gz.ravel()
+    rows = []
+    for i in range(n * n):
+        for f in range(frames):
+            a = omega * f
+            p = np.array([x[i] * np.cos(a), x[i] * np.sin(a), z[i]]) + rng.standard_normal(3) * noise
+            rows.append((i, f, *p))
+    tab = pd.DataFrame(rows, columns=["point_id", "frame", "X", "Y", "Z"])
+    for c in ("sigma_X", "sigma_Y", "sigma_Z"):
+        tab[c] = noise
+    tab["status"] = 0
+    return tab
+
+
+def test_local_reference_follows_a_velocity_gradient():
+    # a turning plate: the neighbours' velocities differ by the gradient times their distance; the linear model
+    # in the tangent plane predicts the point's own velocity to the noise, the median is off by the gradient
+    tab = _door(frames=3, noise=1e-3)
+    f1 = tab[tab.frame == 1].sort_values("point_id")
+    v = (
+        tab[tab.frame == 2].sort_values("point_id")[list("XYZ")].to_numpy()
+        - tab[tab.frame == 0].sort_values("point_id")[list("XYZ")].to_numpy()
+    ) / 2
+    x = f1[list("XYZ")].to_numpy()
+    from scipy.spatial import cKDTree
+
+    _, nb = cKDTree(x).query(x, k=11)
+    nb = nb[:, 1:]
+    m, spread2, ref_var, have = LM.local_reference(x, v, nb, 10)
+    med, spread2_med, _, _ = LM.local_reference(x, v, nb, 10, linear=False)
+    edge = (x[:, 0] < 1.0) | (x[:, 0] > 29.0) | (x[:, 2] < 1.0) | (x[:, 2] > 29.0)
+    err = np.linalg.norm(m - v, axis=1)
+    # to the noise (velocity σ 0.7e-3 per axis) for a linear field, the boundary included
+    assert err.max() < 4e-3 and np.sqrt(np.median(spread2)) < 2e-3
+    assert np.median(np.linalg.norm(med - v, axis=1)[edge]) > 0.01  # the median is biased at the boundary
+    assert np.sqrt(np.median(spread2_med)) > 0.02  # and sees the gradient as spread
+    assert (have == 10).all() and (ref_var > 0).all() and (ref_var < 1).all()
+
+
+def test_neighbours_find_a_slow_slip_on_a_turning_plate():
+    # a slip of 0.1 per frame (10 σ of the noise) on a plate whose velocity changes by 0.08 per frame between
+    # neighbours 2 apart: the neighbours' median (the reference before the linear model) hides it in their
+    # spread and cuts nothing; the linear model finds it at its onset and cuts nothing else
+    tab = _door(frames=14, omega=0.04)
+    slip = _rows(tab, 120, range(5, 14))
+    tab.loc[slip, "X"] += 0.1 * (tab.loc[slip, "frame"] - 4)
+    res = filter_trajectories(tab)
+    cut = res.cuts[res.cuts["filter"] == "uniformity"].set_index("point_id")
+    assert set(cut.index) == {120} and cut.loc[120, "frame"] == 5

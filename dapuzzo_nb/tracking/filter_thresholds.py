@@ -175,18 +175,19 @@ def _frame_voxel_keys(xyz, frame, alive, size):
 
 
 def _per_frame(method, xyz, frame, rows, v, vkeys, vs, md, mv):
-    """frame_deviation over every frame of ``rows``; returns full-length arrays (pct, ang, checked, m)."""
+    """frame_deviation over every frame of ``rows``; returns full-length arrays (pct, ang, checked, m, ref_var)."""
     n = len(xyz)
     pct = np.full(n, np.nan)
     ang = np.full(n, np.nan)
     checked = np.zeros(n, bool)
     m = np.full((n, 3), np.nan)
+    ref_var = np.full(n, np.nan)
     for f in np.unique(frame[rows]):
         idx = np.flatnonzero(rows & (frame == f))
-        pct[idx], ang[idx], _, checked[idx], m[idx], _ = frame_deviation(
+        pct[idx], ang[idx], _, checked[idx], m[idx], _, ref_var[idx] = frame_deviation(
             method, xyz[idx], v[idx], vkeys[idx], vs, md, mv
         )
-    return pct, ang, checked, m
+    return pct, ang, checked, m, ref_var
 
 
 def suggest_uniformity_parameters(
@@ -225,9 +226,9 @@ def suggest_uniformity_parameters(
     row_sigma = np.sqrt(np.mean(k["var_v"], axis=1)) if "var_v" in k else np.ones(len(tab))
     if method == "neighbours":
         # the local velocities once (min velocity 0), then the noise calibration from the normalised deviations
-        _, _, _, m0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0)
+        _, _, _, m0, rv0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0)
         ok = has_v & np.isfinite(m0).all(axis=1)
-        d2 = normalised_deviation2(v[ok], m0[ok], velocity_covariance(tab, alive, seg)[ok], md)
+        d2 = normalised_deviation2(v[ok], m0[ok], velocity_covariance(tab, alive, seg)[ok], rv0[ok])
         ns = float(np.sqrt(np.median(d2) / CHI2_3DOF_MEDIAN)) if d2.size else float("nan")
         if not (np.isfinite(ns) and ns > 0):
             raise InputError("cannot calibrate the velocity noise (no trajectory with neighbours); give noise_scale")
@@ -270,7 +271,7 @@ def suggest_uniformity_parameters(
         "rule": "sqrt(chi2_3(0.99)) * sigma_v",
     }
     mv = float(min_velocity) if min_velocity is not None else mv
-    pct, ang, checked, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv)
+    pct, ang, checked, _, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv)
     n_checked = int(checked.sum())
     if n_checked < 20:
         raise InputError(

@@ -23,18 +23,19 @@ away, off by half the acceleration); where |m| < min velocity (a stationary voxe
 difference is taken relative to min velocity and the angle is not checked (a stationary mean has no
 direction).
 
-Uniformity filter, ``method="neighbours"`` (the default): a variant with its own name, built because the
-fixed grid both leaves the points of sparse border voxels unchecked and compares the others with a mean
-that a velocity gradient, a grid border or one wrong vector moves (docs/trajectory_filters.md gives the
-measured difference). Per frame, the local velocity m of a trajectory is the component-wise median of its
-*min density* nearest other trajectories within *voxel size*; a trajectory is checked when it or its
-neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among moving neighbours is checked)
-and truncated where v − m is significant: its squared Mahalanobis distance in the metric of the velocity
-covariance (× *noise scale*², plus the neighbours' spread that the noise does not explain) beyond the χ²(3)
-quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max difference
-magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut goes on
-the next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift
-window* frames (limit *drift factor* × the χ² limit) finds slow slips (docs/trajectory_filters.md).
+Uniformity filter, ``method="neighbours"`` (the default): a variant with its own name, built because the fixed grid
+both leaves the points of sparse border voxels unchecked and compares the others with a mean that a velocity
+gradient, a grid border or one wrong vector moves (docs/trajectory_filters.md gives the measured difference). Per
+frame, the local velocity m of a trajectory is a robust linear model (in the tangent plane) of the velocities of
+its *min density* nearest other trajectories within *voxel size*, evaluated at the trajectory
+(:func:`~dapuzzo_nb.tracking.local_motion.local_reference`: a velocity gradient is no deviation); a trajectory is
+checked when it or its neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among moving neighbours
+is checked) and truncated where v − m is significant: its squared Mahalanobis distance in the metric of the
+velocity covariance (× *noise scale*², plus the neighbours' spread that the noise does not explain) beyond the
+χ²(3) quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max difference
+magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut goes on the
+next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift window*
+frames (limit *drift factor* × the χ² limit) finds slow slips (docs/trajectory_filters.md).
 
 After both filters the remaining parts shorter than *min frame* are removed as well. Every removed tracked
 row gets a status code (:mod:`dapuzzo_nb.status` 80–86) and every cut is recorded: trajectory, point,
@@ -375,7 +376,7 @@ def uniformity_filter(
         idx = idx[cut_frame[seg[idx]] > t]
         if idx.size <= opts.min_density:
             continue
-        pct, ang, _, _, m, spread2, *nb = frame_deviation(
+        pct, ang, _, _, m, spread2, ref_var, *nb = frame_deviation(
             opts.method,
             xyz[idx],
             v[idx],
@@ -398,7 +399,13 @@ def uniformity_filter(
         else:
             relative = maxd is not None or maxa is not None
             d2, lim = noise_test(
-                v[idx], np.nan_to_num(m), cov_v[idx], spread2, opts.min_density, opts.noise_scale, opts.significance
+                v[idx],
+                np.nan_to_num(m),
+                cov_v[idx],
+                spread2,
+                np.nan_to_num(ref_var),
+                opts.noise_scale,
+                opts.significance,
             )
             sig = np.isfinite(pct) & (d2 > lim)
             if opts.support and sig.any():
@@ -476,7 +483,7 @@ def _localise(bad, idx, xyz, cov_pos, seg, nb, k):
     shift = np.zeros(len(idx), np.int64)
     if bad.any():
         d, back = _displacements(idx, 1, xyz, seg)
-        d2b, _ = relative_deviation(d, cov_pos[idx] + cov_pos[back], nb, k)
+        d2b, _ = relative_deviation(xyz[idx], d, cov_pos[idx] + cov_pos[back], nb, k)
         with np.errstate(invalid="ignore"):
             shift[bad & (d2b < LOCALISE_LIMIT)] = 1
     return shift

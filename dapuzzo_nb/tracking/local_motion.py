@@ -1,8 +1,9 @@
 """Local motion statistics shared by the uniformity filter and the derivation of its thresholds.
 
 Per frame, for every trajectory: its local velocity (thesis grid: the mean of its voxel; the "neighbours"
-variant: the median of its nearest other trajectories), the magnitude difference [%] and angle [deg] to it,
-and the variant's noise test (:mod:`dapuzzo_nb.tracking.filters` explains both methods).
+variant: a robust linear model of the velocities of its nearest other trajectories, :func:`local_reference`),
+the magnitude difference [%] and angle [deg] to it, and the variant's noise test
+(:mod:`dapuzzo_nb.tracking.filters` explains both methods).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ __all__ = [
     "kinematics_of",
     "voxel_keys",
     "voxel_deviation",
-    "neighbour_median",
+    "neighbour_velocity",
     "noise_test",
     "normalised_deviation2",
     "frame_deviation",
@@ -78,32 +79,139 @@ def voxel_deviation(keys: np.ndarray, v: np.ndarray, min_density: int, min_veloc
     return _deviation(v, m[inv], counts[inv], min_density, min_velocity)
 
 
-def neighbour_median(xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, return_neighbours: bool = False):
-    """Per point: the component-wise median velocity m of its ``k`` nearest *other* points within ``reach``
-    (Euclidean), the spread of their velocities about m (mean over the axes of (1.4826 MAD)²) and whether it
-    has k of them. Returns (m (n, 3), spread2 (n,), ok (n,)) and, with ``return_neighbours``, the (n, k)
-    neighbour indices (n where a point has fewer than k within reach)."""
+#: fewest usable neighbours for the local linear model (3 parameters per axis); fewer: the median
+MIN_LINEAR = 6
+#: residuals beyond this many robust σ are left out of the local fit (neighbours that are themselves wrong)
+TRIM = 3.0
+#: the first fit leaves out the neighbours beyond this many robust σ of the neighbours' median (gross outliers)
+TRIM_START = 5.0
+
+
+def _nanmedian1(a: np.ndarray) -> np.ndarray:
+    """np.nanmedian(a, axis=1) of a (n, k, 3) (NaN: none; all-NaN rows give NaN), by one sort (NaNs last)."""
+    s = np.sort(a, axis=1)
+    cnt = np.isfinite(s).sum(axis=1)  # (n, 3)
+    lo = np.maximum(cnt - 1, 0) // 2
+    hi = cnt // 2
+    lo_v = np.take_along_axis(s, lo[:, None, :], axis=1)[:, 0]
+    hi_v = np.take_along_axis(s, np.minimum(hi, a.shape[1] - 1)[:, None, :], axis=1)[:, 0]
+    return np.where(cnt > 0, 0.5 * (lo_v + hi_v), np.nan)
+
+
+def _median_reference(vn, have):
+    """Component-wise median of the neighbours' values vn (n, k, 3) (NaN: none) and their spread about it."""
+    med = _nanmedian1(vn)
+    mad = 1.4826 * _nanmedian1(np.abs(vn - med[:, None, :]))
+    return med, np.mean(mad**2, axis=1), np.pi / (2.0 * np.maximum(have, 1))
+
+
+def local_reference(x: np.ndarray, vals: np.ndarray, nb: np.ndarray, k_min: int, linear: bool = True):
+    """The local value of ``vals`` (n, 3) at each point from its neighbours ``nb`` ((n, k) indices, n for none;
+    neighbours whose value is NaN are not used): a robust linear model in the point's tangent plane.
+
+    The neighbours' offsets from the point (positions ``x`` (n, 3)) are projected on their two principal
+    directions (s, t), and v = a + b·s + c·t is fitted per axis by least squares: first without the gross
+    outliers (beyond :data:`TRIM_START` robust σ of the neighbours' median), then again without the neighbours
+    whose residual is beyond :data:`TRIM` robust σ of the first fit (neighbours that are themselves wrong). A
+    smooth motion field that varies across the neighbourhood (a turning head, a bending arm: the velocity grows
+    with the distance from the axis) is then no deviation, where a median or a mean would report its gradient
+    times the neighbourhood's radius. The value at the point is a. Where fewer than
+    :data:`MIN_LINEAR` neighbours are usable or they lie on a line, the median is the reference.
+
+    Returns (m (n, 3), spread2 (n,): the mean over the axes of the squared robust σ (1.4826 MAD) of the kept
+    neighbours' residuals, corrected for the 3 fitted parameters, ref_var (n,): the variance of m relative to
+    that of one neighbour's value (the leverage [1, 0, 0] N⁻¹ [1, 0, 0]ᵀ; π / 2k' for the median of k'), have
+    (n,): the neighbours used). m, spread2 and ref_var are NaN where fewer than ``k_min`` neighbours have a
+    value. ``linear=False``: the median everywhere (the reference before this model).
+    """
+    n = len(x)
+    kk = nb.shape[1] if nb.ndim == 2 else 0
+    m = np.full((n, 3), np.nan)
+    spread2 = np.full(n, np.nan)
+    ref_var = np.full(n, np.nan)
+    if n == 0 or kk == 0:
+        return m, spread2, ref_var, np.zeros(n, np.int64)
+    pad_v = np.vstack([np.asarray(vals, float), np.full((1, 3), np.nan)])
+    pad_x = np.vstack([np.asarray(x, float), np.full((1, 3), np.nan)])
+    c = np.minimum(nb, n)
+    vn = pad_v[c]  # (n, k, 3)
+    valid = np.isfinite(vn).all(axis=2)
+    have = valid.sum(axis=1)
+    ok = have >= max(1, k_min)
+    if not ok.any():
+        return m, spread2, ref_var, have
+    vn, valid, hv = vn[ok], valid[ok], have[ok]
+    med, sp_med, rv_med = _median_reference(vn, hv)
+    mo, so, ro = med.copy(), sp_med.copy(), rv_med.copy()
+    lin = (hv >= MIN_LINEAR) & linear
+    if lin.any():
+        V = np.where(valid[lin][..., None], vn[lin], 0.0)
+        w = valid[lin].copy()
+        P = np.where(w[..., None], pad_x[c[ok][lin]] - x[ok][lin][:, None, :], 0.0)
+        cnt = w.sum(axis=1)
+        mean = P.sum(axis=1) / cnt[:, None]
+        Q = np.where(w[..., None], P - mean[:, None], 0.0)
+        ev, evec = np.linalg.eigh(np.matmul(Q.transpose(0, 2, 1), Q))  # ascending eigenvalues
+        planar = ev[:, 1] > 1e-6 * ev[:, 2]  # neighbours on a line: no tangent plane
+        st = np.matmul(P, evec[:, :, 1:])  # offsets along the two principal directions (n, k, 2)
+        A = np.concatenate([np.ones((*st.shape[:2], 1)), st], axis=2)  # (n, k, 3)
+        At = A.transpose(0, 2, 1)
+        # the start: without the gross outliers about the median (their pull on a least-squares fit would hide
+        # them from the trimming that follows; the median's spread holds the motion gradient, so few go)
+        r2m = np.sum((V - med[lin][:, None, :]) ** 2, axis=2) / 3.0
+        w = valid[lin] & (r2m <= TRIM_START**2 * np.maximum(sp_med[lin], 1e-300)[:, None])
+        for final in (False, True):
+            fit_ok = planar & (w.sum(axis=1) >= MIN_LINEAR)
+            Atw = At * w[:, None, :]
+            N = np.matmul(Atw, A)
+            N[~fit_ok] = np.eye(3)
+            coef = np.linalg.solve(N, np.matmul(Atw, V))
+            resid = V - np.matmul(A, coef)
+            mad = 1.4826 * _nanmedian1(np.where(w[..., None], np.abs(resid), np.nan))
+            used = w.sum(axis=1)
+            sp = np.mean(mad**2, axis=1) * used / np.maximum(used - 3, 1)
+            if not final:
+                r2 = np.sum(resid**2, axis=2) / 3.0
+                w = valid[lin] & (r2 <= TRIM**2 * np.maximum(sp, 1e-300)[:, None])
+        rv = np.linalg.inv(N)[:, 0, 0]
+        li = np.flatnonzero(lin)[fit_ok]
+        mo[li] = coef[fit_ok, 0, :]
+        so[li] = sp[fit_ok]
+        ro[li] = rv[fit_ok]
+        hv = hv.copy()
+        hv[li] = used[fit_ok]
+    m[ok], spread2[ok], ref_var[ok] = mo, so, ro
+    have = have.copy()
+    have[ok] = hv
+    return m, spread2, ref_var, have
+
+
+def neighbour_velocity(xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, return_neighbours: bool = False):
+    """Per point the local velocity m of its ``k`` nearest *other* points within ``reach`` (Euclidean), by
+    :func:`local_reference` (a robust linear model in the tangent plane; the median where that is not
+    defined), the spread of their velocities about it, the variance factor of m and whether it has k
+    neighbours. Returns (m (n, 3), spread2 (n,), ref_var (n,), ok (n,)) and, with ``return_neighbours``, the
+    (n, k) neighbour indices (n where a point has fewer than k within reach)."""
     from scipy.spatial import cKDTree
 
     n = len(xyz)
     m = np.full((n, 3), np.nan)
     spread2 = np.full(n, np.nan)
+    ref_var = np.full(n, np.nan)
     if n <= k:
-        out = (m, spread2, np.zeros(n, bool))
+        out = (m, spread2, ref_var, np.zeros(n, bool))
         return (*out, np.full((n, k), n, np.int64)) if return_neighbours else out
     d, nb = cKDTree(xyz).query(xyz, k=k + 1, distance_upper_bound=reach)
     d, nb = d[:, 1:], nb[:, 1:]
     ok = np.isfinite(d).all(axis=1)
+    nb = np.where(np.isfinite(d), nb, n)
     if ok.any():
-        vn = v[nb[ok]]
-        med = np.median(vn, axis=1)
-        m[ok] = med
-        mad = 1.4826 * np.median(np.abs(vn - med[:, None, :]), axis=1)
-        spread2[ok] = np.mean(mad**2, axis=1)
-    return (m, spread2, ok, nb) if return_neighbours else (m, spread2, ok)
+        sub = np.where(ok[:, None], nb, n)
+        mm, ss, rv, _ = local_reference(xyz, v, sub, k)
+        m[ok], spread2[ok], ref_var[ok] = mm[ok], ss[ok], rv[ok]
+    return (m, spread2, ref_var, ok, nb) if return_neighbours else (m, spread2, ref_var, ok)
 
 
-#: median of the χ²(3) distribution: calibrates a noise scale from the median of normalised squared deviations
 #: median of the χ²(3) distribution: calibrates a noise scale from the median of normalised squared deviations
 CHI2_3_MEDIAN = 2.365973884375338
 
@@ -123,16 +231,22 @@ def _test_covariance(cov: np.ndarray, scale2, spread2) -> np.ndarray:
 
 
 def relative_deviation(
-    d: np.ndarray, cov_d: np.ndarray, nb: np.ndarray, k: int, scale2: float | None = None
+    x: np.ndarray,
+    d: np.ndarray,
+    cov_d: np.ndarray,
+    nb: np.ndarray,
+    k: int,
+    scale2: float | None = None,
+    linear: bool = True,
 ) -> tuple[np.ndarray, float]:
     """How far each point's displacement ``d`` (n, 3) departs from its neighbours' (``nb``, (n, k) indices, n
     for none), normalised so that pure noise is χ²(3)-distributed.
 
-    d may be NaN (no displacement over that span: the trajectory is younger). The local displacement m is the
-    component-wise median over the neighbours with a displacement (at least ⌈k/2⌉ of them). The test
-    covariance is s² Σ_d (Σ_d (n, 3, 3) from the point covariances, or the identity) plus, isotropically, the
-    part of the neighbours' spread (1.4826 MAD)² that s² Σ_d does not explain (locally non-uniform motion),
-    times 1 + π / 2k' (the variance of a median of k' values); s² = median(|d − m|²_Σ) / median χ²(3) is
+    x: the points' positions (n, 3); d may be NaN (no displacement over that span: the trajectory is younger).
+    The local displacement m is :func:`local_reference` over the neighbours with a displacement (at least
+    ⌈k/2⌉ of them). The test covariance is s² Σ_d (Σ_d (n, 3, 3) from the point covariances, or the identity)
+    plus, isotropically, the part of the neighbours' spread about m that s² Σ_d does not explain (locally
+    non-uniform motion), times 1 + the variance factor of m; s² = median(|d − m|²_Σ) / median χ²(3) is
     calibrated on this set of points (the data's own noise: white noise, drift, covariances too small or too
     large). Returns (normalised |d − m|² (NaN: not testable), s²).
     """
@@ -141,20 +255,14 @@ def relative_deviation(
     valid = np.isfinite(d).all(axis=1)
     if n == 0 or not valid.any():
         return out, float("nan")
-    dd = np.vstack([np.where(valid[:, None], d, np.nan), np.full((1, 3), np.nan)])
-    dn = dd[np.minimum(nb, n)]  # (n, k, 3), NaN where no neighbour or no displacement
-    have = np.isfinite(dn[:, :, 0]).sum(axis=1)
-    ok = valid & (have >= (k + 1) // 2)
+    m, spread2, ref_var, _ = local_reference(x, np.where(valid[:, None], d, np.nan), nb, (k + 1) // 2, linear)
+    ok = valid & np.isfinite(m).all(axis=1)
     if not ok.any():
         return out, float("nan")
-    with np.errstate(invalid="ignore"):
-        med = np.nanmedian(dn[ok], axis=1)
-        mad = 1.4826 * np.nanmedian(np.abs(dn[ok] - med[:, None, :]), axis=1)
-    spread2 = np.mean(mad**2, axis=1)
-    dv = d[ok] - med
+    dv = d[ok] - m[ok]
     c = np.asarray(cov_d, float)[ok]
     s2 = float(np.median(mahalanobis2(dv, c)) / CHI2_3_MEDIAN) if scale2 is None else float(scale2)
-    out[ok] = mahalanobis2(dv, _test_covariance(c, s2, spread2)) / (1.0 + np.pi / (2.0 * have[ok]))
+    out[ok] = mahalanobis2(dv, _test_covariance(c, s2, spread2[ok])) / (1.0 + ref_var[ok])
     return out, s2
 
 
@@ -181,17 +289,17 @@ def window_deviation(x_now, x_back, cov_d, cand, k, scale2=None):
     order = np.argsort(change, axis=1, kind="stable")[:, :k]
     sel = np.take_along_axis(c, order, axis=1)
     sel = np.where(np.isfinite(np.take_along_axis(change, order, axis=1)), sel, n)
-    return relative_deviation(d, cov_d, sel, k, scale2)
+    return relative_deviation(x_now, d, cov_d, sel, k, scale2)
 
 
-def noise_test(v, m, cov_v, spread2, k: int, noise_scale: float, significance: float):
-    """The deviation of v from its neighbours' median m against the χ²(3) quantile 1 − significance.
+def noise_test(v, m, cov_v, spread2, ref_var, noise_scale: float, significance: float):
+    """The deviation of v from its neighbours' local velocity m against the χ²(3) quantile 1 − significance.
 
     The test covariance of v − m is noise_scale² Σ_v (Σ_v (n, 3, 3) the velocity covariance from the point
-    covariances, or the identity) plus, isotropically, the part of the neighbours' velocity spread² that the
-    noise does not explain — where the motion itself is locally non-uniform (a mouth opening on a turning
-    head) a deviation of that size is normal, while an isolated wrong vector deviates from neighbours that
-    agree — times 1 + π / 2k, the variance of a median of k values relative to one value. The full Σ_v
+    covariances, or the identity) plus, isotropically, the part of the neighbours' velocity spread² about m
+    that the noise does not explain — where the motion itself is locally non-uniform beyond the linear model
+    a deviation of that size is normal, while an isolated wrong vector deviates from neighbours that agree —
+    times 1 + ref_var, the variance of m relative to one value (:func:`local_reference`). The full Σ_v
     matters: with the depth axis 2× worse determined, a test on |v − m|² over the mean variance has several
     times its nominal false alarms.
     Returns (normalised |v − m|² (the squared Mahalanobis distance), the χ² limit).
@@ -199,12 +307,12 @@ def noise_test(v, m, cov_v, spread2, k: int, noise_scale: float, significance: f
     from scipy.stats import chi2
 
     c = _test_covariance(cov_v, noise_scale**2, spread2)
-    return mahalanobis2(v - m, c) / (1.0 + np.pi / (2.0 * k)), float(chi2.isf(significance, 3))
+    return mahalanobis2(v - m, c) / (1.0 + ref_var), float(chi2.isf(significance, 3))
 
 
-def normalised_deviation2(v, m, cov_v, k: int) -> np.ndarray:
-    """|v − m|²_Σ / (1 + π / 2k): χ²(3)-distributed for pure noise with the right velocity covariance Σ_v."""
-    return mahalanobis2(v - m, np.asarray(cov_v, float)) / (1.0 + np.pi / (2.0 * k))
+def normalised_deviation2(v, m, cov_v, ref_var) -> np.ndarray:
+    """|v − m|²_Σ / (1 + ref_var): χ²(3)-distributed for pure noise with the right velocity covariance Σ_v."""
+    return mahalanobis2(v - m, np.asarray(cov_v, float)) / (1.0 + ref_var)
 
 
 def position_covariance(tab: pd.DataFrame) -> np.ndarray:
@@ -232,20 +340,22 @@ def velocity_covariance(tab: pd.DataFrame, alive, seg) -> np.ndarray:
 def frame_deviation(method, xyz, v, keys, size, min_density, min_velocity, *, return_neighbours=False):
     """The uniformity statistics of the rows of one frame by ``method`` (see :data:`UNIFORMITY_METHODS`).
 
-    Returns (pct, angle_deg, local speed, checked, m, spread2): m the local velocity of each row, spread2 the
-    neighbours' spread ("neighbours"; NaN for "grid"); with ``return_neighbours`` ("neighbours" only) also the
-    (n, min_density) neighbour indices of :func:`neighbour_median`."""
+    Returns (pct, angle_deg, local speed, checked, m, spread2, ref_var): m the local velocity of each row,
+    spread2 the neighbours' spread about it and ref_var the variance factor of m ("neighbours", see
+    :func:`local_reference`; NaN for "grid"); with ``return_neighbours`` ("neighbours" only) also the
+    (n, min_density) neighbour indices of :func:`neighbour_velocity`."""
     if method == "grid":
         if len(keys) == 0:
             e = np.empty(0)
-            return e, e, e, np.empty(0, bool), np.empty((0, 3)), e
+            return e, e, e, np.empty(0, bool), np.empty((0, 3)), e, e
         uniq, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
         m = np.stack([np.bincount(inv, weights=v[:, i], minlength=len(uniq)) for i in range(3)], axis=1)
         m = (m / counts[:, None])[inv]
-        return (*_deviation(v, m, counts[inv], min_density, min_velocity), m, np.full(len(v), np.nan))
-    m, spread2, ok, nb = neighbour_median(xyz, v, min_density, size, return_neighbours=True)
+        nan = np.full(len(v), np.nan)
+        return (*_deviation(v, m, counts[inv], min_density, min_velocity), m, nan, nan)
+    m, spread2, ref_var, ok, nb = neighbour_velocity(xyz, v, min_density, size, return_neighbours=True)
     counts = np.where(ok, min_density, 0)
-    out = (*_deviation(v, np.nan_to_num(m), counts, min_density, min_velocity, True), m, spread2)
+    out = (*_deviation(v, np.nan_to_num(m), counts, min_density, min_velocity, True), m, spread2, ref_var)
     return (*out, nb) if return_neighbours else out
 
 
