@@ -6,9 +6,9 @@ Pairs (``--pair``, repeatable):
   741 × 500; shipped with scikit-image, offline), with the calibration its docstring gives for the down-sampled
   images (focal length 994.978 px, principal point (311.193, 254.877) px, right principal point 31.086 px farther
   right, baseline 193.001 mm): a scene 2-5 m away;
-- ``middlebury2003=DIR``: a Middlebury 2003 pair (``im2.png``, ``im6.png``, ground truth ``disp2.png`` in quarter
-  pixels, 0 = unknown). No calibration is published: two parallel cameras with the focal length = the image width
-  and a 100 mm baseline (image-space results do not depend on these);
+- ``middlebury2003=DIR``: a Middlebury 2003 pair (``im2.png``, ``im6.png``, ground truth ``disp2.png`` or
+  ``disp2.pgm`` in quarter pixels, 0 = unknown). No calibration is published: two parallel cameras with the focal
+  length = the image width and a 100 mm baseline (image-space results do not depend on these);
 - ``middlebury2014=DIR``: a Middlebury 2014 / MiddEval3 folder (``im0.png``, ``im1.png``, ``disp0.pfm`` or
   ``disp0GT.pfm``, ``calib.txt``).
 
@@ -72,9 +72,10 @@ def load_middlebury2003(folder):
     d = Path(folder)
     left = cv2.imread(str(d / "im2.png"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(d / "im6.png"), cv2.IMREAD_GRAYSCALE)
-    gt = cv2.imread(str(d / "disp2.png"), cv2.IMREAD_GRAYSCALE)
+    gt_path = d / "disp2.png" if (d / "disp2.png").exists() else d / "disp2.pgm"
+    gt = cv2.imread(str(gt_path), cv2.IMREAD_GRAYSCALE)
     if left is None or right is None or gt is None:
-        raise SystemExit(f"{d}: expected im2.png, im6.png and disp2.png")
+        raise SystemExit(f"{d}: expected im2.png, im6.png and disp2.png (or disp2.pgm)")
     disp = np.where(gt > 0, gt / 4.0, np.nan)
     h, w = disp.shape
     cams = _parallel_cameras((w, h), float(w), (w - 1) / 2, (h - 1) / 2, (w - 1) / 2, 100.0)
