@@ -142,3 +142,15 @@ def test_neighbours_window_and_support_from_the_cli(files, capsys):
         assert rc == 0 and out.exists()
         u = rep["thresholds"]["uniformity"]
         assert (u["drift_window"], u["support"], u["method"]) == (window, support, "neighbours")
+
+
+def test_velocity_model_from_the_cli(files, capsys):
+    d, _ = files
+    out = d / "lin.parquet"
+    rc = main(["filter", str(d / "traj.parquet"), "--out", str(out), "--json", "-", "--velocity-model", "linear"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out.exists() and rep["thresholds"]["uniformity"]["velocity_model"] == "linear"
+    bad = d / "bad.parquet"
+    argv = ["filter", str(d / "traj.parquet"), "--out", str(bad), "--uniformity-method", "grid"]
+    rc = main([*argv, "--velocity-model", "linear"])
+    assert rc == 2 and "belong to --uniformity-method neighbours" in capsys.readouterr().err and not bad.exists()

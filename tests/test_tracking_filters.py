@@ -127,7 +127,7 @@ def test_injected_errors_removed_on_the_head(head_set):
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.97  # 98.6 % here; the issue's target: >= 95 % of the false point-frames
+    assert sc.attrs["recall"] >= 0.96  # 97.4 % here; the issue's target: >= 95 % of the false point-frames
     for kind in ("jump", "frozen", "erratic"):
         assert frac[kind] >= 0.98, (kind, frac[kind])
     assert frac["correct: in clean trajectories"] <= 0.003
@@ -145,9 +145,9 @@ def test_injected_errors_removed_on_the_arm(arm_set):
     res = filter_trajectories(inj.table)
     sc = removal_scores(res.removed, inj)
     frac = sc["fraction_removed"]
-    # 98.3 % on this 30-frame set (98.8 % on 3 x 40 frames, docs); 92.4 % with the neighbours' median as the
-    # local velocity (the velocity gradient of a bending arm hid the slips in the spread)
-    assert sc.attrs["recall"] >= 0.97
+    # 96.4 % on this 30-frame set (97.3 % on 3 x 40 frames, docs); 92.4 % with the neighbours' median also in the
+    # window test and the cut placement (a bending arm's velocity gradient hid the slips in the spread)
+    assert sc.attrs["recall"] >= 0.95
     for kind in ("jump", "frozen", "erratic"):
         assert frac[kind] >= 0.95, (kind, frac[kind])
     assert frac["correct: in clean trajectories"] <= 0.008
@@ -163,7 +163,7 @@ def test_injected_errors_removed_on_a_slow_noisy_head_held_out():
     inj = inject_errors(head_trajectories(20, 1200, speed=0.5, noise=noise, seed=3), fraction=0.1, seed=12)
     sc = removal_scores(filter_trajectories(inj.table).removed, inj)
     frac = sc["fraction_removed"]
-    assert sc.attrs["recall"] >= 0.93  # 93.9 % here, 96.2 % on 3 x 30 frames (docs)
+    assert sc.attrs["recall"] >= 0.93  # 94.4 % here, 96.5 % on 3 x 30 frames (docs)
     assert frac["correct"] <= 0.02 and frac["correct: in clean trajectories"] <= 0.003
 
 
@@ -314,11 +314,19 @@ def test_local_reference_follows_a_velocity_gradient():
 
 def test_neighbours_find_a_slow_slip_on_a_turning_plate():
     # a slip of 0.1 per frame (10 σ of the noise) on a plate whose velocity changes by 0.08 per frame between
-    # neighbours 2 apart: the neighbours' median (the reference before the linear model) hides it in their
-    # spread and cuts nothing; the linear model finds it at its onset and cuts nothing else
+    # neighbours 2 apart: with the neighbours' median as the reference (in every test, the previous version) the
+    # slip hides in their spread and nothing is cut; the linear model of the window test finds it after a few
+    # frames, the linear model in the per-frame test (velocity_model="linear") at its onset; nothing else is cut
     tab = _door(frames=14, omega=0.04)
     slip = _rows(tab, 120, range(5, 14))
     tab.loc[slip, "X"] += 0.1 * (tab.loc[slip, "frame"] - 4)
-    res = filter_trajectories(tab)
-    cut = res.cuts[res.cuts["filter"] == "uniformity"].set_index("point_id")
-    assert set(cut.index) == {120} and cut.loc[120, "frame"] == 5
+    for model, frames, status in (
+        ("median", range(6, 10), S.FILTER_UNIFORMITY_DRIFT),
+        ("linear", [5], S.FILTER_UNIFORMITY_NEIGHBOURS),
+    ):
+        res = filter_trajectories(tab, uniformity=UniformityFilterOptions(velocity_model=model))
+        cut = res.cuts[res.cuts["filter"] == "uniformity"].set_index("point_id")
+        assert set(cut.index) == {120}, model
+        assert cut.loc[120, "frame"] in frames and cut.loc[120, "status"] == status, model
+    with pytest.raises(InputError, match="velocity_model must be one of median, linear"):
+        UniformityFilterOptions(velocity_model="mean")

@@ -37,7 +37,8 @@ def register(sub) -> None:
         "--uniformity-method",
         choices=["neighbours", "grid"],
         default="neighbours",
-        help="'neighbours' (default: neighbour median and noise test, a variant) or 'grid' (the thesis's fig. 7.12)",
+        help="'neighbours' (default: the neighbours' local velocity and a noise test, a variant) or 'grid' (the "
+        "thesis's fig. 7.12)",
     )
     p.add_argument(
         "--drift-window",
@@ -52,6 +53,13 @@ def register(sub) -> None:
         default=2,
         metavar="N",
         help="neighbours: a trajectory moving like N of its neighbours is not cut (0: off; default 2)",
+    )
+    p.add_argument(
+        "--velocity-model",
+        choices=["median", "linear"],
+        default="median",
+        help="neighbours: the local velocity of the per-frame noise test, the neighbours' median (default) or a "
+        "robust linear model in the tangent plane (more sensitive; docs/trajectory_filters.md)",
     )
     p.add_argument("--no-velocity-filter", action="store_true", help="skip the velocity/acceleration filter")
     p.add_argument("--no-uniformity-filter", action="store_true", help="skip the uniformity filter")
@@ -143,9 +151,9 @@ def _run(args, src, out, cp, jp) -> int:
             u["min_density"] = int(u["min_density"])
         extra = {}
         if args.uniformity_method == "neighbours":
-            extra = {"drift_window": args.drift_window, "support": args.support}
-        elif (args.drift_window, args.support) != (8, 2):
-            raise InputError("--drift-window and --support belong to --uniformity-method neighbours")
+            extra = {"drift_window": args.drift_window, "support": args.support, "velocity_model": args.velocity_model}
+        elif (args.drift_window, args.support, args.velocity_model) != (8, 2, "median"):
+            raise InputError("--drift-window, --support and --velocity-model belong to --uniformity-method neighbours")
         uniformity = UniformityFilterOptions(**u, **extra, method=args.uniformity_method)
     elif args.uniformity is not None:
         raise InputError("--uniformity given with --no-uniformity-filter")
