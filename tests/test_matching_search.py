@@ -56,6 +56,45 @@ def test_box_search_failures(pair):
         ncc_search_box(T, S, tp, tp[:2])
 
 
+def _zncc_brute(T, S, tu, tv, u, v, h=6):
+    """ZNCC of the bilinear template patch at (tu, tv) with the integer search patch at (u, v), in numpy."""
+    from scipy.ndimage import map_coordinates
+
+    jj, ii = np.meshgrid(np.arange(-h, h + 1), np.arange(-h, h + 1))
+    f = map_coordinates(T, [tv + ii, tu + jj], order=1)
+    g = S[int(v) - h : int(v) + h + 1, int(u) - h : int(u) + h + 1]
+    f = f - f.mean()
+    g = g - g.mean()
+    return (f * g).sum() / np.sqrt((f * f).sum() * (g * g).sum())
+
+
+def test_box_grid_is_the_zncc_of_every_position_inside_and_at_the_border(pair):
+    """The grid from the box region's window sums (box inside) and position by position (box crossing the border)
+    both find the brute-force best grid position and its ZNCC; the grid parabola moves the peak towards the
+    true shift by less than half a step."""
+    T, S, t = pair
+    tp = np.array([[60.4, 70.7], [90.2, 50.9], [8.5, 80.3]])
+    c = tp + t + np.array([1.2, -0.7])
+    c[2, 0] = 10.0  # this box's left column of positions (u = 5) reaches past the border: position by position
+    r = ncc_search_box(T, S, tp, c, patch=13, search_size=11, step=2, min_zncc=0.3, refine=False)
+    assert r.found.all()
+    for k in range(len(tp)):
+        cu, cv = np.round(c[k])
+        best = max(
+            (_zncc_brute(T, S, *tp[k], cu + du, cv + dv), cu + du, cv + dv)
+            for dv in range(-5, 6, 2)
+            for du in range(-5, 6, 2)
+            if cu + du - 6 >= 0
+        )
+        assert r.points[k] == pytest.approx(best[1:], abs=0)
+        assert r.zncc[k] == pytest.approx(best[0], abs=1e-12)
+    p = ncc_search_box(T, S, tp, c, patch=13, search_size=11, step=2, min_zncc=0.3, refine=False, grid_parabola=True)
+    assert p.zncc == pytest.approx(r.zncc, abs=0)
+    assert np.abs(p.points - r.points).max() <= 1.0
+    truth = tp + t
+    assert np.abs(p.points - truth).sum() < np.abs(r.points - truth).sum()
+
+
 @pytest.fixture(scope="module")
 def stereo():
     from dapuzzo_nb.synth.rigs import rig

@@ -2,7 +2,9 @@
 
 - :func:`ncc_search_box`: ZNCC in a search box around a centre, evaluated every ``step`` pixels
   ("search size x,y", "search step x,y" of section 7.5.3), refined at unit step around the best
-  candidate and to sub-pixel by a parabola through the peak.
+  candidate and to sub-pixel by a parabola through the peak (or the grid's best alone, or with a parabola through
+  its grid neighbours). Where the whole box lies inside the search image, each grid position's Σg and Σg² come
+  from integral images of the box region (the same ZNCC to rounding).
 - :func:`ncc_search_epipolar`: ZNCC along the epipolar curve of each template point for a depth range
   (camera model with distortion), restricted to the part of the curve inside the search image and sampled
   about every pixel there, sub-pixel by a parabola along the path. It also returns the second peak: the best
@@ -20,7 +22,7 @@ from numba import njit
 from dapuzzo_nb import status as S
 from dapuzzo_nb import validation as V
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.matching.lsm_core import sample
+from dapuzzo_nb.matching.lsm_core import _FAST, sample
 from dapuzzo_nb.threads import run_chunks
 
 ST_ACCEPTED = S.OK
@@ -98,6 +100,106 @@ def _zncc_at(srch, u, v, patch, pnorm, hx, hy):
     return sfg / (pnorm * np.sqrt(var))
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _dot3(patch, srch, r0, c0, d, ph, pw):
+    """Σ patch · srch over the (ph, pw) windows of ``srch`` (inside it) from (r0, c0), (r0, c0 + d) and
+    (r0, c0 + 2d): each template value loaded once, six independent sums. Unsigned flat indices: numba's
+    negative-index check on every signed index more than doubled the time (a plain vectorised dot product of a
+    13-pixel row is mostly its scalar remainder)."""
+    w = srch.shape[1]
+    img = srch.ravel()  # views of C-contiguous arrays
+    pf = patch.ravel()
+    one = np.uint64(1)
+    two = np.uint64(2)
+    pwu = np.uint64(pw)
+    du = np.uint64(d)
+    du2 = du + du
+    a0 = 0.0
+    a1 = 0.0
+    b0 = 0.0
+    b1 = 0.0
+    e0 = 0.0
+    e1 = 0.0
+    for i in range(ph):
+        q0 = np.uint64((r0 + i) * w + c0)
+        p0_ = np.uint64(i * pw)
+        j = np.uint64(0)
+        while j + two <= pwu:
+            p0 = pf[p0_ + j]
+            p1 = pf[p0_ + j + one]
+            q = q0 + j
+            a0 += p0 * img[q]
+            a1 += p1 * img[q + one]
+            b0 += p0 * img[q + du]
+            b1 += p1 * img[q + du + one]
+            e0 += p0 * img[q + du2]
+            e1 += p1 * img[q + du2 + one]
+            j += two
+        if j < pwu:
+            p0 = pf[p0_ + j]
+            q = q0 + j
+            a0 += p0 * img[q]
+            b0 += p0 * img[q + du]
+            e0 += p0 * img[q + du2]
+    return a0 + a1, b0 + b1, e0 + e1
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _box_grid(srch, iu0, iv0, patch, pnorm, hx, hy, sx, sy, stx, sty, ii, ii2, zg):
+    """(best ZNCC, du, dv) over the grid du = -sx, -sx + stx, ... ≤ sx (dv alike) of the integer positions around
+    the box centre, whose region (2(sy+hy)+1) × (2(sx+hx)+1) starts at (iu0, iv0) inside ``srch``: each position's
+    Σg and Σg² from integral images of the region (``ii``, ``ii2``, one larger), its Σfg directly; the same
+    ZNCC as :func:`_zncc_at` (to rounding), the first of equal maxima in the same order. Every grid position's ZNCC
+    into ``zg`` (grid rows, grid columns)."""
+    rh = 2 * (sy + hy) + 1
+    rw = 2 * (sx + hx) + 1
+    for i in range(rh):
+        r = 0.0
+        r2 = 0.0
+        row = np.uint64(iv0 + i)  # unsigned: no wrap-around checks (see _dot3)
+        for j in range(rw):
+            g = srch[row, np.uint64(iu0 + j)]
+            r += g
+            r2 += g * g
+            ii[i + 1, j + 1] = ii[i, j + 1] + r
+            ii2[i + 1, j + 1] = ii2[i, j + 1] + r2
+    ph = 2 * hy + 1
+    pw = 2 * hx + 1
+    n = ph * pw
+    best = -3.0
+    bu = 0
+    bv = 0
+    for dv in range(-sy, sy + 1, sty):
+        i0 = dv + sy  # the position's window rows i0 .. i0 + ph - 1 of the region
+        du = -sx
+        while du <= sx:
+            # Σfg of three neighbouring grid positions at once where there are three
+            j0 = du + sx
+            nb = 3 if du + 2 * stx <= sx else 1
+            if nb == 3:
+                f0, f1, f2 = _dot3(patch, srch, iv0 + i0, iu0 + j0, stx, ph, pw)
+            else:
+                f0 = _dot3(patch, srch, iv0 + i0, iu0 + j0, 0, ph, pw)[0]
+                f1 = f2 = 0.0
+            for t in range(nb):
+                jt = j0 + t * stx
+                sfg = f0 if t == 0 else (f1 if t == 1 else f2)
+                sg = ii[i0 + ph, jt + pw] - ii[i0, jt + pw] - ii[i0 + ph, jt] + ii[i0, jt]
+                sgg = ii2[i0 + ph, jt + pw] - ii2[i0, jt + pw] - ii2[i0 + ph, jt] + ii2[i0, jt]
+                var = sgg - sg * sg / n
+                if var <= 1e-12 or pnorm <= 1e-12:
+                    z = 0.0
+                else:
+                    z = sfg / (pnorm * np.sqrt(var))
+                zg[i0 // sty, jt // stx] = z
+                if z > best:
+                    best = z
+                    bu = du + t * stx
+                    bv = dv
+            du += nb * stx
+    return best, bu, bv
+
+
 @njit(cache=True, nogil=True)
 def _parabola(cm, c0, cp):
     """Vertex offset in (-0.5, 0.5) of the parabola through (-1, cm), (0, c0), (1, cp)."""
@@ -113,9 +215,17 @@ def _parabola(cm, c0, cp):
 
 
 @njit(cache=True, nogil=True)
-def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, refine, out_pts, out_z, out_st, lo, hi):
+def _box_range(
+    tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, refine, grid_parabola, out_pts, out_z, out_st, lo, hi
+):
     """Box search of points lo..hi (see :func:`ncc_search_box`); fills out_pts [px], out_z, out_st."""
     patch = np.empty((2 * hy + 1, 2 * hx + 1))
+    h, w = srch.shape
+    rh = 2 * (sy + hy) + 1  # the box region: every grid position's patch
+    rw = 2 * (sx + hx) + 1
+    ii = np.zeros((rh + 1, rw + 1))  # its integral images of g and g²
+    ii2 = np.zeros((rh + 1, rw + 1))
+    zg = np.empty(((2 * sy) // sty + 1, (2 * sx) // stx + 1))  # the grid's correlations
     for k in range(lo, hi):
         out_pts[k, 0] = np.nan
         out_pts[k, 1] = np.nan
@@ -134,15 +244,24 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, re
         best = -3.0
         bu = 0
         bv = 0
-        for dv in range(-sy, sy + 1, sty):
-            for du in range(-sx, sx + 1, stx):
-                z = _zncc_at(srch, cu + du, cv + dv, patch, pnorm, hx, hy)
-                if z > best:
-                    best = z
-                    bu = du
-                    bv = dv
+        iu0 = int(cu) - sx - hx
+        iv0 = int(cv) - sy - hy
+        if iu0 >= 0 and iv0 >= 0 and iu0 + rw <= w and iv0 + rh <= h:
+            # the whole box inside: the grid from window sums of the box region (each position's own sums
+            # otherwise: 2 of its 3 sums per pixel are shared with the neighbouring positions)
+            best, bu, bv = _box_grid(srch, iu0, iv0, patch, pnorm, hx, hy, sx, sy, stx, sty, ii, ii2, zg)
+        else:
+            for dv in range(-sy, sy + 1, sty):
+                for du in range(-sx, sx + 1, stx):
+                    z = _zncc_at(srch, cu + du, cv + dv, patch, pnorm, hx, hy)
+                    zg[(dv + sy) // sty, (du + sx) // stx] = z
+                    if z > best:
+                        best = z
+                        bu = du
+                        bv = dv
         # refine at unit step around the coarse best
-        if (refine or best < min_zncc) and (stx > 1 or sty > 1):
+        unit = refine or best < min_zncc
+        if unit and (stx > 1 or sty > 1):
             cbu = bu
             cbv = bv
             for dv in range(cbv - sty + 1, cbv + sty):
@@ -159,9 +278,22 @@ def _box_range(tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, re
             continue
         u = cu + bu
         v = cv + bv
-        if not refine:
+        if not refine and not grid_parabola:
             out_pts[k, 0] = u
             out_pts[k, 1] = v
+            out_z[k] = best
+            out_st[k] = ST_ACCEPTED
+            continue
+        if not unit:
+            # the grid's peak to sub-pixel: a parabola through it and its grid neighbours per axis (-2: none)
+            gi = (bv + sy) // sty
+            gj = (bu + sx) // stx
+            zl = zg[gi, gj - 1] if gj > 0 else -2.0
+            zr = zg[gi, gj + 1] if gj + 1 < zg.shape[1] else -2.0
+            zu = zg[gi - 1, gj] if gi > 0 else -2.0
+            zd = zg[gi + 1, gj] if gi + 1 < zg.shape[0] else -2.0
+            out_pts[k, 0] = u + stx * _parabola(zl, best, zr)
+            out_pts[k, 1] = v + sty * _parabola(zu, best, zd)
             out_z[k] = best
             out_st[k] = ST_ACCEPTED
             continue
@@ -250,6 +382,7 @@ def ncc_search_box(
     step=1,
     min_zncc=0.5,
     refine=True,
+    grid_parabola=False,
 ) -> SearchResult:
     """ZNCC search in a box around ``centres`` (n, 2) [px] (thesis 7.5.3).
 
@@ -257,7 +390,10 @@ def ncc_search_box(
     step: search step x, y [px] (coarse grid, then with ``refine`` a unit-step refinement around the best and a
     sub-pixel parabola; without, the best grid position, as the thesis: its LSM follows; refined all the same
     where the grid's best is below ``min_zncc``, since a fine texture's peak falls off within one step);
-    min_zncc: minimum peak ZNCC, else status SEARCH_FAILED.
+    grid_parabola: without ``refine``, the grid's best to sub-pixel by a parabola through it and its two grid
+    neighbours along each axis (``step`` px away; the vertex clipped to half a step), from the correlations the grid
+    search computed (none more): the ZNCC peak position the grid resolves, a closer start for an LSM (the unit-step
+    parabola where the grid's best was refined); min_zncc: minimum peak ZNCC, else status SEARCH_FAILED.
     """
     tmpl = V.image(template_image, "template_image", min_size=3)
     srch = V.image(search_image, "search_image", min_size=3)
@@ -277,7 +413,24 @@ def ncc_search_box(
     pts = np.empty((n, 2))
     z = np.empty(n)
     st = np.empty(n, dtype=np.int32)
-    args = (tmpl, srch, tp, c, px // 2, py // 2, sx // 2, sy // 2, stx, sty, float(min_zncc), bool(refine), pts, z, st)
+    args = (
+        tmpl,
+        srch,
+        tp,
+        c,
+        px // 2,
+        py // 2,
+        sx // 2,
+        sy // 2,
+        stx,
+        sty,
+        float(min_zncc),
+        bool(refine),
+        bool(grid_parabola),
+        pts,
+        z,
+        st,
+    )
     run_chunks(lambda lo, hi: _box_range(*args, lo, hi), n, min_chunk=64)
     return SearchResult(pts, z, st)
 
