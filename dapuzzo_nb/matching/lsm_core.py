@@ -150,6 +150,7 @@ def sample(img, u, v, mode):
     i0 = int(np.floor(v))
     fx = u - j0
     fy = v - i0
+    one = np.uint64(1)
     if mode == INTERP_BILINEAR:
         if j0 >= w - 1:
             j0 = w - 2
@@ -157,8 +158,10 @@ def sample(img, u, v, mode):
         if i0 >= h - 1:
             i0 = h - 2
             fy = v - i0
-        r0 = img[i0, j0] + fx * (img[i0, j0 + 1] - img[i0, j0])
-        r1 = img[i0 + 1, j0] + fx * (img[i0 + 1, j0 + 1] - img[i0 + 1, j0])
+        ju = np.uint64(j0)  # unsigned: no wrap-around checks (the caller keeps (u, v) inside, see bilinear_fast)
+        iu = np.uint64(i0)
+        r0 = img[iu, ju] + fx * (img[iu, ju + one] - img[iu, ju])
+        r1 = img[iu + one, ju] + fx * (img[iu + one, ju + one] - img[iu + one, ju])
         return r0 + fy * (r1 - r0)
     if j0 >= w - 2:
         j0 = w - 3
@@ -173,9 +176,15 @@ def sample(img, u, v, mode):
         wx0, wx1, wx2, wx3 = _bspline_weights(fx)
         wy0, wy1, wy2, wy3 = _bspline_weights(fy)
     acc = 0.0
+    jm = np.uint64(j0 - 1)
     for k in range(4):
-        i = i0 - 1 + k
-        row = wx0 * img[i, j0 - 1] + wx1 * img[i, j0] + wx2 * img[i, j0 + 1] + wx3 * img[i, j0 + 2]
+        i = np.uint64(i0 - 1 + k)
+        row = (
+            wx0 * img[i, jm]
+            + wx1 * img[i, jm + one]
+            + wx2 * img[i, jm + one + one]
+            + wx3 * img[i, jm + one + one + one]
+        )
         if k == 0:
             acc += wy0 * row
         elif k == 1:
@@ -206,15 +215,21 @@ def patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
 
 @njit(cache=True, nogil=True, inline="always")
 def bilinear_fast(img, u, v):
-    """Bilinear grey value at (u, v) [px] that the caller knows lies inside [0, w-1) × [0, h-1)."""
+    """Bilinear grey value at (u, v) [px] that the caller knows lies inside [0, w-1) × [0, h-1).
+
+    Unsigned indices: numba checks every signed index for a negative value (wrap-around), and those checks were
+    about 30 % of the resampling of an LSM patch."""
     j0 = int(u)
     i0 = int(v)
     fx = u - j0
     fy = v - i0
-    g00 = img[i0, j0]
-    g01 = img[i0, j0 + 1]
-    g10 = img[i0 + 1, j0]
-    g11 = img[i0 + 1, j0 + 1]
+    one = np.uint64(1)
+    ju = np.uint64(j0)
+    iu = np.uint64(i0)
+    g00 = img[iu, ju]
+    g01 = img[iu, ju + one]
+    g10 = img[iu + one, ju]
+    g11 = img[iu + one, ju + one]
     r0 = g00 + fx * (g01 - g00)
     r1 = g10 + fx * (g11 - g10)
     return r0 + fy * (r1 - r0)
@@ -562,8 +577,13 @@ def fill_template_patch(template, tu, tv, hx, hy, mode, fr):
         iu = int(tu) - hx - 1
         iv = int(tv) - hy - 1
         for i in range(ny + 2):
+            r = np.uint64(iv + i)  # unsigned: no wrap-around checks (inside, tested above)
             for j in range(nx + 2):
-                fr[i, j] = template[iv + i, iu + j]
+                fr[i, j] = template[r, np.uint64(iu + j)]
+    elif mode == INTERP_BILINEAR:
+        for i in range(ny + 2):
+            for j in range(nx + 2):
+                fr[i, j] = bilinear_fast(template, tu + (j - hx - 1), tv + (i - hy - 1))
     else:
         for i in range(ny + 2):
             for j in range(nx + 2):

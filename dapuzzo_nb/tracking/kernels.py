@@ -51,7 +51,9 @@ def _extract_range(img, uv, phx, phy, mode, out, ok, lo, hi):
         for i in range(2 * phy + 1):
             for j in range(2 * phx + 1):
                 if integer:
-                    out[k, i, j] = img[int(v) - phy + i, int(u) - phx + j]
+                    out[k, i, j] = img[np.uint64(int(v) - phy + i), np.uint64(int(u) - phx + j)]  # inside: unsigned
+                elif mode == C.INTERP_BILINEAR:
+                    out[k, i, j] = C.bilinear_fast(img, u + (j - phx), v + (i - phy))
                 else:
                     out[k, i, j] = C.sample(img, u + (j - phx), v + (i - phy), mode)
 
