@@ -4,6 +4,7 @@ Numba-callable interface (``kind`` a compile-time constant ``lsm_core.KIND_*``; 
 kind is compiled)::
 
     status = lsm_template(kind, template, tu, tv, cfg, ws)       # template side of the point (tu, tv) [px]
+    status = lsm_template_cached(kind, template, tu, tv, cfg, ws, cache, cached)  # the same, H0 cached
     status = lsm_match(kind, search, init, cfg, epi, out, ws)    # after lsm_template with the same ws
 
 - ``template``, ``search``: 2-D float64 images indexed [v, u] (integers are pixel centres), in the
@@ -57,8 +58,13 @@ from dapuzzo_nb.matching.lsm_forward import forward_match
 
 # ---- template side -------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _template(quad, ic, template, tu, tv, cfg, ws):
-    """Template patch (with frame), Jacobian rows and, for IC, the constant Hessian H0 into ``ws``."""
+def template_side(quad, ic, template, tu, tv, cfg, ws, cache, cached):
+    """Template patch (with frame), Jacobian rows and, for IC, the constant Hessian H0 into ``ws``.
+
+    ``cache`` (float64, m² + 2 for the order's m parameters; shorter: not used): H0 of this template patch row by
+    row, then its Σf and Σf². With ``cached`` True, H0 is taken from it when its Σf and Σf² are those of the patch
+    now (else computed); a computed H0 is written to it. A template that stays the same over many matches (the
+    tracker's reference patches) then computes H0 once."""
     hx = cfg.half_x
     hy = cfg.half_y
     if hx < 1 or hy < 1 or ws.shape[0] < C.workspace_size(hx, hy):
@@ -72,15 +78,28 @@ def _template(quad, ic, template, tu, tv, cfg, ws):
     n = (2 * hx + 1) * (2 * hy + 1)
     sf, sff = W.template_rows(quad, fr, Jm, hx, hy)
     if ic:
-        for r in range(m):
-            jr = Jm[r]
-            for c in range(r, m):
-                jc = Jm[c]
-                s = 0.0
-                for q in range(n):
-                    s += jr[q] * jc[q]
-                H0[r, c] = s
-                H0[c, r] = s
+        m2 = m * m
+        use_cache = cache.shape[0] >= m2 + 2
+        if use_cache and cached and cache[m2] == sf and cache[m2 + 1] == sff:
+            for r in range(m):
+                for c in range(m):
+                    H0[r, c] = cache[r * m + c]
+        else:
+            for r in range(m):
+                jr = Jm[r]
+                for c in range(r, m):
+                    jc = Jm[c]
+                    s = 0.0
+                    for q in range(n):
+                        s += jr[q] * jc[q]
+                    H0[r, c] = s
+                    H0[c, r] = s
+            if use_cache:
+                for r in range(m):
+                    for c in range(m):
+                        cache[r * m + c] = H0[r, c]
+                cache[m2] = sf
+                cache[m2 + 1] = sff
     else:
         for q in range(n):
             F2[q] = Jm[6, q]  # the forward kernel overwrites Jm with search-image rows
@@ -89,6 +108,12 @@ def _template(quad, ic, template, tu, tv, cfg, ws):
     sc[2] = 1.0
     sc[3] = 1.0 if (tu == np.floor(tu) and tv == np.floor(tv)) else 0.0
     return S.OK
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _template(quad, ic, template, tu, tv, cfg, ws):
+    """:func:`template_side` without a cache."""
+    return template_side(quad, ic, template, tu, tv, cfg, ws, ws[:0], False)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -486,6 +511,11 @@ def lsm_template(kind, template, tu, tv, cfg, ws):
     raise NotImplementedError("numba only")
 
 
+def lsm_template_cached(kind, template, tu, tv, cfg, ws, cache, cached):
+    """:func:`lsm_template` with a cache of the constant Hessian (see :func:`template_side`)."""
+    raise NotImplementedError("numba only")
+
+
 def lsm_match(kind, search, init, cfg, epi, out, ws):
     """LSM against ``search`` by kernel ``kind`` after :func:`lsm_template` with the same ``ws``; returns the status."""
     raise NotImplementedError("numba only")
@@ -497,6 +527,16 @@ def _ol_lsm_template(kind, template, tu, tv, cfg, ws):
     quad = k in (KIND_QUADRATIC_IC, KIND_QUADRATIC_FORWARD)
     ic = k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC)
     return lambda kind, template, tu, tv, cfg, ws: _template(quad, ic, template, tu, tv, cfg, ws)
+
+
+@overload(lsm_template_cached, inline="always")
+def _ol_lsm_template_cached(kind, template, tu, tv, cfg, ws, cache, cached):
+    k = _kind_of(kind)
+    quad = k in (KIND_QUADRATIC_IC, KIND_QUADRATIC_FORWARD)
+    ic = k in (KIND_AFFINE_IC, KIND_QUADRATIC_IC)
+    return lambda kind, template, tu, tv, cfg, ws, cache, cached: template_side(
+        quad, ic, template, tu, tv, cfg, ws, cache, cached
+    )
 
 
 @overload(lsm_match, inline="always")
@@ -554,4 +594,4 @@ MATCH_SERIAL = {
     KIND_QUADRATIC_FORWARD: serial_quadratic_forward,
 }
 
-__all__ = ["lsm_template", "lsm_match", "MATCH_SERIAL", "N_OUT", "FORM_FORWARD"]
+__all__ = ["lsm_template", "lsm_template_cached", "lsm_match", "MATCH_SERIAL", "N_OUT", "FORM_FORWARD"]

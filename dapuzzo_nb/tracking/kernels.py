@@ -19,7 +19,7 @@ from dapuzzo_nb import status as S
 from dapuzzo_nb.camera.kernels import epipolar_line_at_depth, ray_depth
 from dapuzzo_nb.matching import lsm_core as C
 from dapuzzo_nb.matching.lsm_core import KIND_AFFINE_FORWARD, KIND_AFFINE_IC, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
-from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template
+from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template_cached
 from dapuzzo_nb.threads import run_chunks
 
 
@@ -75,46 +75,49 @@ def extract_patches(image, uv, half_xy, interpolation_code: int = C.INTERP_BILIN
 
 
 @njit(nogil=True, inline="always")
-def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws):
+def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0, h0_ok):
     epi = np.zeros(4)
     tc = float(cfg.half_x + 2)  # the patch centre in the stored patch (see patch_half)
     tr = float(cfg.half_y + 2)
     for k in range(lo, hi):
-        st = lsm_template(kind, patches[slots[k]], tc, tr, cfg, ws)
+        s = slots[k]
+        st = lsm_template_cached(kind, patches[s], tc, tr, cfg, ws, h0[s], h0_ok[s])
         if st != S.OK:
             C.fail_out(out[k], st)
             continue
+        h0_ok[s] = h0.shape[1] > 0
         lsm_match(kind, search, init[k], cfg, epi, out[k], ws)
 
 
 @njit(nogil=True, inline="always")
-def _temporal(kind, patches, slots, search, init, cfg, out, lo, hi):
+def _temporal(kind, patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
-    _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws)
+    _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0, h0_ok)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_affine_ic(patches, slots, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_AFFINE_IC), patches, slots, search, init, cfg, out, lo, hi)
+def _temporal_affine_ic(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
+    _temporal(literally(KIND_AFFINE_IC), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_affine_forward(patches, slots, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_AFFINE_FORWARD), patches, slots, search, init, cfg, out, lo, hi)
+def _temporal_affine_forward(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
+    _temporal(literally(KIND_AFFINE_FORWARD), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_quadratic_ic(patches, slots, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_QUADRATIC_IC), patches, slots, search, init, cfg, out, lo, hi)
+def _temporal_quadratic_ic(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
+    _temporal(literally(KIND_QUADRATIC_IC), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
 @njit(cache=True, nogil=True)
-def _temporal_quadratic_forward(patches, slots, search, init, cfg, out, lo, hi):
-    _temporal(literally(KIND_QUADRATIC_FORWARD), patches, slots, search, init, cfg, out, lo, hi)
+def _temporal_quadratic_forward(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
+    _temporal(literally(KIND_QUADRATIC_FORWARD), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
 #: kernel kind → temporal LSM entry (patches (m, ph, pw), slots (n,) the patch of each point, search image, init
-#: (n, 14), cfg, out (n, N_OUT), lo, hi)
+#: (n, 14), cfg, out (n, N_OUT), lo, hi, h0 (m, c) the patches' Hessian cache (c = 0: none), h0_ok (m,) where it
+#: holds one)
 TEMPORAL = {
     KIND_AFFINE_IC: _temporal_affine_ic,
     KIND_AFFINE_FORWARD: _temporal_affine_forward,
@@ -123,25 +126,51 @@ TEMPORAL = {
 }
 
 
-def temporal_lsm(kind: int, patches, search, init, cfg, slots=None) -> np.ndarray:
+def temporal_lsm(kind: int, patches, search, init, cfg, slots=None, pool=None, camera: int = 0) -> np.ndarray:
     """Temporal LSM of every point against ``search``, its template its own patch ``patches[slots[k]]`` (default
-    ``patches[k]``); kernel output rows (n, N_OUT)."""
+    ``patches[k]``); kernel output rows (n, N_OUT). With ``pool`` (a :class:`PatchPool` whose camera ``camera``
+    holds ``patches``), the constant Hessian of the IC kernels is computed once per reference patch and kept in the
+    pool."""
     n = len(init)
     out = np.empty((n, C.N_OUT))
-    slots = np.arange(n) if slots is None else np.ascontiguousarray(slots, dtype=np.int64)
+    if slots is None:
+        slots = np.arange(n)
+    else:
+        slots = np.ascontiguousarray(slots, dtype=np.int64)
+    if pool is not None:
+        if pool.patches[camera] is not patches:
+            raise ValueError("temporal_lsm: patches are not the pool's patches of that camera")
+        h0, h0_ok = pool.h0[camera], pool.h0_ok[camera]
+    else:
+        h0, h0_ok = np.zeros((len(patches), 0)), np.zeros(len(patches), np.bool_)
     fn = TEMPORAL[kind]
-    run_chunks(lambda lo, hi: fn(patches, slots, search, init, cfg, out, lo, hi), n, min_chunk=128)
+    run_chunks(lambda lo, hi: fn(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok), n, min_chunk=128)
     return out
+
+
+def hessian_params(kind: int) -> int:
+    """Parameters of the constant Hessian a :class:`PatchPool` keeps for the temporal LSM of kernel ``kind``: the
+    order's for the inverse compositional kernels, 0 (none) for the forward ones."""
+    if kind == KIND_AFFINE_IC:
+        return C.N_PARAMS_AFFINE
+    if kind == KIND_QUADRATIC_IC:
+        return C.N_PARAMS
+    return 0
 
 
 class PatchPool:
     """The reference patches of the tracked points, one array per camera with a slot per point; the slots of
     ended trajectories are reused by new ones, so the pool does not grow with the sequence (and no patch is copied
-    when points end)."""
+    when points end). Beside each patch, the constant Hessian of the IC temporal LSM (``n_params``² + 2 values,
+    see :func:`dapuzzo_nb.matching.lsm_kernels.template_side`; ``n_params`` = 0: none), valid where ``h0_ok``:
+    write patches with :meth:`store`, which marks their Hessians as not yet computed."""
 
-    def __init__(self, k: int, shape, capacity: int = 0):
+    def __init__(self, k: int, shape, capacity: int = 0, n_params: int = C.N_PARAMS_AFFINE):
         self.shape = tuple(shape)
+        self.h0_size = n_params * n_params + 2 if n_params > 0 else 0
         self.patches = [np.zeros((capacity, *self.shape)) for _ in range(k)]
+        self.h0 = [np.zeros((capacity, self.h0_size)) for _ in range(k)]
+        self.h0_ok = [np.zeros(capacity, np.bool_) for _ in range(k)]
         self._free = list(range(capacity - 1, -1, -1))
 
     def alloc(self, n: int) -> np.ndarray:
@@ -149,9 +178,18 @@ class PatchPool:
             old = len(self.patches[0])
             new = max(old + n - len(self._free), int(1.5 * old) + 64)
             self.patches = [np.concatenate([p, np.zeros((new - old, *self.shape))]) for p in self.patches]
+            self.h0 = [np.concatenate([h, np.zeros((new - old, self.h0_size))]) for h in self.h0]
+            self.h0_ok = [np.concatenate([h, np.zeros(new - old, np.bool_)]) for h in self.h0_ok]
             self._free = list(range(new - 1, old - 1, -1)) + self._free
         out = np.array([self._free.pop() for _ in range(n)], dtype=np.int64)
+        for ok in self.h0_ok:
+            ok[out] = False
         return out
+
+    def store(self, camera: int, slots, patches) -> None:
+        """Write the patches of camera ``camera`` into ``slots`` (their Hessians to be computed again)."""
+        self.patches[camera][slots] = patches
+        self.h0_ok[camera][slots] = False
 
     def release(self, slots) -> None:
         self._free.extend(int(s) for s in slots)
@@ -187,4 +225,12 @@ def epipolar_lines_at_depth(template_camera, search_camera, template_uv, search_
     return out, ok
 
 
-__all__ = ["patch_half", "extract_patches", "temporal_lsm", "epipolar_lines_at_depth", "TEMPORAL", "PatchPool"]
+__all__ = [
+    "patch_half",
+    "extract_patches",
+    "temporal_lsm",
+    "epipolar_lines_at_depth",
+    "TEMPORAL",
+    "PatchPool",
+    "hessian_params",
+]

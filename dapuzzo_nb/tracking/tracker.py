@@ -27,7 +27,14 @@ from dapuzzo_nb.matching import lsm_core as C
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, lsm_rows
 from dapuzzo_nb.matching.search import ncc_search_box
 from dapuzzo_nb.threads import run_tasks, thread_count
-from dapuzzo_nb.tracking.kernels import PatchPool, epipolar_lines_at_depth, extract_patches, patch_half, temporal_lsm
+from dapuzzo_nb.tracking.kernels import (
+    PatchPool,
+    epipolar_lines_at_depth,
+    extract_patches,
+    hessian_params,
+    patch_half,
+    temporal_lsm,
+)
 from dapuzzo_nb.tracking.options import TrackParams
 
 
@@ -96,13 +103,13 @@ def new_state(frame, point_id, uv, sigma_uv, spatial, images, params: TrackParam
     half = patch_half(*_half(params.lsm))
     mode = INTERPOLATIONS[params.lsm.interpolation]
     if pool is None:
-        pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1))
+        pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1), n_params=hessian_params(params.lsm.kind))
     slot = pool.alloc(n)
     uv = uv.copy()
     for c in range(k):
         p, ok = extract_patches(images[c], uv[:, c], half, mode)
         uv[~ok, c] = np.nan  # a point too close to the border is not started in that camera
-        pool.patches[c][slot] = p
+        pool.store(c, slot, p)
     warp = np.zeros((n, k, 6))
     warp[:, :, [0, 3, 5]] = (1.0, 1.0, 1.0)  # a1 = b2 = rt = 1
     return TrackState(
@@ -209,7 +216,9 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
     mode = cfg.interp
     if params.mode == "reference":
         init[:, [1, 2, 4, 5, 6, 7]] = state.warp[idx[f], c]  # a1 a2 b1 b2 rs rt carried from the reference
-        out = temporal_lsm(kind, state.pool.patches[c], img_n, init, cfg, slots=state.slot[idx[f]])
+        out = temporal_lsm(
+            kind, state.pool.patches[c], img_n, init, cfg, slots=state.slot[idx[f]], pool=state.pool, camera=c
+        )
         bad = out[:, C.OUT_STATUS] != S.OK
         if bad.any():
             b = np.nonzero(bad)[0]
@@ -517,7 +526,7 @@ def track_step(state: TrackState, images_i, images_next, cams, params: TrackPara
             if len(re):
                 old = state.uv[alive][re, c]
                 p, ok = extract_patches(images_i[c], old, half, cfg.interp)
-                st.pool.patches[c][st.slot[re[ok]]] = p[ok]
+                st.pool.store(c, st.slot[re[ok]], p[ok])
                 st.ref_frame[re[ok], c] = state.frame
                 st.ref_uv[re[ok], c] = old[ok]
     if three_d:
