@@ -196,6 +196,7 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
         step=params.search_step,
         min_zncc=params.min_zncc,
         refine=False,  # the grid's best, as the thesis (refined where below min_zncc); the LSM follows
+        grid_parabola=True,  # to sub-pixel from the grid's own correlations: a closer start, fewer LSM iterations
     )
     n = len(idx)
     rows = np.full((n, C.N_OUT), np.nan)
