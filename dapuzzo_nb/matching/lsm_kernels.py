@@ -113,7 +113,8 @@ def template_side(quad, ic, template, tu, tv, cfg, ws, cache, cached):
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _template(quad, ic, template, tu, tv, cfg, ws):
     """:func:`template_side` without a cache."""
-    return template_side(quad, ic, template, tu, tv, cfg, ws, ws[:0], False)
+    no = ws.shape[0] < 0  # False as a run-time value: a literal False would compile template_side a second time
+    return template_side(quad, ic, template, tu, tv, cfg, ws, ws[:0], no)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
