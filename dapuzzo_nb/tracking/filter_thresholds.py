@@ -174,7 +174,7 @@ def _frame_voxel_keys(xyz, frame, alive, size):
     return k * (int(fi.max()) + 1) + fi
 
 
-def _per_frame(method, xyz, frame, rows, v, vkeys, vs, md, mv):
+def _per_frame(method, xyz, frame, rows, v, vkeys, vs, md, mv, linear=False):
     """frame_deviation over every frame of ``rows``; returns full-length arrays (pct, ang, checked, m, ref_var)."""
     n = len(xyz)
     pct = np.full(n, np.nan)
@@ -185,7 +185,7 @@ def _per_frame(method, xyz, frame, rows, v, vkeys, vs, md, mv):
     for f in np.unique(frame[rows]):
         idx = np.flatnonzero(rows & (frame == f))
         pct[idx], ang[idx], _, checked[idx], m[idx], _, ref_var[idx] = frame_deviation(
-            method, xyz[idx], v[idx], vkeys[idx], vs, md, mv
+            method, xyz[idx], v[idx], vkeys[idx], vs, md, mv, linear=linear
         )
     return pct, ang, checked, m, ref_var
 
@@ -203,8 +203,10 @@ def suggest_uniformity_parameters(
     noise_scale=None,
     significance=None,
     method: str = "grid",
+    velocity_model: str = "median",
 ) -> dict:
-    """Derived uniformity parameters ({name: {"suggested", …}}); given values are used for the later steps."""
+    """Derived uniformity parameters ({name: {"suggested", …}}); given values are used for the later steps.
+    velocity_model ("neighbours"): the local velocity of the noise test whose noise is calibrated here."""
     xyz = tab[list(T.XYZ)].to_numpy(float)
     frame = tab["frame"].to_numpy()
     out: dict = {}
@@ -226,7 +228,8 @@ def suggest_uniformity_parameters(
     row_sigma = np.sqrt(np.mean(k["var_v"], axis=1)) if "var_v" in k else np.ones(len(tab))
     if method == "neighbours":
         # the local velocities once (min velocity 0), then the noise calibration from the normalised deviations
-        _, _, _, m0, rv0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0)
+        lin = velocity_model == "linear"
+        _, _, _, m0, rv0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0, lin)
         ok = has_v & np.isfinite(m0).all(axis=1)
         d2 = normalised_deviation2(v[ok], m0[ok], velocity_covariance(tab, alive, seg)[ok], rv0[ok])
         ns = float(np.sqrt(np.median(d2) / CHI2_3DOF_MEDIAN)) if d2.size else float("nan")
@@ -271,7 +274,7 @@ def suggest_uniformity_parameters(
         "rule": "sqrt(chi2_3(0.99)) * sigma_v",
     }
     mv = float(min_velocity) if min_velocity is not None else mv
-    pct, ang, checked, _, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv)
+    pct, ang, checked, _, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv, velocity_model == "linear")
     n_checked = int(checked.sum())
     if n_checked < 20:
         raise InputError(

@@ -85,7 +85,9 @@ __all__ = [
 UNIFORMITY_METHODS = ("neighbours", "grid")
 
 #: "neighbours" parameters with documented defaults, never derived from the data
-NOT_DERIVED = ("drift_window", "drift_factor", "support")
+NOT_DERIVED = ("drift_window", "drift_factor", "support", "velocity_model")
+#: the local velocity of the neighbours variant's per-frame noise test
+VELOCITY_MODELS = ("median", "linear")
 
 CUT_COLUMNS = ["trajectory", "point_id", "frame", "status", "reason", "value", "threshold", "filter"]
 
@@ -136,8 +138,10 @@ class UniformityFilterOptions:
     noise_scale (factor on the velocity σ, derived: calibrated on the data), significance (false-alarm
     probability of the noise test per trajectory-frame, derived: 1 % per average trajectory), and, never
     derived: drift_window (frames of the window test for slow slips, 0 = off; 8), drift_factor (its limit in
-    units of the noise test's; 2) and support (a trajectory moving like this many of its neighbours is not cut,
-    0 = off; 2).
+    units of the noise test's; 2), support (a trajectory moving like this many of its neighbours is not cut,
+    0 = off; 2) and velocity_model (the local velocity of the per-frame noise test: "median" of the neighbours,
+    the default, or "linear": the robust linear model of :func:`~.local_motion.local_reference`, which the cut
+    placement and the window test always use; docs/trajectory_filters.md gives both's figures).
     """
 
     voxel_size: float | None = None
@@ -151,8 +155,11 @@ class UniformityFilterOptions:
     drift_window: int = 8
     drift_factor: float = 2.0
     support: int = 2
+    velocity_model: str = "median"
 
     def __post_init__(self):
+        if self.velocity_model not in VELOCITY_MODELS:
+            raise InputError(f"velocity_model must be one of {', '.join(VELOCITY_MODELS)}, got {self.velocity_model!r}")
         if self.drift_window is None or self.drift_window == 0:
             object.__setattr__(self, "drift_window", 0)
         else:
@@ -384,6 +391,7 @@ def uniformity_filter(
             opts.voxel_size,
             opts.min_density,
             opts.min_velocity,
+            linear=opts.velocity_model == "linear",
             return_neighbours=opts.method == "neighbours",
         )
         shift = np.zeros(len(idx), np.int64)  # where the cut goes: the row (0) or the next one (1)
@@ -554,7 +562,12 @@ def filter_trajectories(
             FT.check_voxel_size(tab, alive, given["voxel_size"], name)
         fixed = {k: given.pop(k) for k in NOT_DERIVED if k in given}
         sug = FT.suggest_uniformity_parameters(
-            tab, alive, seg, method=uniformity.method, **{k: v for k, v in given.items() if v is not None}
+            tab,
+            alive,
+            seg,
+            method=uniformity.method,
+            velocity_model=uniformity.velocity_model,
+            **{k: v for k, v in given.items() if v is not None},
         )
         suggestions["uniformity"] = sug
         used = {k: (given[k] if given[k] is not None else sug[k]["suggested"]) for k in given} | fixed

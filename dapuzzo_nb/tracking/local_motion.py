@@ -186,12 +186,15 @@ def local_reference(x: np.ndarray, vals: np.ndarray, nb: np.ndarray, k_min: int,
     return m, spread2, ref_var, have
 
 
-def neighbour_velocity(xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, return_neighbours: bool = False):
+def neighbour_velocity(
+    xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, linear: bool = True, return_neighbours: bool = False
+):
     """Per point the local velocity m of its ``k`` nearest *other* points within ``reach`` (Euclidean), by
     :func:`local_reference` (a robust linear model in the tangent plane; the median where that is not
     defined), the spread of their velocities about it, the variance factor of m and whether it has k
-    neighbours. Returns (m (n, 3), spread2 (n,), ref_var (n,), ok (n,)) and, with ``return_neighbours``, the
-    (n, k) neighbour indices (n where a point has fewer than k within reach)."""
+    neighbours (``linear=False``: the component-wise median). Returns (m (n, 3), spread2 (n,), ref_var (n,), ok
+    (n,)) and, with ``return_neighbours``, the (n, k) neighbour indices (n where a point has fewer than k within
+    reach)."""
     from scipy.spatial import cKDTree
 
     n = len(xyz)
@@ -207,7 +210,7 @@ def neighbour_velocity(xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, 
     nb = np.where(np.isfinite(d), nb, n)
     if ok.any():
         sub = np.where(ok[:, None], nb, n)
-        mm, ss, rv, _ = local_reference(xyz, v, sub, k)
+        mm, ss, rv, _ = local_reference(xyz, v, sub, k, linear)
         m[ok], spread2[ok], ref_var[ok] = mm[ok], ss[ok], rv[ok]
     return (m, spread2, ref_var, ok, nb) if return_neighbours else (m, spread2, ref_var, ok)
 
@@ -337,13 +340,16 @@ def velocity_covariance(tab: pd.DataFrame, alive, seg) -> np.ndarray:
     return out
 
 
-def frame_deviation(method, xyz, v, keys, size, min_density, min_velocity, *, return_neighbours=False):
+def frame_deviation(
+    method, xyz, v, keys, size, min_density, min_velocity, *, linear: bool = False, return_neighbours=False
+):
     """The uniformity statistics of the rows of one frame by ``method`` (see :data:`UNIFORMITY_METHODS`).
 
     Returns (pct, angle_deg, local speed, checked, m, spread2, ref_var): m the local velocity of each row,
     spread2 the neighbours' spread about it and ref_var the variance factor of m ("neighbours", see
-    :func:`local_reference`; NaN for "grid"); with ``return_neighbours`` ("neighbours" only) also the
-    (n, min_density) neighbour indices of :func:`neighbour_velocity`."""
+    :func:`local_reference`; NaN for "grid"); ``linear``: m by the linear model (else the neighbours' median);
+    with ``return_neighbours`` ("neighbours" only) also the (n, min_density) neighbour indices of
+    :func:`neighbour_velocity`."""
     if method == "grid":
         if len(keys) == 0:
             e = np.empty(0)
@@ -353,7 +359,7 @@ def frame_deviation(method, xyz, v, keys, size, min_density, min_velocity, *, re
         m = (m / counts[:, None])[inv]
         nan = np.full(len(v), np.nan)
         return (*_deviation(v, m, counts[inv], min_density, min_velocity), m, nan, nan)
-    m, spread2, ref_var, ok, nb = neighbour_velocity(xyz, v, min_density, size, return_neighbours=True)
+    m, spread2, ref_var, ok, nb = neighbour_velocity(xyz, v, min_density, size, linear=linear, return_neighbours=True)
     counts = np.where(ok, min_density, 0)
     out = (*_deviation(v, np.nan_to_num(m), counts, min_density, min_velocity, True), m, spread2, ref_var)
     return (*out, nb) if return_neighbours else out
