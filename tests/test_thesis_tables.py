@@ -85,3 +85,27 @@ def test_caption_and_unknown_name():
     assert tt.load("table C.2").shape == (13, 3)
     with pytest.raises(InputError, match="9.9"):
         tt.load("9.9")
+
+
+def test_printed_parameter_tables_match_the_dataframes():
+    # the csv reader the presets use gives the strings pandas gives (the measuring path does not import pandas)
+    from dapuzzo_nb.thesis_tables import load, printed
+
+    for name in ("C.1", "C.2"):
+        t = load(name).set_index("parameter")
+        p = printed(name)
+        assert list(p) == list(t.columns)
+        assert p == {c: {str(k): str(v) for k, v in t[c].items()} for c in t.columns}
+
+
+def test_measuring_path_imports_neither_pandas_nor_matplotlib():
+    # 82 MB of peak RSS of `dapuzzo measure` (docs/performance.md): pandas only where a table is made
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dapuzzo_nb.pipeline.measure, dapuzzo_nb.cli.measure, dapuzzo_nb.matching.presets as p; "
+        "p.dense_preset('dummy'); print(sorted(m for m in ('pandas', 'matplotlib') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

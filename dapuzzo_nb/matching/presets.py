@@ -173,8 +173,7 @@ def used_lsm_parameters(text: str) -> dict:
 
 def _table(name: str) -> dict[str, dict[str, str]]:
     """{column (lower case): {parameter: printed value}} of table C.1 or C.2."""
-    t = thesis_tables.load(name).set_index("parameter")
-    return {c.lower(): {str(k): str(v) for k, v in t[c].items()} for c in t.columns}
+    return {c.lower(): col for c, col in thesis_tables.printed(name).items()}
 
 
 @cache

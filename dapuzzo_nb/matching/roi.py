@@ -9,7 +9,6 @@ into Voronoi regions (each template pixel belongs to the nearest seed), computed
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.path import Path as MplPath
 from scipy.spatial import cKDTree
 
 from dapuzzo_nb.errors import InputError
@@ -28,6 +27,8 @@ def polygon_mask(polygon_px, size_wh) -> np.ndarray:
         raise InputError("ROI polygon: zero area")
     w, h = int(size_wh[0]), int(size_wh[1])
     vv, uu = np.mgrid[0:h, 0:w]
+    from matplotlib.path import Path as MplPath  # only for a polygon ROI (its import costs 0.1 s)
+
     inside = MplPath(poly).contains_points(np.c_[uu.ravel(), vv.ravel()])
     return inside.reshape(h, w)
 

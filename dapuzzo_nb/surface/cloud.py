@@ -7,12 +7,15 @@ sigma (Helmert point error, eq. 6.1) [mm], cov [mm²], image_points [px] (OpenCV
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from dapuzzo_nb.camera.intersection import Intersection, IntersectionStatus
 from dapuzzo_nb.errors import InputError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["PointCloud", "COV_NAMES", "cloud_from_intersection", "colour_from_image"]
 
@@ -181,6 +184,8 @@ class PointCloud:
             if k in cols:
                 raise InputError(f"PointCloud: diagnostic name {k!r} clashes with a standard column")
             cols[k] = v
+        import pandas as pd
+
         return pd.DataFrame(cols)
 
 

@@ -29,7 +29,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import atomic_write
@@ -355,6 +354,8 @@ def read_csv(path) -> PointCloud:
         headerless = True
     except ValueError:
         headerless = False
+    import pandas as pd  # only for CSV clouds: measuring and the binary formats never import it
+
     try:
         df = pd.read_csv(
             path, sep=sep, comment="#", header=None if headerless else 0, engine="c" if sep != r"\s+" else "python"

@@ -11,12 +11,16 @@ all-points ones) and the blunder count is 0.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
 
 from dapuzzo_nb.errors import InputError
 
 from .cloud import PointCloud
+
+if TYPE_CHECKING:  # imported where a table is made (the measuring path never needs pandas)
+    import pandas as pd
 
 __all__ = ["precision_table", "precision_row"]
 
@@ -88,6 +92,8 @@ def precision_table(
             rows.append(precision_row(c, blunder_mm))
         except InputError as e:
             raise InputError(f"{e} (cloud {label!r})") from None
+    import pandas as pd
+
     df = pd.DataFrame(rows, columns=names, index=pd.Index([str(k) for k in clouds_by_label], name="surface"))
     if decimals is not None:
         sig = [n for n in names if n not in (names[0], names[-1])]

@@ -129,10 +129,8 @@ class TrackParams:
 
 @cache
 def _c2_presets() -> dict[str, TrackParams]:
-    t = thesis_tables.load("C.2").set_index("parameter")
     out = {}
-    for col in t.columns:
-        p = {str(k): str(v) for k, v in t[col].items()}
+    for col, p in thesis_tables.printed("C.2").items():
         lsm = TRACK_LSM.replace(
             patch=int(p["patch size x y [pixels]"]),
             max_sigma0=float(p["max sigma 0"]),
