@@ -22,3 +22,24 @@ def head_sequence(tmp_path_factory):
     cloud = root / "frame0.ply"
     write_point_cloud(cloud, m.cloud)
     return s, cloud
+
+
+@pytest.fixture(scope="session")
+def bench():
+    """The scripts of bench/ as modules: ``bench("track")`` is bench/track.py (registered as ``bench_track``)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "bench"
+
+    def load(name: str):
+        key = f"bench_{name}"
+        if key not in sys.modules:
+            spec = importlib.util.spec_from_file_location(key, root / f"{name}.py")
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[key] = mod
+            spec.loader.exec_module(mod)
+        return sys.modules[key]
+
+    return load

@@ -1,27 +1,16 @@
 """The code behind the filter figures of docs/trajectory_filters.md (bench/filters.py): the scores it reports are
 those of removal_scores over the labelled sets (small run: one set, one seed)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from dapuzzo_nb.synth.false_tracks import inject_errors, removal_scores
 from dapuzzo_nb.tracking.filters import UniformityFilterOptions, filter_trajectories
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "filters.py"
 
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_filters", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_bench_filters_reports_the_labelled_scores(tmp_path):
-    b = _bench()
+def test_bench_filters_reports_the_labelled_scores(tmp_path, bench):
+    b = bench("filters")
     r = b.score_set("arm_half_scale", 1, UniformityFilterOptions())
     st, inj_seed = b.SETS["arm_half_scale"](0)
     inj = inject_errors(st, fraction=0.1, seed=inj_seed)

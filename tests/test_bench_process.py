@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import sys
 from pathlib import Path
@@ -13,12 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def P():
-    spec = importlib.util.spec_from_file_location("bench_process", ROOT / "bench" / "process.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_process"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+def P(bench):
+    return bench("process")
 
 
 @pytest.fixture(scope="module")

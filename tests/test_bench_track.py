@@ -1,23 +1,11 @@
 """The code behind the tracking figures of docs/tracking.md (bench/track.py) on the small head sequence: the
 judging against the truth, our tracker and the OpenCV LK peer report what the tables show (not timings)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "track.py"
 
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_track", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_bench_track_judges_ours_and_lk_against_the_truth(head_sequence):
-    b = _bench()
+def test_bench_track_judges_ours_and_lk_against_the_truth(head_sequence, bench):
+    b = bench("track")
     s, cloud = head_sequence
     res, table = b.ours(s, cloud, "reference", "0:4", "centre")
     j = b.judge(table, s, "centre", 5)
