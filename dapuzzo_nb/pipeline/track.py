@@ -32,7 +32,7 @@ from dapuzzo_nb.pipeline.clouds import MANIFEST, cloud_path, read_manifest
 from dapuzzo_nb.pipeline.measure import default_template, measure_session
 from dapuzzo_nb.surface import PointCloud, read_point_cloud
 from dapuzzo_nb.tracking.density import refill_candidates
-from dapuzzo_nb.tracking.kernels import PatchPool, extract_patches, hessian_params, patch_half
+from dapuzzo_nb.tracking.kernels import PatchPool, extract_patches, patch_half
 from dapuzzo_nb.tracking.options import TrackParams, track_preset
 from dapuzzo_nb.tracking.storage import TrajectoryLog, finalize, remove_partial
 from dapuzzo_nb.tracking.tracker import TrackState, new_state, track_step
@@ -470,7 +470,7 @@ def _restore(z, raw_image, names, params, interp) -> TrackState:
     n, k = arrays["uv"].shape[:2]
     px, py = params.lsm.patch_xy
     half = patch_half(px // 2, py // 2)
-    pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1), n_params=hessian_params(params.lsm.kind))
+    pool = PatchPool.for_lsm(k, params.lsm)
     arrays["slot"] = pool.alloc(n)
     for c, name in enumerate(names):
         for f in np.unique(arrays["ref_frame"][:, c]):

@@ -226,9 +226,9 @@ def suggest_uniformity_parameters(
     origin = xyz[alive].min(axis=0)
     vkeys = voxel_keys(np.where(alive[:, None], xyz, origin), origin, vs)
     row_sigma = np.sqrt(np.mean(k["var_v"], axis=1)) if "var_v" in k else np.ones(len(tab))
+    lin = velocity_model == "linear"
     if method == "neighbours":
         # the local velocities once (min velocity 0), then the noise calibration from the normalised deviations
-        lin = velocity_model == "linear"
         _, _, _, m0, rv0 = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, 0.0, lin)
         ok = has_v & np.isfinite(m0).all(axis=1)
         d2 = normalised_deviation2(v[ok], m0[ok], velocity_covariance(tab, alive, seg)[ok], rv0[ok])
@@ -274,7 +274,7 @@ def suggest_uniformity_parameters(
         "rule": "sqrt(chi2_3(0.99)) * sigma_v",
     }
     mv = float(min_velocity) if min_velocity is not None else mv
-    pct, ang, checked, _, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv, velocity_model == "linear")
+    pct, ang, checked, _, _ = _per_frame(method, xyz, frame, has_v, v, vkeys, vs, md, mv, lin)
     n_checked = int(checked.sum())
     if n_checked < 20:
         raise InputError(

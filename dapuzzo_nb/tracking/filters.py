@@ -26,16 +26,17 @@ direction).
 Uniformity filter, ``method="neighbours"`` (the default): a variant with its own name, built because the fixed grid
 both leaves the points of sparse border voxels unchecked and compares the others with a mean that a velocity
 gradient, a grid border or one wrong vector moves (docs/trajectory_filters.md gives the measured difference). Per
-frame, the local velocity m of a trajectory is a robust linear model (in the tangent plane) of the velocities of
-its *min density* nearest other trajectories within *voxel size*, evaluated at the trajectory
-(:func:`~dapuzzo_nb.tracking.local_motion.local_reference`: a velocity gradient is no deviation); a trajectory is
-checked when it or its neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among moving neighbours
-is checked) and truncated where v − m is significant: its squared Mahalanobis distance in the metric of the
-velocity covariance (× *noise scale*², plus the neighbours' spread that the noise does not explain) beyond the
-χ²(3) quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max difference
-magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut goes on the
-next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift window*
-frames (limit *drift factor* × the χ² limit) finds slow slips (docs/trajectory_filters.md).
+frame, the local velocity m of a trajectory is the component-wise median of the velocities of its *min density*
+nearest other trajectories within *voxel size* (*velocity model* "linear": a robust linear model of them in the
+tangent plane, evaluated at the trajectory, :func:`~dapuzzo_nb.tracking.local_motion.local_reference`); a
+trajectory is checked when it or its neighbourhood moves (max(|v|, |m|) ≥ *min velocity*: a point frozen among
+moving neighbours is checked) and truncated where v − m is significant: its squared Mahalanobis distance in the
+metric of the velocity covariance (× *noise scale*², plus the neighbours' spread that the noise does not explain)
+beyond the χ²(3) quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max
+difference magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut
+goes on the next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift
+window* frames (limit *drift factor* × the χ² limit) finds slow slips; the cut placement and the window test always
+use the linear model (docs/trajectory_filters.md).
 
 After both filters the remaining parts shorter than *min frame* are removed as well. Every removed tracked
 row gets a status code (:mod:`dapuzzo_nb.status` 80–86) and every cut is recorded: trajectory, point,

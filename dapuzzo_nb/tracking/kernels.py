@@ -173,6 +173,14 @@ class PatchPool:
         self.h0_ok = [np.zeros(capacity, np.bool_) for _ in range(k)]
         self._free = list(range(capacity - 1, -1, -1))
 
+    @classmethod
+    def for_lsm(cls, k: int, lsm) -> PatchPool:
+        """An empty pool for ``k`` cameras of the patches (and Hessians) the temporal LSM ``lsm``
+        (:class:`~dapuzzo_nb.matching.lsm.LSMParams`) needs."""
+        px, py = lsm.patch_xy
+        hx, hy = patch_half(px // 2, py // 2)
+        return cls(k, (2 * hy + 1, 2 * hx + 1), n_params=hessian_params(lsm.kind))
+
     def alloc(self, n: int) -> np.ndarray:
         if len(self._free) < n:
             old = len(self.patches[0])

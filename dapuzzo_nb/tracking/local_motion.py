@@ -1,8 +1,8 @@
 """Local motion statistics shared by the uniformity filter and the derivation of its thresholds.
 
 Per frame, for every trajectory: its local velocity (thesis grid: the mean of its voxel; the "neighbours"
-variant: a robust linear model of the velocities of its nearest other trajectories, :func:`local_reference`),
-the magnitude difference [%] and angle [deg] to it, and the variant's noise test
+variant: the median of the velocities of its nearest other trajectories, or a robust linear model of them,
+:func:`local_reference`), the magnitude difference [%] and angle [deg] to it, and the variant's noise test
 (:mod:`dapuzzo_nb.tracking.filters` explains both methods).
 """
 
@@ -187,14 +187,13 @@ def local_reference(x: np.ndarray, vals: np.ndarray, nb: np.ndarray, k_min: int,
 
 
 def neighbour_velocity(
-    xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, linear: bool = True, return_neighbours: bool = False
+    xyz: np.ndarray, v: np.ndarray, k: int, reach: float, *, linear: bool = False, return_neighbours: bool = False
 ):
-    """Per point the local velocity m of its ``k`` nearest *other* points within ``reach`` (Euclidean), by
-    :func:`local_reference` (a robust linear model in the tangent plane; the median where that is not
-    defined), the spread of their velocities about it, the variance factor of m and whether it has k
-    neighbours (``linear=False``: the component-wise median). Returns (m (n, 3), spread2 (n,), ref_var (n,), ok
-    (n,)) and, with ``return_neighbours``, the (n, k) neighbour indices (n where a point has fewer than k within
-    reach)."""
+    """Per point the local velocity m of its ``k`` nearest *other* points within ``reach`` (Euclidean) by
+    :func:`local_reference` (the component-wise median; ``linear``: the robust linear model in the tangent plane),
+    the spread of their velocities about it, the variance factor of m and whether it has k neighbours. Returns
+    (m (n, 3), spread2 (n,), ref_var (n,), ok (n,)) and, with ``return_neighbours``, the (n, k) neighbour indices
+    (n where a point has fewer than k within reach)."""
     from scipy.spatial import cKDTree
 
     n = len(xyz)

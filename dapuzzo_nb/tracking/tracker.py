@@ -31,7 +31,6 @@ from dapuzzo_nb.tracking.kernels import (
     PatchPool,
     epipolar_lines_at_depth,
     extract_patches,
-    hessian_params,
     patch_half,
     temporal_lsm,
 )
@@ -103,7 +102,7 @@ def new_state(frame, point_id, uv, sigma_uv, spatial, images, params: TrackParam
     half = patch_half(*_half(params.lsm))
     mode = INTERPOLATIONS[params.lsm.interpolation]
     if pool is None:
-        pool = PatchPool(k, (2 * half[1] + 1, 2 * half[0] + 1), n_params=hessian_params(params.lsm.kind))
+        pool = PatchPool.for_lsm(k, params.lsm)
     slot = pool.alloc(n)
     uv = uv.copy()
     for c in range(k):
