@@ -12,9 +12,14 @@ further sets 10 + s and 200 + s):
   drift, the arm 2x faster with 6 % of the trajectories lost per frame;
 - ``arm_thin_fastbend``, ``head_lossy_spread``, ``arm_half_scale``: the further sets of the docs (a thinner arm
   bending faster, a lossy head with a wider per-trajectory noise spread, an arm at half the scale and 1.5x speed).
+- ``head_dense_2x``, ``arm_long``, ``arm_sparse`` (seeds 30 + s, injection 400 + s; defined before any result on
+  them, for the onset dating of the window test's cuts): a denser head at 2x speed with more noise and drift and
+  2 % losses, a longer arm with a slower, wider swing and less noise, a sparse arm (600 trajectories).
 
 Per set: recall (false point-frames removed) overall and per error kind, correct point-frames removed, split into
-input trajectories shorter than min frame (removed by design), rows of injected trajectories, rows of clean ones.
+input trajectories shorter than min frame (removed by design: the thesis's min-frame rule drops them whatever their
+truth), rows of injected trajectories, rows of clean ones; and the correct rows removed by the filters' decisions
+(all but the first part).
 ``--tracked DIR``: also a trajectory table written by ``dapuzzo track`` of a synthetic sequence with truth
 (``DIR/truth``; the table is DIR's ``track.parquet`` or ``--table``): the share of its rows each filter removes
 and the median 3-D error of the removed and the kept rows (no labels there: the truth judges).
@@ -38,6 +43,9 @@ from dapuzzo_nb.synth.trajectories import ArmMotion, TrackingNoise, arm_trajecto
 from dapuzzo_nb.tracking.filters import UniformityFilterOptions, filter_trajectories
 
 THIN_ARM = ArmMotion(upper_radius_mm=35.0, fore_radius_mm=28.0, beta_amp=1.6, beta_period=20.0, alpha_amp=0.9)
+LONG_ARM = ArmMotion(
+    upper_length_mm=350.0, fore_length_mm=320.0, beta_amp=1.0, beta_period=35.0, alpha_amp=0.5, sway_mm=40.0
+)
 
 #: name → (set of seed s, injection seed)
 SETS = {
@@ -61,6 +69,17 @@ SETS = {
         200 + s,
     ),
     "arm_half_scale": lambda s: (arm_trajectories(30, 1000, scale=0.5, speed=1.5, seed=10 + s), 200 + s),
+    "head_dense_2x": lambda s: (
+        head_trajectories(
+            20, 2500, speed=2.0, noise=TrackingNoise(sigma_px=0.12, drift_px=0.04, loss_per_frame=0.02), seed=30 + s
+        ),
+        400 + s,
+    ),
+    "arm_long": lambda s: (
+        arm_trajectories(36, 1800, motion=LONG_ARM, noise=TrackingNoise(sigma_px=0.08, depth_factor=2.5), seed=30 + s),
+        400 + s,
+    ),
+    "arm_sparse": lambda s: (arm_trajectories(30, 600, speed=1.2, seed=30 + s), 400 + s),
 }
 
 CORRECT_PARTS = (
@@ -89,6 +108,7 @@ def score_set(name: str, seeds: int, uniformity: UniformityFilterOptions) -> dic
         "recall_by_kind": {k: frac[k] for k in ("jump", "slip", "frozen", "erratic") if k in frac},
         "correct_removed": frac["correct"],
         "correct_removed_parts": {k.split(": ")[1]: agg[k][1] / n_correct for k in CORRECT_PARTS},
+        "correct_removed_by_decisions": sum(agg[k][1] for k in CORRECT_PARTS[1:]) / n_correct,
         "seeds": seeds,
         "cpu_s": round(time.process_time() - t0, 2),
     }
@@ -142,7 +162,8 @@ def main(argv=None) -> int:
         parts = " / ".join(f"{100 * v:.2f}" for v in r["correct_removed_parts"].values())
         print(
             f"{name:18s} recall {100 * r['recall']:.1f} % ({kinds})  correct removed {100 * r['correct_removed']:.2f} %"
-            f" (short input / injected / clean: {parts})  cpu {r['cpu_s']} s",
+            f" (short input / injected / clean: {parts}; by the filters' decisions"
+            f" {100 * r['correct_removed_by_decisions']:.2f} %)  cpu {r['cpu_s']} s",
             flush=True,
         )
     tables = a.table + [None] * (len(a.tracked) - len(a.table))

@@ -225,8 +225,11 @@ def test_neighbours_cuts_a_jump_where_it_happens_and_finds_a_slow_slip_over_the_
     assert cut.loc[40, "frame"] == 6 and cut.loc[40, "status"] == S.FILTER_UNIFORMITY_NEIGHBOURS
     kept40 = res.table.loc[~res.removed & (res.table.point_id == 40).to_numpy(), "frame"]
     assert list(kept40) == list(range(6))
-    # the slip is found by the window test (drift_window frames), which the per-frame test alone misses
-    assert cut.loc[100, "status"] == S.FILTER_UNIFORMITY_DRIFT and 8 <= cut.loc[100, "frame"] <= 13
+    # the slip is found by the window test (drift_window frames), which the per-frame test alone misses, and the
+    # cut is dated back to the onset (3 σ off at frame 5): without the dating it landed at frames 8-13
+    assert cut.loc[100, "status"] == S.FILTER_UNIFORMITY_DRIFT and 4 <= cut.loc[100, "frame"] <= 6
+    kept100 = res.table.loc[~res.removed & (res.table.point_id == 100).to_numpy(), "frame"]
+    assert list(kept100) == list(range(cut.loc[100, "frame"]))
     off = filter_trajectories(tab, None, UniformityFilterOptions(drift_window=0))
     assert 100 not in set(off.cuts["point_id"])
     assert set(cut.index) == {40, 100}
@@ -316,12 +319,13 @@ def test_neighbours_find_a_slow_slip_on_a_turning_plate():
     # a slip of 0.1 per frame (10 σ of the noise) on a plate whose velocity changes by 0.08 per frame between
     # neighbours 2 apart: with the neighbours' median as the reference (in every test, the previous version) the
     # slip hides in their spread and nothing is cut; the linear model of the window test finds it after a few
-    # frames, the linear model in the per-frame test (velocity_model="linear") at its onset; nothing else is cut
+    # frames and dates the cut back to the onset, the linear model in the per-frame test (velocity_model="linear")
+    # finds it at its onset; nothing else is cut
     tab = _door(frames=14, omega=0.04)
     slip = _rows(tab, 120, range(5, 14))
     tab.loc[slip, "X"] += 0.1 * (tab.loc[slip, "frame"] - 4)
     for model, frames, status in (
-        ("median", range(6, 10), S.FILTER_UNIFORMITY_DRIFT),
+        ("median", [5, 6], S.FILTER_UNIFORMITY_DRIFT),
         ("linear", [5], S.FILTER_UNIFORMITY_NEIGHBOURS),
     ):
         res = filter_trajectories(tab, uniformity=UniformityFilterOptions(velocity_model=model))

@@ -35,8 +35,9 @@ metric of the velocity covariance (× *noise scale*², plus the neighbours' spre
 beyond the χ²(3) quantile 1 − *significance* (:func:`noise_test`) — and, where they are given, also beyond *max
 difference magnitude* or *max angle*. Not cut: a trajectory that moves like *support* of its neighbours. The cut
 goes on the next frame where the step into the flagged frame agrees with the neighbours'. A window test over *drift
-window* frames (limit *drift factor* × the χ² limit) finds slow slips; the cut placement and the window test always
-use the linear model (docs/trajectory_filters.md).
+window* frames (limit *drift factor* × the χ² limit) finds slow slips and cuts them where they began (the first
+frame from which the displacement since the window's start departs beyond the χ²(3) 95 % quantile); the cut
+placement and the window test always use the linear model (docs/trajectory_filters.md).
 
 After both filters the remaining parts shorter than *min frame* are removed as well. Every removed tracked
 row gets a status code (:mod:`dapuzzo_nb.status` 80–86) and every cut is recorded: trajectory, point,
@@ -428,11 +429,14 @@ def uniformity_filter(
                 code = np.full(len(idx), S.FILTER_UNIFORMITY_NEIGHBOURS)
                 shift = _localise(bad, idx, xyz, cov_pos, seg, nb[0], opts.min_density)
                 if opts.drift_window:
-                    d2w = _drift_deviation(
+                    d2w, cand, s2w = _drift_deviation(
                         idx, opts.drift_window, xyz, cov_pos, seg, opts.voxel_size, opts.min_density, opts.support
                     )
                     with np.errstate(invalid="ignore"):
                         sw = (d2w > opts.drift_factor * lim) & ~bad
+                    if sw.any():
+                        on = _drift_onset(sw, idx, opts.drift_window, xyz, cov_pos, seg, cand, opts.min_density, s2w)
+                        shift = np.where(sw, on, shift)
                     bad |= sw
                     value = np.where(sw, d2w, value)
                     limit = np.where(sw, opts.drift_factor * lim, limit)
@@ -507,7 +511,7 @@ def _drift_deviation(idx, window, xyz, cov_pos, seg, reach, k, support):
     n = len(idx)
     kc = min(2 * k, n - 1)
     if kc < k:
-        return np.full(n, np.nan)
+        return np.full(n, np.nan), np.full((n, 0), n), float("nan")
     dist, cand = cKDTree(xyz[idx]).query(xyz[idx], k=kc + 1, distance_upper_bound=reach)
     cand = np.where(np.isfinite(dist), cand, n)[:, 1:]
     d, back = _displacements(idx, window, xyz, seg)
@@ -519,7 +523,46 @@ def _drift_deviation(idx, window, xyz, cov_pos, seg, reach, k, support):
             flagged = np.flatnonzero(d2 > LOCALISE_LIMIT)  # only where the test can matter
         sup = support_count(d, cov_d, cand, s2, SUPPORT_LIMIT, rows=flagged)
         d2[flagged[sup >= support]] = np.nan
-    return d2
+    return d2, cand, s2
+
+
+def _drift_onset(flag, idx, window, xyz, cov_pos, seg, cand, k, scale2):
+    """Per row flagged by the window test: the row offset (≤ 0) of the slip's onset, where the cut goes.
+
+    A slip accumulates: x(t − W + s) − x(t − W) departs from the neighbours' displacement more with every s. The
+    same test (:func:`window_deviation`, with the noise scale ``scale2`` calibrated over the whole window: the
+    sub-spans' noise is no larger) over s = W − 1 … 1 dates the onset to the first s from which every longer
+    sub-span departs beyond the χ²(3) 95 % quantile; the rows from there on hold the error. Without it the cut
+    lands where the whole window's deviation first passes its limit, frames after the onset. Only the flagged
+    rows and their candidate neighbours are evaluated."""
+    shift = np.zeros(len(idx), np.int64)
+    d, back = _displacements(idx, window, xyz, seg)
+    rows = np.flatnonzero(flag & np.isfinite(d).all(axis=1))
+    if rows.size == 0 or not np.isfinite(scale2):
+        return shift
+    n = len(idx)
+    sub = np.unique(np.concatenate([rows, cand[rows][cand[rows] < n]]))
+    remap = np.full(n + 1, len(sub))
+    remap[sub] = np.arange(len(sub))
+    at = remap[rows]  # the flagged rows within sub
+    c_sub = np.full((len(sub), cand.shape[1]), len(sub))
+    c_sub[at] = remap[np.minimum(cand[rows], n)]
+    i_sub, b_sub = idx[sub], back[sub]
+    ok = np.isfinite(d[sub]).all(axis=1)
+    xb = np.where(ok[:, None], xyz[b_sub], np.nan)
+    onset = np.full(rows.size, window, np.int64)  # the sub-span from which the departure holds (W: the row itself)
+    holding = np.ones(rows.size, bool)
+    for s in range(window - 1, 0, -1):
+        now = np.where(ok, i_sub - (window - s), i_sub)
+        xs = np.where(ok[:, None], xyz[now], np.nan)
+        d2, _ = window_deviation(xs, xb, cov_pos[now] + cov_pos[b_sub], c_sub, k, scale2)
+        with np.errstate(invalid="ignore"):
+            holding &= d2[at] > LOCALISE_LIMIT
+        onset[holding] = s
+        if not holding.any():
+            break
+    shift[rows] = onset - window
+    return shift
 
 
 def filter_trajectories(
