@@ -19,7 +19,8 @@ def test_bench_filters_reports_the_labelled_scores(tmp_path, bench):
     assert r["correct_removed"] == pytest.approx(sc.attrs["false_positive_rate"]) and r["correct_removed"] < 0.03
     assert sum(r["correct_removed_parts"].values()) == pytest.approx(r["correct_removed"])
     parts = r["correct_removed_parts"]
-    assert r["correct_removed_by_decisions"] == pytest.approx(r["correct_removed"] - parts["input shorter than min frame"])
+    short = parts["input shorter than min frame"]
+    assert r["correct_removed_by_decisions"] == pytest.approx(r["correct_removed"] - short)
     assert set(r["recall_by_kind"]) == {"jump", "slip", "frozen", "erratic"}
     out = tmp_path / "f.json"
     assert b.main(["--sets", "arm_half_scale", "--seeds", "1", "--velocity-model", "linear", "--json", str(out)]) == 0
