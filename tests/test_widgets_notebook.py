@@ -81,3 +81,10 @@ def test_help_notebook_cli_without_warnings():
         )
         assert out.returncode == 0 and "Unknown type" not in out.stdout, out.stdout
         assert "Unable to parse" not in out.stderr and "Warning" not in out.stderr, out.stderr
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_scratch_space_is_removed_with_the_kernel(path):
+    # a mkdtemp folder outlives the kernel: every unattended run left its rendered session under /tmp
+    src = "\n".join(c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code")
+    assert "mkdtemp(" not in src, "use tempfile.TemporaryDirectory held in a variable"
