@@ -44,7 +44,7 @@ from dapuzzo_nb.camera.intersection import forward_intersection
 from dapuzzo_nb.pipeline.measure import measure_session
 from dapuzzo_nb.pipeline.track import cloud_observations, track_session
 from dapuzzo_nb.surface import read_point_cloud, write_point_cloud
-from dapuzzo_nb.synth.render import tracking_skin
+from dapuzzo_nb.synth.render import RENDER_VERSION, tracking_skin
 from dapuzzo_nb.synth.session import write_dummy_head_session
 from dapuzzo_nb.synth.tracking_truth import error_summary, tracking_errors
 from dapuzzo_nb.tracking import table as T
@@ -54,7 +54,7 @@ OUT = Path(__file__).resolve().parent / "out"
 
 def sequence(motion: str, frames: int, scale: float, rig: str, seed: int) -> Path:
     """The rendered sequence (cached under bench/out/sequences)."""
-    d = OUT / "sequences" / f"{rig}_{motion}_{frames}f_s{scale:g}_seed{seed}"
+    d = OUT / "sequences" / f"{rig}_{motion}_{frames}f_s{scale:g}_seed{seed}_r{RENDER_VERSION}"
     if not (d / "truth" / "frames.json").is_file():
         tmp = Path(tempfile.mkdtemp(dir=OUT / "sequences" if (OUT / "sequences").exists() else None))
         shutil.rmtree(tmp)

@@ -209,3 +209,31 @@ def test_correspondences_are_the_truth_of_dense_matching(head, triplet):
     assert hidden.sum() > 20
     with pytest.raises(InputError, match="truth_a"):
         correspondences({}, cams[2], head)
+
+
+def test_skin_stays_glued_where_the_expression_moves_the_features():
+    # the cheeks puff and the brows rise by changing the head's features; the texture is a function of the material
+    # point (the rest head's point in the same direction), so the rest head must be the sequence's, not the
+    # frame's head without its mouth opening (that made the skin slide: 31 % of the points > 0.5 mm off)
+    from dapuzzo_nb.synth.head_motion import frame_motion, head_at, material_positions
+
+    cams = rig("validation-triplet", scale=0.5)
+    rest = DummyHead()
+    s0, s8 = frame_motion(0, 16, "expression"), frame_motion(8, 16, "expression")
+    st = RenderSettings(supersampling=1)
+    m0 = render_views(cams[1:2], head_at(rest, s0), st, projector=None)[0][1]["material_mm"]
+    mat = m0[4:-4:3, 4:-4:3].reshape(-1, 3)
+    mat = mat[np.isfinite(mat).all(axis=1)]
+    uv = cams[1].project(material_positions(rest, s8, mat))
+    for kw, ok in (({"rest": rest}, True), ({}, False)):
+        m8 = render_views(cams[1:2], head_at(rest, s8), st, projector=None, **kw)[0][1]["material_mm"]
+        back = np.stack([map_coordinates(m8[..., i], [uv[:, 1], uv[:, 0]], order=1) for i in range(3)], 1)
+        d = np.linalg.norm(back - mat, axis=1)
+        d = d[np.isfinite(d)]
+        assert len(d) > 1000
+        if ok:  # bilinear interpolation of the material map only
+            assert np.median(d) < 0.02 and np.quantile(d, 0.9) < 0.1 and np.mean(d > 0.5) < 0.01
+        else:
+            assert np.quantile(d, 0.9) > 1.0
+    with pytest.raises(InputError, match="semi-axes"):
+        render_views(cams[1:2], rest, rest=rest.replace(centre_mm=(1.0, 0.0, 0.0)))

@@ -137,6 +137,10 @@ def skin_waves(settings: RenderSettings, seed: int = 0) -> np.ndarray:
 
 # params vector
 Q_AMB, Q_A0, Q_LX, Q_LY, Q_LZ, Q_ALB, Q_CON, Q_BG, Q_PPOW, Q_D0, Q_STEP, Q_HASP = range(12)
+#: bumped whenever the same arguments render other images or truth (caches of rendered sequences key on it);
+#: 2: the skin glued to the sequence's rest head where the expression moves the features (cheeks, brows)
+RENDER_VERSION = 2
+
 N_Q = 12
 
 
@@ -371,6 +375,7 @@ def render_views(
     seed: int = 0,
     pattern: np.ndarray | None = None,
     frame: int = 0,
+    rest: H.DummyHead | None = None,
 ):
     """Render one frame of the head in every camera.
 
@@ -379,6 +384,10 @@ def render_views(
     light and the weak skin texture only). pattern: the slide (h, w) in [0, 1] matching
     ``projector.size``; default :func:`slide_pattern` with ``seed``. seed: slide, skin texture and noise.
     frame: frame number, for the noise only (the slide and the skin stay the same through a sequence).
+    rest: the material reference, the undeformed head the skin texture is glued to (a material point is the rest
+    head's surface point in the same head-frame direction from the centre); default ``head.rest()``, which
+    undoes the pose and the mouth opening only. A sequence whose features move (cheeks, brows:
+    :func:`~dapuzzo_nb.synth.head_motion.head_at`) must pass its rest head, or the texture slides where they move.
 
     Returns a list of ``(image uint8 (h, w), truth)`` (float32 image if ``settings.quantize`` is False) with truth
     keys: ``xyz_mm`` (h, w, 3) float64, the
@@ -413,7 +422,13 @@ def render_views(
         proj = np.zeros(CK.N_PACKED)
     q = _params(settings, projector, head)
     waves = skin_waves(settings, seed)
-    rest_bumps = np.array(head.rest().bump_table)
+    if rest is None:
+        rest = head.rest()
+    elif not isinstance(rest, H.DummyHead):
+        raise InputError(f"rest must be a DummyHead, got {type(rest).__name__}")
+    elif any(tuple(getattr(rest, k)) != tuple(getattr(head, k)) for k in ("centre_mm", "semi_axes_mm")):
+        raise InputError("rest: the rest head must have the head's centre and semi-axes (only its features may differ)")
+    rest_bumps = np.array(rest.rest().bump_table)
     shape = np.array(head.shape_vector)
     bumps = np.array(head.bump_table)
     rng = np.random.default_rng([int(seed), int(frame), 0xA015E])

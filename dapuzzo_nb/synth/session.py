@@ -23,7 +23,7 @@ from . import rigs
 from .cmm import cmm_profiles
 from .head import DummyHead
 from .head_motion import MOTIONS, frame_motion, head_at
-from .render import RenderSettings, render_views, slide_pattern
+from .render import RENDER_VERSION, RenderSettings, render_views, slide_pattern
 
 
 def _save_png(path: Path, img: np.ndarray) -> None:
@@ -123,6 +123,7 @@ def write_dummy_head_session(
         json.dumps(
             {
                 "render_settings": settings.to_dict(),
+                "render_version": RENDER_VERSION,
                 **meta,
                 "frames": frames,
                 "cameras": [c.name for c in cams],
@@ -159,7 +160,7 @@ def write_dummy_head_session(
                 "brows": m["brows"],
             }
         )
-        views = render_views(cams, hf, settings, projector=proj, seed=seed, pattern=pattern, frame=f)
+        views = render_views(cams, hf, settings, projector=proj, seed=seed, pattern=pattern, frame=f, rest=head.rest())
         for cam, (img, tr) in zip(cams, views):
             _save_png(out / "images" / cam.name / f"{f:06d}.png", img)
             d = truth / cam.name
