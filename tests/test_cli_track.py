@@ -55,6 +55,8 @@ def test_track_csv_out_and_json_file(head_sequence, tmp_path, capsys):
             "1:2",
             "--mode",
             "frame-to-frame",
+            "--second-order-strain",
+            "off",
             "--json",
             str(tmp_path / "t.json"),
             "--quiet",
@@ -75,6 +77,8 @@ def test_track_bad_input_is_one_line_and_writes_nothing(head_sequence, tmp_path,
         (["track", str(s), "--out", str(tmp_path / "a.txt")], ".parquet or .csv"),
         (["track", str(s), "--out", str(cloud), "--cloud", str(cloud)], "never overwritten"),
         (["track", str(s), "--out", str(tmp_path / "a.parquet"), "--template", "top"], "'top'"),
+        (["track", str(s), "--out", str(tmp_path / "a.parquet"), "--second-order-strain", "much"], "or off"),
+        (["track", str(s), "--out", str(tmp_path / "a.parquet"), "--second-order-strain", "-0.1"], "second_order"),
     ]
     before = cloud.read_bytes()
     for argv, needle in cases:

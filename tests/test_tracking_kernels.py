@@ -76,3 +76,40 @@ def test_forward_kernels_keep_no_hessian():
     assert hessian_params(C.KIND_AFFINE_FORWARD) == 0 and hessian_params(C.KIND_QUADRATIC_FORWARD) == 0
     assert hessian_params(C.KIND_AFFINE_IC) == 8 and hessian_params(C.KIND_QUADRATIC_IC) == 14
     assert PatchPool(2, (17, 17), capacity=4, n_params=0).h0[0].shape == (4, 0)
+
+
+def test_second_order_shape_removes_the_affine_bias_of_a_foreshortening_gradient():
+    # a surface turning against the camera: the scale changes across the patch (search pixel u shows the pattern at
+    # X = u + k (u - c)^2); the affine LSM, started from the carried local affine, is biased by k times the patch's
+    # second moment, the second-order one is not. The tracker switches to it where the carried shape is strained.
+    from dapuzzo_nb.tracking.tracker import _strained
+
+    pat = speckle_pattern(SIZE, seed=7)
+    a = pat.render((SIZE, SIZE))
+    kk, c = 0.003, SIZE / 2
+    uu, vv = np.meshgrid(np.arange(SIZE, dtype=float), np.arange(SIZE, dtype=float))
+    b = pat.render_at(uu + kk * (uu - c) ** 2, vv)
+    g = np.arange(30.0, SIZE - 30, 7.0)
+    gu, gv = np.meshgrid(g, g)
+    x0 = np.column_stack([gu.ravel(), gv.ravel()])
+    # the true search position: u + k (u - c)^2 = x, and the local affine there (du/dx = 1 / (1 + 2 k (u - c)))
+    u = c + (np.sqrt(1.0 + 4.0 * kk * (x0[:, 0] - c)) - 1.0) / (2.0 * kk)
+    truth = np.column_stack([u, x0[:, 1]])
+    errs = {}
+    for warp in ("affine", "quadratic"):
+        params = LSMParams(max_sigma0=25.0, max_sigma_xy=0.25, max_shift_xy=5.0, epi_weight=0.0, warp=warp)
+        cfg = params.kernel_config(epipolar=False)
+        patches, ok = extract_patches(a, x0, patch_half(cfg.half_x, cfg.half_y))
+        init = np.zeros((len(x0), 14))
+        init[:, 0], init[:, 3] = np.round(truth[:, 0]), np.round(truth[:, 1])
+        init[:, 1] = 1.0 / (1.0 + 2.0 * kk * (truth[:, 0] - c))
+        init[:, [5, 7]] = 1.0
+        out = temporal_lsm(params.kind, patches, b, init, cfg)
+        good = out[:, C.OUT_STATUS] == 0
+        assert good.mean() > 0.9
+        errs[warp] = np.median((out[good, C.OUT_U] - truth[good, 0]) * np.sign(truth[good, 0] - c + 1e-9))
+    assert abs(errs["affine"]) > 0.03, errs  # k · mean x² over a 13 px patch ≈ 0.04 px, the sign of the gradient
+    assert abs(errs["quadratic"]) < 0.01, errs
+    carried = np.array([[1.0, 0.0, 0.0, 1.0, 0.0, 1.0], [0.85, 0.02, 0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 1.12, 0, 1]])
+    assert list(_strained(carried, 0.1)) == [False, True, True]
+    assert not _strained(carried, None).any() and not _strained(carried, 0.2).any()

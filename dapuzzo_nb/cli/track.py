@@ -35,6 +35,13 @@ def register(sub) -> None:
     )
     p.add_argument("--measure-every", type=int, default=None, metavar="N", help="surface measurement every N frames")
     p.add_argument("--mode", default=None, choices=MODES, help="temporal LSM against the reference or previous frame")
+    p.add_argument(
+        "--second-order-strain",
+        default=None,
+        metavar="S|off",
+        help="reference mode: the temporal LSM uses the second-order shape function where the shape carried from "
+        "the reference is strained beyond S (default 0.1); off: the affine one everywhere (the thesis)",
+    )
     p.add_argument("--frame-rate", type=float, default=None, metavar="HZ", help="adds time_s and mm/s columns")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same output")
     p.add_argument("--json", default=None, metavar="FILE", help="summary as JSON ('-': stdout, nothing else there)")
@@ -57,6 +64,16 @@ def run(args) -> int:
     from dapuzzo_nb.progress import progress
 
     wallis = "preset" if args.wallis == "preset" else parse_wallis(args.wallis)
+    params = args.preset
+    if args.second_order_strain is not None:
+        from dapuzzo_nb.tracking.options import track_preset
+
+        text = str(args.second_order_strain).strip().lower()
+        try:
+            strain = None if text == "off" else float(text)
+        except ValueError:
+            raise InputError(f"--second-order-strain {args.second_order_strain!r}: a number > 0 or off") from None
+        params = track_preset(args.preset, second_order_strain=strain)
     out = Path(args.out)
     jp = None if args.json in (None, "-") else Path(args.json)
     if jp is not None and same_file(jp, out):
@@ -78,7 +95,7 @@ def run(args) -> int:
             out=out,
             template=args.template,
             frames=args.frames,
-            params=args.preset,
+            params=params,
             cloud=args.cloud,
             measure_every=args.measure_every,
             mode=args.mode,

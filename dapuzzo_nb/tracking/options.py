@@ -50,7 +50,13 @@ class TrackParams:
     3-D point needs (≥ 2 rays); 1 in 2-D mode. sigma0_scale: "image" (default) multiplies ``max_sigma0`` of both
     LSMs by :func:`~dapuzzo_nb.matching.presets.sigma0_factor` of the sequence's first images (white level and
     noise; the spatial epipolar weight by its square), so that table C.2's 25 grey levels mean the same on 16-bit or
-    noisier images (:meth:`for_images`); "none": as given.
+    noisier images (:meth:`for_images`); "none": as given. second_order_strain (reference mode): where the shape
+    carried from a point's reference patch is strained by more than this (the largest |σᵢ − 1| of its 2×2 affine
+    part, dimensionless) the temporal LSM of that point uses the second-order shape function: the affine one is
+    biased where the foreshortening changes across the patch (a surface turning against the camera), by an amount
+    that grows with the patch size squared and with the turn since the reference (docs/tracking.md); default 0.1
+    (10 %), a documented default (0.03 / 0.05 / 0.06 / 0.1 measured); None: the affine shape function everywhere (the
+    thesis).
     """
 
     lsm: LSMParams = field(default_factory=lambda: TRACK_LSM)
@@ -71,6 +77,7 @@ class TrackParams:
     min_zncc: float = 0.5
     spatial_retry: bool = True
     sigma0_scale: str = "image"
+    second_order_strain: float | None = 0.1
 
     def replace(self, **changes) -> TrackParams:
         """A copy with changed fields; ``lsm=dict(...)`` / ``spatial=dict(...)`` change nested LSM fields."""
@@ -96,6 +103,11 @@ class TrackParams:
         ), f
 
     @property
+    def second_order_lsm(self) -> LSMParams:
+        """The temporal LSM with the second-order shape function (see ``second_order_strain``)."""
+        return self.lsm.replace(warp="quadratic")
+
+    @property
     def density_fraction(self) -> float:
         """The density threshold as a fraction of a tessel's full density at the measurement's pixel shift."""
         full = (self.tessel / self.pixel_shift) ** 2
@@ -118,6 +130,8 @@ class TrackParams:
         if not isinstance(self.spatial_retry, bool):
             raise InputError(f"TrackParams.spatial_retry = {self.spatial_retry!r}: must be true or false")
         V.integer(self.min_cameras, "TrackParams.min_cameras", minimum=1)
+        if self.second_order_strain is not None:
+            V.positive(self.second_order_strain, "TrackParams.second_order_strain")
         V.number(self.min_zncc, "TrackParams.min_zncc", minimum=-1.0, maximum=1.0, strict=False)
         for k in ("lsm", "spatial"):
             p = getattr(self, k)

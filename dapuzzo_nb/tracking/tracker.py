@@ -215,10 +215,26 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
     half = patch_half(cfg.half_x, cfg.half_y)
     mode = cfg.interp
     if params.mode == "reference":
-        init[:, [1, 2, 4, 5, 6, 7]] = state.warp[idx[f], c]  # a1 a2 b1 b2 rs rt carried from the reference
-        out = temporal_lsm(
-            kind, state.pool.patches[c], img_n, init, cfg, slots=state.slot[idx[f]], pool=state.pool, camera=c
-        )
+        carried = state.warp[idx[f], c]
+        init[:, [1, 2, 4, 5, 6, 7]] = carried  # a1 a2 b1 b2 rs rt carried from the reference
+        strained = _strained(carried, params.second_order_strain)
+        out = np.empty((len(f), C.N_OUT))
+        a = np.nonzero(~strained)[0]
+        if len(a):
+            out[a] = temporal_lsm(
+                kind, state.pool.patches[c], img_n, init[a], cfg, slots=state.slot[idx[f[a]]], pool=state.pool, camera=c
+            )
+        q = np.nonzero(strained)[0]
+        if len(q):  # the second-order shape function, its Hessian not cached (the pool holds the affine ones)
+            lsm2 = params.second_order_lsm
+            out[q] = temporal_lsm(
+                lsm2.kind,
+                state.pool.patches[c],
+                img_n,
+                init[q],
+                lsm2.kernel_config(epipolar=False),
+                slots=state.slot[idx[f[q]]],
+            )
         bad = out[:, C.OUT_STATUS] != S.OK
         if bad.any():
             b = np.nonzero(bad)[0]
@@ -244,6 +260,16 @@ def _search_and_lsm(c, idx, state, img_i, img_n, centres, box, params, kind, cfg
         np.where((st == S.LEFT_IMAGE) | (st == S.TEMPLATE_BORDER), S.TRACK_LEFT_IMAGE, S.TRACK_TEMPORAL_REJECTED),
     )
     return rows, reanchor
+
+
+def _strained(carried, limit) -> np.ndarray:
+    """Where the carried affine part (a1 a2 b1 b2 of ``carried`` (n, ≥ 4)) is strained beyond ``limit``: the largest
+    |σᵢ − 1| of its singular values (all False for None)."""
+    if limit is None or len(carried) == 0:
+        return np.zeros(len(carried), bool)
+    sv = np.linalg.svd(carried[:, :4].reshape(-1, 2, 2), compute_uv=False)
+    with np.errstate(invalid="ignore"):
+        return np.nanmax(np.abs(sv - 1.0), axis=1) > limit
 
 
 def _predictions(c, idx, state, params):
