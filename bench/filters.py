@@ -16,7 +16,8 @@ further sets 10 + s and 200 + s):
   them, for the onset dating of the window test's cuts): a denser head at 2x speed with more noise and drift and
   2 % losses, a longer arm with a slower, wider swing and less noise, a sparse arm (600 trajectories).
 
-Per set: recall (false point-frames removed) overall and per error kind, correct point-frames removed, split into
+Per set: recall (false point-frames removed) overall and per error kind, precision (false among the removed),
+correct point-frames removed, split into
 input trajectories shorter than min frame (removed by design: the thesis's min-frame rule drops them whatever their
 truth), rows of injected trajectories, rows of clean ones; and the correct rows removed by the filters' decisions
 (all but the first part).
@@ -109,6 +110,7 @@ def score_set(name: str, seeds: int, uniformity: UniformityFilterOptions) -> dic
         "correct_removed": frac["correct"],
         "correct_removed_parts": {k.split(": ")[1]: agg[k][1] / n_correct for k in CORRECT_PARTS},
         "correct_removed_by_decisions": sum(agg[k][1] for k in CORRECT_PARTS[1:]) / n_correct,
+        "precision": agg["false (all kinds)"][1] / max(agg["false (all kinds)"][1] + agg["correct"][1], 1),
         "seeds": seeds,
         "cpu_s": round(time.process_time() - t0, 2),
     }
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
         print(
             f"{name:18s} recall {100 * r['recall']:.1f} % ({kinds})  correct removed {100 * r['correct_removed']:.2f} %"
             f" (short input / injected / clean: {parts}; by the filters' decisions"
-            f" {100 * r['correct_removed_by_decisions']:.2f} %)  cpu {r['cpu_s']} s",
+            f" {100 * r['correct_removed_by_decisions']:.2f} %)  precision {r['precision']:.3f}  cpu {r['cpu_s']} s",
             flush=True,
         )
     tables = a.table + [None] * (len(a.tracked) - len(a.table))

@@ -22,6 +22,7 @@ def test_bench_filters_reports_the_labelled_scores(tmp_path, bench):
     short = parts["input shorter than min frame"]
     assert r["correct_removed_by_decisions"] == pytest.approx(r["correct_removed"] - short)
     assert set(r["recall_by_kind"]) == {"jump", "slip", "frozen", "erratic"}
+    assert r["precision"] == pytest.approx(sc.attrs["precision"])
     out = tmp_path / "f.json"
     assert b.main(["--sets", "arm_half_scale", "--seeds", "1", "--velocity-model", "linear", "--json", str(out)]) == 0
     rep = json.loads(out.read_text())
