@@ -228,6 +228,9 @@ def test_neighbours_cuts_a_jump_where_it_happens_and_finds_a_slow_slip_over_the_
     # the slip is found by the window test (drift_window frames), which the per-frame test alone misses, and the
     # cut is dated back to the onset (3 σ off at frame 5): without the dating it landed at frames 8-13
     assert cut.loc[100, "status"] == S.FILTER_UNIFORMITY_DRIFT and 4 <= cut.loc[100, "frame"] <= 6
+    assert cut.loc[100, "detected_frame"] > cut.loc[100, "frame"] and cut.loc[40, "detected_frame"] == 5
+    other = res.cuts[res.cuts["filter"] != "uniformity"]
+    assert (other["detected_frame"] == other["frame"]).all()
     kept100 = res.table.loc[~res.removed & (res.table.point_id == 100).to_numpy(), "frame"]
     assert list(kept100) == list(range(cut.loc[100, "frame"]))
     off = filter_trajectories(tab, None, UniformityFilterOptions(drift_window=0))

@@ -91,7 +91,7 @@ NOT_DERIVED = ("drift_window", "drift_factor", "support", "velocity_model")
 #: the local velocity of the neighbours variant's per-frame noise test
 VELOCITY_MODELS = ("median", "linear")
 
-CUT_COLUMNS = ["trajectory", "point_id", "frame", "status", "reason", "value", "threshold", "filter"]
+CUT_COLUMNS = ["trajectory", "point_id", "frame", "detected_frame", "status", "reason", "value", "threshold", "filter"]
 
 
 def _positive(name, v, *, allow_none=True, integer=False):
@@ -202,7 +202,9 @@ class FilterResult:
 
     removed: (n,) bool, tracked rows the filters removed. row_status: (n,) status per row: 0 kept, 80–86
     removed by a filter, the original code on rows that were not tracked. cuts: one row per cut
-    (:data:`CUT_COLUMNS`). thresholds: the values used ({"velocity": {...}, "uniformity": {...}}) and
+    (:data:`CUT_COLUMNS`: ``frame`` is where the trajectory is cut, ``detected_frame`` where the test fired — later
+    for a slip the window test dated back to its onset —, ``value`` and ``threshold`` the test's there).
+    thresholds: the values used ({"velocity": {...}, "uniformity": {...}}) and
     suggestions: the derived ones with the statistics they come from.
     """
 
@@ -314,6 +316,7 @@ def _min_frames(alive, seg, min_frames, row_status, tab, cuts, filt):
                     "trajectory": seg[first],
                     "point_id": tab["point_id"].to_numpy()[first],
                     "frame": tab["frame"].to_numpy()[first],
+                    "detected_frame": tab["frame"].to_numpy()[first],
                     "status": S.FILTER_MIN_FRAMES,
                     "reason": S.status_name(S.FILTER_MIN_FRAMES),
                     "value": n[seg[first]].astype(float),
@@ -344,6 +347,7 @@ def velocity_acceleration_filter(
                     "trajectory": seg[at],
                     "point_id": tab["point_id"].to_numpy()[at],
                     "frame": tab["frame"].to_numpy()[at],
+                    "detected_frame": tab["frame"].to_numpy()[at],
                     "status": codes[at],
                     "reason": [S.status_name(c) for c in codes[at]],
                     "value": np.where(over_v[at], speed[at], acc[at]),
@@ -378,7 +382,7 @@ def uniformity_filter(
     bounds = np.flatnonzero(np.r_[True, fr_sorted[1:] != fr_sorted[:-1], True])
     n_seg = int(seg.max()) + 1
     cut_frame = np.full(n_seg, np.iinfo(np.int64).max)
-    cut_rows, cut_codes, cut_vals, cut_thr = [], [], [], []
+    cut_rows, cut_codes, cut_vals, cut_thr, cut_det = [], [], [], [], []
     for b0, b1 in zip(bounds[:-1], bounds[1:]):
         idx = order[b0:b1]
         t = fr_sorted[b0]
@@ -448,6 +452,7 @@ def uniformity_filter(
             cut_codes.append(code[bad])
             cut_vals.append(value[bad])
             cut_thr.append(limit[bad])
+            cut_det.append(np.full(int(bad.sum()), t))
     if not cut_rows:
         return
     r = np.concatenate(cut_rows)
@@ -462,6 +467,7 @@ def uniformity_filter(
                 "trajectory": seg[r],
                 "point_id": tab["point_id"].to_numpy()[r],
                 "frame": frame[r],
+                "detected_frame": np.concatenate(cut_det),
                 "status": code,
                 "reason": [S.status_name(c) for c in code],
                 "value": np.concatenate(cut_vals),
