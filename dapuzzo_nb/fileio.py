@@ -111,13 +111,20 @@ class ChunkLog:
         self._f.flush()
         os.fsync(self._f.fileno())
 
-    def append(self, rows) -> int:
-        """Append rows (n, n_columns) as one chunk; returns n."""
+    def append(self, rows, sync: bool = True) -> int:
+        """Append rows (n, n_columns) as one chunk (written from the array's memory, not copied); returns n.
+        sync=False leaves the flush to the disk to a later :meth:`sync` (several chunks, one sync)."""
         a = np.ascontiguousarray(rows, dtype="<f8").reshape(-1, self.n_columns)
         if len(a):
-            self._f.write(_CHUNK + struct.pack("<q", len(a)) + a.tobytes())
-            self._sync()
+            self._f.write(_CHUNK + struct.pack("<q", len(a)))
+            self._f.write(memoryview(a).cast("B"))
+            if sync:
+                self._sync()
         return len(a)
+
+    def sync(self) -> None:
+        """Flush the appended chunks to the disk."""
+        self._sync()
 
     def close(self):
         if not self._f.closed:

@@ -97,10 +97,15 @@ def test_measure_without_calibration(session_dir, tmp_path, capsys):
     assert len(df) > 400 and {"u_centre", "v_centre", "u_left", "u_right", "status_left"} <= set(df.columns)
 
 
-def test_partial_results_written_as_it_goes(session_dir, tmp_path):
+@pytest.mark.parametrize("block_rows", [None, 50])
+def test_partial_results_written_as_it_goes(session_dir, tmp_path, monkeypatch, block_rows):
     from dapuzzo_nb.fileio import read_chunk_log
     from dapuzzo_nb.matching import lsm_core as K
     from dapuzzo_nb.pipeline import measure_session
+    from dapuzzo_nb.pipeline.measure import PartialMatches
+
+    if block_rows:  # a flush in many chunks, written from the arrays' memory: the same rows
+        monkeypatch.setattr(PartialMatches, "BLOCK_ROWS", block_rows)
 
     part = tmp_path / "cloud.ply.partial"
     sizes = []
@@ -122,6 +127,12 @@ def test_partial_results_written_as_it_goes(session_dir, tmp_path):
     kept = g.matched.ravel()[nodes]
     out = rows[:, 2:].reshape(len(rows), 2, K.N_OUT)
     assert np.allclose(out[kept], g.out.reshape(-1, 2, K.N_OUT)[nodes[kept]], equal_nan=True)
+    # without the grid's per-node results (what the CLI does before the intersection): the same cloud and statuses
+    lean = measure_session(session_dir, step=3, seeds="auto", roi="auto", grid_results=False)
+    assert lean.dense.grid.out.shape == (*g.status.shape, 2, 0) and lean.dense.grid.out.nbytes == 0
+    np.testing.assert_array_equal(lean.dense.grid.status, g.status)
+    np.testing.assert_array_equal(lean.cloud.xyz, m.cloud.xyz)
+    np.testing.assert_array_equal(lean.dense.multi.points, m.dense.multi.points)
 
 
 def test_measure_progress_moves_with_the_stages(session_dir, tmp_path, capsys, monkeypatch):

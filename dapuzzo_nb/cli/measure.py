@@ -244,6 +244,7 @@ def run(args) -> int:
                     partial_path=partial,
                     resume=bool(args.resume),
                     progress=bar.stage,
+                    grid_results=False,  # the per-node LSM results are not written: dropped early (peak RSS)
                 )
             bar.stage("writing")
             stats = _write_results(args, session, m, out, vtp, log, bar)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -72,6 +72,11 @@ class DenseResult:
     def n_points(self) -> int:
         return len(self.template_points)
 
+    def without_grid_results(self) -> DenseResult:
+        """The same result with the grid's per-node LSM results dropped (:meth:`GrowResult.without_lsm_results`):
+        the matched points, their diagnostics (``multi``) and every node's status stay."""
+        return replace(self, grid=self.grid.without_lsm_results())
+
     def coverage(self, reference_mask=None) -> float:
         """Fraction of the ROI grid nodes (or of those inside ``reference_mask`` (h, w)) that were matched."""
         g = self.grid
@@ -106,11 +111,15 @@ def _stack(images, name="search_images"):
 def _grid_to_multi(grid: GrowResult) -> tuple[np.ndarray, MultiResult]:
     m = grid.matched
     tp = grid.template_points
-    out = grid.out[m]  # (n, k, N_OUT), a copy (boolean index)
-    for q in (K.OUT_ITER, K.OUT_N_PARAMS):
-        out[..., q] = np.nan_to_num(out[..., q], nan=0.0)
     k = grid.out.shape[2]
-    per = tuple(LSMResult.from_kernel(np.ascontiguousarray(out[:, j])) for j in range(k))
+
+    def image(j):  # one search image's rows (n, N_OUT), a copy (boolean index); not all k at once (memory)
+        out = grid.out[:, :, j][m]
+        for q in (K.OUT_ITER, K.OUT_N_PARAMS):
+            out[:, q] = np.nan_to_num(out[:, q], nan=0.0)
+        return LSMResult.from_kernel(out)
+
+    per = tuple(image(j) for j in range(k))
     status = np.stack([p.status for p in per]) if k else np.zeros((0, len(tp)), np.int32)
     pts = np.stack([p.points for p in per])
     return tp, MultiResult(points=pts, status=status, per_image=per, search_status=np.zeros_like(status))

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import literally, njit
@@ -490,6 +490,14 @@ class GrowResult:
         """(m, 2) template pixels of the matched nodes (row-major)."""
         vv, uu = np.nonzero(self.matched)
         return np.c_[self.grid_u[uu], self.grid_v[vv]]
+
+    def without_lsm_results(self) -> GrowResult:
+        """The same grid without the per-node LSM results: ``out`` becomes an empty (ny, nx, k, 0) array. For a
+        caller that has taken the matched points (the :class:`~dapuzzo_nb.matching.dense.DenseResult` holds them
+        in ``multi``) and keeps the statuses only: at 800 × 600 px and a pixel shift of 1 with two search images the
+        results are about 200 MB."""
+        ny, nx, k = self.out.shape[:3]
+        return replace(self, out=np.empty((ny, nx, k, 0)))
 
     def replace_status(self, status) -> GrowResult:
         """The same grid with a new node status (ny, nx) (the filters' result)."""

@@ -68,6 +68,9 @@ class PartialMatches:
     ``resume=True`` continues an existing log of the same run (same header); ``already`` are the nodes it holds
     (they are not written again)."""
 
+    #: rows per chunk of one flush
+    BLOCK_ROWS = 16384
+
     def __init__(self, path, header: dict, k: int, flush_s: float = 5.0, *, resume: bool = False, already=None):
         self.log = ChunkLog(path, header, 2 + k * K.N_OUT, resume=resume)
         self.flush_s = float(flush_s)
@@ -90,11 +93,17 @@ class PartialMatches:
             return
         self._written[new] = True
         k = grid.out.shape[2]
-        rows = np.empty((len(new), 2 + k * K.N_OUT))
-        rows[:, 0] = new
-        rows[:, 1] = grid.depth_mm.ravel()[new]
-        rows[:, 2:] = grid.out.reshape(-1, k * K.N_OUT)[new]
-        self.log.append(rows)
+        flat_out = grid.out.reshape(-1, k * K.N_OUT)
+        depth = grid.depth_mm.ravel()
+        # in blocks: the first flush can hold most of the grid, and its rows would be a second copy of it at once
+        for lo in range(0, len(new), self.BLOCK_ROWS):
+            part = new[lo : lo + self.BLOCK_ROWS]
+            rows = np.empty((len(part), 2 + k * K.N_OUT))
+            rows[:, 0] = part
+            rows[:, 1] = depth[part]
+            rows[:, 2:] = flat_out[part]
+            self.log.append(rows, sync=False)
+        self.log.sync()
 
     def close(self):
         self.log.close()
@@ -199,6 +208,7 @@ def measure_session(
     resume: bool = False,
     progress=None,
     wallis: WallisParams | str | None = "preset",
+    grid_results: bool = True,
 ) -> SessionMeasurement:
     """Dense surface measurement of one frame of a session folder (docs/formats.md).
 
@@ -213,6 +223,10 @@ def measure_session(
     progress(stage, fraction): "images", "seeds", "growing", "filters", "intersection" (fraction 0..1).
     wallis: the Wallis prefilter of the images (:class:`~dapuzzo_nb.imaging.wallis.WallisParams`), None for none,
     "preset": the preset's (:func:`~dapuzzo_nb.matching.presets.wallis_preset`: on for "baseball", as the thesis).
+    grid_results: False drops the grid's per-node LSM results (``dense.grid.out``) once the matched points are
+    taken, before the intersection (:meth:`~dapuzzo_nb.matching.dense.DenseResult.without_grid_results`; the
+    statuses and the matched points' diagnostics stay): about 200 MB less at 800 × 600 px and a pixel shift of 1
+    with two search images, what ``dapuzzo measure`` does.
     Without calibration the matching runs unconstrained and ``cloud`` is None. depth_range_mm (near, far) [units
     of the calibration] or disparity_range_px (min, max): where the seeds are searched (default: the whole image
     overlap, :func:`~dapuzzo_nb.matching.match_dense`). blunders: the blunder rule of the forward intersection
@@ -293,6 +307,8 @@ def measure_session(
     finally:
         if writer is not None:
             writer.close()
+    if not grid_results:
+        dense = dense.without_grid_results()
     report("filters", 1.0)
     cloud = inter = None
     messages = list(dense.messages)
