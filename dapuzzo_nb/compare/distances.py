@@ -223,6 +223,34 @@ def _normals_kernel(xyz, nbr, towards):
 
 
 @njit(cache=True, nogil=True)
+def _plane_result(i, ref, ax, ay, az, nx, ny, nz, n0, max_lateral, d, foot, nrm, lat, status):
+    """Reference point i against the plane through (ax, ay, az) with unit normal n, turned to the side of the cloud
+    normal n0 (3,): its signed distance d (minus its height above the plane along the turned normal), the foot of
+    the perpendicular, the normal, the lateral offset from (ax, ay, az) within the plane, and status 2 where that
+    exceeds max_lateral, else 0. Shared by the "3nn" and the plane-fit kernels."""
+    if nx * n0[0] + ny * n0[1] + nz * n0[2] < 0.0:
+        nx = -nx
+        ny = -ny
+        nz = -nz
+    px = ref[i, 0] - ax
+    py = ref[i, 1] - ay
+    pz = ref[i, 2] - az
+    s = px * nx + py * ny + pz * nz  # p above the plane by s
+    d[i] = -s
+    foot[i, 0] = ref[i, 0] - s * nx
+    foot[i, 1] = ref[i, 1] - s * ny
+    foot[i, 2] = ref[i, 2] - s * nz
+    nrm[i, 0] = nx
+    nrm[i, 1] = ny
+    nrm[i, 2] = nz
+    lx = px - s * nx
+    ly = py - s * ny
+    lz = pz - s * nz
+    lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
+    status[i] = 2 if lat[i] > max_lateral else 0
+
+
+@njit(cache=True, nogil=True)
 def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
     """Distance to the plane through the nearest measured point and the next two neighbours that form a
     triangle whose smallest angle has a sine >= min_sine and whose normal is within acos(min_cos) of the
@@ -285,26 +313,7 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
                 break
         if not found:
             continue
-        if nx * normals[i0, 0] + ny * normals[i0, 1] + nz * normals[i0, 2] < 0.0:
-            nx = -nx
-            ny = -ny
-            nz = -nz
-        px = ref[i, 0] - ax
-        py = ref[i, 1] - ay
-        pz = ref[i, 2] - az
-        s = px * nx + py * ny + pz * nz  # p above the plane by s
-        d[i] = -s
-        foot[i, 0] = ref[i, 0] - s * nx
-        foot[i, 1] = ref[i, 1] - s * ny
-        foot[i, 2] = ref[i, 2] - s * nz
-        nrm[i, 0] = nx
-        nrm[i, 1] = ny
-        nrm[i, 2] = nz
-        lx = px - s * nx
-        ly = py - s * ny
-        lz = pz - s * nz
-        lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > max_lateral else 0
+        _plane_result(i, ref, ax, ay, az, nx, ny, nz, normals[i0], max_lateral, d, foot, nrm, lat, status)
     return d, foot, nrm, lat, status
 
 
@@ -326,26 +335,7 @@ def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
         ny = v[1, 0]
         nz = v[2, 0]
         i0 = nbr[i, 0]
-        if nx * normals[i0, 0] + ny * normals[i0, 1] + nz * normals[i0, 2] < 0.0:
-            nx = -nx
-            ny = -ny
-            nz = -nz
-        px = ref[i, 0] - cx
-        py = ref[i, 1] - cy
-        pz = ref[i, 2] - cz
-        s = px * nx + py * ny + pz * nz
-        d[i] = -s
-        foot[i, 0] = ref[i, 0] - s * nx
-        foot[i, 1] = ref[i, 1] - s * ny
-        foot[i, 2] = ref[i, 2] - s * nz
-        nrm[i, 0] = nx
-        nrm[i, 1] = ny
-        nrm[i, 2] = nz
-        lx = px - s * nx
-        ly = py - s * ny
-        lz = pz - s * nz
-        lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-        status[i] = 2 if lat[i] > max_lateral else 0
+        _plane_result(i, ref, cx, cy, cz, nx, ny, nz, normals[i0], max_lateral, d, foot, nrm, lat, status)
     return d, foot, nrm, lat, status
 
 
