@@ -181,23 +181,35 @@ def truncate_chunk_log(path, n_chunks: int) -> None:
         f.truncate(pos)
 
 
-def read_chunk_log(path) -> tuple[dict, np.ndarray]:
-    """(header, rows (n, n_columns)) of every complete chunk of the log at ``path``."""
+def iter_chunk_log(path):
+    """(header, an iterator over the rows (n, n_columns) of each complete chunk of the log at ``path``, in the
+    order written): one chunk in memory at a time, for logs that grow with a sequence."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: partial-results file not found")
     end = _valid_end(path)
     with open(path, "rb") as f:
-        header, pos = _read_header(f, path)
-        ncol = int(header["n_columns"])
-        parts = []
-        f.seek(pos)
-        while pos < end:
-            f.read(4)
-            (n,) = struct.unpack("<q", f.read(8))
-            parts.append(np.frombuffer(f.read(8 * ncol * n), dtype="<f8").reshape(n, ncol))
-            pos += 12 + 8 * ncol * n
-    rows = np.concatenate(parts) if parts else np.zeros((0, ncol))
+        header, start = _read_header(f, path)
+    ncol = int(header["n_columns"])
+
+    def chunks():
+        pos = start
+        with open(path, "rb") as f:
+            f.seek(pos)
+            while pos < end:
+                f.read(4)
+                (n,) = struct.unpack("<q", f.read(8))
+                yield np.frombuffer(f.read(8 * ncol * n), dtype="<f8").reshape(n, ncol)
+                pos += 12 + 8 * ncol * n
+
+    return header, chunks()
+
+
+def read_chunk_log(path) -> tuple[dict, np.ndarray]:
+    """(header, rows (n, n_columns)) of every complete chunk of the log at ``path``."""
+    header, chunks = iter_chunk_log(path)
+    parts = list(chunks)
+    rows = np.concatenate(parts) if parts else np.zeros((0, int(header["n_columns"])))
     return header, rows
 
 

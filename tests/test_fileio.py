@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.fileio import ChunkLog, OutputLock, atomic_write, read_chunk_log, same_file, write_text_atomic
+from dapuzzo_nb.fileio import (
+    ChunkLog,
+    OutputLock,
+    atomic_write,
+    iter_chunk_log,
+    read_chunk_log,
+    same_file,
+    write_text_atomic,
+)
 
 
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
@@ -41,6 +49,20 @@ def test_chunk_log_survives_a_torn_chunk_and_resumes(tmp_path):
     assert np.array_equal(read_chunk_log(p)[1], rows)
     with pytest.raises(InputError, match="another run"):
         ChunkLog(p, {"run": 2}, 3, resume=True)
+    # read chunk by chunk (the tracker's finalize: memory bounded by a frame, not the sequence), unsynced appends
+    # of one flush included, and the frames of a frame-major log grouped across chunks
+    with ChunkLog(p, {"run": 1}, 3, resume=True) as log:
+        log.append(rows[:2], sync=False)
+        log.append(rows[2:4], sync=False)
+        log.sync()
+    header, chunks = iter_chunk_log(p)
+    parts = list(chunks)
+    assert [len(c) for c in parts] == [5, 7, 8, 2, 2] and np.array_equal(np.concatenate(parts[:3]), rows)
+    from dapuzzo_nb.tracking.storage import _frame_blocks
+
+    framed = np.c_[np.repeat([3, 4, 4, 5], [2, 1, 3, 2]), np.zeros(8)]
+    blocks = list(_frame_blocks([framed[:2], framed[2:3], framed[3:7], framed[7:]], 0))
+    assert [(f, len(r)) for f, r in blocks] == [(3, 2), (4, 4), (5, 2)]
     (tmp_path / "junk").write_bytes(b"not a log")
     with pytest.raises(InputError, match="not a dapuzzo_nb partial"):
         read_chunk_log(tmp_path / "junk")

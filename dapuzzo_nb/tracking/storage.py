@@ -23,7 +23,7 @@ import pandas as pd
 
 from dapuzzo_nb import status as S
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.fileio import ChunkLog, OutputLock, atomic_write, read_chunk_log
+from dapuzzo_nb.fileio import ChunkLog, OutputLock, atomic_write, iter_chunk_log, read_chunk_log
 from dapuzzo_nb.tracking import table as T
 from dapuzzo_nb.tracking.kinematics import finite_differences
 
@@ -86,6 +86,21 @@ def read_log(path) -> tuple[dict, pd.DataFrame]:
     for c in ("point_id", "frame", "status", "origin"):
         df[c] = df[c].to_numpy(np.float64).round().astype(np.int64) if c != "origin" else df[c]
     return header, df
+
+
+def _frame_blocks(chunks, frame_col: int):
+    """(frame, rows) of each frame of a frame-major log read chunk by chunk (frames increasing; a frame may span
+    chunks)."""
+    pending_f, pending = None, []
+    for rows in chunks:
+        for f, a, b in _frames_of(rows, frame_col):
+            if f != pending_f and pending:
+                yield pending_f, np.concatenate(pending)
+                pending = []
+            pending_f = f
+            pending.append(rows[a:b])
+    if pending:
+        yield pending_f, np.concatenate(pending)
 
 
 def _frames_of(rows: np.ndarray, frame_col: int):
@@ -194,7 +209,7 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    header, rows = read_chunk_log(log_path)
+    header, chunks = iter_chunk_log(log_path)  # frame by frame: memory does not grow with the sequence
     cols = header["columns"]
     cameras = header["cameras"]
     three_d = bool(header["three_d"])
@@ -202,8 +217,9 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
     suffix = out_path.suffix.lower()
     if suffix not in (".parquet", ".csv"):
         raise InputError(f"{out_path}: trajectory table format {suffix!r} unknown (use .parquet or .csv)")
-    frames = _frames_of(rows, cols.index("frame"))
-    if not frames:
+    blocks = _frame_blocks(chunks, cols.index("frame"))
+    first = next(blocks, None)
+    if first is None:
         raise InputError(f"{log_path}: no frame was tracked")
     meta = T.metadata_bytes(
         {
@@ -216,14 +232,15 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
     )
     tracked_ids: list[np.ndarray] = []
     n_rows = 0
+    n_frames = 0
     with atomic_write(out_path, None) as tmp:
         writer = None
         first_csv = True
-        tables = [_frame_table(cols, rows[a:b]) for _, a, b in frames[:2]]
-        for i in range(len(frames)):
-            prev = tables[0] if i > 0 else None
-            cur = tables[1 if i > 0 else 0]
-            nxt = _frame_table(cols, rows[frames[i + 1][1] : frames[i + 1][2]]) if i + 1 < len(frames) else None
+        prev, cur = None, _frame_table(cols, first[1])
+        while cur is not None:
+            n_frames += 1
+            nb = next(blocks, None)
+            nxt = None if nb is None else _frame_table(cols, nb[1])
             t = _table_columns(_kinematics_of_frame(prev, cur, nxt, three_d), cameras, three_d, frame_rate_hz)
             tracked = t[T.STATUS].to_numpy() == S.OK
             tracked_ids.append(t["point_id"].to_numpy()[tracked])
@@ -236,16 +253,16 @@ def finalize(log_path, out_path, *, frame_rate_hz=None, metadata: dict | None = 
             else:
                 t.to_csv(tmp, mode="w" if first_csv else "a", header=first_csv, index=False)
                 first_csv = False
-            tables = [cur, nxt]
+            prev, cur = cur, nxt
         if writer is not None:
             writer.close()
     ids = np.concatenate(tracked_ids) if tracked_ids else np.empty(0, np.int64)
     lengths = np.unique(ids, return_counts=True)[1]  # tracked frames per point
     return {
-        "frames": len(frames),
+        "frames": n_frames,
         "trajectories": int(len(lengths)),
         "point_frames": int(n_rows),
-        "per_frame": float(n_rows / len(frames)),
+        "per_frame": float(n_rows / n_frames),
         "mean_length": float(lengths.mean()) if len(lengths) else 0.0,
     }
 
