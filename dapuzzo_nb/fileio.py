@@ -91,7 +91,7 @@ class ChunkLog:
         self.header = dict(header, n_columns=self.n_columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume and self.path.exists():
-            old, _ = read_chunk_log(self.path)
+            old, _ = iter_chunk_log(self.path)  # the header only (the rows are not read)
             if old != self.header:
                 raise InputError(f"{self.path}: partial results of another run (its header differs); delete it")
             self._truncate_to_valid()

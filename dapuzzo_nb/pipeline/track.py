@@ -24,7 +24,7 @@ from dapuzzo_nb import status as S
 from dapuzzo_nb.acquisition.session import Session
 from dapuzzo_nb.camera.intersection import forward_intersection
 from dapuzzo_nb.errors import InputError
-from dapuzzo_nb.fileio import OutputLock, atomic_write, read_chunk_log, same_file, truncate_chunk_log
+from dapuzzo_nb.fileio import OutputLock, atomic_write, iter_chunk_log, same_file, truncate_chunk_log
 from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching.lsm import INTERPOLATIONS, prepare_image
 from dapuzzo_nb.matching.presets import dense_preset, resolve_wallis
@@ -282,7 +282,7 @@ def track_session(
     try:
         refilled = 0
         if resume and log_path.exists() and state_path.exists():
-            old, _ = read_chunk_log(log_path)
+            old, _ = iter_chunk_log(log_path)  # the header only (the rows are not read)
             if {k: old.get(k) for k in header} != header:
                 raise InputError(f"{log_path}: partial results of another run (other session, cameras or options)")
             z = np.load(state_path)
