@@ -175,3 +175,15 @@ def test_cli_writes_exactly_the_library_result(session_dir, tmp_path):
     assert out.with_suffix(".vtp").read_bytes() == (tmp_path / "lib.vtp").read_bytes()
     back = read_point_cloud(out.with_suffix(".vtp"))
     np.testing.assert_array_equal(back.xyz, m.cloud.xyz)
+
+
+def test_measure_process_never_imports_pandas(session_dir, tmp_path):
+    # the whole command, the table 6.1 summary included: pandas' import was 0.3 s of the process and 80 MB
+    import subprocess
+    import sys
+
+    argv = ["measure", str(session_dir), "--step", "3", "--out", str(tmp_path / "c.ply"), "--quiet"]
+    code = f"import sys; from dapuzzo_nb.cli.main import main; rc = main({argv!r}); print(rc, 'pandas' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.splitlines()[-1] == "0 False", r.stdout + r.stderr
+    assert "σ̄<1.5" in r.stdout and (tmp_path / "c.ply").exists()

@@ -27,16 +27,12 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import write_text_atomic
 from dapuzzo_nb.pipeline import measure_session
 from dapuzzo_nb.surface import read_point_cloud, write_point_cloud
+from dapuzzo_nb.surface.stats import shift_label
 from dapuzzo_nb.synth.head import DummyHead
 from dapuzzo_nb.synth.session import read_cmm_reference
 from dapuzzo_nb.synth.validation import truth_accuracy
 
 THESIS_SHIFTS = (1, 2, 3, 4, 6, 8)
-
-
-def shift_label(step: int) -> str:
-    """The row label of tables 6.1 / 6.4 ("1 pixel", "2 pixels", …)."""
-    return f"{step} pixel" if step == 1 else f"{step} pixels"
 
 
 @dataclass(frozen=True)

@@ -373,8 +373,8 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
             f"{', '.join(f'{k} {v}' for k, v in stats['node_status'].items())}); nothing written to {out}"
         )
         return stats
-    from dapuzzo_nb.batch.chapter6 import shift_label
-    from dapuzzo_nb.surface import precision_table, write_point_cloud
+    from dapuzzo_nb.surface import write_point_cloud
+    from dapuzzo_nb.surface.stats import precision_columns, precision_row, precision_text, shift_label
 
     write_point_cloud(out, m.cloud)
     stats["cloud"] = str(out)
@@ -382,10 +382,10 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
         bar.stage("writing", 0.4)
         write_point_cloud(vtp, m.cloud)
         stats["cloud_vtp"] = str(vtp)
-    table = precision_table({shift_label(int(stats["pixel_shift_px"])): m.cloud})
-    stats["table_6.1"] = {k: (v.item() if hasattr(v, "item") else v) for k, v in table.iloc[0].items()}
+    # table 6.1 without pandas: the measuring process never imports it (0.3 s of its time)
+    stats["table_6.1"] = dict(zip(precision_columns(), precision_row(m.cloud.sigma)))
     print(f"{len(m.cloud)} points written to {out}" + (f" (and {vtp})" if vtp is not None else ""), file=log)
-    print(table.to_string(), file=log)
+    print(precision_text({shift_label(int(stats["pixel_shift_px"])): m.cloud}), file=log)
     if args.mesh:
         from dapuzzo_nb.surface import mesh_from_cloud, write_obj, write_vrml
 

@@ -22,10 +22,17 @@ from .cloud import PointCloud
 if TYPE_CHECKING:  # imported where a table is made (the measuring path never needs pandas)
     import pandas as pd
 
-__all__ = ["precision_table", "precision_row"]
+__all__ = ["precision_table", "precision_row", "precision_columns", "precision_text", "shift_label"]
 
 
-def _names(blunder_mm: float, columns: str) -> list[str]:
+def shift_label(step: int) -> str:
+    """The row label of tables 6.1 / 6.4 ("1 pixel", "2 pixels", …)."""
+    return f"{step} pixel" if step == 1 else f"{step} pixels"
+
+
+def precision_columns(blunder_mm: float = 1.5, columns: str = "thesis") -> list[str]:
+    """The column names of table 6.1: ``"thesis"`` (the thesis's headings) or ``"data"`` (those of
+    ``data/thesis/table_6.1.csv``)."""
     b = f"{blunder_mm:g}"
     if columns == "thesis":
         return ["points", "σ̄", "std.dev.", "max σ", f"σ̄<{b}", f"std.dev.<{b}", f"max σ<{b}", "- pt"]
@@ -81,7 +88,7 @@ def precision_table(
         raise InputError("precision_table: no clouds given")
     if not blunder_mm > 0:
         raise InputError("precision_table: 'blunder_mm' must be > 0")
-    names = _names(blunder_mm, columns)
+    names = precision_columns(blunder_mm, columns)
     rows = []
     for label, c in clouds_by_label.items():
         if isinstance(c, PointCloud):
@@ -99,3 +106,20 @@ def precision_table(
         sig = [n for n in names if n not in (names[0], names[-1])]
         df[sig] = df[sig].round(decimals)
     return df
+
+
+def precision_text(clouds_by_label: dict, blunder_mm: float = 1.5) -> str:
+    """Table 6.1 as plain text (the thesis's headings; "-" where a value is empty), what ``dapuzzo measure``
+    prints: the same rows as :func:`precision_table`, without pandas (the measuring process never imports it)."""
+    names = precision_columns(blunder_mm, "thesis")
+    lines = [["surface", *names]]
+    for label, c in clouds_by_label.items():
+        sig = c.sigma if isinstance(c, PointCloud) else c
+        if sig is None:
+            raise InputError(f"precision_table: cloud {label!r} carries no σ")
+        row = precision_row(sig, blunder_mm)
+        lines.append([str(label), *("-" if v != v else f"{v:.6g}" if isinstance(v, float) else str(v) for v in row)])
+    widths = [max(len(r[i]) for r in lines) for i in range(len(names) + 1)]
+    return "\n".join(
+        "  ".join(x.ljust(w) if i == 0 else x.rjust(w) for i, (x, w) in enumerate(zip(r, widths))) for r in lines
+    )
