@@ -374,7 +374,7 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
         )
         return stats
     from dapuzzo_nb.surface import write_point_cloud
-    from dapuzzo_nb.surface.stats import precision_columns, precision_row, precision_text, shift_label
+    from dapuzzo_nb.surface.stats import precision_columns, precision_rows, precision_text, shift_label
 
     write_point_cloud(out, m.cloud)
     stats["cloud"] = str(out)
@@ -383,9 +383,10 @@ def _write_results(args, session, m, out: Path, vtp, log, bar) -> dict:
         write_point_cloud(vtp, m.cloud)
         stats["cloud_vtp"] = str(vtp)
     # table 6.1 without pandas: the measuring process never imports it (0.3 s of its time)
-    stats["table_6.1"] = dict(zip(precision_columns(), precision_row(m.cloud.sigma)))
+    rows = precision_rows({shift_label(int(stats["pixel_shift_px"])): m.cloud})
+    stats["table_6.1"] = dict(zip(precision_columns(), *rows.values()))
     print(f"{len(m.cloud)} points written to {out}" + (f" (and {vtp})" if vtp is not None else ""), file=log)
-    print(precision_text({shift_label(int(stats["pixel_shift_px"])): m.cloud}), file=log)
+    print(precision_text(rows), file=log)
     if args.mesh:
         from dapuzzo_nb.surface import mesh_from_cloud, write_obj, write_vrml
 

@@ -22,7 +22,7 @@ from .cloud import PointCloud
 if TYPE_CHECKING:  # imported where a table is made (the measuring path never needs pandas)
     import pandas as pd
 
-__all__ = ["precision_table", "precision_row", "precision_columns", "precision_text", "shift_label"]
+__all__ = ["precision_table", "precision_row", "precision_columns", "precision_rows", "precision_text", "shift_label"]
 
 
 def shift_label(step: int) -> str:
@@ -84,41 +84,44 @@ def precision_table(
     thesis headings (points, σ̄, std.dev., max σ, σ̄<1.5, std.dev.<1.5, max σ<1.5, - pt);
     ``"data"`` the names of ``data/thesis/table_6.1.csv``. ``decimals`` rounds the σ columns.
     """
-    if not clouds_by_label:
-        raise InputError("precision_table: no clouds given")
-    if not blunder_mm > 0:
-        raise InputError("precision_table: 'blunder_mm' must be > 0")
     names = precision_columns(blunder_mm, columns)
-    rows = []
-    for label, c in clouds_by_label.items():
-        if isinstance(c, PointCloud):
-            if c.sigma is None:
-                raise InputError(f"precision_table: cloud {label!r} carries no σ")
-            c = c.sigma
-        try:
-            rows.append(precision_row(c, blunder_mm))
-        except InputError as e:
-            raise InputError(f"{e} (cloud {label!r})") from None
+    rows = precision_rows(clouds_by_label, blunder_mm)
     import pandas as pd
 
-    df = pd.DataFrame(rows, columns=names, index=pd.Index([str(k) for k in clouds_by_label], name="surface"))
+    df = pd.DataFrame(list(rows.values()), columns=names, index=pd.Index(list(rows), name="surface"))
     if decimals is not None:
         sig = [n for n in names if n not in (names[0], names[-1])]
         df[sig] = df[sig].round(decimals)
     return df
 
 
-def precision_text(clouds_by_label: dict, blunder_mm: float = 1.5) -> str:
-    """Table 6.1 as plain text (the thesis's headings; "-" where a value is empty), what ``dapuzzo measure``
-    prints: the same rows as :func:`precision_table`, without pandas (the measuring process never imports it)."""
+def precision_rows(clouds_by_label: dict, blunder_mm: float = 1.5) -> dict[str, tuple]:
+    """{label: :func:`precision_row`} for clouds by label (:class:`PointCloud` or arrays of σ [mm]), checked: the
+    rows of :func:`precision_table` and :func:`precision_text`."""
+    if not clouds_by_label:
+        raise InputError("precision_table: no clouds given")
+    if not blunder_mm > 0:
+        raise InputError("precision_table: 'blunder_mm' must be > 0")
+    rows = {}
+    for label, c in clouds_by_label.items():
+        if isinstance(c, PointCloud):
+            if c.sigma is None:
+                raise InputError(f"precision_table: cloud {label!r} carries no σ")
+            c = c.sigma
+        try:
+            rows[str(label)] = precision_row(c, blunder_mm)
+        except InputError as e:
+            raise InputError(f"{e} (cloud {label!r})") from None
+    return rows
+
+
+def precision_text(rows_by_label: dict, blunder_mm: float = 1.5) -> str:
+    """Table 6.1 rows (:func:`precision_rows`) as plain text, the thesis's headings, "-" where a value is empty:
+    what ``dapuzzo measure`` prints, without pandas (the measuring process never imports it)."""
     names = precision_columns(blunder_mm, "thesis")
     lines = [["surface", *names]]
-    for label, c in clouds_by_label.items():
-        sig = c.sigma if isinstance(c, PointCloud) else c
-        if sig is None:
-            raise InputError(f"precision_table: cloud {label!r} carries no σ")
-        row = precision_row(sig, blunder_mm)
-        lines.append([str(label), *("-" if v != v else f"{v:.6g}" if isinstance(v, float) else str(v) for v in row)])
+    for label, row in rows_by_label.items():
+        lines.append([label, *("-" if v != v else f"{v:.6g}" if isinstance(v, float) else str(v) for v in row)])
     widths = [max(len(r[i]) for r in lines) for i in range(len(names) + 1)]
     return "\n".join(
         "  ".join(x.ljust(w) if i == 0 else x.rjust(w) for i, (x, w) in enumerate(zip(r, widths))) for r in lines
