@@ -44,3 +44,17 @@ def test_measure_process_does_not_import_other_steps():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("env, expected", [(None, "False"), ("1", "True")])
+def test_command_line_process_turns_off_numpys_huge_page_advice_unless_the_user_set_it(env, expected):
+    # the first large arrays of a fresh process stalled 1.2-2.2 s in the kernel's memory compaction
+    import os
+
+    environ = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    if env is not None:
+        environ["NUMPY_MADVISE_HUGEPAGE"] = env
+    code = "import dapuzzo_nb.cli.main, numpy; print(numpy._core.multiarray._get_madvise_hugepage())"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == expected

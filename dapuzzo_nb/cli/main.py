@@ -26,6 +26,12 @@ import os
 import sys
 import traceback
 
+# numpy asks the kernel for transparent huge pages for every large array (madvise). Where the kernel then compacts
+# memory on the first fault (THP defrag "madvise", the default of many Linux distributions), the first large arrays
+# of a fresh process stall: 1.2-2.2 s of a 6-8 s `dapuzzo measure` of an 800 x 600 triplet (docs/performance.md).
+# The command-line process owns its numpy, so it turns that off before numpy is imported, unless the user set it.
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
 # pipeline order; a module that is not there yet is skipped
 SUBCOMMANDS = ("import_", "synth", "calibrate", "lsm", "measure", "compare", "track", "filter", "keypoints", "info")
 
