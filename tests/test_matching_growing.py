@@ -68,3 +68,39 @@ def test_prematched_is_checked(plane_full):
         )
     with pytest.raises(InputError, match="do not match"):
         match_dense(imgs[1], [imgs[0], imgs[2]], prematched=(np.array([3]), np.zeros((1, 3, K.N_OUT)), [0.0]), **kw)
+
+
+def test_a_restart_reuses_the_previous_grids_results_array_with_the_same_result(plane_full, monkeypatch):
+    # two separate ROI parts and one seed in the first: the second part is found by a restart, which writes into
+    # the first growing's LSM-results array (no second array of the grid's size) and gives the same grid
+    import dapuzzo_nb.matching.dense as D
+    from dapuzzo_nb.matching import growing as G
+
+    cams, imgs, kw, _ = plane_full
+    h, w = imgs[1].shape
+    roi = np.zeros((h, w), bool)
+    roi[60:180, 40:140] = True
+    roi[60:180, 180:290] = True
+    kw = {**kw, "seeds": np.array([[90.0, 120.0]]), "roi_mask": roi}
+    calls = []
+    real = G.grow
+
+    def spy(*a, reuse=None, **k):
+        if reuse is not None:
+            k["reuse_initial"] = reuse
+        r = real(*a, **k)
+        calls.append((k.get("initial"), k.get("reuse_initial", False), r))
+        return r
+
+    monkeypatch.setattr(D, "grow", spy)
+    reused = match_dense(imgs[1], [imgs[0], imgs[2]], **kw)
+    restarts = [(i, ru, r) for i, ru, r in calls if i is not None and ru]
+    assert restarts and sum(x["new_nodes"] for x in reused.restarts) > 2000
+    assert all(np.shares_memory(r.out, i.out) for i, _, r in restarts)
+    calls.clear()
+    monkeypatch.setattr(D, "grow", lambda *a, **k: spy(*a, reuse=False, **k))
+    fresh = match_dense(imgs[1], [imgs[0], imgs[2]], **kw)
+    assert not any(np.shares_memory(r.out, i.out) for i, _, r in calls if i is not None)
+    np.testing.assert_array_equal(reused.grid.status, fresh.grid.status)
+    np.testing.assert_array_equal(reused.grid.out, fresh.grid.out)
+    np.testing.assert_array_equal(reused.template_points, fresh.template_points)

@@ -308,6 +308,7 @@ def match_dense(
             cams[j + 1] = c.packed()
 
     def grow_from(seed_matches, initial=None, retry=None, prematched=None):
+        # a restart writes into the previous grid's arrays (reuse_initial): that grid is replaced by the result
         return grow(
             tmpl,
             stack,
@@ -325,6 +326,7 @@ def match_dense(
             initial=initial,
             retry=retry,
             prematched=prematched,
+            reuse_initial=initial is not None,
         )
 
     g = grow_from(sm_ok, prematched=prematched)

@@ -551,6 +551,30 @@ def _configs(params):
     )
 
 
+#: spare rows for seeds behind the grid nodes in the LSM results array, so that a restart's seeds fit (reuse_initial)
+SEED_ROWS = 256
+
+
+def _results_array(initial: GrowResult | None, n_nodes: int, ns: int, k: int) -> np.ndarray:
+    """The (n_nodes + ns, k, N_OUT) LSM results of a growing: grid nodes, then seeds; NaN where not evaluated.
+
+    With ``initial`` (its arrays may be reused) the array that holds ``initial.out`` when it has the room, its node
+    rows as they are (the caller clears what it does not keep); else a new array with ``SEED_ROWS`` spare seed rows."""
+    if initial is not None:
+        base = initial.out.base
+        if (
+            isinstance(base, np.ndarray)
+            and base.ndim == 3
+            and base.shape[1:] == (k, C.N_OUT)
+            and base.shape[0] >= n_nodes + ns
+            and base.flags.c_contiguous
+            and base.__array_interface__["data"][0] == initial.out.__array_interface__["data"][0]
+        ):
+            return base[: n_nodes + ns]
+    full = np.full((n_nodes + max(ns, SEED_ROWS), k, C.N_OUT), np.nan)
+    return full[: n_nodes + ns]
+
+
 def grow(
     template,
     search,
@@ -571,6 +595,7 @@ def grow(
     prematched=None,
     initial: GrowResult | None = None,
     retry=None,
+    reuse_initial: bool = False,
 ) -> GrowResult:
     """Grow dense correspondences from matched seeds (low level; :func:`dapuzzo_nb.matching.dense.match_dense`
     wraps it).
@@ -594,7 +619,10 @@ def grow(
     initial: the grid of an earlier growing of the same images and grid (a restart from new seeds): its matched
     nodes are kept as they are (never matched again, they stop the new regions), its failed nodes keep their
     status and are tried again only where ``retry`` (ny, nx) bool allows (default: all of them); the new chunks are
-    numbered after its last."""
+    numbered after its last. reuse_initial: the new grid's LSM results are written into ``initial``'s arrays where
+    they fit (``initial`` is then changed in place and must not be used afterwards): no second array of the size of
+    ``initial.out`` (about 200 MB at 800 × 600 px, a pixel shift of 1 and two search images; allocating and
+    faulting it in took 0.1-0.3 s per restart)."""
     params = params.validated()
     tmpl = np.ascontiguousarray(template, dtype=np.float64)
     srch = np.ascontiguousarray(search, dtype=np.float64)
@@ -622,7 +650,7 @@ def grow(
     nodes_uv[n_nodes:] = seeds_uv
     status = np.where(inroi, S.NOT_REACHED, S.OUTSIDE_ROI).astype(np.int64)
     status = np.concatenate([status, np.zeros(ns, np.int64)])  # seeds: matched
-    res = np.full((n_nodes + ns, k, C.N_OUT), np.nan)
+    res = _results_array(initial if reuse_initial else None, n_nodes, ns, k)
     res[n_nodes:] = seeds_out
     depth = np.full(n_nodes + ns, np.nan)
     depth[n_nodes:] = np.asarray(seeds_depth, float).reshape(ns)
@@ -639,7 +667,10 @@ def grow(
         kept = prev == 0
         status[:n_nodes] = np.where(inroi, np.where(kept | (prev > 0), prev, S.NOT_REACHED), S.OUTSIDE_ROI)
         have = inroi & (kept | (prev > 0))  # matched or failed: their LSM results (diagnostics) come along
-        res[:n_nodes][have] = np.asarray(initial.out).reshape(n_nodes, k, C.N_OUT)[have]
+        if np.may_share_memory(res, initial.out):  # reused in place: clear the rest
+            res[:n_nodes][~have] = np.nan
+        else:
+            res[:n_nodes][have] = np.asarray(initial.out).reshape(n_nodes, k, C.N_OUT)[have]
         depth[:n_nodes][have] = np.asarray(initial.depth_mm).ravel()[have]
         order[:n_nodes] = np.asarray(initial.order).ravel()
         if retry is not None:
