@@ -32,7 +32,7 @@ bench: $(STAMP)
 clean: clean-cache
 	rm -rf demo_output bench/out .pytest_cache
 
-# numba's on-disk cache (it does not notice edits to a called kernel in another file)
+# numba's on-disk cache, all of it (dapuzzo_nb.kernel_cache drops the stale part by itself on import)
 clean-cache:
 	find dapuzzo_nb -name '*.nbi' -delete -o -name '*.nbc' -delete
 

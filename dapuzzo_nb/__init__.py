@@ -6,3 +6,8 @@ camera → calibration → imaging → matching → surface → compare → trac
 """
 
 __version__ = "0.1.0"
+
+# numba's cache knows no dependencies between modules: drop the cached kernels a changed helper module made stale
+from dapuzzo_nb import kernel_cache as _kernel_cache  # noqa: E402
+
+_kernel_cache.refresh_on_import()
