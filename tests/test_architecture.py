@@ -12,7 +12,7 @@ ROOT = Path(dapuzzo_nb.__file__).resolve().parent
 
 #: rank of every package / top-level module; a module may import only modules of its own or a lower rank
 LAYERS = {
-    0: ("errors", "validation", "status", "fileio", "threads", "progress", "thesis_tables", "data"),
+    0: ("errors", "validation", "status", "fileio", "threads", "progress", "thesis_tables", "data", "kernel_cache"),
     1: ("camera",),
     2: ("calibration", "imaging", "acquisition"),
     3: ("matching",),
