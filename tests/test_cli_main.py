@@ -58,3 +58,22 @@ def test_command_line_process_turns_off_numpys_huge_page_advice_unless_the_user_
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == expected
+
+
+def test_the_packages_warnings_are_one_line_each_naming_the_command(capsys):
+    import warnings
+
+    from dapuzzo_nb.matching.dense import MatchingWarning
+
+    others = []
+    with warnings.catch_warnings():  # restores warnings.showwarning
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, category, *a, **k: others.append((category, str(message)))
+        M._one_line_warnings("track")
+        for _ in range(2):
+            warnings.warn(MatchingWarning("seeds: 21 of 36 removed\n by LSM"), stacklevel=1)
+        warnings.warn(UserWarning("someone else's"), stacklevel=1)
+    err = capsys.readouterr().err
+    assert err.count("dapuzzo track: warning: seeds: 21 of 36 removed by LSM\n") == 1
+    assert "MatchingWarning" not in err and "warnings.warn" not in err  # no file, line or source text
+    assert others == [(UserWarning, "someone else's")]  # other packages' warnings go to Python's own handler

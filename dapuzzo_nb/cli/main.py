@@ -88,6 +88,7 @@ def main(argv=None) -> int:
         return 0
     from dapuzzo_nb.errors import EXIT_BUG, EXIT_INPUT, EXIT_INTERRUPTED, DapuzzoError
 
+    _one_line_warnings(args.command)
     try:
         rc = args.func(args)
     except KeyboardInterrupt:
@@ -121,6 +122,29 @@ def entry() -> None:
         except (OSError, ValueError):  # a closed pipe: nothing more can be said
             pass
     os._exit(rc)
+
+
+def _one_line_warnings(command: str) -> None:
+    """The package's warnings (e.g. ``MatchingWarning``: a step discarded much of its input) as one line each,
+    ``dapuzzo COMMAND: warning: ...``, instead of Python's file, line and source text; other warnings as Python
+    shows them. A message repeated word for word is shown once."""
+    import warnings
+
+    shown: set[str] = set()
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not (category.__module__.startswith("dapuzzo_nb") or str(filename).startswith(_PACKAGE_DIR)):
+            return default(message, category, filename, lineno, file, line)
+        text = _one_line(message)
+        if text not in shown:
+            shown.add(text)
+            print(f"dapuzzo {command}: warning: {text}", file=file or sys.stderr)
+
+    warnings.showwarning = show
+
+
+_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _one_line(msg) -> str:
