@@ -71,6 +71,10 @@ def reference(session, serial, tmp_path_factory):
     d = json.loads(js.read_text())
     assert [row["frame"] for row in d["frames"]] == FRAMES and all(row["points"] > 800 for row in d["frames"])
     assert all(row["status"] == "written" and row["time_s"] > 0 for row in d["frames"])
+    # the frames' warnings are in the summary, not printed by each task; one line says so
+    noted = [row for row in d["frames"] if row.get("messages")]
+    assert "MatchingWarning" not in r.stderr and "_note_seeds" not in r.stderr, r.stderr
+    assert (f"{len(noted)} of 4 frame(s) have messages" in r.stderr) == bool(noted), r.stderr
     return {f: cloud_path(out, f).read_bytes() for f in FRAMES}
 
 

@@ -326,6 +326,15 @@ def _run_sequence(args, log) -> int:
     if pts:
         text += f", median {pts[len(pts) // 2]} points and {secs[len(secs) // 2]:.2f} s per frame ({res.scheduler})"
     print(text, file=log)
+    noted = {f: v["messages"] for f, v in sorted(res.written.items()) if v.get("messages")}
+    if noted:
+        first = next(iter(noted))
+        where = f"--json {args.json}" if args.json and args.json != "-" else "--json"
+        print(
+            f"dapuzzo measure: warning: {len(noted)} of {len(res.written)} frame(s) have messages (all in {where}); "
+            f"frame {first}: {noted[first][0]}",
+            file=sys.stderr,
+        )
     if args.json:
         emit_json(args.json, d)
     if res.errors:

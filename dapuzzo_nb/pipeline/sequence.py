@@ -25,12 +25,14 @@ import hashlib
 import os
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from dapuzzo_nb.acquisition.session import CALIBRATION_FILE, Session
 from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.fileio import OutputLock
+from dapuzzo_nb.matching.dense import MatchingWarning
 from dapuzzo_nb.matching.presets import DenseParams, dense_preset, resolve_wallis
 from dapuzzo_nb.pipeline.clouds import MANIFEST, check_manifest, cloud_frames, cloud_path
 from dapuzzo_nb.pipeline.measure import _resolve_template, measure_session
@@ -119,7 +121,11 @@ def measure_frame(spec: FrameSpec, frame: int, *, session: Session | None = None
                 f"{session.path}: frame {frame} is missing in camera(s) {', '.join(missing)} "
                 f"(images/{missing[0]}/{int(frame):06d}.png)"
             )
-        m = measure_session(session, frame=int(frame), template=spec.template, params=spec.params, **dict(spec.options))
+        with warnings.catch_warnings():  # they are in m.messages, returned with the summary (no worker prints)
+            warnings.simplefilter("ignore", MatchingWarning)
+            m = measure_session(
+                session, frame=int(frame), template=spec.template, params=spec.params, **dict(spec.options)
+            )
     except (InputError, OSError) as e:
         return {"frame": int(frame), "error": str(e), "kind": "input"}
     if m.cloud is None or len(m.cloud) == 0:
