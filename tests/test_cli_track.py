@@ -141,3 +141,34 @@ def test_wallis_prefilter_from_the_cli_into_the_outputs(head_sequence, tmp_path,
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert "--wallis" in err and len(err.splitlines()) == 1, err
+
+
+def _with_frame_rate(src, dst, value):
+    import shutil
+
+    shutil.copytree(src, dst)
+    cal = dst / "calibration.toml"
+    text = cal.read_text()
+    assert "[metadata]" in text and "frame_rate_hz" not in text
+    cal.write_text(text.replace("[metadata]\n", f"[metadata]\nframe_rate_hz = {value}\n", 1))
+    return dst
+
+
+def test_track_takes_the_sessions_frame_rate_and_refuses_a_bad_one(head_sequence, tmp_path, capsys):
+    s, cloud = head_sequence
+    s30 = _with_frame_rate(s, tmp_path / "s30", "30.0")
+    out = tmp_path / "traj.parquet"
+    rc = main(["track", str(s30), "--out", str(out), "--cloud", str(cloud), "--frames", "0:2", "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    t = pd.read_parquet(out)
+    assert T.read_metadata(out)["frame_rate_hz"] == 30.0 and (t.time_s == t.frame / 30.0).all()
+    out2 = tmp_path / "traj25.parquet"  # --frame-rate wins
+    rc = main(["track", str(s30), "--out", str(out2), "--cloud", str(cloud), "--frames", "0:1", "--frame-rate", "25",
+               "--quiet"])  # fmt: skip
+    assert rc == 0 and T.read_metadata(out2)["frame_rate_hz"] == 25.0
+    bad = _with_frame_rate(s, tmp_path / "bad", '"fast"')
+    capsys.readouterr()
+    rc = main(["track", str(bad), "--out", str(tmp_path / "x.parquet"), "--cloud", str(cloud), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "frame_rate_hz" in err and "calibration.toml" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.parquet").exists()

@@ -453,6 +453,26 @@ class Session:
         p = self.path / "truth"
         return p if p.is_dir() else None
 
+    @property
+    def frame_rate_hz(self) -> float | None:
+        """The sequence's frame rate from ``calibration.toml`` ``[metadata] frame_rate_hz`` (docs/formats.md), None
+        when the session does not give one. Not a positive number: InputError naming the file and field."""
+        import tomllib
+
+        path = self.path / CALIBRATION_FILE
+        if not path.is_file():
+            return None
+        try:
+            meta = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+            return None  # read_calibration reports a broken file where the cameras are needed
+        rate = meta.get("frame_rate_hz") if isinstance(meta, dict) else None
+        if rate is None:
+            return None
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
+            raise InputError(f"{path}: [metadata] frame_rate_hz = {rate!r}: must be a positive number of frames per s")
+        return float(rate)
+
     def describe(self) -> str:
         """A text summary (``dapuzzo info``): cameras, frames, calibration, optional files."""
         lines = [f"session {self.path}"]

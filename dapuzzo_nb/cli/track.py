@@ -42,7 +42,13 @@ def register(sub) -> None:
         help="reference mode: the temporal LSM uses the second-order shape function where the shape carried from "
         "the reference is strained beyond S (default 0.1); off: the affine one everywhere (the thesis)",
     )
-    p.add_argument("--frame-rate", type=float, default=None, metavar="HZ", help="adds time_s and mm/s columns")
+    p.add_argument(
+        "--frame-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="adds time_s and mm/s columns (default: the session's [metadata] frame_rate_hz, if any)",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same output")
     p.add_argument("--json", default=None, metavar="FILE", help="summary as JSON ('-': stdout, nothing else there)")
     p.add_argument(

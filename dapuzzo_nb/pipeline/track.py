@@ -175,7 +175,8 @@ def track_session(
     2-D (image space of the template camera, thesis 7.8). callback(fraction): progress. resume: continue an
     interrupted run of the same output. wallis: the Wallis prefilter of every image, tracked and measured
     (:class:`~dapuzzo_nb.imaging.wallis.WallisParams`), None for none, "preset": the preset's (on for "baseball",
-    the thesis's baseball sequence, 7.7.3). clouds: a folder of per-frame clouds of this session
+    the thesis's baseball sequence, 7.7.3). frame_rate_hz: adds the time and per-second columns (default the
+    session's ``[metadata] frame_rate_hz``, none without it). clouds: a folder of per-frame clouds of this session
     (:func:`dapuzzo_nb.pipeline.sequence.measure_sequence`, ``dapuzzo measure --frames``): the density refill reads
     a frame's cloud there when present instead of measuring it (the same observations,
     :func:`cloud_observations`), else measures.
@@ -185,6 +186,8 @@ def track_session(
     messages: list[str] = []
     if not isinstance(session, Session):
         session = Session.open(session)
+    if frame_rate_hz is None:
+        frame_rate_hz = session.frame_rate_hz  # calibration.toml [metadata] frame_rate_hz, if the session gives it
     wallis = resolve_wallis(wallis, params)
     if isinstance(params, str):
         params = track_preset(params)
