@@ -74,14 +74,17 @@ def _digest(path: Path) -> str:
 
 
 def _cache_dirs(path: Path, cache_dir: str | None) -> list[Path]:
-    """Where numba keeps the cached kernels of the module file ``path`` (numba.core.caching's locators)."""
-    import hashlib
-
-    dirs = [path.parent / "__pycache__"]
+    """Where numba keeps the cached kernels of the module file ``path``: ``NUMBA_CACHE_DIR``'s folder for the file's
+    directory when it is set (numba.core.caching's user-provided locator), else the file's ``__pycache__`` (the
+    in-tree locator). Only that one: a process with its own ``NUMBA_CACHE_DIR`` must not touch the caches that other
+    processes are using (a purge there made a running process recompile a kernel in another compilation context:
+    bit-different results)."""
     if cache_dir:
+        import hashlib
+
         sub = os.path.dirname(os.path.abspath(path))
-        dirs.append(Path(cache_dir) / "_".join([os.path.split(sub)[-1], hashlib.sha1(sub.encode()).hexdigest()]))
-    return dirs
+        return [Path(cache_dir) / "_".join([os.path.split(sub)[-1], hashlib.sha1(sub.encode()).hexdigest()])]
+    return [path.parent / "__pycache__"]
 
 
 def _record_path(package_dir: Path, cache_dir: str | None) -> Path:

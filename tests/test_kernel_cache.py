@@ -51,21 +51,25 @@ def test_a_changed_helper_module_no_longer_runs_from_its_callers_cache(tmp_path)
     assert KC.refresh(pkg, cache_dir=None) == []  # nothing changed since
 
 
-def test_the_cache_folder_of_numba_cache_dir_is_purged_too(tmp_path):
+def test_with_numba_cache_dir_only_that_folder_is_purged(tmp_path):
     pkg = tmp_path / "pkgy"
     pkg.mkdir()
     _write(pkg / "__init__.py", "")
     _write(pkg / "a.py", "X = 1\n")
     _write(pkg / "b.py", "from . import a\n")
     cache = tmp_path / "cache"
+    (pkg / "__pycache__").mkdir()
+    in_tree = pkg / "__pycache__" / "b.f-3.py311.nbi"  # another process's cache (no NUMBA_CACHE_DIR)
+    in_tree.write_text("")
     assert KC.refresh(pkg, cache_dir=str(cache)) == []
+    assert in_tree.exists()  # a process with its own NUMBA_CACHE_DIR never touches the in-tree caches
     (d,) = [x for x in KC._cache_dirs(pkg / "b.py", str(cache)) if str(x).startswith(str(cache))]
     d.mkdir(parents=True)
     (d / "b.f-3.py311.nbi").write_text("")
     (d / "b.f-3.py311.1.nbc").write_text("")
     _write(pkg / "a.py", "X = 2\n")
     assert KC.refresh(pkg, cache_dir=str(cache)) == ["pkgy.b"]
-    assert not list(d.iterdir())
+    assert not list(d.iterdir()) and in_tree.exists()
 
 
 def test_import_graph_follows_relative_imports_and_re_exports(tmp_path):
