@@ -324,7 +324,8 @@ def profile_measure(session: Path, work: Path, *, step: int = 1, top: int = 30) 
     _remove([out, out.with_suffix(".vtp")])
     argv = [sys.executable, "-m", "cProfile", "-o", prof, "-m", "dapuzzo_nb.cli.main"]
     argv += ["measure", session, "--step", step, "--out", out, "--quiet"]
-    r = run_child(argv, log=work / "logs" / "profile.log")
+    # the console script ends with os._exit, which would skip cProfile's writing of the profile
+    r = run_child(argv, env={**os.environ, "DAPUZZO_CLEAN_EXIT": "1"}, log=work / "logs" / "profile.log")
     import io
 
     s = io.StringIO()
