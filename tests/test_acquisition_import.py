@@ -99,6 +99,8 @@ def test_videos_every_frame_with_timestamps_and_fields(tmp_path):
     assert np.allclose(np.diff(t), 0.5 / 25.0)
     import_sources(tmp_path / "o", [a], ["cam"], fields="odd", show_progress=False)
     assert Session.open(tmp_path / "o").image("cam", 2)[0, 0] == 10 + 6 + 100
+    # the frame rate a tracking of these sessions takes (no calibration yet): the videos', per field with both
+    assert s.frame_rate_hz == 25.0 and f.frame_rate_hz == 50.0 and Session.open(tmp_path / "o").frame_rate_hz == 25.0
 
 
 def test_damaged_video_keeps_the_decodable_frames(tmp_path):

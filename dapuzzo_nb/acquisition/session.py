@@ -27,6 +27,8 @@ import numpy as np
 from dapuzzo_nb.camera import Camera, read_calibration
 from dapuzzo_nb.errors import InputError
 
+from .recorder import read_sidecar
+
 IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".jpg", ".jpeg")
 SEED_MODES = ("manual", "semi-automatic", "automatic")
 CALIBRATION_FILE = "calibration.toml"
@@ -460,18 +462,32 @@ class Session:
         import tomllib
 
         path = self.path / CALIBRATION_FILE
-        if not path.is_file():
-            return None
-        try:
-            meta = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
-            return None  # read_calibration reports a broken file where the cameras are needed
-        rate = meta.get("frame_rate_hz") if isinstance(meta, dict) else None
+        rate = None
+        if path.is_file():
+            try:
+                meta = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+                meta = {}  # read_calibration reports a broken file where the cameras are needed
+            rate = meta.get("frame_rate_hz") if isinstance(meta, dict) else None
         if rate is None:
-            return None
+            return self._imported_frame_rate_hz()
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
             raise InputError(f"{path}: [metadata] frame_rate_hz = {rate!r}: must be a positive number of frames per s")
         return float(rate)
+
+    def _imported_frame_rate_hz(self) -> float | None:
+        """The frame rate of the videos ``dapuzzo import`` read into this session (``acquisition.json``: the
+        containers' fps, doubled for ``--fields both``), when every imported camera has the same; else None."""
+        rates = set()
+        for run in read_sidecar(self.path).get("runs", []):
+            if not isinstance(run, dict) or run.get("kind") != "video":
+                continue
+            per_field = 2.0 if run.get("fields") == "both" else 1.0
+            for cam in run.get("cameras", []):
+                fps = cam.get("fps") if isinstance(cam, dict) else None
+                if isinstance(fps, (int, float)) and not isinstance(fps, bool) and math.isfinite(fps) and fps > 0:
+                    rates.add(round(float(fps) * per_field, 6))
+        return rates.pop() if len(rates) == 1 else None
 
     def describe(self) -> str:
         """A text summary (``dapuzzo info``): cameras, frames, calibration, optional files."""
