@@ -121,7 +121,7 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
             if not (u >= lo and u <= umax and v >= lo and v <= vmax):
                 return False
             if mode == INTERP_BILINEAR:
-                gval = sample(search, u, v, INTERP_BILINEAR)
+                gval = bilinear_fast(search, u, v)  # inside [0, w - 1) x [0, h - 1): the check above
             else:
                 gval = sample(search, u, v, mode)
             gv[p] = gval
