@@ -104,3 +104,14 @@ def test_a_restart_reuses_the_previous_grids_results_array_with_the_same_result(
     np.testing.assert_array_equal(reused.grid.status, fresh.grid.status)
     np.testing.assert_array_equal(reused.grid.out, fresh.grid.out)
     np.testing.assert_array_equal(reused.template_points, fresh.template_points)
+
+
+def test_the_results_array_is_allocated_outside_numpys_huge_page_advice():
+    # numpy advises transparent huge pages for arrays of 4 MB and more; where the kernel then compacts memory on the
+    # first fault, the grower's first results array of a process stalled (1.4-2.2 s for 192 MB): numba allocates it
+    from dapuzzo_nb.matching import growing as G
+
+    res = G._results_array(None, 5000, 3, 2)
+    assert res.shape == (5003, 2, K.N_OUT) and np.isnan(res).all()
+    assert res.base.shape == (5000 + G.SEED_ROWS, 2, K.N_OUT)  # spare seed rows for a restart's reuse
+    assert not res.base.flags.owndata  # numba's allocation (numpy's own would own its data, with the advice)

@@ -571,8 +571,19 @@ def _results_array(initial: GrowResult | None, n_nodes: int, ns: int, k: int) ->
             and base.__array_interface__["data"][0] == initial.out.__array_interface__["data"][0]
         ):
             return base[: n_nodes + ns]
-    full = np.full((n_nodes + max(ns, SEED_ROWS), k, C.N_OUT), np.nan)
+    full = _nan_array(n_nodes + max(ns, SEED_ROWS), k, C.N_OUT)
     return full[: n_nodes + ns]
+
+
+@njit(cache=True, nogil=True)
+def _nan_array(n, k, m):
+    """np.full((n, k, m), nan) allocated by numba: numpy advises the kernel to back arrays of 4 MB and more with
+    transparent huge pages, and where the kernel compacts memory for that on the first fault (THP defrag
+    "madvise"), the first such array of a process stalled: 1.4 s for these 192 MB (800 x 600 px, pixel shift 1, two
+    search images) against 0.1 s without the advice (docs/performance.md)."""
+    a = np.empty((n, k, m))
+    a[:] = np.nan
+    return a
 
 
 def grow(
