@@ -236,18 +236,26 @@ def _plane_result(i, ref, ax, ay, az, nx, ny, nz, n0, max_lateral, d, foot, nrm,
     py = ref[i, 1] - ay
     pz = ref[i, 2] - az
     s = px * nx + py * ny + pz * nz  # p above the plane by s
-    d[i] = -s
-    foot[i, 0] = ref[i, 0] - s * nx
-    foot[i, 1] = ref[i, 1] - s * ny
-    foot[i, 2] = ref[i, 2] - s * nz
-    nrm[i, 0] = nx
-    nrm[i, 1] = ny
-    nrm[i, 2] = nz
     lx = px - s * nx
     ly = py - s * ny
     lz = pz - s * nz
-    lat[i] = math.sqrt(lx * lx + ly * ly + lz * lz)
-    status[i] = 2 if lat[i] > max_lateral else 0
+    _write_result(i, ref, s, nx, ny, nz, math.sqrt(lx * lx + ly * ly + lz * lz), max_lateral, d, foot, nrm, lat, status)
+
+
+@njit(cache=True, nogil=True)
+def _write_result(i, ref, above, ex, ey, ez, lateral, max_lateral, d, foot, nrm, lat, status):
+    """The results of reference point i, which lies ``above`` the surface along its unit normal (ex, ey, ez) and
+    ``lateral`` from the local fit's centre: d = −above, the foot of the perpendicular, the normal, the lateral
+    offset and status 2 where it exceeds max_lateral, else 0 (the plane and the quadric kernels)."""
+    d[i] = -above
+    foot[i, 0] = ref[i, 0] - above * ex
+    foot[i, 1] = ref[i, 1] - above * ey
+    foot[i, 2] = ref[i, 2] - above * ez
+    nrm[i, 0] = ex
+    nrm[i, 1] = ey
+    nrm[i, 2] = ez
+    lat[i] = lateral
+    status[i] = 2 if lateral > max_lateral else 0
 
 
 @njit(cache=True, nogil=True)
@@ -415,15 +423,8 @@ def _quadric_kernel(ref, xyz, nbr, normals, max_lateral):
         ey = (-gu * t1 - gv * s1 + n1) / g
         ez = (-gu * t2 - gv * s2 + n2) / g
         dist = (hp - hs) / g * rad  # p above the surface by dist
-        d[i] = -dist
-        foot[i, 0] = ref[i, 0] - dist * ex
-        foot[i, 1] = ref[i, 1] - dist * ey
-        foot[i, 2] = ref[i, 2] - dist * ez
-        nrm[i, 0] = ex
-        nrm[i, 1] = ey
-        nrm[i, 2] = ez
-        lat[i] = math.sqrt(up * up + vp * vp) * rad
-        status[i] = 2 if lat[i] > max_lateral else 0
+        lateral = math.sqrt(up * up + vp * vp) * rad
+        _write_result(i, ref, dist, ex, ey, ez, lateral, max_lateral, d, foot, nrm, lat, status)
     return d, foot, nrm, lat, status
 
 
