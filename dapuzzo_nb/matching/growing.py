@@ -36,6 +36,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_core as C
 from dapuzzo_nb.matching.lsm_core import KIND_AFFINE_FORWARD, KIND_AFFINE_IC, KIND_QUADRATIC_FORWARD, KIND_QUADRATIC_IC
 from dapuzzo_nb.matching.lsm_kernels import lsm_match, lsm_template
+from dapuzzo_nb.matching.region_heaps import Heaps, heap_pop, heap_push
 from dapuzzo_nb.matching.roi import voronoi_labels
 from dapuzzo_nb.threads import thread_count
 
@@ -52,8 +53,6 @@ Images = namedtuple("Images", ["template", "search", "sizes", "cams"])
 #: the grid (arrays shared with Python): nodes_uv (nodes, 2) [px], nx, ny, label (Voronoi region), status,
 #: res (nodes, k, N_OUT), depth [mm], tries, order (chunk of the match)
 Grid = namedtuple("Grid", ["nodes_uv", "nx", "ny", "label", "status", "res", "depth", "tries", "order"])
-#: the region heaps: cost, node, parent (flat arrays), off / size / cap per region
-Heaps = namedtuple("Heaps", ["cost", "node", "parent", "off", "size", "cap"])
 
 
 @njit(cache=True, nogil=True)
@@ -269,55 +268,6 @@ def node_depth(cams, tu, tv, out):
     return np.nan
 
 
-@njit(cache=True, nogil=True)
-def _heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
-    i = size
-    if i >= cap:
-        return size
-    while i > 0:
-        p = (i - 1) // 2
-        if hc[off + p] <= cost:
-            break
-        hc[off + i] = hc[off + p]
-        hn[off + i] = hn[off + p]
-        hp[off + i] = hp[off + p]
-        i = p
-    hc[off + i] = cost
-    hn[off + i] = node
-    hp[off + i] = parent
-    return size + 1
-
-
-@njit(cache=True, nogil=True)
-def _heap_pop(hc, hn, hp, off, size):
-    """Remove the minimum (read by the caller at index off before the call); returns the new size."""
-    size -= 1
-    if size <= 0:
-        return 0
-    c = hc[off + size]
-    nd = hn[off + size]
-    pa = hp[off + size]
-    i = 0
-    while True:
-        l = 2 * i + 1
-        if l >= size:
-            break
-        r = l + 1
-        m = l
-        if r < size and hc[off + r] < hc[off + l]:
-            m = r
-        if hc[off + m] >= c:
-            break
-        hc[off + i] = hc[off + m]
-        hn[off + i] = hn[off + m]
-        hp[off + i] = hp[off + m]
-        i = m
-    hc[off + i] = c
-    hn[off + i] = nd
-    hp[off + i] = pa
-    return size
-
-
 @njit(nogil=True, inline="always")
 def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     """Pop up to ``budget`` nodes from heap r; returns the number of LSM node evaluations."""
@@ -332,7 +282,7 @@ def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     while hp.size[r] > 0 and done < budget:
         node = hp.node[off]
         parent = hp.parent[off]
-        hp.size[r] = _heap_pop(hp.cost, hp.node, hp.parent, off, hp.size[r])
+        hp.size[r] = heap_pop(hp.cost, hp.node, hp.parent, off, hp.size[r])
         if g.status[node] == 0 or g.status[node] == S.OUTSIDE_ROI or g.tries[node] >= ctrl.max_try:
             continue
         g.tries[node] += 1
@@ -377,7 +327,7 @@ def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
                     continue
                 if ctrl.restrict and g.label[child] != g.label[node]:
                     continue
-                hp.size[r] = _heap_push(hp.cost, hp.node, hp.parent, off, hp.size[r], hp.cap[r], cost, child, node)
+                hp.size[r] = heap_push(hp.cost, hp.node, hp.parent, off, hp.size[r], hp.cap[r], cost, child, node)
         else:
             # keep the first failing image's status as the node's status
             st = -1
@@ -435,7 +385,7 @@ def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
                 continue
             nb = jy * grid_nx + jx
             if status[nb] == 0:
-                size = _heap_push(hc, hn, hp, 0, size, cap, node_cost(res[nb]), node, nb)
+                size = heap_push(hc, hn, hp, 0, size, cap, node_cost(res[nb]), node, nb)
     return size
 
 
@@ -457,7 +407,7 @@ def _push_frontier(nodes, status, res, label, grid_nx, grid_ny, hc, hn, hp, off,
             child = jy * grid_nx + jx
             if status[child] == 0 or status[child] == S.OUTSIDE_ROI or label[child] != r:
                 continue
-            size[r] = _heap_push(hc, hn, hp, off[r], size[r], cap[r], cost, child, node)
+            size[r] = heap_push(hc, hn, hp, off[r], size[r], cap[r], cost, child, node)
 
 
 @dataclass(frozen=True)
@@ -712,7 +662,7 @@ def grow(
         node = iv * nx + iu
         if not np.isfinite(cost0[s]) or not inroi[node] or label[node] != s:
             continue
-        heaps.size[s] = _heap_push(
+        heaps.size[s] = heap_push(
             heaps.cost,
             heaps.node,
             heaps.parent,
