@@ -13,6 +13,14 @@ from numba import njit
 Heaps = namedtuple("Heaps", ["cost", "node", "parent", "off", "size", "cap"])
 
 
+@njit(nogil=True, inline="always")
+def _put(hc, hn, hp, at, cost, node, parent):
+    """Entry ``at`` of the flat heap arrays := (cost, node, parent)."""
+    hc[at] = cost
+    hn[at] = node
+    hp[at] = parent
+
+
 @njit(cache=True, nogil=True)
 def heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
     """Insert (cost, node, parent) into the heap at ``off`` of ``size`` entries (room for ``cap``); returns the new
@@ -24,13 +32,9 @@ def heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
         p = (i - 1) // 2
         if hc[off + p] <= cost:
             break
-        hc[off + i] = hc[off + p]
-        hn[off + i] = hn[off + p]
-        hp[off + i] = hp[off + p]
+        _put(hc, hn, hp, off + i, hc[off + p], hn[off + p], hp[off + p])
         i = p
-    hc[off + i] = cost
-    hn[off + i] = node
-    hp[off + i] = parent
+    _put(hc, hn, hp, off + i, cost, node, parent)
     return size + 1
 
 
@@ -54,13 +58,9 @@ def heap_pop(hc, hn, hp, off, size):
             m = r
         if hc[off + m] >= c:
             break
-        hc[off + i] = hc[off + m]
-        hn[off + i] = hn[off + m]
-        hp[off + i] = hp[off + m]
+        _put(hc, hn, hp, off + i, hc[off + m], hn[off + m], hp[off + m])
         i = m
-    hc[off + i] = c
-    hn[off + i] = nd
-    hp[off + i] = pa
+    _put(hc, hn, hp, off + i, c, nd, pa)
     return size
 
 
