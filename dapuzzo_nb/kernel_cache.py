@@ -20,6 +20,7 @@ from pathlib import Path
 
 RECORD = "dapuzzo_nb_kernel_sources.json"
 PACKAGE = "dapuzzo_nb"
+FROM_ENVIRONMENT = "environment"  # refresh(cache_dir=...): NUMBA_CACHE_DIR of this process, or in-tree when unset
 
 
 def _modules(package_dir: Path) -> dict[str, Path]:
@@ -91,14 +92,15 @@ def _record_path(package_dir: Path, cache_dir: str | None) -> Path:
     return Path(cache_dir) / RECORD if cache_dir else package_dir / "__pycache__" / RECORD
 
 
-def refresh(package_dir=None, cache_dir: str | None = None) -> list[str]:
+def refresh(package_dir=None, cache_dir: str | None = FROM_ENVIRONMENT) -> list[str]:
     """Delete the cached kernels that a change of another module made stale; returns the modules purged.
 
-    package_dir: the package's folder (default this package); cache_dir: numba's ``NUMBA_CACHE_DIR`` (default the
-    environment's). The first run without a record purges the cached kernels of every module (their age is
-    unknown), once. Errors of the file system (a read-only install) leave everything as it is."""
+    package_dir: the package's folder (default this package); cache_dir: numba's ``NUMBA_CACHE_DIR``, ``None`` for
+    numba's in-tree ``__pycache__`` caches, default :data:`FROM_ENVIRONMENT` (this process's setting). The first
+    run without a record purges the cached kernels of every module (their age is unknown), once. Errors of the file
+    system (a read-only install) leave everything as it is."""
     package_dir = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
-    if cache_dir is None:
+    if cache_dir == FROM_ENVIRONMENT:
         cache_dir = os.environ.get("NUMBA_CACHE_DIR") or None
     try:
         mods = _modules(package_dir)

@@ -90,3 +90,21 @@ def test_import_graph_follows_relative_imports_and_re_exports(tmp_path):
         (where / "__pycache__" / f"{stem}.f-1.py311.nbi").write_text("")
     _write(pkg / "low.py", "Y = 2\n")
     assert set(KC.refresh(pkg, cache_dir=None)) == {"pkgz.user", "pkgz.sub.impl"}
+
+
+def test_an_explicit_in_tree_cache_ignores_the_environments_numba_cache_dir(tmp_path, monkeypatch):
+    # CI sets NUMBA_CACHE_DIR for its run: cache_dir=None must still mean numba's in-tree __pycache__
+    pkg = tmp_path / "pkgw"
+    pkg.mkdir()
+    _write(pkg / "__init__.py", "")
+    _write(pkg / "a.py", "X = 1\n")
+    _write(pkg / "b.py", "from . import a\n")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))
+    assert KC.refresh(pkg, cache_dir=None) == []
+    assert (pkg / "__pycache__" / KC.RECORD).exists() and not (tmp_path / "elsewhere").exists()
+    (pkg / "__pycache__" / "b.f-3.py311.nbi").write_text("")
+    _write(pkg / "a.py", "X = 2\n")
+    assert KC.refresh(pkg, cache_dir=None) == ["pkgw.b"]
+    # the default follows the environment: the record goes to NUMBA_CACHE_DIR
+    KC.refresh(pkg)
+    assert (tmp_path / "elsewhere" / KC.RECORD).exists()
