@@ -136,14 +136,22 @@ def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True,
         _remove(outputs)
         warm.append(run_child(argv, log=logs / f"{name}_warm{i}.log"))
         inproc.append(time_call(in_process))
-    cold_run = None
+    cold_run = cold_alone = None
     if cold:
-        _remove(outputs)
-        cache = Path(tempfile.mkdtemp(prefix="numba_cold_"))
-        try:
-            cold_run = run_child(argv, env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, log=logs / f"{name}_cold.log")
-        finally:
-            shutil.rmtree(cache, ignore_errors=True)
+        # as users get it (pipeline.precompile's helper process where it applies), then with the helper off
+        for helper in ("1", "0") if argv[1] == "measure" else ("1",):
+            _remove(outputs)
+            cache = Path(tempfile.mkdtemp(prefix="numba_cold_"))
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "DAPUZZO_BACKGROUND_COMPILE": helper}
+            try:
+                r = run_child(argv, env=env, log=logs / f"{name}_cold{'' if helper == '1' else '_alone'}.log")
+            finally:
+                _wait_for_helper(cache)
+                shutil.rmtree(cache, ignore_errors=True)
+            if helper == "1":
+                cold_run = r
+            else:
+                cold_alone = r
     w = statistics.median(r["wall_s"] for r in warm)
     ip = statistics.median(r["wall_s"] for r in inproc)
     res = {
@@ -164,7 +172,20 @@ def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True,
         res["whole_cold_s"] = round(cold_run["wall_s"], 3)
         res["cold_minus_warm_s"] = round(cold_run["wall_s"] - w, 3)
         res["peak_rss_cold_mb"] = round(cold_run["rss_mb"], 1)
+    if cold_alone is not None:
+        res["whole_cold_without_helper_s"] = round(cold_alone["wall_s"], 3)
+        res["cold_minus_warm_without_helper_s"] = round(cold_alone["wall_s"] - w, 3)
     return res
+
+
+def _wait_for_helper(cache: Path, timeout_s: float = 120.0):
+    """Wait until the compile helper of a cold run (pipeline.precompile, its lock file in the cache) is done, so
+    that it does not load the next run."""
+    from dapuzzo_nb.pipeline.precompile import LOCK
+
+    t0 = time.monotonic()
+    while any(cache.rglob(LOCK)) and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.5)
 
 
 # ---------------------------------------------------------------------------------------------- the sessions
@@ -341,6 +362,7 @@ ROW_COLUMNS = [
     "ratio_whole_over_in_process",
     "whole_cold_s",
     "cold_minus_warm_s",
+    "cold_minus_warm_without_helper_s",
     "peak_rss_mb",
     "count",
     "per_s_whole",

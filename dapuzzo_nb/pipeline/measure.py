@@ -23,6 +23,7 @@ from dapuzzo_nb.imaging.wallis import WallisParams
 from dapuzzo_nb.matching import lsm_core as K
 from dapuzzo_nb.matching.dense import DenseResult, match_dense
 from dapuzzo_nb.matching.presets import DenseParams, dense_preset, resolve_wallis
+from dapuzzo_nb.pipeline import precompile
 from dapuzzo_nb.surface import Intersection, PointCloud, cloud_from_dense
 
 
@@ -276,6 +277,8 @@ def measure_session(
             already=None if prematched is None else prematched[0],
         )
     report("seeds", 0.0)
+    if precompile.start() is not None:  # a cold numba cache: a second process compiles the non-LSM kernels meanwhile
+        precompile.compile_seed_lsm(params)
 
     def grow_callback(fraction, grid):
         if writer is not None:
