@@ -71,6 +71,23 @@ def test_image_sources_bad_input(tmp_path, monkeypatch, capsys):
         import_sources(tmp_path / "loop", [tmp_path / "loop/images/cam"], ["cam"], show_progress=False)
 
 
+def test_a_stereo_pair_of_unnumbered_files_is_one_frame(tmp_path, monkeypatch, capsys):
+    # 'left.png right.png' (a rectified pair as downloaded): one frame, 0; with numbered single files, their number
+    for name in ("left.png", "right.png", "b_0007.png"):
+        cv2.imwrite(str(tmp_path / name), np.full((24, 32), 90, np.uint8))
+    monkeypatch.chdir(tmp_path)
+    assert main(["import", "pair", "left.png", "right.png", "--names", "Cam A,cam-B", "--quiet"]) == 0
+    s = Session.open(tmp_path / "pair")
+    assert s.camera_names == ["Cam A", "cam-B"] and s.frames == [0]
+    assert s.image("Cam A", 0).shape == (24, 32)
+    summary = import_sources(tmp_path / "p7", [tmp_path / "left.png", tmp_path / "b_0007.png"], show_progress=False)
+    assert summary.frames == (7,)
+    # an unnumbered image beside a numbered sequence of several frames cannot be paired: the error names the file
+    _images(tmp_path / "seq", "r", [1, 2])
+    with pytest.raises(InputError, match="left.png: its name has no frame number"):
+        import_sources(tmp_path / "p3", [tmp_path / "left.png", tmp_path / "seq"], ["a", "b"], show_progress=False)
+
+
 def _frames(n, h=48, w=64, k=0):
     f = np.zeros((n, h, w), np.uint8)
     for i in range(n):
