@@ -73,15 +73,18 @@ def test_image_sources_bad_input(tmp_path, monkeypatch, capsys):
 
 def test_a_stereo_pair_of_unnumbered_files_is_one_frame(tmp_path, monkeypatch, capsys):
     # 'left.png right.png' (a rectified pair as downloaded): one frame, 0; with numbered single files, their number
-    for name in ("left.png", "right.png", "b_0007.png"):
+    for name in ("left.png", "right.png", "b_0007.png", "c_0007.png", "im0.png", "im1.png"):
         cv2.imwrite(str(tmp_path / name), np.full((24, 32), 90, np.uint8))
     monkeypatch.chdir(tmp_path)
     assert main(["import", "pair", "left.png", "right.png", "--names", "Cam A,cam-B", "--quiet"]) == 0
     s = Session.open(tmp_path / "pair")
     assert s.camera_names == ["Cam A", "cam-B"] and s.frames == [0]
     assert s.image("Cam A", 0).shape == (24, 32)
-    summary = import_sources(tmp_path / "p7", [tmp_path / "left.png", tmp_path / "b_0007.png"], show_progress=False)
+    summary = import_sources(tmp_path / "p7", [tmp_path / "b_0007.png", tmp_path / "c_0007.png"], show_progress=False)
     assert summary.frames == (7,)
+    # Middlebury's im0 / im1: the digits name the camera, not the frame
+    summary = import_sources(tmp_path / "mb", [tmp_path / "im0.png", tmp_path / "im1.png"], show_progress=False)
+    assert summary.cameras == ("im0", "im1") and summary.frames == (0,)
     # an unnumbered image beside a numbered sequence of several frames cannot be paired: the error names the file
     _images(tmp_path / "seq", "r", [1, 2])
     with pytest.raises(InputError, match="left.png: its name has no frame number"):

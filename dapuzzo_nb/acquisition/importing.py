@@ -165,20 +165,19 @@ def resolve_sources(sources, names=None) -> list:
     for n in names:
         if not n or "/" in n or "\\" in n or n.startswith("."):
             raise InputError(f"import: invalid camera name {n!r} (it becomes a folder name)")
-    # one image per camera whose name carries no number (a stereo pair 'left.png right.png'): one frame, numbered
-    # like the other cameras' single images when they agree, else 0; beside sequences it cannot be paired
-    images = [(k != "video", what) for k, _, what in out]
-    single = [im and len(what) == 1 and not _DIGITS.findall(what[0].stem) for im, what in images]
-    others = [what for (im, what), one in zip(images, single) if im and not one]
-    numbered = {frame_number_of(what[0]) for what in others if len(what) == 1}
+    # one image per camera (a stereo pair 'left.png right.png', Middlebury's 'im0.png im1.png'): one frame, the
+    # number in the names where they all agree, else 0; an unnumbered image beside a sequence cannot be paired
+    images = [what for k, _, what in out if k != "video"]
     single_frame = None
-    if not any(len(what) > 1 for what in others) and len(numbered) <= 1:
-        single_frame = next(iter(numbered), 0)
+    if images and all(len(what) == 1 for what in images):
+        numbers = {int(r[-1]) if (r := _DIGITS.findall(what[0].stem)) else None for what in images}
+        single_frame = numbers.pop() if len(numbers) == 1 and None not in numbers else 0
+    single = [k != "video" and single_frame is not None for k, _, _ in out]
     result = []
     for (kind, s, what), n, one in zip(out, names, single):
         if kind == "video":
             result.append(VideoSource(n, s, what))
-        elif one and single_frame is not None:
+        elif one:
             result.append(ImageSource(n, s, {single_frame: what[0]}))
         else:
             files: dict[int, Path] = {}
