@@ -49,7 +49,8 @@ def test_a_measurement_loads_the_helpers_kernels_from_the_cache(tmp_path):
     assert got["points"] > 1000
     used = {k: v for k, v in got["stats"].items() if sum(v)}
     # the measurement used these kernels and loaded every one of them from the helper's cache: nothing compiled
-    assert {"_many_range", "_path_range", "_intersect_kernel", "_nb_filter", "_grid_pass"} <= set(used)
+    assert {"_many_range", "_path_range", "_intersect_kernel", "_nb_filter", "_grid_pass", "heap_push"} <= set(used)
+    assert {"_gap_heap", "_nan_array"} <= set(used)
     assert all(hits >= 1 and misses == 0 for hits, misses in used.values()), used
 
 

@@ -94,9 +94,21 @@ def _helper_kernels() -> list:
     from dapuzzo_nb.camera import intersection as CI
     from dapuzzo_nb.camera import kernels as CK
     from dapuzzo_nb.matching import filters as MF
+    from dapuzzo_nb.matching import growing as MG
+    from dapuzzo_nb.matching import region_heaps as RH
     from dapuzzo_nb.matching import search as MS
 
-    return [CK._many_range, CK._many_parallel, MS._path_range, CI._intersect_kernel, MF._nb_filter, MF._grid_pass]
+    return [
+        CK._many_range,
+        CK._many_parallel,
+        MS._path_range,
+        CI._intersect_kernel,
+        MF._nb_filter,
+        MF._grid_pass,
+        MG._gap_heap,
+        MG._nan_array,
+        RH.heap_push,
+    ]
 
 
 def start(params=None) -> subprocess.Popen | None:
@@ -160,7 +172,8 @@ def _texture(rng, h: int, w: int) -> np.ndarray:
 def compile_helper_kernels() -> None:
     """The kernels that do not depend on the LSM, called through the functions a measurement uses, on a textured
     plane seen by two 160 × 120 cameras: projections and rays of many points (the threaded driver too), the
-    epipolar ZNCC search, the forward intersection, the grid regularization and the neighbourhood filter."""
+    epipolar ZNCC search, the forward intersection, the grid regularization and the neighbourhood filter, the
+    growing's heaps and results array."""
     import cv2
 
     from dapuzzo_nb.camera import Camera, look_at_rotation
@@ -195,6 +208,16 @@ def compile_helper_kernels() -> None:
     out[..., K.OUT_A0 : K.OUT_A0 + 6] = (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     st = grid_regularization(status, out, 2)
     neighbourhood_filter(st, out, 2, 13, tol_px=1.0)
+    # the growing's small kernels, called as ``growing.grow`` calls them (not its LSM kernel: see the module's text)
+    from dapuzzo_nb.matching import growing as MG
+    from dapuzzo_nb.matching import region_heaps as RH
+
+    res = MG._nan_array(80, 1, K.N_OUT)
+    res[:40] = out.reshape(80, 1, K.N_OUT)[:40]
+    flat = np.where(np.arange(80) < 40, 0, -1).astype(np.int64)
+    hc, hn, hp = np.empty(400), np.empty(400, np.int64), np.empty(400, np.int64)
+    RH.heap_push(hc, hn, hp, 0, 0, 400, 1.0, 0, 40)
+    MG._gap_heap(flat, np.zeros(80, np.int64), res, 10, 8, 3, hc, hn, hp, 400)
 
 
 def main(argv=None) -> int:
