@@ -116,7 +116,7 @@ def start(params=None) -> subprocess.Popen | None:
     None. ``params`` is not used (the helper's kernels do not depend on the options)."""
     if os.environ.get("DAPUZZO_BACKGROUND_COMPILE", "1") == "0" or os.environ.get("NUMBA_DISABLE_JIT", "0") == "1":
         return None
-    if _started or _available_cpus() < 2:
+    if _started or _available_cpus() < 2 or not sys.executable:
         return None
     kernels = _helper_kernels()
     cached = [kernel_cached(d) for d in kernels]
