@@ -224,23 +224,15 @@ class OutputLock:
 
     def __enter__(self):
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                pid = _lock_pid(self.path)
-                if pid is not None and pid != os.getpid() and _alive(pid):
-                    raise InputError(
-                        f"{self.target}: another dapuzzo run (process {pid}) is writing this output; wait for it or "
-                        f"choose another output (lock file {self.path})"
-                    ) from None
-                with contextlib.suppress(OSError):
-                    self.path.unlink()
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
+        holder = try_lock_file(self.path)
+        if holder is None:
             self._held = True
             return self
+        if holder:
+            raise InputError(
+                f"{self.target}: another dapuzzo run (process {holder}) is writing this output; wait for it or "
+                f"choose another output (lock file {self.path})"
+            )
         raise InputError(f"{self.target}: could not take the lock file {self.path}")
 
     def __exit__(self, *exc):
@@ -248,6 +240,27 @@ class OutputLock:
             with contextlib.suppress(OSError):
                 self.path.unlink()
             self._held = False
+
+
+def try_lock_file(path) -> int | None:
+    """Create the lock file ``path`` holding this process's id (exclusively); a lock of a process that no longer
+    runs is taken over. Returns None when this process holds it now, else the id of the live process that holds it
+    (0: it could not be taken). Other errors of the file system are raised."""
+    path = Path(path)
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            pid = _lock_pid(path)
+            if pid is not None and pid != os.getpid() and _alive(pid):
+                return pid
+            with contextlib.suppress(OSError):
+                path.unlink()
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return None
+    return 0
 
 
 def _lock_pid(path) -> int | None:
@@ -285,5 +298,6 @@ __all__ = [
     "read_chunk_log",
     "truncate_chunk_log",
     "OutputLock",
+    "try_lock_file",
     "same_file",
 ]

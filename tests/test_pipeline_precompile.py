@@ -75,7 +75,7 @@ def test_start_only_on_a_cold_cache_with_a_free_cpu_and_one_helper_per_cache(tmp
     monkeypatch.setenv("DAPUZZO_BACKGROUND_COMPILE", "0")
     assert P.start() is None
     monkeypatch.delenv("DAPUZZO_BACKGROUND_COMPILE")
-    (tmp_path / P.LOCK).write_text(str(os.getpid()))  # a live process holds the lock
+    (tmp_path / P.LOCK).write_text(str(os.getppid()))  # another live process holds the lock
     assert P.start() is None and not launched
     (tmp_path / P.LOCK).write_text("999999999")  # a dead one: taken over
     assert isinstance(P.start(), FakePopen)

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dapuzzo_nb.fileio import try_lock_file
+
 LOCK = "dapuzzo_nb_precompile.lock"
 _started: set[int] = set()  # non-empty once this process has launched a helper
 
@@ -59,35 +61,11 @@ def _lock_path(dispatcher) -> Path | None:
         return None
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # exists, another user's
-        return True
-    return True
-
-
 def _take_lock(path: Path) -> bool:
-    """Create the lock file (O_EXCL); a lock of a process that no longer runs is taken over."""
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                pid = int(path.read_text().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _pid_alive(pid):
-                return False
-            path.unlink(missing_ok=True)
-            continue
-        except OSError:
-            return False
-        os.close(fd)
-        return True
-    return False
+    try:
+        return try_lock_file(path) is None
+    except OSError:
+        return False
 
 
 def _helper_kernels() -> list:
