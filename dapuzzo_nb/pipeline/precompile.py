@@ -156,7 +156,9 @@ def compile_helper_kernels() -> None:
 
     from dapuzzo_nb.camera import Camera, look_at_rotation
     from dapuzzo_nb.camera.intersection import forward_intersection
+    from dapuzzo_nb.matching import growing as MG
     from dapuzzo_nb.matching import lsm_core as K
+    from dapuzzo_nb.matching import region_heaps as RH
     from dapuzzo_nb.matching.filters import grid_regularization, neighbourhood_filter
     from dapuzzo_nb.matching.search import ncc_search_epipolar
 
@@ -178,7 +180,6 @@ def compile_helper_kernels() -> None:
     uv = np.stack([grid, cams[1].project(xyz)], axis=1)
     forward_intersection(cams, uv, 1.0, variance="a-priori", blunder_mm=None)
     forward_intersection(cams, uv[:100], 1.0)
-    ncc_search_epipolar(images[0], images[1], grid[:20], cams[0], cams[1], (900.0, 1100.0), patch=13, min_zncc=0.5)
     status = np.zeros((8, 10), np.int64)
     out = np.zeros((8, 10, 1, K.N_OUT))
     out[..., K.OUT_U] = (np.arange(10.0) * 2)[None, :, None]
@@ -187,15 +188,17 @@ def compile_helper_kernels() -> None:
     st = grid_regularization(status, out, 2)
     neighbourhood_filter(st, out, 2, 13, tol_px=1.0)
     # the growing's small kernels, called as ``growing.grow`` calls them (not its LSM kernel: see the module's text)
-    from dapuzzo_nb.matching import growing as MG
-    from dapuzzo_nb.matching import region_heaps as RH
-
     res = MG._nan_array(80, 1, K.N_OUT)
     res[:40] = out.reshape(80, 1, K.N_OUT)[:40]
     flat = np.where(np.arange(80) < 40, 0, -1).astype(np.int64)
     hc, hn, hp = np.empty(400), np.empty(400, np.int64), np.empty(400, np.int64)
     RH.heap_push(hc, hn, hp, 0, 0, 400, 1.0, 0, 40)
     MG._gap_heap(flat, np.zeros(80, np.int64), res, 10, 8, 3, hc, hn, hp, 400)
+    # last: the search compiles ``lsm_core.sample`` for a literal mode, while the measurement compiles it for a
+    # run-time mode early in its LSM chain. numba's cache index is read, changed and written without a lock, so
+    # two processes that add different signatures of one function at the same moment can give both the same data
+    # file; a few seconds apart they cannot.
+    ncc_search_epipolar(images[0], images[1], grid[:20], cams[0], cams[1], (900.0, 1100.0), patch=13, min_zncc=0.5)
 
 
 def main(argv=None) -> int:
