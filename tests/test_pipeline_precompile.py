@@ -98,3 +98,19 @@ def test_the_helper_removes_its_lock(tmp_path, monkeypatch):
     monkeypatch.setattr(P, "compile_helper_kernels", lambda: None)
     assert P.main(["--lock", str(lock)]) == 0
     assert not lock.exists()
+
+
+def test_a_cold_start_shows_the_compiling_stage_before_the_seeds(head_sequence, monkeypatch):
+    from dapuzzo_nb.pipeline import measure as M
+
+    session, _ = head_sequence
+    calls = []
+    monkeypatch.setattr(M.precompile, "start", lambda: object())  # as on a cold cache
+    monkeypatch.setattr(M.precompile, "compile_seed_lsm", lambda params: calls.append(params.lsm.kind))
+    stages = []
+    M.measure_session(session, frame=0, step=4, progress=lambda s, f: stages.append(s))
+    assert calls and stages.index("compiling") < stages.index("seeds") < stages.index("growing")
+    stages.clear()
+    monkeypatch.setattr(M.precompile, "start", lambda: None)  # warm: no such stage
+    M.measure_session(session, frame=0, step=4, progress=lambda s, f: stages.append(s))
+    assert "compiling" not in stages and "seeds" in stages

@@ -222,7 +222,9 @@ def run(args) -> int:
             )
         if args.resume and not partial.exists():
             print(f"dapuzzo measure: no partial results at {partial}: starting from the beginning", file=sys.stderr)
-        weights = {"images": 2, "seeds": 8, "growing": 70, "filters": 2, "intersection": 8, "writing": 10}
+        # "compiling": only on a cold numba cache (pipeline.precompile); it shows the name while nothing moves
+        weights = {"images": 2, "compiling": 1, "seeds": 8, "growing": 70, "filters": 2, "intersection": 8}
+        weights["writing"] = 10
         bar = StageProgress(weights, desc="measure", disable=args.quiet)
         try:
             out.parent.mkdir(parents=True, exist_ok=True)

@@ -221,7 +221,9 @@ def measure_session(
     partial_path: a partial-results log that receives the matched nodes while the growing runs, at most every
     ``partial_flush_s`` seconds (:class:`PartialMatches`); with ``resume`` an existing log of the same run (an
     interrupted one) is read back, its nodes are given to the growing as already matched and the log continues.
-    progress(stage, fraction): "images", "seeds", "growing", "filters", "intersection" (fraction 0..1).
+    progress(stage, fraction): "images", "compiling" (only on a cold numba cache: the seeds' LSM kernel compiles
+    first while a helper process compiles the others, :mod:`dapuzzo_nb.pipeline.precompile`), "seeds", "growing",
+    "filters", "intersection" (fraction 0..1).
     wallis: the Wallis prefilter of the images (:class:`~dapuzzo_nb.imaging.wallis.WallisParams`), None for none,
     "preset": the preset's (:func:`~dapuzzo_nb.matching.presets.wallis_preset`: on for "baseball", as the thesis).
     grid_results: False drops the grid's per-node LSM results (``dense.grid.out``) once the matched points are
@@ -276,9 +278,10 @@ def measure_session(
             resume=prematched is not None,
             already=None if prematched is None else prematched[0],
         )
-    report("seeds", 0.0)
     if precompile.start() is not None:  # a cold numba cache: a second process compiles the non-LSM kernels meanwhile
+        report("compiling", 0.0)
         precompile.compile_seed_lsm(params)
+    report("seeds", 0.0)
 
     def grow_callback(fraction, grid):
         if writer is not None:
