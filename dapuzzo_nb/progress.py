@@ -78,7 +78,12 @@ class _TextProgress:
         pass
 
     def set_description(self, desc):
-        self.desc = desc
+        """A new description (a new stage of :class:`StageProgress`) is printed at once: a long stage that does not
+        move the bar (numba compiling on a first run) is named in the log while it runs."""
+        if desc != self.desc:
+            self.desc = desc
+            tot = f"/{self.total}" if self.total else ""
+            print(f"{self.desc}: {self.n}{tot} ({time.monotonic() - self._t0:.1f} s)", file=sys.stderr, flush=True)
 
     def close(self):
         pass
