@@ -7,13 +7,13 @@ the helpers already compiled), then the filters and the forward intersection (4 
 seeds' kernel → growing's kernel) must stay in one process: the growing's kernel shares the helpers, and compiled
 anew elsewhere it takes longer (28 s) than after the seeds' kernel. Everything else is independent of it.
 
-So, where a second CPU is free and those kernels are not cached, :func:`start` launches a helper process that
-compiles the camera kernels, the epipolar search, the forward intersection and the grid filters on a tiny
-generated scene (the same public functions a measurement calls, so the same argument types) and numba saves them
-in its cache. Meanwhile the measurement compiles the seeds' LSM kernel first (:func:`compile_seed_lsm`); when it
-then reaches the search, the intersection and the filters, numba loads them from the cache. Results do not
-change (the kernels and their compilation flags are the same; the clouds of a cold run with and without the helper
-are byte-identical).
+So, where a second CPU is free and those kernels are not cached, :func:`start` launches a helper process. It
+compiles the camera kernels, the forward intersection, the grid filters, the growing's heaps and (last) the
+epipolar search on a tiny generated scene, through the same public functions a measurement calls (so with the same
+argument types), and numba saves them in its cache. Meanwhile the measurement compiles the seeds' LSM kernel first
+(:func:`compile_seed_lsm`, the progress stage "compiling"); when it reaches the others, numba loads them from the
+cache. Results do not change (the kernels and their compilation flags are the same; the clouds of a cold run with
+and without the helper are byte-identical).
 
 At most one helper runs per cache (a lock file in numba's cache folder) and per process.
 ``DAPUZZO_BACKGROUND_COMPILE=0`` turns it off; it is off where numba's JIT is disabled, where only one CPU is
