@@ -71,8 +71,11 @@ class _TextProgress:
         now = time.monotonic()
         if now - self._last >= self.every_s:
             self._last = now
-            tot = f"/{self.total}" if self.total else ""
-            print(f"{self.desc}: {self.n}{tot} ({now - self._t0:.1f} s)", file=sys.stderr, flush=True)
+            self._print(now)
+
+    def _print(self, now):
+        tot = f"/{self.total}" if self.total else ""
+        print(f"{self.desc}: {self.n}{tot} ({now - self._t0:.1f} s)", file=sys.stderr, flush=True)
 
     def set_postfix_str(self, s):
         pass
@@ -82,8 +85,7 @@ class _TextProgress:
         move the bar (numba compiling on a first run) is named in the log while it runs."""
         if desc != self.desc:
             self.desc = desc
-            tot = f"/{self.total}" if self.total else ""
-            print(f"{self.desc}: {self.n}{tot} ({time.monotonic() - self._t0:.1f} s)", file=sys.stderr, flush=True)
+            self._print(time.monotonic())
 
     def close(self):
         pass
