@@ -55,7 +55,7 @@ def test_a_measurement_loads_the_helpers_kernels_from_the_cache(tmp_path):
 
 
 def test_start_only_on_a_cold_cache_with_a_free_cpu_and_one_helper_per_cache(tmp_path, monkeypatch):
-    monkeypatch.setattr(P, "_started", set())
+    monkeypatch.setattr(P, "_settled", False)
     monkeypatch.setattr(P, "_available_cpus", lambda: 2)
     monkeypatch.setattr(P, "_lock_path", lambda d: tmp_path / P.LOCK)
     launched = []
@@ -69,6 +69,8 @@ def test_start_only_on_a_cold_cache_with_a_free_cpu_and_one_helper_per_cache(tmp
     monkeypatch.setattr(P.subprocess, "Popen", FakePopen)
     monkeypatch.setattr(P, "kernel_cached", lambda d: True)
     assert P.start() is None  # everything cached
+    assert P._settled  # remembered: no more index reads in this process
+    monkeypatch.setattr(P, "_settled", False)  # as a fresh process would be
     monkeypatch.setattr(P, "kernel_cached", lambda d: None)
     assert P.start() is None  # cannot tell (no cache): nothing started
     monkeypatch.setattr(P, "kernel_cached", lambda d: False)
@@ -86,7 +88,7 @@ def test_start_only_on_a_cold_cache_with_a_free_cpu_and_one_helper_per_cache(tmp
 
 
 def test_one_cpu_starts_nothing(monkeypatch):
-    monkeypatch.setattr(P, "_started", set())
+    monkeypatch.setattr(P, "_settled", False)
     monkeypatch.setattr(P, "_available_cpus", lambda: 1)
     monkeypatch.setattr(P, "kernel_cached", lambda d: False)
     assert P.start() is None

@@ -33,7 +33,7 @@ import numpy as np
 from dapuzzo_nb.fileio import try_lock_file
 
 LOCK = "dapuzzo_nb_precompile.lock"
-_started: set[int] = set()  # non-empty once this process has launched a helper
+_settled = False  # this process launched a helper, or found the helper's kernels cached: nothing more to check
 
 
 def _available_cpus() -> int:
@@ -89,16 +89,21 @@ def _helper_kernels() -> list:
     ]
 
 
-def start(params=None) -> subprocess.Popen | None:
+def start() -> subprocess.Popen | None:
     """Launch the helper process when it would help (its kernels not cached, a second CPU); returns it, or
-    None. ``params`` is not used (the helper's kernels do not depend on the options)."""
+    None. The helper's kernels do not depend on the options. Once a process launched one, or found its kernels
+    cached, later calls return at once (a sequence measures many frames in one process)."""
+    global _settled
     if os.environ.get("DAPUZZO_BACKGROUND_COMPILE", "1") == "0" or os.environ.get("NUMBA_DISABLE_JIT", "0") == "1":
         return None
-    if _started or _available_cpus() < 2 or not sys.executable:
+    if _settled or _available_cpus() < 2 or not sys.executable:
         return None
     kernels = _helper_kernels()
     cached = [kernel_cached(d) for d in kernels]
-    if None in cached or all(cached):
+    if all(cached):
+        _settled = True
+        return None
+    if None in cached:
         return None
     lock = _lock_path(kernels[0])
     if lock is None:
@@ -109,7 +114,7 @@ def start(params=None) -> subprocess.Popen | None:
         return None
     if not _take_lock(lock):
         return None
-    _started.add(0)
+    _settled = True
     code = f"from dapuzzo_nb.pipeline.precompile import main; raise SystemExit(main(['--lock', {str(lock)!r}]))"
     env = dict(os.environ, DAPUZZO_BACKGROUND_COMPILE="0")
     try:
@@ -128,8 +133,8 @@ def start(params=None) -> subprocess.Popen | None:
 
 
 def compile_seed_lsm(params) -> None:
-    """Compile (or load) the seeds' LSM kernel of ``params`` (validated DenseParams) now, on two generated 32 × 32
-    patches: the measurement does this first while the helper compiles the rest."""
+    """Compile (or load) the seeds' LSM kernel of ``params`` (validated DenseParams) now, on one point of two
+    generated 40 × 40 images: the measurement does this first while the helper compiles the rest."""
     from dapuzzo_nb.matching.lsm import lsm_rows
 
     rng = np.random.default_rng(0)
