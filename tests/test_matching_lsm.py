@@ -285,3 +285,24 @@ def test_a_clipped_dark_patch_diverges_with_a_status_not_an_exception():
     S = np.zeros((64, 64))
     r = match_points(T, S, np.array([[32.0, 32.0]]), np.array([[36.05, 29.9]]))
     assert not r.accepted[0] and r.status_names[0] in ("diverged", "singular"), r.status_names
+
+
+@pytest.mark.parametrize("formulation", ["inverse_compositional", "forward"])
+def test_adaptive_lsm_that_keeps_every_parameter_is_the_plain_lsm(formulation):
+    # with a significance threshold no estimate fails and the plain suppression threshold, Gruen's selection keeps
+    # all eight parameters: the match must then be the plain one, iteration for iteration (once the IC kernel took
+    # one more iteration after the selection stage, and the forward kernel stopped at the first stage's 25× looser
+    # convergence thresholds)
+    T, S, tp, truth, approx = _adaptive_pair(strain=0.02, rotation_deg=3.0, n=1500)
+    plain = match_points(T, S, tp, approx, params=LSMParams(formulation=formulation))
+    keep_all = LSMParams(formulation=formulation, adaptive=True, significance=1e-9, max_correlation=0.9995)
+    assert keep_all.kernel_config().det_tol == LSMParams().kernel_config().det_tol
+    ad = match_points(T, S, tp, approx, params=keep_all)
+    assert plain.accepted.mean() > 0.95
+    assert np.array_equal(ad.status, plain.status)
+    assert np.array_equal(ad.excluded, np.zeros_like(ad.excluded))
+    assert np.array_equal(ad.iterations, plain.iterations)
+    ok = plain.accepted
+    assert np.allclose(ad.points[ok], plain.points[ok], atol=1e-12, rtol=0)
+    assert np.allclose(ad.sigma_xy[ok], plain.sigma_xy[ok], atol=1e-15, rtol=1e-12)
+

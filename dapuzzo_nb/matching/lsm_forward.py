@@ -151,6 +151,7 @@ def forward_match(quad, search, init, cfg, epi, out, ws):
     excluded = 0
     conv_s = cfg.conv_shift * (25.0 if adapt else 1.0)
     conv_a = cfg.conv_affine * (25.0 if adapt else 1.0)
+    fine = False  # the last step met the final thresholds too
     while True:
         while it < max_iter:
             it += 1
@@ -221,6 +222,7 @@ def forward_match(quad, search, init, cfg, epi, out, ws):
                 break
             if abs(dx[0]) < conv_s and abs(dx[1]) < conv_s and da < conv_a:
                 status = S.OK
+                fine = abs(dx[0]) < cfg.conv_shift and abs(dx[1]) < cfg.conv_shift and da < cfg.conv_affine
                 break
         if stage == 0 and adapt and status == S.OK:
             stage = 1
@@ -246,6 +248,11 @@ def forward_match(quad, search, init, cfg, epi, out, ws):
                 max_iter = it + cfg.max_iter  # a fresh budget for the second stage
                 du_prev = 0.0
                 dv_prev = 0.0
+                continue
+            if not fine:
+                # every parameter kept, converged to the first stage's thresholds only: go on to the final ones
+                status = S.NOT_CONVERGED
+                max_iter = it + cfg.max_iter
                 continue
         break
     C.write_warp(out, wp, rs, rt, u_start, v_start, it)

@@ -342,6 +342,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
     excluded = 0
     # a first stage followed by a second only brings the warp near the optimum (25x the thresholds)
     coarse = 25.0 if two_stage else 1.0
+    fine = False  # the last step of the stage met the final thresholds too
     conv_s = cfg.conv_shift * coarse
     conv_a = cfg.conv_affine * coarse
     while True:
@@ -401,6 +402,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
                 break
             if abs(du) < conv_s and abs(dv) < conv_s and da < conv_a:
                 status = S.OK
+                fine = abs(du) < cfg.conv_shift and abs(dv) < cfg.conv_shift and da < cfg.conv_affine
                 break
         if stage < last_stage and status == S.OK:
             # stages: 0 coarse; then the matched smoothing (1); then the adaptive selection (2), taken on
@@ -446,11 +448,18 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             excluded |= new_excluded
             if smooth_now:
                 Fr = F2
+            elif new_excluded == 0 and fine:
+                # the selection kept every parameter and the last step already met the final thresholds: the
+                # estimate is the one a single-stage match converges to, so one more iteration would change nothing
+                status = S.OK
+                break
             # every switch goes on: a change (smoothing, exclusion) or a convergence to the coarse thresholds only
             status = S.NOT_CONVERGED
             max_iter = it + cfg.max_iter  # a fresh budget for the next stage
-            du_prev = 0.0
-            dv_prev = 0.0
+            if smooth_now or new_excluded != 0:
+                # a changed problem: the step reversal test starts afresh (an unchanged one goes on as one stage)
+                du_prev = 0.0
+                dv_prev = 0.0
             continue
         break
     if alpha > 1e-3:
