@@ -306,3 +306,29 @@ def test_adaptive_lsm_that_keeps_every_parameter_is_the_plain_lsm(formulation):
     assert np.allclose(ad.points[ok], plain.points[ok], atol=1e-12, rtol=0)
     assert np.allclose(ad.sigma_xy[ok], plain.sigma_xy[ok], atol=1e-15, rtol=1e-12)
 
+
+def test_cofactors_are_those_of_the_inverse_normal_matrix():
+    # lsm_core's solves read the Cholesky factor that solve_adaptive leaves (its diagonal stored as reciprocals);
+    # the cofactors must be those of N⁻¹ over the parameters left after the suppression
+    from dapuzzo_nb.matching import lsm_core as K
+
+    rng = np.random.default_rng(3)
+    m = 8
+    J = rng.normal(size=(40, m))
+    J[:, 5] = J[:, 2] + 1e-6 * rng.normal(size=40)  # not determinable: suppressed
+    N = J.T @ J
+    b = rng.normal(size=m)
+    active = np.ones(m)
+    L = np.zeros((m, m))
+    x = np.zeros(m)
+    assert K.solve_adaptive(N, b, active, 1e-3, L, x, m) == 7
+    assert active[5] == 0.0
+    keep = active != 0
+    Q = np.linalg.inv(N[np.ix_(keep, keep)])
+    assert np.allclose(x[keep], Q @ b[keep], rtol=1e-10, atol=1e-12) and x[5] == 0.0
+    q = np.zeros(m)
+    e, y = np.zeros(m), np.zeros(m)
+    q00, q01, q11 = K.cofactor_diagonal(L, active, e, y, q, m)
+    assert np.allclose(q[keep], np.diag(Q), rtol=1e-10) and q[5] == 0.0
+    assert np.allclose((q00, q01, q11), (Q[0, 0], Q[0, 1], Q[1, 1]), rtol=1e-10)
+    assert np.allclose(K.shift_cofactors(L, active, e, y, m), (Q[0, 0], Q[0, 1], Q[1, 1]), rtol=1e-10)

@@ -181,18 +181,18 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
     st_norm = -1  # template side of the normal / bigger patch: -1 = not prepared yet
     st_big = -1
     for j in range(k):
-        o = out[j]
+        o = C.sub_view(out, j)  # no reference counting (lsm_core.sub_view)
         if n_ok + (k - j) < ctrl.min_ok:
             C.fail_out(o, S.NOT_TRIED)  # the node cannot reach min_ok any more
             continue
         parent_ok = pout[j, C.OUT_STATUS] == 0.0
         if parent_ok:
-            predict(pout[j], dx, dy, init)
+            predict(C.sub_view(pout, j), dx, dy, init)
         elif ctrl.has_cam and _predict_depth(im.cams[0], im.cams[j + 1], tu, tv, pdepth, init):
             # the image was lost at the parent (occlusion, oblique view): LSM only if the geometric start
             # correlates (most such starts fail after many iterations otherwise)
             zc = _prediction_zncc(
-                im.template, im.search[j], tu, tv, init, cfgs[0].half_x, cfgs[0].half_y, cfgs[0].interp
+                im.template, C.sub_view(im.search, j), tu, tv, init, cfgs[0].half_x, cfgs[0].half_y, cfgs[0].interp
             )
             if zc < ctrl.min_zncc:
                 C.fail_out(o, S.LEFT_IMAGE if zc < -1.5 else S.ZNCC_LOW)
@@ -213,7 +213,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
             C.fail_out(o, st_norm)
             st = st_norm
         else:
-            st = lsm_match(kind, im.search[j], init, c_norm, epi, o, ws)
+            st = lsm_match(kind, C.sub_view(im.search, j), init, c_norm, epi, o, ws)
         if st == 0 and not _inside_real(o, w, h, c_norm.half_x, c_norm.half_y):
             st = S.LEFT_IMAGE
         if st == 0:
@@ -226,7 +226,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
                     st_big = lsm_template(kind, im.template, tu, tv, c_big, ws_big)
                 st2 = st_big
                 if st2 == 0:
-                    st2 = lsm_match(kind, im.search[j], init, c_big, epi, tmp, ws_big)
+                    st2 = lsm_match(kind, C.sub_view(im.search, j), init, c_big, epi, tmp, ws_big)
                 if st2 != 0 or max(abs(tmp[C.OUT_U] - o[C.OUT_U]), abs(tmp[C.OUT_V] - o[C.OUT_V])) > ctrl.small:
                     st = S.SHIFT_EXCEEDED
         # bigger-patch retry only where the parent matched this image (not in its occluded / failed areas)
@@ -237,7 +237,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
                 C.fail_out(o, st_big)
                 st = st_big
             else:
-                st = lsm_match(kind, im.search[j], init, c_big, epi, o, ws_big)
+                st = lsm_match(kind, C.sub_view(im.search, j), init, c_big, epi, o, ws_big)
             if st == 0 and not _inside_real(o, w, h, hxb, hyb):
                 st = S.LEFT_IMAGE
             if st == 0 and max(abs(o[C.OUT_SHIFT_U]), abs(o[C.OUT_SHIFT_V])) > ctrl.s:

@@ -23,7 +23,6 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, types
 from numba.core import cgutils
-from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
@@ -238,13 +237,14 @@ def bilinear_fast(img, u, v):
 # ---- normal equations with suppression of non-determinable parameters ------------------------------
 @njit(cache=True, nogil=True)
 def substitute(L, active, b, x, m):
-    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters)."""
+    """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters); L as :func:`solve_adaptive` leaves
+    it (the reciprocal of the factor's diagonal on the diagonal)."""
     for i in range(m):
         if active[i] != 0.0:
             s = b[i]
             for k in range(i):
                 s -= L[i, k] * x[k]
-            x[i] = s / L[i, i]
+            x[i] = s * L[i, i]
         else:
             x[i] = 0.0
     for i in range(m - 1, -1, -1):
@@ -252,7 +252,7 @@ def substitute(L, active, b, x, m):
             s = x[i]
             for k in range(i + 1, m):
                 s -= L[k, i] * x[k]
-            x[i] = s / L[i, i]
+            x[i] = s * L[i, i]
         else:
             x[i] = 0.0
 
@@ -263,7 +263,9 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
 
     A parameter whose Cholesky pivot < det_tol · N_ii (multiple correlation with the earlier ones
     > √(1 − det_tol)) is suppressed; returns the number estimated, or −1 when a0 or b0 (indices 0, 1)
-    should be estimated but is not determinable.
+    should be estimated but is not determinable. L gets the factor below its diagonal and the reciprocal of
+    the factor's diagonal on it (the solves then multiply: a division costs about ten multiplications here);
+    :func:`substitute` and :func:`inverse_column` read it so.
     """
     for i in range(m):
         for j in range(m):
@@ -280,57 +282,71 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
                 return -1
             active[i] = 0.0
             continue
-        lii = np.sqrt(d)
-        L[i, i] = lii
+        inv = 1.0 / np.sqrt(d)
+        L[i, i] = inv
         n_used += 1
         for j in range(i + 1, m):
             if active[j] != 0.0:
                 s = N[j, i]
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
-                L[j, i] = s / lii
+                L[j, i] = s * inv
     substitute(L, active, b, x, m)
     return n_used
 
 
 @njit(cache=True, nogil=True)
+def inverse_column(L, active, c, y, m):
+    """Column c of L⁻¹ on the active set into ``y`` (zero above c and on suppressed rows); c must be active; L as
+    :func:`solve_adaptive` leaves it.
+    With N = L Lᵀ, Q = N⁻¹ = L⁻ᵀ L⁻¹, so Q_ab = Σ_i (L⁻¹)_ia (L⁻¹)_ib: one forward pass per column."""
+    for i in range(c):
+        y[i] = 0.0
+    y[c] = L[c, c]
+    for i in range(c + 1, m):
+        if active[i] != 0.0:
+            s = 0.0
+            for k in range(c, i):
+                s -= L[i, k] * y[k]
+            y[i] = s * L[i, i]
+        else:
+            y[i] = 0.0
+
+
+@njit(cache=True, nogil=True)
 def cofactor_diagonal(L, active, e, y, q, m):
-    """Diagonal of Q = N⁻¹ over the active parameters into ``q`` (m,), and (q00, q01, q11) of the shift."""
+    """Diagonal of Q = N⁻¹ over the active parameters into ``q`` (m,), and (q00, q01, q11) of the shift
+    (a0 and b0 are always active). Uses ``e`` and ``y`` (m,) as scratch."""
     q01 = 0.0
-    q10 = 0.0
     for c in range(m):
         if active[c] == 0.0:
             q[c] = 0.0
             continue
-        for i in range(m):
-            e[i] = 1.0 if i == c else 0.0
-        substitute(L, active, e, y, m)
-        q[c] = y[c]
-        if c == 0:
-            q10 = y[1]
-        elif c == 1:
-            q01 = y[0]
-    return q[0], 0.5 * (q01 + q10), q[1]
+        col = e if c == 0 else y
+        inverse_column(L, active, c, col, m)
+        s = 0.0
+        for i in range(c, m):
+            s += col[i] * col[i]
+        q[c] = s
+        if c == 1:
+            for i in range(1, m):
+                q01 += e[i] * y[i]
+    return q[0], q01, q[1]
 
 
 @njit(cache=True, nogil=True)
 def shift_cofactors(L, active, e, y, m):
     """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the shift block of the full inverse)."""
+    inverse_column(L, active, 0, e, m)
+    inverse_column(L, active, 1, y, m)
     q00 = 0.0
     q01 = 0.0
-    q10 = 0.0
     q11 = 0.0
-    for c in range(2):
-        for i in range(m):
-            e[i] = 1.0 if i == c else 0.0
-        substitute(L, active, e, y, m)
-        if c == 0:
-            q00 = y[0]
-            q10 = y[1]
-        else:
-            q01 = y[0]
-            q11 = y[1]
-    return q00, 0.5 * (q01 + q10), q11
+    for i in range(m):
+        q00 += e[i] * e[i]
+        q01 += e[i] * y[i]
+        q11 += y[i] * y[i]
+    return q00, q01, q11
 
 
 # ---- epipolar pseudo-observation, σ̂0, step control (both formulations) ------------------------------
@@ -475,32 +491,89 @@ def select_parameters(dev, q, s0, active, use, t_crit, m):
 
 
 # ---- workspace -------------------------------------------------------------------------------------
-@intrinsic
-def view2d(typingctx, arr, o, rows, cols):
-    """The C-ordered (rows, cols) view of the 1-D C array ``arr`` from element ``o``, sharing its memory; no
-    bounds check (the callers check the workspace size first). ``arr[o : o + rows * cols].reshape(...)`` does
-    the same through a call into numba's runtime: ~41 ns against 0.6 ns, and the workspace's ten 2-D views, carved
-    on the template side and again for each match, were 19–22 % of a point's time (docs/performance.md)."""
-    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
-        return None
-    retty = types.Array(arr.dtype, 2, "C")
-    sig = retty(arr, o, rows, cols)
+def _view_codegen(arr, retty, ndim):
+    """Code of a view of the 1-D C array ``arr`` from element o with the shape of the remaining arguments.
+
+    The view holds no reference to the array's memory (a null meminfo): creating and dropping a view that shares
+    the array's meminfo costs an atomic increment and decrement of its reference count, and a point's kernels
+    carve about 50 such views (two per workspace row), about 0.3 µs of the 2 µs that a point cost beyond its pixels.
+    The caller must keep ``arr`` alive while the view is used (the workspaces are arguments of the kernels that
+    carve them)."""
 
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
-        o_, r_, c_ = (context.cast(builder, a, t, types.intp) for a, t in zip(args[1:], sig.args[1:]))
+        o_ = context.cast(builder, args[1], sig.args[1], types.intp)
+        dims = [context.cast(builder, a, t, types.intp) for a, t in zip(args[2:], sig.args[2:])]
         itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        strides = [itemsize] if ndim == 1 else [builder.mul(dims[1], itemsize), itemsize]
         out = make_array(retty)(context, builder)
         populate_array(
             out,
             data=builder.gep(src.data, [o_]),
-            shape=cgutils.pack_array(builder, [r_, c_]),
-            strides=cgutils.pack_array(builder, [builder.mul(c_, itemsize), itemsize]),
+            shape=cgutils.pack_array(builder, dims),
+            strides=cgutils.pack_array(builder, strides),
             itemsize=itemsize,
-            meminfo=src.meminfo,
-            parent=src.parent,
+            meminfo=None,
+            parent=None,
         )
-        return impl_ret_borrowed(context, builder, retty, out._getvalue())
+        return out._getvalue()
+
+    return codegen
+
+
+@intrinsic
+def view2d(typingctx, arr, o, rows, cols):
+    """The C-ordered (rows, cols) view of the 1-D C array ``arr`` from element ``o``, sharing its memory; no
+    bounds check (the callers check the workspace size first), no reference to the memory (see
+    :func:`_view_codegen`). ``arr[o : o + rows * cols].reshape(...)`` does the same through a call into numba's
+    runtime: ~41 ns against 0.6 ns, and the workspace's ten 2-D views, carved on the template side and again for
+    each match, were 19–22 % of a point's time (docs/performance.md)."""
+    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
+        return None
+    retty = types.Array(arr.dtype, 2, "C")
+    return retty(arr, o, rows, cols), _view_codegen(arr, retty, 2)
+
+
+@intrinsic
+def view1d(typingctx, arr, o, n):
+    """``arr[o : o + n]`` of the 1-D C array ``arr`` without a bounds check or a reference (see
+    :func:`_view_codegen`)."""
+    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
+        return None
+    retty = types.Array(arr.dtype, 1, "C")
+    return retty(arr, o, n), _view_codegen(arr, retty, 1)
+
+
+@intrinsic
+def sub_view(typingctx, arr, k):
+    """``arr[k]`` of a C-contiguous array of two or more dimensions (a row, a plane) without a bounds check or a
+    reference to the memory (see :func:`_view_codegen`): for the per-point rows of the kernels' inputs and
+    outputs. The caller keeps ``arr`` alive and ``0 <= k < arr.shape[0]``."""
+    if not (isinstance(arr, types.Array) and arr.ndim >= 2 and arr.layout == "C"):
+        return None
+    retty = types.Array(arr.dtype, arr.ndim - 1, "C", readonly=not arr.mutable)
+    sig = retty(arr, k)
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        k_ = context.cast(builder, args[1], sig.args[1], types.intp)
+        shape = cgutils.unpack_tuple(builder, src.shape, arr.ndim)
+        strides = cgutils.unpack_tuple(builder, src.strides, arr.ndim)
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        count = context.get_constant(types.intp, 1)
+        for d in shape[1:]:
+            count = builder.mul(count, d)
+        out = make_array(retty)(context, builder)
+        populate_array(
+            out,
+            data=builder.gep(src.data, [builder.mul(k_, count)]),
+            shape=cgutils.pack_array(builder, shape[1:]),
+            strides=cgutils.pack_array(builder, strides[1:]),
+            itemsize=itemsize,
+            meminfo=None,
+            parent=None,
+        )
+        return out._getvalue()
 
     return sig, codegen
 
@@ -533,11 +606,11 @@ def workspace_views(ws, hx, hy):
     o += nf
     Jm = view2d(ws, o, m, n)
     o += m * n
-    gv = ws[o : o + n]
+    gv = view1d(ws, o, n)
     o += n
-    lv = ws[o : o + n]
+    lv = view1d(ws, o, n)
     o += n
-    F2 = ws[o : o + n]
+    F2 = view1d(ws, o, n)
     o += n
     o += 2 * n  # spare
     H0 = view2d(ws, o, m, m)
@@ -552,11 +625,11 @@ def workspace_views(ws, hx, hy):
     o += 36
     Mi = view2d(ws, o, 6, 6)
     o += 36
-    wp = ws[o : o + 12]
+    wp = view1d(ws, o, 12)
     o += 12
-    wp_prev = ws[o : o + 12]
+    wp_prev = view1d(ws, o, 12)
     o += 12
-    sc = ws[o : o + 16]
+    sc = view1d(ws, o, 16)
     o += 16
     tmp = view2d(ws, o, ny + 2, nx)
     return fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp

@@ -562,10 +562,11 @@ def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
 def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
     for k in range(lo, hi):
         st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
+        ok = C.sub_view(out, k)
         if st != S.OK:
-            C.fail_out(out[k], st)
+            C.fail_out(ok, st)
             continue
-        lsm_match(kind, search, init[k], cfg, epi[k], out[k], ws)
+        lsm_match(kind, search, C.sub_view(init, k), cfg, C.sub_view(epi, k), ok, ws)
 
 
 @njit(nogil=True, inline="always")

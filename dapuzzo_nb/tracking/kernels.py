@@ -81,12 +81,13 @@ def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0
     tr = float(cfg.half_y + 2)
     for k in range(lo, hi):
         s = slots[k]
-        st = lsm_template_cached(kind, patches[s], tc, tr, cfg, ws, h0[s], h0_ok[s])
+        st = lsm_template_cached(kind, C.sub_view(patches, s), tc, tr, cfg, ws, C.sub_view(h0, s), h0_ok[s])
+        ok = C.sub_view(out, k)  # rows without reference counting (lsm_core.sub_view)
         if st != S.OK:
-            C.fail_out(out[k], st)
+            C.fail_out(ok, st)
             continue
         h0_ok[s] = h0.shape[1] > 0
-        lsm_match(kind, search, init[k], cfg, epi, out[k], ws)
+        lsm_match(kind, search, C.sub_view(init, k), cfg, epi, ok, ws)
 
 
 @njit(nogil=True, inline="always")
