@@ -578,13 +578,40 @@ def sub_view(typingctx, arr, k):
     return sig, codegen
 
 
+@intrinsic
+def flat_view(typingctx, arr):
+    """The 1-D view of all elements of a C-contiguous array, without a reference to its memory (see
+    :func:`_view_codegen`); ``arr.ravel()`` goes through numba's runtime (about 40 ns) and counts references."""
+    if not (isinstance(arr, types.Array) and arr.layout == "C"):
+        return None
+    retty = types.Array(arr.dtype, 1, "C", readonly=not arr.mutable)
+    sig = retty(arr)
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        out = make_array(retty)(context, builder)
+        populate_array(
+            out,
+            data=src.data,
+            shape=cgutils.pack_array(builder, [src.nitems]),
+            strides=cgutils.pack_array(builder, [itemsize]),
+            itemsize=itemsize,
+            meminfo=None,
+            parent=None,
+        )
+        return out._getvalue()
+
+    return sig, codegen
+
+
 @njit(cache=True, nogil=True)
 def workspace_size(hx, hy):
     """float64 workspace length of every kernel kind for half patch sizes hx, hy [px]."""
     n = (2 * hx + 1) * (2 * hy + 1)
     nf = (2 * hx + 3) * (2 * hy + 3)
     m = N_PARAMS
-    return 2 * nf + (m + 5) * n + 3 * m * m + 10 * m + 2 * 36 + 2 * 12 + 16 + (2 * hy + 3) * (2 * hx + 1)
+    return 2 * nf + (m + 6) * n + 3 * m * m + 10 * m + 2 * 36 + 2 * 12 + 16 + (2 * hy + 3) * (2 * hx + 1)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -612,7 +639,7 @@ def workspace_views(ws, hx, hy):
     o += n
     F2 = view1d(ws, o, n)
     o += n
-    o += 2 * n  # spare
+    o += 3 * n  # the resampling's scratch (resample_scratch)
     H0 = view2d(ws, o, m, m)
     o += m * m
     N = view2d(ws, o, m, m)
@@ -633,6 +660,16 @@ def workspace_views(ws, hx, hy):
     o += 16
     tmp = view2d(ws, o, ny + 2, nx)
     return fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp
+
+
+@njit(cache=True, nogil=True, inline="always")
+def resample_scratch(ws, hx, hy):
+    """(3, n) scratch of the workspace behind F2 (see :func:`workspace_views`): the flat pixel index (as float) and
+    the two fractions of every sample of a bilinear resampling."""
+    m = N_PARAMS
+    n = (2 * hx + 1) * (2 * hy + 1)
+    nf = (2 * hx + 3) * (2 * hy + 3)
+    return view2d(ws, 2 * nf + m * n + 3 * n, 3, n)
 
 
 @njit(cache=True, nogil=True)

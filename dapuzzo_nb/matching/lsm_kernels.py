@@ -289,6 +289,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
     m = W.n_params(quad)
     mode = cfg.interp
     max_iter = cfg.max_iter
+    sx = C.resample_scratch(ws, hx, hy)
     n = (2 * hx + 1) * (2 * hy + 1)
     b, dx, use, active, acc, e, y_tmp = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6]
     C.warp_from_init(init, wp)
@@ -350,7 +351,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
             it += 1
             for q in range(12):
                 wp_prev[q] = wp[q]
-            if not W.resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
+            if not W.resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, sx):
                 status = S.LEFT_IMAGE
                 break
             ltl = W.jtl(quad, Jm, lv, acc, n)

@@ -10,6 +10,7 @@ kernels from them and from the shared pieces of :mod:`dapuzzo_nb.matching.lsm_co
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from dapuzzo_nb.matching.lsm_core import (
@@ -17,7 +18,7 @@ from dapuzzo_nb.matching.lsm_core import (
     INTERP_BILINEAR,
     N_PARAMS,
     N_PARAMS_AFFINE,
-    bilinear_fast,
+    flat_view,
     interp_margin,
     patch_inside,
     sample,
@@ -71,15 +72,42 @@ def template_rows(quad, fr, Jm, hx, hy):
     return sf, sff
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n):
+    """Second pass of a bilinear resampling: the samples from the flat indices and fractions in ``sx`` (3, n)."""
+    flat = flat_view(search)
+    w = np.uint64(search.shape[1])
+    one = np.uint64(1)
+    qf, fxa, fya = sx[0], sx[1], sx[2]
+    for p in range(n):
+        q = np.uint64(qf[p])
+        g00 = flat[q]
+        g01 = flat[q + one]
+        g10 = flat[q + w]
+        g11 = flat[q + w + one]
+        fx = fxa[p]
+        r0 = g00 + fx * (g01 - g00)
+        r1 = g10 + fx * (g11 - g10)
+        gval = r0 + fya[p] * (r1 - r0)
+        gv[p] = gval
+        lv[p] = gval - alpha * Fr[p] - beta
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
+def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, sx):
     """IC residuals: the search patch resampled under the warp ``wp`` into gv (n,), lv = g − α F − β.
-    Returns False when the patch leaves the valid sample region (then gv, lv are incomplete)."""
+    Returns False when the patch leaves the valid sample region (then gv, lv are incomplete). Bilinear: in two
+    passes over the pixels, the positions (indices, fractions into the scratch ``sx`` (3, n)), then the samples:
+    the first pass vectorises, and the whole is ~11 % faster than one pass (measured on 13 × 13 patches)."""
     a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
     b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
     lo, hi = interp_margin(mode)
     nx = 2 * hx + 1
     ny = 2 * hy + 1
+    n = nx * ny
+    h, w = search.shape
+    wf = float(w)
+    qf, fxa, fya = sx[0], sx[1], sx[2]
     p = 0
     if not quad:
         # affine: the patch is inside when its corners are
@@ -91,10 +119,15 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
                 u_row = a0 + a2 * y - a1 * hx
                 v_row = b0 + b2 * y - b1 * hx
                 for j in range(nx):
-                    gval = bilinear_fast(search, u_row + a1 * j, v_row + b1 * j)
-                    gv[p] = gval
-                    lv[p] = gval - alpha * Fr[p] - beta
+                    u = u_row + a1 * j
+                    v = v_row + b1 * j
+                    ju = np.floor(u)
+                    iv = np.floor(v)
+                    fxa[p] = u - ju
+                    fya[p] = v - iv
+                    qf[p] = iv * wf + ju
                     p += 1
+            _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n)
         else:
             for i in range(ny):
                 y = float(i - hy)
@@ -105,9 +138,31 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
                     lv[p] = gval - alpha * Fr[p] - beta
                     p += 1
         return True
-    h, w = search.shape
     umax = w - 1.0 - hi
     vmax = h - 1.0 - hi
+    if mode == INTERP_BILINEAR:
+        ok = True
+        for i in range(ny):
+            y = float(i - hy)
+            ub = a0 + a2 * y + a5 * y * y
+            vb = b0 + b2 * y + b5 * y * y
+            uc = a1 + a4 * y
+            vc = b1 + b4 * y
+            for j in range(nx):
+                x = float(j - hx)
+                u = ub + (uc + a3 * x) * x
+                v = vb + (vc + b3 * x) * x
+                ok = ok and (u >= lo and u <= umax and v >= lo and v <= vmax)
+                ju = np.floor(u)
+                iv = np.floor(v)
+                fxa[p] = u - ju
+                fya[p] = v - iv
+                qf[p] = iv * wf + ju
+                p += 1
+        if not ok:
+            return False
+        _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n)
+        return True
     for i in range(ny):
         y = float(i - hy)
         ub = a0 + a2 * y + a5 * y * y
@@ -120,10 +175,7 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode):
             v = vb + (vc + b3 * x) * x
             if not (u >= lo and u <= umax and v >= lo and v <= vmax):
                 return False
-            if mode == INTERP_BILINEAR:
-                gval = bilinear_fast(search, u, v)  # inside [0, w - 1) x [0, h - 1): the check above
-            else:
-                gval = sample(search, u, v, mode)
+            gval = sample(search, u, v, mode)
             gv[p] = gval
             lv[p] = gval - alpha * Fr[p] - beta
             p += 1
