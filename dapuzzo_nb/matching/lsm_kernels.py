@@ -85,15 +85,7 @@ def template_side(quad, ic, template, tu, tv, cfg, ws, cache, cached):
                 for c in range(m):
                     H0[r, c] = cache[r * m + c]
         else:
-            for r in range(m):
-                jr = Jm[r]
-                for c in range(r, m):
-                    jc = Jm[c]
-                    s = 0.0
-                    for q in range(n):
-                        s += jr[q] * jc[q]
-                    H0[r, c] = s
-                    H0[c, r] = s
+            C.gram(Jm, H0, m, n)
             if use_cache:
                 for r in range(m):
                     for c in range(m):
