@@ -318,8 +318,8 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
     the factor's diagonal on it (the solves then multiply: a division costs about ten multiplications here);
     :func:`substitute` and :func:`inverse_column` read it so.
     """
-    for i in range(m):
-        for j in range(m):
+    for i in range(m):  # the lower triangle and the diagonal: all that is read of L (and of N)
+        for j in range(i + 1):
             L[i, j] = 0.0
     n_used = 0
     for i in range(m):

@@ -352,7 +352,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
                 b[r] = sr * acc[r]
                 if not fixed_hessian:
                     active[r] = use[r]
-                    for c in range(m):
+                    for c in range(r + 1):  # the lower triangle: what solve_adaptive reads
                         sc_ = 1.0 if (c == 6 or c == 7) else alpha
                         N[r, c] = sr * sc_ * H0[r, c]
             if use_epi:
