@@ -290,22 +290,18 @@ def gram(J, H, m, n):
 def substitute(L, active, b, x, m):
     """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters); L as :func:`solve_adaptive` leaves
     it (the reciprocal of the factor's diagonal on the diagonal)."""
+    # a suppressed row has a zero on L's diagonal (solve_adaptive never sets it): its x is 0 without a branch
+    # (the branches around these loops made the cofactors 2.4x slower)
     for i in range(m):
-        if active[i] != 0.0:
-            s = b[i]
-            for k in range(i):
-                s -= L[i, k] * x[k]
-            x[i] = s * L[i, i]
-        else:
-            x[i] = 0.0
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s * L[i, i]
     for i in range(m - 1, -1, -1):
-        if active[i] != 0.0:
-            s = x[i]
-            for k in range(i + 1, m):
-                s -= L[k, i] * x[k]
-            x[i] = s * L[i, i]
-        else:
-            x[i] = 0.0
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * x[k]
+        x[i] = s * L[i, i]
 
 
 @njit(cache=True, nogil=True)
@@ -355,13 +351,11 @@ def inverse_column(L, active, c, y, m):
         y[i] = 0.0
     y[c] = L[c, c]
     for i in range(c + 1, m):
-        if active[i] != 0.0:
-            s = 0.0
-            for k in range(c, i):
-                s -= L[i, k] * y[k]
-            y[i] = s * L[i, i]
-        else:
-            y[i] = 0.0
+        # a suppressed row has a zero on L's diagonal (solve_adaptive never sets it): its y is 0 without a branch
+        s = 0.0
+        for k in range(c, i):
+            s -= L[i, k] * y[k]
+        y[i] = s * L[i, i]
 
 
 @njit(cache=True, nogil=True)
