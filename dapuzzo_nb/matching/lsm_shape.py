@@ -98,7 +98,8 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, 
     """IC residuals: the search patch resampled under the warp ``wp`` into gv (n,), lv = g − α F − β.
     Returns False when the patch leaves the valid sample region (then gv, lv are incomplete). Bilinear: in two
     passes over the pixels, the positions (indices, fractions into the scratch ``sx`` (3, n)), then the samples:
-    the first pass vectorises, and the whole is ~11 % faster than one pass (measured on 13 × 13 patches)."""
+    the first pass vectorises, and the whole is ~11 % faster than one pass (measured on 13 × 13 patches); the
+    second order in two passes for every mode (a patch partly outside is then resampled nowhere)."""
     a0, a1, a2, a3, a4, a5 = wp[0], wp[1], wp[2], wp[3], wp[4], wp[5]
     b0, b1, b2, b3, b4, b5 = wp[6], wp[7], wp[8], wp[9], wp[10], wp[11]
     lo, hi = interp_margin(mode)
@@ -140,29 +141,10 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, 
         return True
     umax = w - 1.0 - hi
     vmax = h - 1.0 - hi
-    if mode == INTERP_BILINEAR:
-        ok = True
-        for i in range(ny):
-            y = float(i - hy)
-            ub = a0 + a2 * y + a5 * y * y
-            vb = b0 + b2 * y + b5 * y * y
-            uc = a1 + a4 * y
-            vc = b1 + b4 * y
-            for j in range(nx):
-                x = float(j - hx)
-                u = ub + (uc + a3 * x) * x
-                v = vb + (vc + b3 * x) * x
-                ok = ok and (u >= lo and u <= umax and v >= lo and v <= vmax)
-                ju = np.floor(u)
-                iv = np.floor(v)
-                fxa[p] = u - ju
-                fya[p] = v - iv
-                qf[p] = iv * wf + ju
-                p += 1
-        if not ok:
-            return False
-        _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n)
-        return True
+    # second order: every position first (into the scratch: bilinear as flat index and fractions, the other
+    # modes as u, v), then the samples
+    bil = mode == INTERP_BILINEAR
+    ok = True
     for i in range(ny):
         y = float(i - hy)
         ub = a0 + a2 * y + a5 * y * y
@@ -173,12 +155,22 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, 
             x = float(j - hx)
             u = ub + (uc + a3 * x) * x
             v = vb + (vc + b3 * x) * x
-            if not (u >= lo and u <= umax and v >= lo and v <= vmax):
-                return False
-            gval = sample(search, u, v, mode)
-            gv[p] = gval
-            lv[p] = gval - alpha * Fr[p] - beta
+            ok = ok and (u >= lo and u <= umax and v >= lo and v <= vmax)
+            ju = np.floor(u) if bil else 0.0
+            iv = np.floor(v) if bil else 0.0
+            fxa[p] = u - ju
+            fya[p] = v - iv
+            qf[p] = iv * wf + ju
             p += 1
+    if not ok:
+        return False
+    if bil:
+        _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n)
+        return True
+    for p in range(n):
+        gval = sample(search, fxa[p], fya[p], mode)
+        gv[p] = gval
+        lv[p] = gval - alpha * Fr[p] - beta
     return True
 
 
