@@ -331,4 +331,4 @@ def test_cofactors_are_those_of_the_inverse_normal_matrix():
     q00, q01, q11 = K.cofactor_diagonal(L, active, e, y, q, m)
     assert np.allclose(q[keep], np.diag(Q), rtol=1e-10) and q[5] == 0.0
     assert np.allclose((q00, q01, q11), (Q[0, 0], Q[0, 1], Q[1, 1]), rtol=1e-10)
-    assert np.allclose(K.shift_cofactors(L, active, e, y, m), (Q[0, 0], Q[0, 1], Q[1, 1]), rtol=1e-10)
+    assert np.allclose(K.shift_cofactors(L, e, y, m), (Q[0, 0], Q[0, 1], Q[1, 1]), rtol=1e-10)

@@ -287,7 +287,7 @@ def gram(J, H, m, n):
 
 # ---- normal equations with suppression of non-determinable parameters ------------------------------
 @njit(cache=True, nogil=True)
-def substitute(L, active, b, x, m):
+def substitute(L, b, x, m):
     """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters); L as :func:`solve_adaptive` leaves
     it (the reciprocal of the factor's diagonal on the diagonal)."""
     # a suppressed row has a zero on L's diagonal (solve_adaptive never sets it): its x is 0 without a branch
@@ -338,12 +338,12 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
                 L[j, i] = s * inv
-    substitute(L, active, b, x, m)
+    substitute(L, b, x, m)
     return n_used
 
 
 @njit(cache=True, nogil=True)
-def inverse_column(L, active, c, y, m):
+def inverse_column(L, c, y, m):
     """Column c of L⁻¹ on the active set into ``y`` (zero above c and on suppressed rows); c must be active; L as
     :func:`solve_adaptive` leaves it.
     With N = L Lᵀ, Q = N⁻¹ = L⁻ᵀ L⁻¹, so Q_ab = Σ_i (L⁻¹)_ia (L⁻¹)_ib: one forward pass per column."""
@@ -368,7 +368,7 @@ def cofactor_diagonal(L, active, e, y, q, m):
             q[c] = 0.0
             continue
         col = e if c == 0 else y
-        inverse_column(L, active, c, col, m)
+        inverse_column(L, c, col, m)
         s = 0.0
         for i in range(c, m):
             s += col[i] * col[i]
@@ -380,10 +380,11 @@ def cofactor_diagonal(L, active, e, y, q, m):
 
 
 @njit(cache=True, nogil=True)
-def shift_cofactors(L, active, e, y, m):
-    """(q00, q01, q11) of Q = N⁻¹ over all m active parameters (the shift block of the full inverse)."""
-    inverse_column(L, active, 0, e, m)
-    inverse_column(L, active, 1, y, m)
+def shift_cofactors(L, e, y, m):
+    """(q00, q01, q11) of Q = N⁻¹ over the active parameters (the shift block of the full inverse); L as
+    :func:`solve_adaptive` leaves it."""
+    inverse_column(L, 0, e, m)
+    inverse_column(L, 1, y, m)
     q00 = 0.0
     q01 = 0.0
     q11 = 0.0
@@ -536,32 +537,40 @@ def select_parameters(dev, q, s0, active, use, t_crit, m):
 
 
 # ---- workspace -------------------------------------------------------------------------------------
-def _view_codegen(arr, retty, ndim):
-    """Code of a view of the 1-D C array ``arr`` from element o with the shape of the remaining arguments.
+def _null_view(context, builder, retty, data, shape, strides, itemsize):
+    """An array value of type ``retty`` on ``data`` with no reference to its memory (a null meminfo).
 
-    The view holds no reference to the array's memory (a null meminfo): creating and dropping a view that shares
-    the array's meminfo costs an atomic increment and decrement of its reference count, and a point's kernels
-    carve about 50 such views (two per workspace row), about 0.3 µs of the 2 µs that a point cost beyond its pixels.
-    The caller must keep ``arr`` alive while the view is used (the workspaces are arguments of the kernels that
-    carve them)."""
+    Creating and dropping a view that shares an array's meminfo costs an atomic increment and decrement of its
+    reference count; a point's kernels carved about 50 such views (workspace rows, per-point rows), about 0.5 µs of
+    a point. The caller must keep the array alive while the view is used (the workspaces and per-point arrays are
+    arguments of the kernels that carve them) and must not return the view to Python."""
+    out = make_array(retty)(context, builder)
+    populate_array(
+        out,
+        data=data,
+        shape=cgutils.pack_array(builder, shape),
+        strides=cgutils.pack_array(builder, strides),
+        itemsize=itemsize,
+        meminfo=None,
+        parent=None,
+    )
+    return out._getvalue()
+
+
+def _itemsize(context, arr):
+    return context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+
+
+def _workspace_view(arr, retty, ndim):
+    """Code of the C view of the 1-D array ``arr`` from element o with the shape of the remaining arguments."""
 
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
         o_ = context.cast(builder, args[1], sig.args[1], types.intp)
         dims = [context.cast(builder, a, t, types.intp) for a, t in zip(args[2:], sig.args[2:])]
-        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        itemsize = _itemsize(context, arr)
         strides = [itemsize] if ndim == 1 else [builder.mul(dims[1], itemsize), itemsize]
-        out = make_array(retty)(context, builder)
-        populate_array(
-            out,
-            data=builder.gep(src.data, [o_]),
-            shape=cgutils.pack_array(builder, dims),
-            strides=cgutils.pack_array(builder, strides),
-            itemsize=itemsize,
-            meminfo=None,
-            parent=None,
-        )
-        return out._getvalue()
+        return _null_view(context, builder, retty, builder.gep(src.data, [o_]), dims, strides, itemsize)
 
     return codegen
 
@@ -570,84 +579,62 @@ def _view_codegen(arr, retty, ndim):
 def view2d(typingctx, arr, o, rows, cols):
     """The C-ordered (rows, cols) view of the 1-D C array ``arr`` from element ``o``, sharing its memory; no
     bounds check (the callers check the workspace size first), no reference to the memory (see
-    :func:`_view_codegen`). ``arr[o : o + rows * cols].reshape(...)`` does the same through a call into numba's
+    :func:`_null_view`). ``arr[o : o + rows * cols].reshape(...)`` does the same through a call into numba's
     runtime: ~41 ns against 0.6 ns, and the workspace's ten 2-D views, carved on the template side and again for
     each match, were 19–22 % of a point's time (docs/performance.md)."""
     if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
         return None
     retty = types.Array(arr.dtype, 2, "C")
-    return retty(arr, o, rows, cols), _view_codegen(arr, retty, 2)
+    return retty(arr, o, rows, cols), _workspace_view(arr, retty, 2)
 
 
 @intrinsic
 def view1d(typingctx, arr, o, n):
     """``arr[o : o + n]`` of the 1-D C array ``arr`` without a bounds check or a reference (see
-    :func:`_view_codegen`)."""
+    :func:`_null_view`)."""
     if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
         return None
     retty = types.Array(arr.dtype, 1, "C")
-    return retty(arr, o, n), _view_codegen(arr, retty, 1)
+    return retty(arr, o, n), _workspace_view(arr, retty, 1)
 
 
 @intrinsic
 def sub_view(typingctx, arr, k):
     """``arr[k]`` of a C-contiguous array of two or more dimensions (a row, a plane) without a bounds check or a
-    reference to the memory (see :func:`_view_codegen`): for the per-point rows of the kernels' inputs and
+    reference to the memory (see :func:`_null_view`): for the per-point rows of the kernels' inputs and
     outputs. The caller keeps ``arr`` alive and ``0 <= k < arr.shape[0]``."""
     if not (isinstance(arr, types.Array) and arr.ndim >= 2 and arr.layout == "C"):
         return None
     retty = types.Array(arr.dtype, arr.ndim - 1, "C", readonly=not arr.mutable)
-    sig = retty(arr, k)
 
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
         k_ = context.cast(builder, args[1], sig.args[1], types.intp)
         shape = cgutils.unpack_tuple(builder, src.shape, arr.ndim)
         strides = cgutils.unpack_tuple(builder, src.strides, arr.ndim)
-        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
         count = context.get_constant(types.intp, 1)
         for d in shape[1:]:
             count = builder.mul(count, d)
-        out = make_array(retty)(context, builder)
-        populate_array(
-            out,
-            data=builder.gep(src.data, [builder.mul(k_, count)]),
-            shape=cgutils.pack_array(builder, shape[1:]),
-            strides=cgutils.pack_array(builder, strides[1:]),
-            itemsize=itemsize,
-            meminfo=None,
-            parent=None,
-        )
-        return out._getvalue()
+        data = builder.gep(src.data, [builder.mul(k_, count)])
+        return _null_view(context, builder, retty, data, shape[1:], strides[1:], _itemsize(context, arr))
 
-    return sig, codegen
+    return retty(arr, k), codegen
 
 
 @intrinsic
 def flat_view(typingctx, arr):
     """The 1-D view of all elements of a C-contiguous array, without a reference to its memory (see
-    :func:`_view_codegen`); ``arr.ravel()`` goes through numba's runtime (about 40 ns) and counts references."""
+    :func:`_null_view`); ``arr.ravel()`` goes through numba's runtime (about 40 ns) and counts references."""
     if not (isinstance(arr, types.Array) and arr.layout == "C"):
         return None
     retty = types.Array(arr.dtype, 1, "C", readonly=not arr.mutable)
-    sig = retty(arr)
 
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
-        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
-        out = make_array(retty)(context, builder)
-        populate_array(
-            out,
-            data=src.data,
-            shape=cgutils.pack_array(builder, [src.nitems]),
-            strides=cgutils.pack_array(builder, [itemsize]),
-            itemsize=itemsize,
-            meminfo=None,
-            parent=None,
-        )
-        return out._getvalue()
+        itemsize = _itemsize(context, arr)
+        return _null_view(context, builder, retty, src.data, [src.nitems], [itemsize], itemsize)
 
-    return sig, codegen
+    return retty(arr), codegen
 
 
 @njit(cache=True, nogil=True)

@@ -262,7 +262,7 @@ def forward_match(quad, search, init, cfg, epi, out, ws):
     if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
         out[OUT_N_PARAMS] = n_used
         s0 = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
-        q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
+        q00, q01, q11 = C.shift_cofactors(L, e, y_tmp, m)
         out[OUT_SIGMA0] = s0
         out[OUT_SIGMA_U] = s0 * np.sqrt(max(q00, 0.0))
         out[OUT_SIGMA_V] = s0 * np.sqrt(max(q11, 0.0))

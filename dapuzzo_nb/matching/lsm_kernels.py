@@ -360,7 +360,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
                 d = nu_e * (wp[0] - epi[0]) + nv_e * (wp[6] - epi[1])
                 ltl += C.epi_rows(N, b, epi_w, nu_e * wp[1] + nv_e * wp[7], nu_e * wp[2] + nv_e * wp[8], d)
             if fixed_hessian:
-                C.substitute(L, active, acc, e, m)  # H0 (D dx) = D⁻¹ b = acc
+                C.substitute(L, acc, e, m)  # H0 (D dx) = D⁻¹ b = acc
                 for r in range(m):
                     dx[r] = e[r] if (r == 6 or r == 7) else e[r] / alpha
             else:
@@ -465,7 +465,7 @@ def _ic_match(quad, search, init, cfg, epi, out, ws):
     if status == S.OK or status == S.NOT_CONVERGED or status == S.SHIFT_EXCEEDED:
         out[OUT_N_PARAMS] = n_used
         s0 = C.sigma0_estimate(ltl, xtb, n + (1 if use_epi else 0), n_used)
-        q00, q01, q11 = C.shift_cofactors(L, active, e, y_tmp, m)
+        q00, q01, q11 = C.shift_cofactors(L, e, y_tmp, m)
         if fixed_hessian:
             q00 /= alpha * alpha
             q01 /= alpha * alpha
