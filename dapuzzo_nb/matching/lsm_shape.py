@@ -22,6 +22,8 @@ from dapuzzo_nb.matching.lsm_core import (
     interp_margin,
     patch_inside,
     sample,
+    sub_view,
+    view1d,
 )
 
 
@@ -41,34 +43,55 @@ def template_rows(quad, fr, Jm, hx, hy):
     order a3 a4 a5 b3 b4 b5 → gx·x² gx·xy gx·y² gy·x² gy·xy gy·y². Returns (Σf, Σf²)."""
     nx = 2 * hx + 1
     ny = 2 * hy + 1
+    w2 = nx + 2
+    fl = flat_view(fr)
+    J0, J1, J2, J3 = sub_view(Jm, 0), sub_view(Jm, 1), sub_view(Jm, 2), sub_view(Jm, 3)
+    J4, J5, J6, J7 = sub_view(Jm, 4), sub_view(Jm, 5), sub_view(Jm, 6), sub_view(Jm, 7)
     sf = 0.0
     sff = 0.0
-    p = 0
+    # row by row through views that start at index 0 (the compiler then sees no negative index and vectorises)
     for i in range(ny):
         y = float(i - hy)
+        p = i * nx
+        top = view1d(fl, i * w2 + 1, nx)
+        mid = view1d(fl, (i + 1) * w2, w2)
+        bot = view1d(fl, (i + 2) * w2 + 1, nx)
+        r0, r1, r2, r3 = view1d(J0, p, nx), view1d(J1, p, nx), view1d(J2, p, nx), view1d(J3, p, nx)
+        r4, r5, r6, r7 = view1d(J4, p, nx), view1d(J5, p, nx), view1d(J6, p, nx), view1d(J7, p, nx)
         for j in range(nx):
             x = float(j - hx)
-            fp = fr[i + 1, j + 1]
-            gx = 0.5 * (fr[i + 1, j + 2] - fr[i + 1, j])
-            gy = 0.5 * (fr[i + 2, j + 1] - fr[i, j + 1])
-            Jm[0, p] = gx
-            Jm[1, p] = gy
-            Jm[2, p] = gx * x
-            Jm[3, p] = gx * y
-            Jm[4, p] = gy * x
-            Jm[5, p] = gy * y
-            Jm[6, p] = fp
-            Jm[7, p] = 1.0
+            fp = mid[j + 1]
+            gx = 0.5 * (mid[j + 2] - mid[j])
+            gy = 0.5 * (bot[j] - top[j])
+            r0[j] = gx
+            r1[j] = gy
+            r2[j] = gx * x
+            r3[j] = gx * y
+            r4[j] = gy * x
+            r5[j] = gy * y
+            r6[j] = fp
+            r7[j] = 1.0
             sf += fp
             sff += fp * fp
-            if quad:
-                Jm[8, p] = gx * x * x
-                Jm[9, p] = gx * x * y
-                Jm[10, p] = gx * y * y
-                Jm[11, p] = gy * x * x
-                Jm[12, p] = gy * x * y
-                Jm[13, p] = gy * y * y
-            p += 1
+    if quad:
+        J8, J9, J10 = sub_view(Jm, 8), sub_view(Jm, 9), sub_view(Jm, 10)
+        J11, J12, J13 = sub_view(Jm, 11), sub_view(Jm, 12), sub_view(Jm, 13)
+        for i in range(ny):
+            y = float(i - hy)
+            p = i * nx
+            gxr, gyr = view1d(J0, p, nx), view1d(J1, p, nx)
+            q8, q9, q10 = view1d(J8, p, nx), view1d(J9, p, nx), view1d(J10, p, nx)
+            q11, q12, q13 = view1d(J11, p, nx), view1d(J12, p, nx), view1d(J13, p, nx)
+            for j in range(nx):
+                x = float(j - hx)
+                gx = gxr[j]
+                gy = gyr[j]
+                q8[j] = gx * x * x
+                q9[j] = gx * x * y
+                q10[j] = gx * y * y
+                q11[j] = gy * x * x
+                q12[j] = gy * x * y
+                q13[j] = gy * y * y
     return sf, sff
 
 
@@ -93,6 +116,36 @@ def _bilinear_gather(search, sx, alpha, beta, Fr, gv, lv, n):
         lv[p] = gval - alpha * Fr[p] - beta
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _translation_gather(search, u, v, alpha, beta, Fr, gv, lv, hx, hy):
+    """Bilinear resampling under a pure translation (the patch centre at u, v): one pair of fractions for every
+    pixel, the four neighbours of a patch row contiguous in memory, so the row loop vectorises (the general
+    warp's gather, :func:`_bilinear_gather`, is scalar). LK's model, and an LSM whose affine parameters are
+    not estimated (shift only, or excluded by the adaptive selection)."""
+    flat = flat_view(search)
+    w = search.shape[1]
+    ju = np.floor(u)
+    iv = np.floor(v)
+    fx = u - ju
+    fy = v - iv
+    nx = 2 * hx + 1
+    q0 = (int(iv) - hy) * w + int(ju) - hx
+    for i in range(2 * hy + 1):
+        # row views: indices from 0 that the compiler sees are not negative (no wraparound test to vectorise)
+        p = i * nx
+        t0 = view1d(flat, q0 + i * w, nx + 1)
+        t1 = view1d(flat, q0 + (i + 1) * w, nx + 1)
+        fr = view1d(Fr, p, nx)
+        g = view1d(gv, p, nx)
+        el = view1d(lv, p, nx)
+        for j in range(nx):
+            r0 = t0[j] + fx * (t0[j + 1] - t0[j])
+            r1 = t1[j] + fx * (t1[j + 1] - t1[j])
+            gval = r0 + fy * (r1 - r0)
+            g[j] = gval
+            el[j] = gval - alpha * fr[j] - beta
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, sx):
     """IC residuals: the search patch resampled under the warp ``wp`` into gv (n,), lv = g − α F − β.
@@ -114,7 +167,9 @@ def resample_residuals(quad, search, wp, alpha, beta, Fr, gv, lv, hx, hy, mode, 
         # affine: the patch is inside when its corners are
         if not patch_inside(search, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
             return False
-        if mode == INTERP_BILINEAR:
+        if mode == INTERP_BILINEAR and a1 == 1.0 and a2 == 0.0 and b1 == 0.0 and b2 == 1.0:
+            _translation_gather(search, a0, b0, alpha, beta, Fr, gv, lv, hx, hy)
+        elif mode == INTERP_BILINEAR:
             for i in range(ny):
                 y = float(i - hy)
                 u_row = a0 + a2 * y - a1 * hx
