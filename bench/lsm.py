@@ -15,8 +15,10 @@ search image resampled from it by a quintic spline). Methods:
 - OpenCV calcOpticalFlowPyrLK, no pyramid, windows 13 and 21, OPTFLOW_USE_INITIAL_FLOW;
 - OpenCV findTransformECC (MOTION_AFFINE) on 31 px subsets, one call per point (a subset of points).
 Prints points/s (median of --repeats runs), RMS error against the truth over the points each method
-accepted, the accepted fraction, and the ratios of ours to each peer. Also the first-call time of a
-fresh process (warm numba cache).
+accepted, the accepted fraction, and the ratios of ours to each peer. Ours and LK are timed in rounds (each
+method once per round, in turn), and a speed ratio is the median over the rounds of the two times of one round:
+a change of the machine's load then reaches both sides of a ratio. Also the first-call time of a fresh process
+(warm numba cache).
 """
 
 from __future__ import annotations
@@ -110,29 +112,51 @@ def timed(fn, repeats):
     return out, float(np.median(ts)), [float(x) for x in ts]
 
 
+def timed_rounds(calls: dict, repeats: int) -> dict:
+    """Time the zero-argument callables ``calls`` (name → fn) in rounds: every method once per round, in turn,
+    after one warm-up call each. A change of the machine's load (another process on a core) then reaches every
+    method alike instead of the one that happened to run then. Returns name → (last output, times [s])."""
+    out = {name: fn() for name, fn in calls.items()}
+    times = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, fn in calls.items():
+            t0 = time.perf_counter()
+            out[name] = fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: (out[name], times[name]) for name in calls}
+
+
 def rms(err, ok):
     e = err[ok]
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1)) / 2)) if len(e) else float("nan")
 
 
-def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional", **groups):
-    T = T8.astype(np.float64)
-    S = S8.astype(np.float64)
-    params = LSMParams(formulation=formulation, interpolation=interpolation, **groups)
-    res, t, ts = timed(lambda: match_points(T, S, tp, approx, params=params), repeats)
-    ok = res.accepted
+def _summary(n, ts, err, ok):
     return dict(
-        points_per_s=len(tp) / t,
-        rms_px=rms(res.points - truth, ok),
+        points_per_s=n / float(np.median(ts)),
+        rms_px=rms(err, ok),
         accepted=float(ok.mean()),
-        times_s=ts,
-        n=len(tp),
-        error=res.points - truth,
+        times_s=[float(x) for x in ts],
+        n=n,
+        error=err,
         ok=ok,
     )
 
 
-def run_lk(T8, S8, tp, approx, truth, repeats, win):
+def ours_call(T8, S8, tp, approx, interpolation, formulation="inverse_compositional", **groups):
+    """The call of one of our LSM variants and the function that scores its output against the truth."""
+    T = T8.astype(np.float64)
+    S = S8.astype(np.float64)
+    params = LSMParams(formulation=formulation, interpolation=interpolation, **groups)
+
+    def score(res, ts, truth):
+        return _summary(len(tp), ts, res.points - truth, res.accepted)
+
+    return (lambda: match_points(T, S, tp, approx, params=params)), score
+
+
+def lk_call(T8, S8, tp, approx, win):
+    """OpenCV's pyramidal LK without a pyramid (window ``win``), started at the approximations."""
     p0 = tp.astype(np.float32).reshape(-1, 1, 2)
     p1 = approx.astype(np.float32).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
@@ -142,18 +166,25 @@ def run_lk(T8, S8, tp, approx, truth, repeats, win):
             T8, S8, p0, p1.copy(), winSize=(win, win), maxLevel=0, criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW
         )
 
-    (nxt, st, _), t, ts = timed(call, repeats)
-    ok = st.ravel() == 1
-    err = nxt.reshape(-1, 2).astype(np.float64) - truth
-    return dict(
-        points_per_s=len(tp) / t,
-        rms_px=rms(err, ok),
-        accepted=float(ok.mean()),
-        times_s=ts,
-        n=len(tp),
-        error=err,
-        ok=ok,
-    )
+    def score(res, ts, truth):
+        nxt, st, _ = res
+        return _summary(len(tp), ts, nxt.reshape(-1, 2).astype(np.float64) - truth, st.ravel() == 1)
+
+    return call, score
+
+
+def run_ours(T8, S8, tp, approx, truth, repeats, interpolation, formulation="inverse_compositional", **groups):
+    """One of our variants timed on its own (``repeats`` calls after a warm-up)."""
+    call, score = ours_call(T8, S8, tp, approx, interpolation, formulation, **groups)
+    res, _, ts = timed(call, repeats)
+    return score(res, ts, truth)
+
+
+def run_lk(T8, S8, tp, approx, truth, repeats, win):
+    """OpenCV LK timed on its own."""
+    call, score = lk_call(T8, S8, tp, approx, win)
+    res, _, ts = timed(call, repeats)
+    return score(res, ts, truth)
 
 
 def run_ecc(T8, S8, tp, approx, truth, repeats, half=15, margin=6):
@@ -219,25 +250,21 @@ def main(argv=None):
 
     res = {}
     res["first_call_fresh_process_s"] = first_call_seconds()
-    res["lsm_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear")
-    res["lsm_bilinear_8p_13_adaptive"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", adaptive=True)
-    res["lsm_bspline3_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bspline3")
-    res["lsm_forward_bilinear_8p_13"] = run_ours(T8, S8, tp, approx, truth, a.repeats, "bilinear", "forward")
-    # the same IC kernel with LK's model (shift only): separates the model's cost from the resampling's
-    res["lsm_bilinear_2p_13"] = run_ours(
-        T8,
-        S8,
-        tp,
-        approx,
-        truth,
-        a.repeats,
-        "bilinear",
-        use_affine=False,
-        use_radiometric_shift=False,
-        use_radiometric_scale=False,
-    )
-    res["opencv_lk_13"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 13)
-    res["opencv_lk_21"] = run_lk(T8, S8, tp, approx, truth, a.repeats, 21)
+    shift_only = dict(use_affine=False, use_radiometric_shift=False, use_radiometric_scale=False)
+    methods = {
+        "lsm_bilinear_8p_13": ours_call(T8, S8, tp, approx, "bilinear"),
+        "lsm_bilinear_8p_13_adaptive": ours_call(T8, S8, tp, approx, "bilinear", adaptive=True),
+        "lsm_bspline3_8p_13": ours_call(T8, S8, tp, approx, "bspline3"),
+        "lsm_forward_bilinear_8p_13": ours_call(T8, S8, tp, approx, "bilinear", "forward"),
+        # the same IC kernel with LK's model (shift only): separates the model's cost from the resampling's
+        "lsm_bilinear_2p_13": ours_call(T8, S8, tp, approx, "bilinear", **shift_only),
+        "opencv_lk_13": lk_call(T8, S8, tp, approx, 13),
+        "opencv_lk_21": lk_call(T8, S8, tp, approx, 21),
+    }
+    timed_all = timed_rounds({name: call for name, (call, _) in methods.items()}, a.repeats)
+    for name, (_, score) in methods.items():
+        out, ts = timed_all[name]
+        res[name] = score(out, ts, truth)
     k = min(a.ecc_points, a.points)
     if not a.no_ecc:
         res["opencv_ecc_affine_31"] = run_ecc(T8, S8, tp[:k], approx[:k], truth[:k], a.repeats)
@@ -248,8 +275,13 @@ def main(argv=None):
         for p in peers:
             n = len(res[p]["ok"])
             both = res[o]["ok"][:n] & res[p]["ok"]  # RMS ratio on the points both accepted
+            if p in methods:
+                # timed in the same rounds: the ratio of the two methods' times in each round, median over rounds
+                speed = float(np.median(np.array(res[p]["times_s"]) / np.array(res[o]["times_s"])))
+            else:
+                speed = res[o]["points_per_s"] / res[p]["points_per_s"]
             ratios[f"{o}/{p}"] = dict(
-                speed=res[o]["points_per_s"] / res[p]["points_per_s"],
+                speed=speed,
                 rms=rms(res[o]["error"][:n], both) / rms(res[p]["error"], both),
                 common_points=int(both.sum()),
             )

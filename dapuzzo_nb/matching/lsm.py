@@ -311,9 +311,14 @@ def prepare_starts(
 def row_band_order(tp) -> np.ndarray:
     """Processing order of template points: bands of 16 rows, then by u (neighbouring patches share
     cache lines, ~1.4x faster than random order); results go back to the caller's order."""
-    key_v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0) // 16
-    key_u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
-    return np.lexsort((key_u, key_v))
+    # one integer key (band, then whole pixels of u) and numpy's integer sort: 1/5 of lexsort's time on two float
+    # keys; the order within a pixel column does not matter (every point is matched on its own)
+    u = np.where(np.isfinite(tp[:, 0]), tp[:, 0], 0.0)
+    v = np.where(np.isfinite(tp[:, 1]), tp[:, 1], 0.0)
+    u_lo = np.floor(u.min()) if len(u) else 0.0
+    span = np.floor(u.max()) - u_lo + 1.0 if len(u) else 1.0
+    key = (np.floor(v / 16.0) * span + (np.floor(u) - u_lo)).astype(np.int64)
+    return np.argsort(key)
 
 
 def lsm_rows(
