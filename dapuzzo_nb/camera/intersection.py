@@ -53,6 +53,7 @@ from numba import njit
 from dapuzzo_nb import status as S
 from dapuzzo_nb.camera import kernels as K
 from dapuzzo_nb.errors import InputError
+from dapuzzo_nb.threads import run_chunks
 
 __all__ = [
     "Intersection",
@@ -189,7 +190,7 @@ def _intersect_kernel(
     np.full / np.zeros in a kernel is one more compilation (about 0.1 s each).
     Serial on purpose: on the 2-core project machine ``parallel=True`` + ``prange`` measured slower
     (92 216 points: 0.31 s vs 0.24 s) and doubled the compile time (11 s vs 6 s CPU); ``nogil``
-    lets callers split large clouds over threads or Dask workers.
+    lets :func:`forward_intersection` split large clouds over the thread pool.
     """
     n = uv.shape[0]
     k = uv.shape[1]
@@ -394,28 +395,35 @@ def forward_intersection(
     nr = np.zeros(n, dtype=np.int64)
     status = np.zeros(n, dtype=np.int8)
     ang = np.full(n, np.nan)
-    _intersect_kernel(
-        packed,
-        uv,
-        sig,
-        float(np.cos(np.radians(min_angle_deg))),
-        int(max_iter),
-        float(tol_mm),
-        variance == "a-posteriori",
-        bl,
-        mr,
-        xyz,
-        cov,
-        res,
-        s0,
-        nr,
-        status,
-        ang,
-        np.empty((k, 3)),
-        np.empty(k, dtype=np.bool_),
-        np.empty((4, 3, 3)),
-        np.empty((3, 3)),
-    )
+    cos_max = float(np.cos(np.radians(min_angle_deg)))
+
+    def chunk(lo, hi):
+        # the points are independent: ranges of them in the thread pool (the kernel is serial and nogil); the
+        # slices are C-contiguous, so the kernel compiled for the whole arrays serves them
+        _intersect_kernel(
+            packed,
+            uv[lo:hi],
+            sig[lo:hi],
+            cos_max,
+            int(max_iter),
+            float(tol_mm),
+            variance == "a-posteriori",
+            bl,
+            mr,
+            xyz[lo:hi],
+            cov[lo:hi],
+            res[lo:hi],
+            s0[lo:hi],
+            nr[lo:hi],
+            status[lo:hi],
+            ang[lo:hi],
+            np.empty((k, 3)),
+            np.empty(k, dtype=np.bool_),
+            np.empty((4, 3, 3)),
+            np.empty((3, 3)),
+        )
+
+    run_chunks(chunk, n, min_chunk=2048)
     if variance == "pooled":
         # one variance factor for the whole point set (the adjustment's σ̂0², pooled over every point's
         # redundancy): it carries the image-measurement misfit that per-point σ̂0 (1-3 residuals) cannot
