@@ -29,6 +29,12 @@ machine's load hits both):
   ``calibrate_session`` (the CLI's defaults);
 - track: ``dapuzzo track SEQ --out X.parquet --quiet`` vs ``track_session(SEQ, out=X.parquet)``.
 
+With ``--resident`` (default on; ``--no-resident`` off), each warm repeat also runs the command through a resident
+process (``dapuzzo daemon start`` on a private socket, started after the first runs filled the cache; the command's
+wall time is that of the ``dapuzzo`` client, the peak RSS that of the forked run, which the resident process
+reports): what a user who keeps one running gets. The plain whole-process runs never use one
+(``DAPUZZO_DAEMON=0``).
+
 Targets (issue 17, on the 800 × 600 head at a pixel shift of 1): whole-process warm ≤ 1.2 × in-process,
 cold ≤ warm + 20 s, peak RSS ≤ 600 MB, dense ≥ 100 k points/s warm. The load average and ``uptime`` are
 recorded with every timing: the machine may be shared. ``--profile``: cProfile of one warm ``dapuzzo
@@ -120,8 +126,28 @@ def _remove(paths) -> None:
             p.unlink()
 
 
-def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True, work: Path) -> dict:
-    """The whole process (warm runs, a cold one) and the in-process call, alternating; the figures as a dict.
+def run_resident(argv, socket_path: Path, log: Path) -> dict:
+    """One command through the resident process on ``socket_path``: the client's wall time, the forked run's peak
+    RSS [MB] (reported by the resident process)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "stats.json"
+        env = {
+            **os.environ,
+            "DAPUZZO_DAEMON": "require",
+            "DAPUZZO_DAEMON_SOCKET": str(socket_path),
+            "DAPUZZO_DAEMON_STATS": str(stats),
+        }
+        r = run_child(argv, env=env, log=log)
+        st = json.loads(stats.read_text())
+    r["rss_mb"] = st["maxrss_kb"] / 1024.0
+    return r
+
+
+def time_pair(
+    argv, in_process, outputs, *, repeats: int = 3, cold: bool = True, work: Path, resident: Path | None = None
+) -> dict:
+    """The whole process (warm runs, a cold one), the same through the resident process on the socket ``resident``
+    (None: not), and the in-process call, alternating; the figures as a dict.
 
     argv: the command line; in_process(): the same work in this process, returns the count of its result (points,
     point-frames) or None; outputs: the files a run writes (removed before each run)."""
@@ -131,10 +157,13 @@ def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True,
     _remove(outputs)
     first = run_child(argv, log=logs / f"{name}_first.log")  # fills the numba cache (or loads it)
     first_call = time_call(in_process)  # compiles / loads in this process
-    warm, inproc = [], []
+    warm, inproc, res_runs = [], [], []
     for i in range(repeats):
         _remove(outputs)
         warm.append(run_child(argv, log=logs / f"{name}_warm{i}.log"))
+        if resident is not None:
+            _remove(outputs)
+            res_runs.append(run_resident(argv, resident, logs / f"{name}_resident{i}.log"))
         inproc.append(time_call(in_process))
     cold_run = cold_alone = None
     if cold:
@@ -168,6 +197,12 @@ def time_pair(argv, in_process, outputs, *, repeats: int = 3, cold: bool = True,
         "count": inproc[-1]["value"],
         "loads": [r["load"] for r in [first, *warm, *inproc, *([cold_run] if cold_run else [])]],
     }
+    if res_runs:
+        rw = statistics.median(r["wall_s"] for r in res_runs)
+        res["resident_warm_s"] = round(rw, 3)
+        res["resident_runs_s"] = [round(r["wall_s"], 3) for r in res_runs]
+        res["ratio_resident_over_in_process"] = round(rw / ip, 3) if ip > 0 else math.inf
+        res["peak_rss_resident_mb"] = round(max(r["rss_mb"] for r in res_runs), 1)
     if cold_run is not None:
         res["whole_cold_s"] = round(cold_run["wall_s"], 3)
         res["cold_minus_warm_s"] = round(cold_run["wall_s"] - w, 3)
@@ -324,6 +359,19 @@ def bench_track(seq: Path, work: Path, **kw) -> dict:
     return res
 
 
+def start_resident(work: Path) -> Path:
+    """``dapuzzo daemon start`` on a private socket under ``work`` (its warm-up fills or loads the numba cache)."""
+    sock = work / "resident.sock"
+    env = {**os.environ, "DAPUZZO_DAEMON_SOCKET": str(sock), "DAPUZZO_DAEMON": "0"}
+    subprocess.run([*dapuzzo_command(), "daemon", "start"], env=env, check=True, capture_output=True, timeout=900)
+    return sock
+
+
+def stop_resident(sock: Path) -> None:
+    env = {**os.environ, "DAPUZZO_DAEMON_SOCKET": str(sock), "DAPUZZO_DAEMON": "0"}
+    subprocess.run([*dapuzzo_command(), "daemon", "stop"], env=env, capture_output=True, timeout=60)
+
+
 def judge(res: dict, *, dense: bool) -> dict:
     """Pass/fail of the issue-17 targets for one row (None where the figure was not measured)."""
     out = {
@@ -331,6 +379,8 @@ def judge(res: dict, *, dense: bool) -> dict:
         "rss_ok": res["peak_rss_mb"] <= TARGETS["peak_rss_max_mb"],
         "cold_ok": res["cold_minus_warm_s"] <= TARGETS["cold_minus_warm_max_s"] if "cold_minus_warm_s" in res else None,
     }
+    if "ratio_resident_over_in_process" in res:
+        out["ratio_resident_ok"] = res["ratio_resident_over_in_process"] <= TARGETS["ratio_warm_max"]
     if dense:
         out["dense_ok"] = res["points_per_s_whole"] >= TARGETS["dense_min_per_s"]
     return out
@@ -360,6 +410,8 @@ ROW_COLUMNS = [
     "whole_warm_s",
     "in_process_s",
     "ratio_whole_over_in_process",
+    "resident_warm_s",
+    "ratio_resident_over_in_process",
     "whole_cold_s",
     "cold_minus_warm_s",
     "cold_minus_warm_without_helper_s",
@@ -397,13 +449,17 @@ def main(argv=None) -> int:
     ap.add_argument("--track-frames", type=int, default=6)
     ap.add_argument("--track-scale", type=float, default=0.6)
     ap.add_argument("--profile", action="store_true", help="also cProfile one dapuzzo measure process")
+    ap.add_argument("--no-resident", action="store_true", help="skip the runs through a resident process")
     args = ap.parse_args(argv)
+    os.environ["DAPUZZO_DAEMON"] = "0"  # the plain whole-process runs run on their own
     commands = [c.strip() for c in args.commands.split(",") if c.strip()]
     warnings.filterwarnings("ignore", message="seeds: |filters: |intersection: ")  # the in-process runs' notes
     root = OUT / "sequences"
     work = OUT / "process_work"
     work.mkdir(parents=True, exist_ok=True)
     kw = {"repeats": args.repeats, "cold": not args.no_cold}
+    resident = None if args.no_resident else start_resident(work)
+    kw["resident"] = resident
     meta = {"start": machine_load(), "python": sys.executable, "command": dapuzzo_command(), "cpus": os.cpu_count()}
     rows = []
     heads = [("head seed 0 (issue 17)", head_session(root, scale=args.scale, seed=0), None)]
@@ -440,6 +496,8 @@ def main(argv=None) -> int:
         t.update(command="track", session=f"nod {args.track_frames} frames, scale {args.track_scale:g}")
         t["targets"] = judge(t, dense=False)
         rows.append(t)
+    if resident is not None:
+        stop_resident(resident)
     meta["end"] = machine_load()
     profile = profile_measure(heads[0][1], work, step=args.step) if args.profile else None
     import pandas as pd

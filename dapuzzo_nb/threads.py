@@ -10,6 +10,7 @@ run in, and never oversubscribe the cores).
 
 from __future__ import annotations
 
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -18,6 +19,16 @@ import numba
 _local = threading.local()
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
+
+
+def _after_fork_in_child() -> None:
+    # a fork (the resident process of cli.resident) keeps only the forking thread: the pools' threads are gone
+    global _pools_lock
+    _pools.clear()
+    _pools_lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def thread_count() -> int:

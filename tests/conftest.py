@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# the tests' dapuzzo commands run in their own processes, never in a resident process a developer started
+# (tests/test_cli_resident.py starts its own on a private socket)
+os.environ["DAPUZZO_DAEMON"] = "0"
 
 
 @pytest.fixture(scope="session")

@@ -52,3 +52,19 @@ def test_measure_and_compare_rows(P, tiny):
     assert c["peak_rss_mb"] > 50
     df = P.table([dict(m, command="measure", session="tiny"), dict(c, command="compare", session="tiny")])
     assert list(df["command"]) == ["measure", "compare"] and df["per_s_whole"].iloc[0] > 0
+
+
+def test_measure_through_a_resident_process(P, tiny):
+    root, ses = tiny
+    work = root / "work_resident"
+    work.mkdir(parents=True, exist_ok=True)
+    sock = P.start_resident(work)
+    try:
+        m = P.bench_measure(ses, work, step=2, repeats=1, cold=False, resident=sock)
+    finally:
+        P.stop_resident(sock)
+    assert len(m["resident_runs_s"]) == 1 and m["resident_warm_s"] > 0
+    assert math.isfinite(m["ratio_resident_over_in_process"])
+    assert m["peak_rss_resident_mb"] > 50  # the forked run's own peak, not the client's few MB
+    assert m["points"] == m["cloud_points_cli"]
+    assert "ratio_resident_ok" in P.judge(m, dense=True)

@@ -33,7 +33,19 @@ import traceback
 os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 # pipeline order; a module that is not there yet is skipped
-SUBCOMMANDS = ("import_", "synth", "calibrate", "lsm", "measure", "compare", "track", "filter", "keypoints", "info")
+SUBCOMMANDS = (
+    "import_",
+    "synth",
+    "calibrate",
+    "lsm",
+    "measure",
+    "compare",
+    "track",
+    "filter",
+    "keypoints",
+    "info",
+    "daemon",
+)
 
 
 def _command_name(module: str) -> str:
@@ -112,8 +124,18 @@ def main(argv=None) -> int:
 
 
 def entry() -> None:
-    """The ``dapuzzo`` console script (see the module docstring)."""
-    rc = main()
+    """The ``dapuzzo`` console script (see the module docstring): the command runs in the resident process when
+    one serves it (``dapuzzo daemon start``, :mod:`dapuzzo_nb.cli.resident`), else here."""
+    argv = sys.argv[1:]
+    command = _requested(argv)
+    rc = None
+    if command is not None and os.environ.get("DAPUZZO_DAEMON", "auto").strip().lower() not in ("0", "off", "no"):
+        from dapuzzo_nb.cli import resident
+
+        if command not in resident.LOCAL_COMMANDS:
+            rc = resident.forward(argv)
+    if rc is None:
+        rc = main(argv)
     if os.environ.get("DAPUZZO_CLEAN_EXIT", "") not in ("", "0"):
         sys.exit(rc)
     for stream in (sys.stdout, sys.stderr):
