@@ -372,6 +372,12 @@ def run_resident(path: Path, idle_exit_s: float, do_warm_up: bool) -> int:
             probe.close()
     warm_s = warm_up() if do_warm_up else 0.0
     res = Resident(path, idle_exit_s)
+    # the forks share this process's memory copy-on-write: with its objects frozen, the garbage collector of a fork
+    # never walks (and so copies) the pages of the modules and kernels loaded here
+    import gc
+
+    gc.collect()
+    gc.freeze()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     tmp = path.with_name(path.name + f".{os.getpid()}")
     listener.bind(str(tmp))
