@@ -116,7 +116,7 @@ class BundleResult:
     distance_residuals_mm: np.ndarray
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _obs_kernel(cams, pert, steps, poseR, poset, pts, oc, op, oi, uv, res, jc, jp, jpo, ok):
     n = oc.shape[0]
     for i in range(n):

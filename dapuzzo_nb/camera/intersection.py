@@ -136,7 +136,7 @@ def pack_cameras(cameras) -> np.ndarray:
     return np.ascontiguousarray(np.stack([np.asarray(c.packed(), dtype=np.float64) for c in cams]))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _inv3_sym(a, inv):
     """Inverse of a symmetric 3×3 matrix by cofactors into ``inv`` (NaN if singular); returns the determinant."""
     c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
@@ -160,7 +160,7 @@ def _inv3_sym(a, inv):
     return det
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _intersect_kernel(
     cams,
     uv,

@@ -30,7 +30,7 @@ P_R = 17  # r11 r12 r13 r21 ... r33 (row-major) at 17..25
 N_PACKED = 26
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def distort_metric(cam, xb, yb):
     """Ideal (x̄, ȳ) relative to the principal point [mm] → distorted, affine-sheared [mm]."""
     r2 = xb * xb + yb * yb
@@ -43,7 +43,7 @@ def distort_metric(cam, xb, yb):
     return cam[P_SC] * xd - np.sin(sh) * yd, np.cos(sh) * yd
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def distort_metric_jac(cam, xb, yb):
     """Jacobian d(x', y') / d(x̄, ȳ) of :func:`distort_metric` (2×2, row-major tuple)."""
     r2 = xb * xb + yb * yb
@@ -70,7 +70,7 @@ def distort_metric_jac(cam, xb, yb):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def metric_to_pixel(cam, x, y):
     """Sensor metric coordinates [mm] (centre origin, y up) → pixel (u, v)."""
     u = (cam[P_W] - 1.0) * 0.5 + x / cam[P_PX]
@@ -78,7 +78,7 @@ def metric_to_pixel(cam, x, y):
     return u, v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def pixel_to_metric(cam, u, v):
     """Pixel (u, v) → sensor metric coordinates [mm] (centre origin, y up)."""
     x = (u - (cam[P_W] - 1.0) * 0.5) * cam[P_PX]
@@ -86,7 +86,7 @@ def pixel_to_metric(cam, u, v):
     return x, y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def camera_frame(cam, X, Y, Z):
     """Object point [mm] → camera-frame coordinates R^T (X − X0) [mm]."""
     dx = X - cam[P_X0]
@@ -99,7 +99,7 @@ def camera_frame(cam, X, Y, Z):
     return xc, yc, zc
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def project_point(cam, X, Y, Z):
     """Collinearity: object point [mm] → pixel (u, v); (nan, nan) behind the camera."""
     xc, yc, zc = camera_frame(cam, X, Y, Z)
@@ -112,7 +112,7 @@ def project_point(cam, X, Y, Z):
     return metric_to_pixel(cam, xd + cam[P_XH], yd + cam[P_YH])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def project_point_jac(cam, X, Y, Z):
     """Pixel (u, v) and Jacobian d(u, v)/d(X, Y, Z) [px/mm] as (u, v, j00, j01, j02, j10, j11, j12)."""
     xc, yc, zc = camera_frame(cam, X, Y, Z)
@@ -143,7 +143,7 @@ def project_point_jac(cam, X, Y, Z):
     return u, v, out[0], out[1], out[2], out[3], out[4], out[5]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def undistort_metric(cam, xd, yd, tol_mm, max_iter):
     """Distorted (x', y') relative to the principal point [mm] → ideal (x̄, ȳ) by Newton iteration."""
     # invert affinity/shear exactly, then Newton on the full model
@@ -164,7 +164,7 @@ def undistort_metric(cam, xd, yd, tol_mm, max_iter):
     return xb, yb
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def pixel_to_ray_point(cam, u, v, tol_px):
     """Pixel → unit ray direction in object space (projection centre is the origin of the ray)."""
     x, y = pixel_to_metric(cam, u, v)
@@ -188,7 +188,7 @@ PARALLEL_MIN_POINTS = 4096  # below this, threads cost more than they save (meas
 _CHUNK = 1024
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _many_range(op, cam, src, out, jac, tol_px, lo, hi):
     """Apply operation ``op`` to rows lo..hi of ``src`` (points (n, 3) or pixels (n, 2))."""
     tol_mm = tol_px * min(cam[P_PX], cam[P_PY])
@@ -220,7 +220,7 @@ def _many_range(op, cam, src, out, jac, tol_px, lo, hi):
             out[i, 1] = v
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _many_parallel(op, cam, src, out, jac, tol_px):
     n = src.shape[0]
     nchunks = (n + _CHUNK - 1) // _CHUNK
@@ -243,7 +243,7 @@ def many(op: int, cam, src, tol_px: float = 1e-7):
     return (out, jac) if op == OP_PROJECT_JAC else out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def bilinear(img, u, v):
     """Bilinear grey value at pixel (u, v) (integers are pixel centres); nan outside."""
     h, w = img.shape
@@ -265,7 +265,7 @@ def bilinear(img, u, v):
     )
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def undistort_image_kernel(cam, img):
     """Appendix A.2.2 / fig. A.8: for each pixel of the new image, add the distortion and resample."""
     h, w = img.shape
@@ -282,13 +282,13 @@ def undistort_image_kernel(cam, img):
 
 
 # ---- two-camera ray geometry (the grower's and the tracker's depth predictions) ------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def unit_ray(cam, u, v):
     """Unit direction of the ray through pixel (u, v)."""
     return pixel_to_ray_point(cam, u, v, 1e-4)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def ray_depth(tcam, scam, tu, tv, su, sv):
     """Distance [mm] along the template ray of the midpoint of the two rays (NaN if parallel)."""
     d1x, d1y, d1z = unit_ray(tcam, tu, tv)
@@ -308,7 +308,7 @@ def ray_depth(tcam, scam, tu, tv, su, sv):
     return t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def epipolar_line_at_depth(tcam, scam, tu, tv, t, epi):
     """Local epipolar line (u, v, du, dv) in the search image at depth t [mm] along the template ray."""
     if not np.isfinite(t):

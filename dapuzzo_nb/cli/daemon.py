@@ -24,7 +24,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from dapuzzo_nb.cli import resident
+    from dapuzzo_nb.cli import resident_client as resident
     from dapuzzo_nb.errors import InputError
 
     path = resident.socket_path()

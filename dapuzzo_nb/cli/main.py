@@ -130,10 +130,10 @@ def entry() -> None:
     command = _requested(argv)
     rc = None
     if command is not None and os.environ.get("DAPUZZO_DAEMON", "auto").strip().lower() not in ("0", "off", "no"):
-        from dapuzzo_nb.cli import resident
+        from dapuzzo_nb.cli import resident_client
 
-        if command not in resident.LOCAL_COMMANDS:
-            rc = resident.forward(argv)
+        if command not in resident_client.LOCAL_COMMANDS:
+            rc = resident_client.forward(argv)
     if rc is None:
         rc = main(argv)
     if os.environ.get("DAPUZZO_CLEAN_EXIT", "") not in ("", "0"):

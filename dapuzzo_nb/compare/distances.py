@@ -162,7 +162,7 @@ def _orientation(xyz, towards) -> np.ndarray:
 # ---------------------------------------------------------------- kernels
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _neighbourhood_pca(xyz, idx, cov):
     """Centroid (cx, cy, cz), radius [mm] and eigen-decomposition (w ascending, v columns) of the points
     ``xyz[idx]``; ``cov`` (3, 3) is scratch."""
@@ -201,7 +201,7 @@ def _neighbourhood_pca(xyz, idx, cov):
     return cx, cy, cz, rad, w, v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _normals_kernel(xyz, nbr, towards):
     """Unit normals from the PCA of k neighbours, oriented so that n·towards >= 0."""
     n = xyz.shape[0]
@@ -222,7 +222,7 @@ def _normals_kernel(xyz, nbr, towards):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _plane_result(i, ref, ax, ay, az, nx, ny, nz, n0, max_lateral, d, foot, nrm, lat, status):
     """Reference point i against the plane through (ax, ay, az) with unit normal n, turned to the side of the cloud
     normal n0 (3,): its signed distance d (minus its height above the plane along the turned normal), the foot of
@@ -242,7 +242,7 @@ def _plane_result(i, ref, ax, ay, az, nx, ny, nz, n0, max_lateral, d, foot, nrm,
     _write_result(i, ref, s, nx, ny, nz, math.sqrt(lx * lx + ly * ly + lz * lz), max_lateral, d, foot, nrm, lat, status)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _write_result(i, ref, above, ex, ey, ez, lateral, max_lateral, d, foot, nrm, lat, status):
     """The results of reference point i, which lies ``above`` the surface along its unit normal (ex, ey, ez) and
     ``lateral`` from the local fit's centre: d = −above, the foot of the perpendicular, the normal, the lateral
@@ -258,7 +258,7 @@ def _write_result(i, ref, above, ex, ey, ez, lateral, max_lateral, d, foot, nrm,
     status[i] = 2 if lateral > max_lateral else 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
     """Distance to the plane through the nearest measured point and the next two neighbours that form a
     triangle whose smallest angle has a sine >= min_sine and whose normal is within acos(min_cos) of the
@@ -325,7 +325,7 @@ def _three_nn_kernel(ref, xyz, nbr, normals, min_sine, min_cos, max_lateral):
     return d, foot, nrm, lat, status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
     """Distance to the least-squares plane of the k nearest measured points."""
     m = ref.shape[0]
@@ -347,7 +347,7 @@ def _plane_fit_kernel(ref, xyz, nbr, normals, max_lateral):
     return d, foot, nrm, lat, status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _quadric_kernel(ref, xyz, nbr, normals, max_lateral):
     """Distance to a local quadric h = a0 + a1 u + a2 v + a3 u² + a4 uv + a5 v² fitted to the k
     nearest points in the frame of their PCA plane (second-order accurate on smooth surfaces)."""
@@ -428,7 +428,7 @@ def _quadric_kernel(ref, xyz, nbr, normals, max_lateral):
     return d, foot, nrm, lat, status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     """Closest point of triangle abc to p (Ericson, Real-Time Collision Detection §5.1.5)."""
     abx = bx - ax
@@ -476,7 +476,7 @@ def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _mesh_kernel(ref, verts, faces, fnormals, ptr, vf, nbr, max_lateral):
     """Closest point on the triangles incident to the k nearest vertices; signed along the face normal."""
     m = ref.shape[0]

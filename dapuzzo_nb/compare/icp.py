@@ -91,7 +91,7 @@ def _rodrigues(w) -> np.ndarray:
     return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _normal_equations(src, tgt, nrm, w, centre):
     """6×6 normal equations of the linearised point-to-plane problem (rotation about ``centre``)."""
     A = np.zeros((6, 6))

@@ -26,7 +26,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching import lsm_core as K
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grid_pass(status, out, ps, min_nb, new):
     ny, nx = status.shape
     k = out.shape[2]
@@ -87,7 +87,7 @@ def grid_regularization(status, out, pixel_shift: int, *, min_neighbours: int = 
     return st
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _median(buf, n):
     """Median of buf[:n] with NaN sorted last (as np.sort), the mean of the two middle values for even n.
 
@@ -113,7 +113,7 @@ def _median(buf, n):
     return 0.5 * (buf[n // 2 - 1] + buf[n // 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _dev_bound(o, buf, n):
     """Upper bound of |o − median(buf[:n])| as computed in float64 by :func:`_median`; NaN when none is known.
 
@@ -137,7 +137,7 @@ def _dev_bound(o, buf, n):
     return a if a > b else b
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _nb_filter(status, out, ps, h, stride, tol_px, tol_aff, new, buf):
     """Neighbourhood filter of the grid (ny, nx): neighbours at ±h·stride nodes; fills ``new``, returns the number
     removed.

@@ -55,7 +55,7 @@ Images = namedtuple("Images", ["template", "search", "sizes", "cams"])
 Grid = namedtuple("Grid", ["nodes_uv", "nx", "ny", "label", "status", "res", "depth", "tries", "order"])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _inside_real(out, w, h, hx, hy):
     """The matched (affine part of the) search patch lies inside the real image size (w, h) (padded stacks)."""
     a0 = out[C.OUT_A0]
@@ -69,7 +69,7 @@ def _inside_real(out, w, h, hx, hy):
     return a0 - ru >= 0.0 and b0 - rv >= 0.0 and a0 + ru <= w - 1.0 and b0 + rv <= h - 1.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def predict(pout, dx, dy, init):
     """The parent's warp (kernel output ``pout``) re-centred on the child at template offset (dx, dy) [px]:
     the start ``init`` (14: a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5 b3 b4 b5)."""
@@ -101,7 +101,7 @@ def predict(pout, dx, dy, init):
     init[8], init[9], init[10], init[11], init[12], init[13] = a3, a4, a5, b3, b4, b5
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _predict_depth(tcam, scam, tu, tv, t, init):
     """Start from the geometry when the neighbour was not matched in this image: the template ray at
     the neighbour's depth t [mm] projected into the search camera, affine from the projections of the
@@ -137,7 +137,7 @@ def _predict_depth(tcam, scam, tu, tv, t, init):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     """ZNCC of the template patch at (tu, tv) [px] and the search patch under the affine start ``init``
     (−2 if that patch leaves the search image): a cheap check of a geometric start before LSM."""
@@ -166,7 +166,7 @@ def _prediction_zncc(tmpl, srch, tu, tv, init, hx, hy, mode):
     return (sfg - sf * sg / n) / np.sqrt(df * dg)
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=False)
 def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_big, tmp, init, epi):
     """LSM of one template point (tu, tv) [px] in every search image with kernel ``kind`` (a compile-time
     constant ``lsm_core.KIND_*``), started from the parent's results ``pout`` (k, N_OUT) at offset (dx, dy)
@@ -248,7 +248,7 @@ def match_node(kind, im, tu, tv, pout, pdepth, dx, dy, cfgs, ctrl, out, ws, ws_b
     return n_ok
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def node_cost(out):
     """Quality key of a matched node: mean σ of the matched positions [px] over its accepted images."""
     s = 0.0
@@ -260,7 +260,7 @@ def node_cost(out):
     return s / m if m > 0 else np.inf
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def node_depth(cams, tu, tv, out):
     for j in range(out.shape[0]):
         if out[j, C.OUT_STATUS] == 0.0:
@@ -268,7 +268,7 @@ def node_depth(cams, tu, tv, out):
     return np.nan
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=False)
 def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     """Pop up to ``budget`` nodes from heap r; returns the number of LSM node evaluations."""
     k = im.search.shape[0]
@@ -340,22 +340,22 @@ def _grow_one(kind, r, im, g, hp, cfgs, ctrl, chunk_id, budget):
 
 
 # one small entry per kernel kind, the kind a compile-time constant: only the kernel in use is compiled
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grow_quadratic_ic(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     return _grow_one(literally(KIND_QUADRATIC_IC), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grow_quadratic_forward(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     return _grow_one(literally(KIND_QUADRATIC_FORWARD), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grow_affine_ic(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     return _grow_one(literally(KIND_AFFINE_IC), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grow_affine_forward(r, im, g, hp, cfgs, ctrl, chunk_id, budget):
     return _grow_one(literally(KIND_AFFINE_FORWARD), r, im, g, hp, cfgs, ctrl, chunk_id, budget)
 
@@ -369,7 +369,7 @@ GROW_REGION = {
 }
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
     """Push (node ← matched neighbour) for every unmatched ROI node next to a matched one."""
     size = 0
@@ -389,7 +389,7 @@ def _gap_heap(status, tries, res, grid_nx, grid_ny, max_try, hc, hn, hp, cap):
     return size
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _push_frontier(nodes, status, res, label, grid_nx, grid_ny, hc, hn, hp, off, size, cap):
     """Push (neighbour ← node) on the neighbour's region heap for every not yet matched ROI neighbour of the
     given matched ``nodes`` in the same Voronoi region (the pre-matched nodes of a resumed run)."""
@@ -525,7 +525,7 @@ def _results_array(initial: GrowResult | None, n_nodes: int, ns: int, k: int) ->
     return full[: n_nodes + ns]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _nan_array(n, k, m):
     """np.full((n, k, m), nan) allocated by numba: numpy advises the kernel to back arrays of 4 MB and more with
     transparent huge pages, and where the kernel compacts memory for that on the first fault (THP defrag

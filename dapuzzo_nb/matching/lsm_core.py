@@ -108,7 +108,7 @@ _FAST = {"reassoc", "contract", "nsz"}  # reassociation vectorises the dot produ
 
 
 # ---- interpolation ---------------------------------------------------------------------------------
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def interp_margin(mode):
     """(low, high) margins [px] of the valid sample region: u in [low, w - 1 - high]."""
     if mode == INTERP_BILINEAR:
@@ -116,7 +116,7 @@ def interp_margin(mode):
     return 1.0, 2.0 + 1e-9
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _keys_weights(t):
     a = -0.5
     t1 = 1.0 + t
@@ -129,7 +129,7 @@ def _keys_weights(t):
     return w0, w1, w2, w3
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _bspline_weights(t):
     s = 1.0 - t
     t2 = t * t
@@ -141,7 +141,7 @@ def _bspline_weights(t):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def sample(img, u, v, mode):
     """Grey value at (u, v) [px] by ``mode``; the caller guarantees (u, v) is inside the valid region."""
     h, w = img.shape
@@ -195,7 +195,7 @@ def sample(img, u, v, mode):
     return acc
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
     """True if the four corners of the affinely warped (2hx+1)x(2hy+1) patch lie in the valid sample region."""
     h, w = img.shape
@@ -212,7 +212,7 @@ def patch_inside(img, a0, a1, a2, b0, b1, b2, hx, hy, lo, hi):
     return True
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def bilinear_fast(img, u, v):
     """Bilinear grey value at (u, v) [px] that the caller knows lies inside [0, w-1) × [0, h-1).
 
@@ -286,7 +286,7 @@ def gram(J, H, m, n):
 
 
 # ---- normal equations with suppression of non-determinable parameters ------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def substitute(L, b, x, m):
     """Solve L Lᵀ x = b on the active set (x = 0 for suppressed parameters); L as :func:`solve_adaptive` leaves
     it (the reciprocal of the factor's diagonal on the diagonal)."""
@@ -304,7 +304,7 @@ def substitute(L, b, x, m):
         x[i] = s * L[i, i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def solve_adaptive(N, b, active, det_tol, L, x, m):
     """Cholesky of the active part of N (m × m) with suppression (Gruen's adaptive LSM: determinability).
 
@@ -332,17 +332,41 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
         inv = 1.0 / np.sqrt(d)
         L[i, i] = inv
         n_used += 1
-        for j in range(i + 1, m):
+        # the column below the pivot four rows at a time: four independent dot products instead of one chain of
+        # dependent multiply-adds (each entry's own sum in the same order as one at a time: the same bits)
+        j = i + 1
+        while j + 3 < m:
+            s0 = N[j, i]
+            s1 = N[j + 1, i]
+            s2 = N[j + 2, i]
+            s3 = N[j + 3, i]
+            for k in range(i):
+                lik = L[i, k]
+                s0 -= L[j, k] * lik
+                s1 -= L[j + 1, k] * lik
+                s2 -= L[j + 2, k] * lik
+                s3 -= L[j + 3, k] * lik
+            if active[j] != 0.0:
+                L[j, i] = s0 * inv
+            if active[j + 1] != 0.0:
+                L[j + 1, i] = s1 * inv
+            if active[j + 2] != 0.0:
+                L[j + 2, i] = s2 * inv
+            if active[j + 3] != 0.0:
+                L[j + 3, i] = s3 * inv
+            j += 4
+        while j < m:
             if active[j] != 0.0:
                 s = N[j, i]
                 for k in range(i):
                     s -= L[j, k] * L[i, k]
                 L[j, i] = s * inv
+            j += 1
     substitute(L, b, x, m)
     return n_used
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def inverse_column(L, c, y, m):
     """Column c of L⁻¹ on the active set into ``y`` (zero above c and on suppressed rows); c must be active; L as
     :func:`solve_adaptive` leaves it.
@@ -358,7 +382,7 @@ def inverse_column(L, c, y, m):
         y[i] = s * L[i, i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def cofactor_diagonal(L, active, e, y, q, m):
     """Diagonal of Q = N⁻¹ over the active parameters into ``q`` (m,), and (q00, q01, q11) of the shift
     (a0 and b0 are always active). Uses ``e`` and ``y`` (m,) as scratch."""
@@ -379,7 +403,7 @@ def cofactor_diagonal(L, active, e, y, q, m):
     return q[0], q01, q[1]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def shift_cofactors(L, e, y, m):
     """(q00, q01, q11) of Q = N⁻¹ over the active parameters (the shift block of the full inverse); L as
     :func:`solve_adaptive` leaves it."""
@@ -396,7 +420,7 @@ def shift_cofactors(L, e, y, m):
 
 
 # ---- epipolar pseudo-observation, σ̂0, step control (both formulations) ------------------------------
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def epi_rows(N, b, epi_w, c0, c1, d):
     """Add the epipolar pseudo-observation c·Δ = −d (weight epi_w) to N (shift block) and b; returns w d²."""
     N[0, 0] += epi_w * c0 * c0
@@ -408,7 +432,7 @@ def epi_rows(N, b, epi_w, c0, c1, d):
     return epi_w * d * d
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def sigma0_estimate(ltl, xtb, n_obs, n_used):
     """σ̂0 from lᵀl − xᵀb of the last iteration and the redundancy n_obs − n_used (0 without redundancy)."""
     vtv = ltl - xtb
@@ -418,7 +442,7 @@ def sigma0_estimate(ltl, xtb, n_obs, n_used):
     return np.sqrt(vtv / redundancy) if redundancy > 0 else 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def halve_reversal(dx, du_prev, dv_prev, m):
     """Halve a step that reverses the previous shift step (2-cycles of Gauss-Newton on bilinear resampling)."""
     if dx[0] * du_prev + dx[1] * dv_prev < 0.0:
@@ -427,7 +451,7 @@ def halve_reversal(dx, du_prev, dv_prev, m):
 
 
 # ---- shared result pieces --------------------------------------------------------------------------
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def fail_out(out, status):
     """Fill ``out`` with NaN, 0 iterations / parameters / epipolar distance / exclusions and ``status``."""
     for k in range(N_OUT):
@@ -439,7 +463,7 @@ def fail_out(out, status):
     out[OUT_STATUS] = status
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def write_warp(out, wp, rs, rt, u_start, v_start, it):
     """The warp wp (12: a0..a5, b0..b5), radiometry and iterations into ``out``."""
     out[OUT_ITER] = it
@@ -460,7 +484,7 @@ def write_warp(out, wp, rs, rt, u_start, v_start, it):
     out[OUT_SHIFT_V] = wp[6] - v_start
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, sgg, sfg):
     """ZNCC of the final patches from their sums (n pixels, Σf Σf² Σg Σg² Σfg) into ``out``, then the quality
     control of table C.1 on an accepted point, in order: displacement from (u_start, v_start) [px] (max x,y),
@@ -485,7 +509,7 @@ def quality_status(out, cfg, status, use_epi, u_start, v_start, n, sf, sff, sg, 
     return status
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def used_parameters(cfg, use, m):
     """The "used LSM parameters" groups of ``cfg`` as 1/0 flags in ``use`` (m = 8 or 14)."""
     use[0] = use[1] = 1.0 if cfg.use_shift else 0.0
@@ -498,7 +522,7 @@ def used_parameters(cfg, use, m):
         use[r] = u_af  # the quadratic terms go with the affine group
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def init_ok(tu, tv, init, rt_index=7):
     ok = np.isfinite(tu) and np.isfinite(tv)
     for k in range(init.shape[0]):
@@ -506,7 +530,7 @@ def init_ok(tu, tv, init, rt_index=7):
     return ok and init[rt_index] != 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def warp_from_init(init, wp):
     """wp (12: a0..a5, b0..b5) from ``init`` (14: a0 a1 a2 b0 b1 b2 rs rt a3 a4 a5 b3 b4 b5)."""
     wp[0] = init[0]
@@ -520,7 +544,7 @@ def warp_from_init(init, wp):
         wp[9 + q] = init[11 + q]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def select_parameters(dev, q, s0, active, use, t_crit, m):
     """Gruen's adaptive parameter selection: exclude every active shape or radiometric parameter (index ≥ 2)
     whose change from its start ``dev`` is not significant, |dev_i| < t_crit · s0 · √q_i. Returns the bit
@@ -637,7 +661,7 @@ def flat_view(typingctx, arr):
     return retty(arr), codegen
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def workspace_size(hx, hy):
     """float64 workspace length of every kernel kind for half patch sizes hx, hy [px]."""
     n = (2 * hx + 1) * (2 * hy + 1)
@@ -646,7 +670,7 @@ def workspace_size(hx, hy):
     return 2 * nf + (m + 6) * n + 3 * m * m + 10 * m + 2 * 36 + 2 * 12 + 16 + (2 * hy + 3) * (2 * hx + 1)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def workspace_views(ws, hx, hy):
     """The workspace as named views (persistent between the template side and the matches of a point):
     fr / gw (patch with a one-pixel frame, template / search), Jm (m, n) Jacobian rows (row 6 = template
@@ -694,7 +718,7 @@ def workspace_views(ws, hx, hy):
     return fr, gw, Jm, gv, lv, F2, H0, N, L, vec, Mm, Mi, wp, wp_prev, sc, tmp
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def resample_scratch(ws, hx, hy):
     """(3, n) scratch of the workspace behind F2 (see :func:`workspace_views`): the flat pixel index (as float) and
     the two fractions of every sample of a bilinear resampling."""
@@ -704,7 +728,7 @@ def resample_scratch(ws, hx, hy):
     return view2d(ws, 2 * nf + m * n + 3 * n, 3, n)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def fill_template_patch(template, tu, tv, hx, hy, mode, fr):
     """The template patch with a one-pixel frame into fr ((2hy+3), (2hx+3)); copies on pixel centres, else
     samples. Returns 0, TEMPLATE_BORDER or INVALID_INPUT."""
@@ -733,7 +757,7 @@ def fill_template_patch(template, tu, tv, hx, hy, mode, fr):
     return S.OK
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def matched_smoothing(fr, hx, hy, wp, tmp, out):
     """Template patch values (n,) into ``out``, smoothed from ``fr`` (patch with a one-pixel frame) as
     bilinear resampling smooths the search patch under the warp's affine part: per pixel and axis the kernel
@@ -763,7 +787,7 @@ def matched_smoothing(fr, hx, hy, wp, tmp, out):
             p += 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def resample_patch_kernel(img, a0, a1, a2, b0, b1, b2, hx, hy, mode):
     """Patch (2hy+1, 2hx+1) at the affine positions; NaN where outside the valid sample region."""
     out = np.full((2 * hy + 1, 2 * hx + 1), np.nan)

@@ -271,7 +271,7 @@ def forward_match(quad, search, init, cfg, epi, out, ws):
     return status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _forward_reset(wp, init, mask):
     """The excluded parameters (bit mask, normal-equation order) back to their start values."""
     # (normal-equation index, warp index, init index)

@@ -125,7 +125,7 @@ def forward_template(template, tu, tv, cfg, ws):
 
 
 # ---- the adaptive parameter selection (both formulations) -----------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _ic_deviations(wp, init, alpha, beta, alpha0, beta0, dev):
     """Change of every parameter from its start, in the IC increment frame: A_s⁻¹ A − I for the affine part,
     A_s⁻¹ (q − q_s) for the second-order terms, α − α_s and β − β_s for the radiometry."""
@@ -146,7 +146,7 @@ def _ic_deviations(wp, init, alpha, beta, alpha0, beta0, dev):
         dev[11 + q] = i21 * du + i22 * dv
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _ic_reset(wp, init, mask):
     """Put the excluded parameters (bit mask) back to their start, as seen in the IC increment frame."""
     a1, a2, b1, b2 = init[1], init[2], init[4], init[5]
@@ -182,7 +182,7 @@ def _ic_reset(wp, init, mask):
         wp[9 + q] = init[11 + q] + b1 * tu + b2 * tv
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _ic_second_stage(
     cfg,
     m,
@@ -551,7 +551,7 @@ def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
 
 
 # ---- many points: one small entry per kind -------------------------------------------------------
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=_FAST)
 def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
     for k in range(lo, hi):
         st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
@@ -562,28 +562,28 @@ def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
         lsm_match(kind, search, C.sub_view(init, k), cfg, C.sub_view(epi, k), ok, ws)
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=_FAST)
 def _serial(kind, template, search, tpts, init, cfg, epi, out):
     ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
     _match_range(kind, template, search, tpts, init, cfg, epi, out, 0, tpts.shape[0], ws)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def serial_affine_ic(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_AFFINE_IC), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def serial_affine_forward(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_AFFINE_FORWARD), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def serial_quadratic_ic(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_QUADRATIC_IC), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def serial_quadratic_forward(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_QUADRATIC_FORWARD), template, search, tpts, init, cfg, epi, out)
 

@@ -30,7 +30,7 @@ from dapuzzo_nb.matching.lsm_core import (
 # ---- pieces that differ between the orders ---------------------------------------------------------
 # ``quad``: False for the affine, True for the second-order shape function. Plain compiled functions (numba's
 # IR inlining costs more compile time than the branch costs at run time).
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def n_params(quad):
     """Number of parameters of the order: 8 (affine) or 14 (second order)."""
     return N_PARAMS if quad else N_PARAMS_AFFINE
@@ -263,7 +263,7 @@ def jtl(quad, Jm, lv, acc, n):
     return ltl
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def compose_inverse(quad, wp, d, Mm, Mi):
     """wp ← W(wp) ∘ W_Δ⁻¹ for the IC update d (normal-equation order); False if W_Δ is degenerate."""
     if quad:
@@ -290,7 +290,7 @@ def compose_inverse(quad, wp, d, Mm, Mi):
     return True
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def quad_change(quad, wp, prev, hs):
     """hs · max |Δ| of the second-order terms between ``prev`` and ``wp`` (0 for the affine order)."""
     d = 0.0
@@ -300,7 +300,7 @@ def quad_change(quad, wp, prev, hs):
     return hs * d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def compose_inverse_quadratic(wp, d, Mm, Mi):
     """wp (12: a0..a5, b0..b5) ← W(wp) ∘ W_Δ⁻¹, second order (Gao et al. 2015).
 

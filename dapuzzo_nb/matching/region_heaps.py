@@ -13,7 +13,7 @@ from numba import njit
 Heaps = namedtuple("Heaps", ["cost", "node", "parent", "off", "size", "cap"])
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=False)
 def _put(hc, hn, hp, at, cost, node, parent):
     """Entry ``at`` of the flat heap arrays := (cost, node, parent)."""
     hc[at] = cost
@@ -21,7 +21,7 @@ def _put(hc, hn, hp, at, cost, node, parent):
     hp[at] = parent
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
     """Insert (cost, node, parent) into the heap at ``off`` of ``size`` entries (room for ``cap``); returns the new
     size (unchanged when full)."""
@@ -38,7 +38,7 @@ def heap_push(hc, hn, hp, off, size, cap, cost, node, parent):
     return size + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def heap_pop(hc, hn, hp, off, size):
     """Remove the minimum (read by the caller at index off before the call); returns the new size."""
     size -= 1

@@ -47,7 +47,7 @@ class SearchResult:
         return self.status == ST_ACCEPTED
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _template_patch(tmpl, tu, tv, hx, hy, patch):
     """Zero-mean template patch into ``patch`` (bilinear if sub-pixel); returns its norm (-1: outside).
 
@@ -72,7 +72,7 @@ def _template_patch(tmpl, tu, tv, hx, hy, patch):
     return np.sqrt(ss)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _zncc_at(srch, u, v, patch, pnorm, hx, hy):
     """ZNCC of the zero-mean template patch with the search patch centred at (u, v); -2 if outside."""
     h, w = srch.shape
@@ -200,7 +200,7 @@ def _box_grid(srch, iu0, iv0, patch, pnorm, hx, hy, sx, sy, stx, sty, ii, ii2, z
     return best, bu, bv
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _parabola(cm, c0, cp):
     """Vertex offset in (-0.5, 0.5) of the parabola through (-1, cm), (0, c0), (1, cp)."""
     den = cm - 2.0 * c0 + cp
@@ -214,7 +214,7 @@ def _parabola(cm, c0, cp):
 # (dapuzzo_nb.threads.run_chunks; no parallel numba code to compile).
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _box_range(
     tmpl, srch, tpts, centres, hx, hy, sx, sy, stx, sty, min_zncc, refine, grid_parabola, out_pts, out_z, out_st, lo, hi
 ):
@@ -307,7 +307,7 @@ def _box_range(
         out_st[k] = ST_ACCEPTED
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _path_range(tmpl, srch, tpts, paths, hx, hy, min_zncc, out_pts, out_z, out_z2, out_st, lo, hi):
     """Epipolar-path search of points lo..hi (see :func:`ncc_search_epipolar`); fills out_pts [px], out_z, out_z2
     (the best other local maximum of the ZNCC along the path, farther than ``hx`` px from the peak), out_st."""

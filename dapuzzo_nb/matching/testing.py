@@ -16,7 +16,7 @@ from dapuzzo_nb.errors import InputError
 from dapuzzo_nb.matching.lsm import LSMParams, match_points
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
     """img[v, u] = base + Σ amp_k exp(-|M (u, v) + t - c_k|² / 2σ²): pattern coordinates X = M u + t.
 
@@ -57,7 +57,7 @@ def _render_blobs(h, w, cx, cy, amp, sigma, m, t, base):
     return img, gu, gv
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _render_at(X, Y, cx, cy, amp, sigma, base, cell, order, starts, ncol, nrow, x0, y0):
     """Blob sum at arbitrary pattern coordinates (X, Y) (same shape), blobs bucketed in square cells."""
     h, w = X.shape

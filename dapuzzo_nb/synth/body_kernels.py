@@ -40,7 +40,7 @@ G_CAP, G_MARGIN, G_STEP = 1, 2, 3
 MAX_PRIMS = 64
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def round_cone(x, y, z, ra, rb, h, cb, ca):
     """Exact distance to the round cone of axis z from (0, 0, 0) (radius ra) to (0, 0, h) (radius rb)."""
     qx = np.sqrt(x * x + y * y)
@@ -54,7 +54,7 @@ def round_cone(x, y, z, ra, rb, h, cb, ca):
     return qx * ca + z * cb - ra
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def part_distance(prim, i, x, y, z):
     """Lower bound d_i(X) of the distance to part i (exact sign), Lipschitz ≤ 1."""
     px = prim[i, 0] * x + prim[i, 1] * y + prim[i, 2] * z + prim[i, 9]
@@ -65,7 +65,7 @@ def part_distance(prim, i, x, y, z):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _blend_k(blend, j, x, y, z):
     ex = x - blend[j, B_C]
     ey = y - blend[j, B_C + 1]
@@ -76,7 +76,7 @@ def _blend_k(blend, j, x, y, z):
     return blend[j, B_K] * (1.0 - s2) * (1.0 - s2)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def field(prim, blend, cand, ncand, flag, dv, x, y, z):
     """F(X) folded over the candidate parts (``flag[i]`` = 1 for them); ``dv`` (scratch) gets their d_i."""
     u = 1e30
@@ -103,7 +103,7 @@ def field(prim, blend, cand, ncand, flag, dv, x, y, z):
     return u
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def field_weights(prim, blend, cand, ncand, flag, dv, w, x, y, z):
     """:func:`field` and the weights w (len ≥ number of parts) of the parts in F at X (sum 1)."""
     for i in range(prim.shape[0]):
@@ -142,7 +142,7 @@ def field_weights(prim, blend, cand, ncand, flag, dv, w, x, y, z):
     return u
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def all_candidates(prim, cand, flag):
     for i in range(prim.shape[0]):
         cand[i] = i
@@ -150,7 +150,7 @@ def all_candidates(prim, cand, flag):
     return prim.shape[0]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def ray_candidates(prim, blend, geo, ox, oy, oz, dx, dy, dz, tmin, tmax, cand, flag):
     """Parts whose bounding sphere (grown by the margin) the ray meets within [tmin, tmax] (``flag``), the ray
     interval covering them and the Lipschitz bound there: (ncand, t0, t1, lip); t1 < t0 when none."""
@@ -209,7 +209,7 @@ def ray_candidates(prim, blend, geo, ox, oy, oz, dx, dy, dz, tmin, tmax, cand, f
     return ncand, t0, t1, lip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def march(prim, blend, geo, cand, ncand, flag, dv, lip, ox, oy, oz, dx, dy, dz, t0, t1, tol, any_hit, rec_t, rec_r):
     """First crossing of F = 0 along o + t d in [t0, t1] (over-relaxed sphere tracing, then Illinois regula
     falsi to ``tol`` [mm]); returns (t or −1, records). A ray starting inside (F ≤ 0) returns t0.
@@ -278,7 +278,7 @@ def march(prim, blend, geo, cand, ncand, flag, dv, lip, ox, oy, oz, dx, dy, dz, 
     return tr, nrec
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def guided_start(rec_t, rec_r, nrec, eps):
     """How far a ray from the same origin as a recorded one, at direction difference |e − d| = ``eps``, is
     proven free of the surface: the largest recorded t_k whose balls, shrunk by the rays' distance t·eps,
@@ -295,7 +295,7 @@ def guided_start(rec_t, rec_r, nrec, eps):
     return rec_t[k]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, tmax, tol, any_hit):
     """Ray cast against the body (|d| = 1): (t or −1, ncand); cand/flag keep the ray's candidates."""
     ncand, t0, t1, lip = ray_candidates(prim, blend, geo, ox, oy, oz, dx, dy, dz, tmin, tmax, cand, flag)
@@ -306,7 +306,7 @@ def cast(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, tmax, t
     return t, ncand
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast_record(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, tmax, tol, rec_t, rec_r):
     """:func:`cast` that records its proven-free balls: (t, ncand, records)."""
     ncand, t0, t1, lip = ray_candidates(prim, blend, geo, ox, oy, oz, dx, dy, dz, tmin, tmax, cand, flag)
@@ -318,7 +318,7 @@ def cast_record(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, 
     return t, ncand, nrec
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast_guided(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, tmax, tol, rec_t, rec_r, nrec, eps):
     """:func:`cast` for a ray from the origin of a recorded ray (:func:`cast_record`) at direction difference
     ``eps``: it starts marching where the record proves it free (:func:`guided_start`); same result."""
@@ -334,7 +334,7 @@ def cast_guided(prim, blend, geo, cand, flag, dv, ox, oy, oz, dx, dy, dz, tmin, 
     return t, ncand
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def gradient(prim, blend, cand, ncand, flag, dv, x, y, z):
     """Unit outward normal ∇F/|∇F| by central differences (step 1e-4 mm)."""
     e = 1e-4
@@ -347,7 +347,7 @@ def gradient(prim, blend, cand, ncand, flag, dv, x, y, z):
     return gx / g, gy / g, gz / g
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def to_rest(prim, i, x, y, z):
     """M_i(X): the rest-pose point of part i's bone at the world point X."""
     return (
@@ -357,7 +357,7 @@ def to_rest(prim, i, x, y, z):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def material(prim, w, x, y, z):
     """(mx, my, mz, dominant part, its weight): Σ_i w_i M_i(X) for the weights of :func:`field_weights`."""
     mx = 0.0
@@ -381,7 +381,7 @@ def material(prim, w, x, y, z):
 # --- many points (Python API) ---------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def field_many(prim, blend, pts):
     n = pts.shape[0]
     f = np.empty(n)
@@ -394,7 +394,7 @@ def field_many(prim, blend, pts):
     return f
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def weights_many(prim, blend, pts):
     """(F (n,), part weights (n, n_parts)) at world points."""
     n = pts.shape[0]
@@ -412,7 +412,7 @@ def weights_many(prim, blend, pts):
     return f, w
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def part_distances_many(prim, pts):
     n = pts.shape[0]
     out = np.empty((n, prim.shape[0]))
@@ -422,7 +422,7 @@ def part_distances_many(prim, pts):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def normals_many(prim, blend, pts):
     n = pts.shape[0]
     out = np.empty((n, 3))
@@ -435,7 +435,7 @@ def normals_many(prim, blend, pts):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def material_many(prim, blend, pts):
     """Material points (n, 3), the dominant part (n,) and its weight (n,) at surface points."""
     n = pts.shape[0]
@@ -454,7 +454,7 @@ def material_many(prim, blend, pts):
     return m, part, wd
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def intersect_many(prim, blend, geo, origins, dirs, tmin, tmax, tol, any_hit):
     n = origins.shape[0]
     out = np.empty(n)
@@ -484,7 +484,7 @@ def intersect_many(prim, blend, geo, origins, dirs, tmin, tmax, tol, any_hit):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def unblocked_many(prim, blend, geo, pts, nrm, centre, eps):
     """True where the segment from surface point i (pushed ``eps`` along its normal) to ``centre`` is free."""
     n = pts.shape[0]
@@ -505,7 +505,7 @@ def unblocked_many(prim, blend, geo, pts, nrm, centre, eps):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def guided_pairs(prim, blend, geo, origin, ref_dirs, dirs, tmax):
     """Test helper: (t guided by the reference ray, t cast plainly) for ray pairs from one origin."""
     n = dirs.shape[0]

@@ -115,7 +115,7 @@ R_WALLY, R_FLOORZ, R_X0, R_TOPZ, R_FARY, R_TEXEL = range(6)
 # --- kernels -----------------------------------------------------------------------------------
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def material_albedo(base, comps, perm, spots, mat, mx, my, mz):
     a = base[mat]
     for c in range(comps.shape[0]):
@@ -150,7 +150,7 @@ def material_albedo(base, comps, perm, spots, mat, mx, my, mz):
     return a
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def part_albedo(prim, base, comps, perm, spots, i, mx, my, mz):
     """Albedo of part i at material point m: its two materials across the split plane, 2 mm soft edge."""
     lo = int(prim[i, K.P_MLO])
@@ -172,7 +172,7 @@ def part_albedo(prim, base, comps, perm, spots, i, mx, my, mz):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def point_candidates(prim, geo, x, y, z, reach, cand, flag):
     """Parts that can matter within ``reach`` of X (the others are ≥ the margin away from every such point)."""
     ncand = 0
@@ -189,7 +189,7 @@ def point_candidates(prim, geo, x, y, z, reach, cand, flag):
     return ncand
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def occlusion(prim, blend, geo, cand, flag, dv, x, y, z, nx, ny, nz, strength, scale):
     """1 − strength · Σ w_k max(0, δ_k − F(X + δ_k n)) / δ_k for δ = (10, 25, 50, 100) mm · scale."""
     if strength <= 0.0:
@@ -206,7 +206,7 @@ def occlusion(prim, blend, geo, cand, flag, dv, x, y, z, nx, ny, nz, strength, s
     return a if a > 0.0 else 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def background_hit(room, ox, oy, oz, dx, dy, dz):
     """(t, label) of the first background plane along the ray (wall y = const, floor z = const)."""
     t = 1e30
@@ -224,7 +224,7 @@ def background_hit(room, ox, oy, oz, dx, dy, dz):
     return t, lab
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def background_radiance(room, wall, floor, q, lab, x, y, z):
     if lab == LABEL_WALL:
         a = bicubic(wall, (x - room[R_X0]) / room[R_TEXEL], (room[R_TOPZ] - z) / room[R_TEXEL])
@@ -241,7 +241,7 @@ def background_radiance(room, wall, floor, q, lab, x, y, z):
     return a * (q[Q_A0] + (1.0 - q[Q_A0]) * cl)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def body_radiance(prim, blend, geo, base, comps, perm, spots, q, cand, ncand, flag, dv, w, x, y, z):
     nx, ny, nz = K.gradient(prim, blend, cand, ncand, flag, dv, x, y, z)
     K.field_weights(prim, blend, cand, ncand, flag, dv, w, x, y, z)
@@ -258,7 +258,7 @@ def body_radiance(prim, blend, geo, base, comps, perm, spots, q, cand, ncand, fl
     return alb * (q[Q_A0] + (1.0 - q[Q_A0]) * cl) * ao
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _render_kernel(
     cam, prim, blend, geo, room, wall, floor, base, comps, perm, spots, q, ns, rad, xyz, mat, lab, bmask, nrm
 ):

@@ -116,7 +116,7 @@ def _bump_table(features, mouth_open: float) -> np.ndarray:
 # kernels (head frame unless stated)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def radius_grad(shape, bumps, ux, uy, uz):
     """r(u) [mm] and its gradient wrt the (unnormalised) direction vector u at |u| = 1."""
     ia, ib, ic = shape[S_IA], shape[S_IA + 1], shape[S_IA + 2]
@@ -162,7 +162,7 @@ def radius_grad(shape, bumps, ux, uy, uz):
     return r, gx, gy, gz
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def radius(shape, bumps, ux, uy, uz):
     """r(u) [mm] for a unit direction u (head frame)."""
     ia, ib, ic = shape[S_IA], shape[S_IA + 1], shape[S_IA + 2]
@@ -187,7 +187,7 @@ def radius(shape, bumps, ux, uy, uz):
     return r
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def implicit(shape, bumps, x, y, z):
     """F(p) = |p − c| − r(u) [mm] (head frame), positive outside."""
     px = x - shape[S_C]
@@ -199,7 +199,7 @@ def implicit(shape, bumps, x, y, z):
     return rho - radius(shape, bumps, px / rho, py / rho, pz / rho)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def implicit_grad(shape, bumps, x, y, z):
     """F(p) and ∇F (head frame)."""
     px = x - shape[S_C]
@@ -219,13 +219,13 @@ def implicit_grad(shape, bumps, x, y, z):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def to_head(shape, x, y, z):
     """Object point → head frame: Rᵀ (p − t)."""
     return rot_to_head(shape, x - shape[S_T], y - shape[S_T + 1], z - shape[S_T + 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def rot_to_head(shape, x, y, z):
     """Direction in the object frame → head frame: Rᵀ d."""
     R = S_R
@@ -236,7 +236,7 @@ def rot_to_head(shape, x, y, z):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def rot_to_object(shape, x, y, z):
     R = S_R
     return (
@@ -246,7 +246,7 @@ def rot_to_object(shape, x, y, z):
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _sphere_entry(shape, hx, hy, hz, ex, ey, ez):
     """Ray parameters (t0, t1) of the bounding sphere (head frame); t1 < t0 when missed."""
     cx = hx - shape[S_C]
@@ -261,7 +261,7 @@ def _sphere_entry(shape, hx, hy, hz, ex, ey, ez):
     return -b - sq, -b + sq
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f, nrec, tol=1e-8, any_hit=False):
     """Head frame: first crossing at t' ≥ t (up to tend); returns (t' or −1, records written).
 
@@ -344,7 +344,7 @@ def _march(shape, bumps, hx, hy, hz, ex, ey, ez, t, tend, min_step, rec_t, rec_f
     return tr, nrec
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, rec_t, rec_f, any_hit=False):
     """:func:`cast_ray` that records its safe spheres (t, F) for :func:`cast_ray_guided`; returns (t, n).
 
@@ -359,7 +359,7 @@ def cast_ray_record(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step, 
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
     """First crossing of the surface along o + t d (object frame, |d| = 1) with tmin ≤ t ≤ tmax.
 
@@ -371,7 +371,7 @@ def cast_ray(shape, bumps, ox, oy, oz, dx, dy, dz, tmin, tmax, min_step):
     return t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cast_ray_guided(
     shape,
     bumps,
@@ -434,7 +434,7 @@ def cast_ray_guided(
     return t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def normal_at(shape, bumps, x, y, z):
     """Unit outward normal at an object point (object frame)."""
     hx, hy, hz = to_head(shape, x, y, z)
@@ -443,7 +443,7 @@ def normal_at(shape, bumps, x, y, z):
     return rot_to_object(shape, gx / n, gy / n, gz / n)
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _intersect_many(shape, bumps, orig, dirs, tmin, tmax, min_step):
     n = orig.shape[0]
     t = np.empty(n)
@@ -454,7 +454,7 @@ def _intersect_many(shape, bumps, orig, dirs, tmin, tmax, min_step):
     return t
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _normals_many(shape, bumps, pts):
     n = pts.shape[0]
     out = np.empty((n, 3))
@@ -466,7 +466,7 @@ def _normals_many(shape, bumps, pts):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _radial_point(shape, bumps, x, y, z):
     """Head frame: the surface point on the ray from the centre through (x, y, z)."""
     px = x - shape[S_C]
@@ -480,7 +480,7 @@ def _radial_point(shape, bumps, x, y, z):
     return shape[S_C] + r * ux, shape[S_C + 1] + r * uy, shape[S_C + 2] + r * uz
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _closest_many(shape, bumps, pts, tol_mm, max_iter):
     """Closest surface points (object frame) and signed distances; status 0 = converged."""
     n = pts.shape[0]
@@ -524,7 +524,7 @@ def _closest_many(shape, bumps, pts, tol_mm, max_iter):
     return out, dist, status
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _radius_many(shape, bumps, dirs):
     n = dirs.shape[0]
     out = np.empty(n)
@@ -533,7 +533,7 @@ def _radius_many(shape, bumps, dirs):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _slope_many(shape, bumps, dirs):
     """|tangential gradient of r| / r for unit directions (bounds |dF/dt| − 1 outside the surface)."""
     n = dirs.shape[0]

@@ -144,7 +144,7 @@ RENDER_VERSION = 2
 N_Q = 12
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _material_point(shape, bumps, rest_bumps, x, y, z):
     """Object point on the (posed, deformed) head → material point on the rest head [mm, head frame]."""
     hx, hy, hz = H.to_head(shape, x, y, z)
@@ -159,7 +159,7 @@ def _material_point(shape, bumps, rest_bumps, x, y, z):
     return shape[H.S_C] + r0 * ux, shape[H.S_C + 1] + r0 * uy, shape[H.S_C + 2] + r0 * uz
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, rec_f, nrec, mode, ref):
     """(slide irradiance ≥ 0, lit flag, records) of the projector at surface point X with normal n.
 
@@ -231,7 +231,7 @@ def _projector_light(shape, bumps, proj, slide, q, x, y, z, nx, ny, nz, rec_t, r
     return q[Q_PPOW] * g * cosi * f * f, True, n_out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rec_t, rec_f, nrec, mode, ref):
     nx, ny, nz = H.normal_at(shape, bumps, x, y, z)
     mx, my, mz = _material_point(shape, bumps, rest_bumps, x, y, z)
@@ -250,7 +250,7 @@ def _radiance(shape, bumps, rest_bumps, proj, slide, waves, q, x, y, z, rec_t, r
     return albedo * L, lit, nx, ny, nz, mx, my, mz, n_out
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _render_kernel(cam, shape, bumps, rest_bumps, proj, slide, waves, q, ns, rad, xyz, hit, lit, nrm, mat):
     h, w = rad.shape
     X0 = cam[CK.P_X0]

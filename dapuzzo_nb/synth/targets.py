@@ -386,7 +386,7 @@ def bar_sequence(
 # ray tracing kernels
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=False)
 def _trace_panels(C, rays, origins, exs, eys, texs, shapes, scales, background):
     n = rays.shape[0]
     out = np.empty(n)
@@ -436,7 +436,7 @@ def _trace_panels(C, rays, origins, exs, eys, texs, shapes, scales, background):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _trace_spheres(C, rays, centres, radii, grey, background):
     n = rays.shape[0]
     out = np.empty(n)

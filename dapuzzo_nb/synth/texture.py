@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def cubic_weights(t):
     """Keys cubic convolution (a = −0.5) weights for the offsets −1, 0, 1, 2 of a fraction t in [0, 1)."""
     a = -0.5
@@ -27,7 +27,7 @@ def cubic_weights(t):
     return w0, w1, w2, w3
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def bicubic(img, u, v):
     """Bicubic (Keys) value at pixel (u, v), integers are pixel centres; nan within 1 px of the border."""
     h, w = img.shape
@@ -45,7 +45,7 @@ def bicubic(img, u, v):
     return s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def wave_sum(waves, x, y, z):
     """Σ_k a_k cos(k_k · (x, y, z) + φ_k) for the rows (kx, ky, kz [rad/mm], φ [rad], a) of ``waves``."""
     s = 0.0
@@ -120,12 +120,12 @@ def permutation(rng) -> np.ndarray:
     return np.concatenate([p, p])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _fade(t):
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _grad(h, x, y, z):
     h = h & 15
     u = x if h < 8 else y
@@ -133,7 +133,7 @@ def _grad(h, x, y, z):
     return (u if (h & 1) == 0 else -u) + (v if (h & 2) == 0 else -v)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def gradient_noise(perm, x, y, z):
     """Perlin's improved gradient noise at (x, y, z) [lattice units]: smooth (C²), about [−1, 1], 0 on the lattice."""
     fx = np.floor(x)
@@ -166,7 +166,7 @@ def gradient_noise(perm, x, y, z):
     return a + w * (b - a)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def fbm(perm, x, y, z, octaves):
     """Fractal sum Σ_o 2^(−o) noise(2^o p) of ``octaves`` octaves of :func:`gradient_noise`."""
     s = 0.0

@@ -29,7 +29,7 @@ def patch_half(hx: int, hy: int) -> tuple[int, int]:
     return hx + 2, hy + 2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _extract_range(img, uv, phx, phy, mode, out, ok, lo, hi):
     h, w = img.shape
     m_lo, m_hi = C.interp_margin(mode)
@@ -74,7 +74,7 @@ def extract_patches(image, uv, half_xy, interpolation_code: int = C.INTERP_BILIN
     return out, ok
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=False)
 def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0, h0_ok):
     epi = np.zeros(4)
     tc = float(cfg.half_x + 2)  # the patch centre in the stored patch (see patch_half)
@@ -90,28 +90,28 @@ def _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0
         lsm_match(kind, search, C.sub_view(init, k), cfg, epi, ok, ws)
 
 
-@njit(nogil=True, inline="always")
+@njit(nogil=True, inline="always", fastmath=False)
 def _temporal(kind, patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
     _temporal_range(kind, patches, slots, search, init, cfg, out, lo, hi, ws, h0, h0_ok)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _temporal_affine_ic(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     _temporal(literally(KIND_AFFINE_IC), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _temporal_affine_forward(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     _temporal(literally(KIND_AFFINE_FORWARD), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _temporal_quadratic_ic(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     _temporal(literally(KIND_QUADRATIC_IC), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _temporal_quadratic_forward(patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok):
     _temporal(literally(KIND_QUADRATIC_FORWARD), patches, slots, search, init, cfg, out, lo, hi, h0, h0_ok)
 
@@ -208,7 +208,7 @@ class PatchPool:
         return len(self.patches[0])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=False)
 def _epi_range(tcam, scam, tuv, suv, out, ok, lo, hi):
     e = np.zeros(4)
     for k in range(lo, hi):
