@@ -551,7 +551,7 @@ def _ol_lsm_match(kind, search, init, cfg, epi, out, ws):
 
 
 # ---- many points: one small entry per kind -------------------------------------------------------
-@njit(nogil=True, inline="always", fastmath=_FAST)
+@njit(nogil=True, inline="always", fastmath=False)
 def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
     for k in range(lo, hi):
         st = lsm_template(kind, template, tpts[k, 0], tpts[k, 1], cfg, ws)
@@ -562,28 +562,28 @@ def _match_range(kind, template, search, tpts, init, cfg, epi, out, lo, hi, ws):
         lsm_match(kind, search, C.sub_view(init, k), cfg, C.sub_view(epi, k), ok, ws)
 
 
-@njit(nogil=True, inline="always", fastmath=_FAST)
+@njit(nogil=True, inline="always", fastmath=False)
 def _serial(kind, template, search, tpts, init, cfg, epi, out):
     ws = np.empty(C.workspace_size(max(1, cfg.half_x), max(1, cfg.half_y)))
     _match_range(kind, template, search, tpts, init, cfg, epi, out, 0, tpts.shape[0], ws)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=False)
 def serial_affine_ic(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_AFFINE_IC), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=False)
 def serial_affine_forward(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_AFFINE_FORWARD), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=False)
 def serial_quadratic_ic(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_QUADRATIC_IC), template, search, tpts, init, cfg, epi, out)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=False)
 def serial_quadratic_forward(template, search, tpts, init, cfg, epi, out):
     _serial(literally(KIND_QUADRATIC_FORWARD), template, search, tpts, init, cfg, epi, out)
 
