@@ -131,3 +131,32 @@ def test_the_resident_process_lifecycle(tmp_path):
         time.sleep(0.1)
     assert not sock.exists()
     assert _run(["daemon", "status"], env).returncode == 1
+
+
+def test_start_replaces_a_resident_process_that_runs_older_code(tmp_path):
+    from dapuzzo_nb.cli import resident_client as RC
+
+    sock = tmp_path / "d.sock"
+    env = _env(sock, "0")
+    assert _run(["daemon", "start", "--no-warm-up"], env).returncode == 0
+    try:
+        pid = RC.control("status", sock)["pid"]
+        orig = RC.code_fingerprint
+        try:
+            RC.code_fingerprint = lambda: "newer code"  # this process sees other code than the resident one
+            from dapuzzo_nb.cli import daemon as D
+
+            class A:
+                action, idle_exit, no_warm_up, timeout = "start", 60.0, True, 120.0
+
+            os.environ["DAPUZZO_DAEMON_SOCKET"] = str(sock)
+            try:
+                assert D.run(A()) == 0
+            finally:
+                del os.environ["DAPUZZO_DAEMON_SOCKET"]
+        finally:
+            RC.code_fingerprint = orig
+        new = RC.control("status", sock)
+        assert new is not None and new["pid"] != pid
+    finally:
+        _run(["daemon", "stop"], env)

@@ -36,15 +36,25 @@ def run(args) -> int:
             print(f"dapuzzo daemon: not running ({path})")
             return 1
         up = time.time() - float(st["started"])
-        print(f"dapuzzo daemon: running, pid {st['pid']}, up {up:.0f} s, {st['served']} commands served, {path}")
+        stale = "" if st.get("fingerprint") == resident.code_fingerprint() else " (stale: the package changed since)"
+        print(f"dapuzzo daemon: running{stale}, pid {st['pid']}, up {up:.0f} s, {st['served']} commands served, {path}")
         return 0
     if args.action == "stop":
         st = resident.control("stop", path)
         print("dapuzzo daemon: stopped" if st is not None else f"dapuzzo daemon: not running ({path})")
         return 0
-    if resident.control("status", path) is not None:
-        print(f"dapuzzo daemon: already running ({path})")
-        return 0
+    st = resident.control("status", path)
+    if st is not None:
+        if st.get("fingerprint") == resident.code_fingerprint():
+            print(f"dapuzzo daemon: already running ({path})")
+            return 0
+        # it runs older code: replace it
+        resident.control("stop", path)
+        for _ in range(100):
+            if resident.control("status", path, timeout_s=0.5) is None:
+                break
+            time.sleep(0.1)
+        print("dapuzzo daemon: the running one had older code; stopped it")
     env = dict(os.environ)
     env.update(resident._SET_BY_RESIDENT)
     env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")

@@ -120,7 +120,16 @@ class Resident:
                 os.close(fd)
             if command == "stop":
                 self.stop = True
-            _send(conn, dict(pid=os.getpid(), served=self.served, started=self.started, running=len(self.children)))
+            _send(
+                conn,
+                dict(
+                    pid=os.getpid(),
+                    served=self.served,
+                    started=self.started,
+                    running=len(self.children),
+                    fingerprint=self.fingerprint,
+                ),
+            )
             conn.close()
             return
         why = self.refusal(req)
