@@ -160,3 +160,20 @@ def test_start_replaces_a_resident_process_that_runs_older_code(tmp_path):
         assert new is not None and new["pid"] != pid
     finally:
         _run(["daemon", "stop"], env)
+
+
+def test_the_client_checks_who_listens(tmp_path, monkeypatch):
+    from dapuzzo_nb.cli import resident_client as RC
+
+    sock = tmp_path / "d.sock"
+    env = _env(sock, "0")
+    assert _run(["daemon", "start", "--no-warm-up"], env).returncode == 0
+    try:
+        monkeypatch.setenv("DAPUZZO_DAEMON_SOCKET", str(sock))
+        monkeypatch.setenv("DAPUZZO_DAEMON", "require")
+        monkeypatch.setattr(RC, "peer_uid", lambda s: os.getuid() + 1)  # as if another user's process listened
+        assert RC.forward(["info", str(tmp_path)]) == 2
+        monkeypatch.setenv("DAPUZZO_DAEMON", "auto")
+        assert RC.forward(["info", str(tmp_path)]) is None  # runs here instead
+    finally:
+        _run(["daemon", "stop"], env)

@@ -43,6 +43,7 @@ from dapuzzo_nb.cli.resident_client import (  # noqa: F401 - import_time_env and
     _send,
     code_fingerprint,
     import_time_env,
+    peer_uid,
     socket_path,
 )
 
@@ -107,6 +108,9 @@ class Resident:
                 self.children.discard(pid)
 
     def _handle(self, conn, listener) -> None:
+        if peer_uid(conn) != os.getuid():  # the socket is the owner's only (0600); refuse anyone else all the same
+            conn.close()
+            return
         conn.settimeout(10.0)
         msg, fds, _, _ = socket.recv_fds(conn, _MAX_MESSAGE, 3)
         buf = msg

@@ -78,6 +78,10 @@ def forward(argv) -> int | None:
     try:
         sock.settimeout(2.0)
         sock.connect(str(path))
+        owner = peer_uid(sock)
+        if owner != os.getuid():  # never hand streams and environment to a process of another user
+            sock.close()
+            return _not_served(mode, f"the process listening on {path} belongs to user id {owner}, not to you")
         env = dict(os.environ)
         env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
         umask = os.umask(0)
@@ -90,6 +94,14 @@ def forward(argv) -> int | None:
         sock.close()
         return _not_served(mode, f"the resident process at {path} does not answer ({exc})")
     return _wait(sock, mode)
+
+
+def peer_uid(sock) -> int:
+    """The user id of the process at the other end of a connected Unix socket (SO_PEERCRED)."""
+    import struct
+
+    creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    return struct.unpack("3i", creds)[1]
 
 
 def _fd_open(fd: int) -> bool:
