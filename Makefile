@@ -27,6 +27,7 @@ test: $(STAMP)
 # the kernels beside OpenCV, and the whole `dapuzzo` processes beside the in-process calls (bench/README.md)
 bench: $(STAMP)
 	$(PY) bench/lsm.py --json bench/out/lsm.json
+	$(PY) bench/lsm_textures.py --json bench/out/lsm_textures.json
 	$(PY) bench/process.py --json bench/out/process.json
 
 clean: clean-cache
