@@ -98,7 +98,7 @@ def test_changed_code_stops_the_resident_process(tmp_path):
     from dapuzzo_nb.cli import resident as R
 
     res = R.Resident(tmp_path / "x.sock", 60.0)
-    req = {"fingerprint_env": R.import_time_env(os.environ), "env": {}}
+    req = {"env": dict(os.environ)}
     assert res.refusal(req) is None
     res.fingerprint = "older code"
     assert "code changed" in res.refusal(req) and res.stop

@@ -129,8 +129,8 @@ def entry() -> None:
     argv = sys.argv[1:]
     command = _requested(argv)
     rc = None
-    if command is not None and os.environ.get("DAPUZZO_DAEMON", "auto").strip().lower() not in ("0", "off", "no"):
-        from dapuzzo_nb.cli import resident_client
+    if command is not None:
+        from dapuzzo_nb.cli import resident_client  # the standard library only; DAPUZZO_DAEMON is read there
 
         if command not in resident_client.LOCAL_COMMANDS:
             rc = resident_client.forward(argv)

@@ -67,8 +67,9 @@ class Resident:
         self.stop = False
 
     def refusal(self, req) -> str | None:
-        if req.get("fingerprint_env") != self.env:
-            mine, theirs = self.env, req.get("fingerprint_env") or {}
+        theirs = import_time_env(req.get("env") or {})
+        if theirs != self.env:
+            mine = self.env
             keys = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
             return f"the resident process was started with another environment ({', '.join(keys)})"
         n = req.get("env", {}).get("NUMBA_NUM_THREADS")

@@ -86,7 +86,7 @@ def forward(argv) -> int | None:
         env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
         umask = os.umask(0)
         os.umask(umask)
-        req = dict(argv=list(argv), cwd=os.getcwd(), env=env, umask=umask, fingerprint_env=import_time_env(env))
+        req = dict(argv=list(argv), cwd=os.getcwd(), env=env, umask=umask)
         fds = [fd if _fd_open(fd) else os.open(os.devnull, os.O_RDWR) for fd in (0, 1, 2)]
         socket.send_fds(sock, [(json.dumps(req) + "\n").encode()], fds)
         sock.settimeout(None)
