@@ -333,7 +333,7 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
         L[i, i] = inv
         n_used += 1
         # the column below the pivot four rows at a time: four independent dot products instead of one chain of
-        # dependent multiply-adds (each entry's own sum in the same order as one at a time: the same bits)
+        # dependent multiply-adds (each entry's own sum in the same order: the same bits); inactive rows stay 0
         j = i + 1
         while j + 3 < m:
             s0 = N[j, i]
@@ -346,14 +346,10 @@ def solve_adaptive(N, b, active, det_tol, L, x, m):
                 s1 -= L[j + 1, k] * lik
                 s2 -= L[j + 2, k] * lik
                 s3 -= L[j + 3, k] * lik
-            if active[j] != 0.0:
-                L[j, i] = s0 * inv
-            if active[j + 1] != 0.0:
-                L[j + 1, i] = s1 * inv
-            if active[j + 2] != 0.0:
-                L[j + 2, i] = s2 * inv
-            if active[j + 3] != 0.0:
-                L[j + 3, i] = s3 * inv
+            L[j, i] = s0 * inv if active[j] != 0.0 else 0.0
+            L[j + 1, i] = s1 * inv if active[j + 1] != 0.0 else 0.0
+            L[j + 2, i] = s2 * inv if active[j + 2] != 0.0 else 0.0
+            L[j + 3, i] = s3 * inv if active[j + 3] != 0.0 else 0.0
             j += 4
         while j < m:
             if active[j] != 0.0:
