@@ -56,7 +56,7 @@ def run(args) -> int:
             time.sleep(0.1)
         print("dapuzzo daemon: the running one had older code; stopped it")
     env = dict(os.environ)
-    env.update(resident._SET_BY_RESIDENT)
+    env.update(resident.SET_BY_RESIDENT)
     env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     env["DAPUZZO_DAEMON"] = "0"  # the resident process's own commands (its warm-up) run in it
     cmd = [sys.executable, "-m", "dapuzzo_nb.cli.resident", "--socket", str(path), "--idle-exit", str(args.idle_exit)]

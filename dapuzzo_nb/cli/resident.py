@@ -39,11 +39,11 @@ from pathlib import Path
 
 from dapuzzo_nb.cli import main as cli_main
 from dapuzzo_nb.cli.resident_client import (  # noqa: F401 - import_time_env and socket_path: this module's API too
-    _MAX_MESSAGE,
-    _send,
+    MAX_MESSAGE,
     code_fingerprint,
     import_time_env,
     peer_uid,
+    send_line,
     socket_path,
 )
 
@@ -113,10 +113,10 @@ class Resident:
             conn.close()
             return
         conn.settimeout(10.0)
-        msg, fds, _, _ = socket.recv_fds(conn, _MAX_MESSAGE, 3)
+        msg, fds, _, _ = socket.recv_fds(conn, MAX_MESSAGE, 3)
         buf = msg
         while not buf.endswith(b"\n") and msg:
-            msg = conn.recv(_MAX_MESSAGE)
+            msg = conn.recv(MAX_MESSAGE)
             buf += msg
         req = json.loads(buf.decode("utf-8"))
         command = req.get("control")
@@ -125,7 +125,7 @@ class Resident:
                 os.close(fd)
             if command == "stop":
                 self.stop = True
-            _send(
+            send_line(
                 conn,
                 dict(
                     pid=os.getpid(),
@@ -141,7 +141,7 @@ class Resident:
         if why is not None or len(fds) != 3:
             for fd in fds:
                 os.close(fd)
-            _send(conn, {"refused": why or "the command's standard streams did not arrive"})
+            send_line(conn, {"refused": why or "the command's standard streams did not arrive"})
             conn.close()
             return
         for stream in (sys.stdout, sys.stderr):
@@ -182,7 +182,7 @@ def _run_child(conn, req, fds) -> None:
         import numba
 
         numba.set_num_threads(int(os.environ.get("NUMBA_NUM_THREADS", numba.config.NUMBA_NUM_THREADS)))
-        _send(conn, {"pid": os.getpid()})
+        send_line(conn, {"pid": os.getpid()})
         sys.argv = ["dapuzzo", *req["argv"]]
         rc = cli_main.main(req["argv"])
     except BaseException:  # noqa: BLE001 - whatever happens, the client gets an exit code
@@ -200,7 +200,7 @@ def _run_child(conn, req, fds) -> None:
                 pass
         try:
             ru = resource.getrusage(resource.RUSAGE_SELF)
-            _send(conn, {"rc": int(rc), "maxrss_kb": int(ru.ru_maxrss), "cpu_s": ru.ru_utime + ru.ru_stime})
+            send_line(conn, {"rc": int(rc), "maxrss_kb": int(ru.ru_maxrss), "cpu_s": ru.ru_utime + ru.ru_stime})
         except OSError:
             pass
         os._exit(int(rc) & 0xFF)

@@ -25,8 +25,8 @@ _IMPORT_TIME_KEYS = (
     "MKL_NUM_THREADS",
     "NUMPY_MADVISE_HUGEPAGE",
 )
-_SET_BY_RESIDENT = {"NUMBA_THREADING_LAYER": "workqueue"}
-_MAX_MESSAGE = 1 << 20
+SET_BY_RESIDENT = {"NUMBA_THREADING_LAYER": "workqueue"}
+MAX_MESSAGE = 1 << 20
 
 
 def socket_path() -> Path:
@@ -54,14 +54,14 @@ def import_time_env(env) -> dict:
     """The part of an environment that a process reads only at its start (compared between client and resident)."""
     out = {k: v for k, v in env.items() if k.startswith(_IMPORT_TIME_PREFIXES) or k in _IMPORT_TIME_KEYS}
     out.pop("NUMBA_NUM_THREADS", None)
-    for k, v in _SET_BY_RESIDENT.items():
+    for k, v in SET_BY_RESIDENT.items():
         if out.get(k) == v:
             out.pop(k)
     out.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")  # what cli.main sets unless the user did
     return out
 
 
-def _send(conn, obj) -> None:
+def send_line(conn, obj) -> None:
     conn.sendall((json.dumps(obj) + "\n").encode())
 
 
